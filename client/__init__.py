@@ -1,0 +1,1 @@
+"""facecast Python clients: source, viewer, replayer, tracker, load generator."""

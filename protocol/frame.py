@@ -1,0 +1,184 @@
+"""One frame of MPEG-4 FAPs: the unit that flows from a source to the deformer.
+
+``values`` is a (68,) float32 vector indexed by :func:`protocol.faps.fap_index` (FAP n at
+``n - 1``), in FAP units (value × FAPU is the displacement). ``mask`` says which FAPs the frame
+carries; unmasked entries are 0. FAP 1 and 2 are carried as :class:`Viseme` / :class:`Expression`
+field sets, never in ``values``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import TableError
+from .faps import BLEND_MAX, EXPRESSIONS, NUM_FAPS, VISEMES, fap_index
+
+
+@dataclass(frozen=True, slots=True)
+class Viseme:
+    """FAP 1: ``select1·(blend/63) + select2·(1 − blend/63)``; ids 0..14, blend 0..63."""
+
+    select1: int
+    select2: int = 0
+    blend: int = BLEND_MAX
+    define: int = 0
+
+    def __post_init__(self) -> None:
+        for name, value, top in (
+            ("viseme_select1", self.select1, len(VISEMES) - 1),
+            ("viseme_select2", self.select2, len(VISEMES) - 1),
+            ("viseme_blend", self.blend, BLEND_MAX),
+            ("viseme_def", self.define, 1),
+        ):
+            _check_int(name, value, 0, top)
+
+    def fields(self) -> tuple[int, int, int, int]:
+        """The four integers a ``.fap`` file writes for FAP 1."""
+        return (self.select1, self.select2, self.blend, self.define)
+
+
+@dataclass(frozen=True, slots=True)
+class Expression:
+    """FAP 2: ``expr1·(intensity1/63) + expr2·(intensity2/63)``; ids 0..6, intensities 0..63."""
+
+    select1: int
+    intensity1: int = BLEND_MAX
+    select2: int = 0
+    intensity2: int = 0
+    init_face: int = 0
+    define: int = 0
+
+    def __post_init__(self) -> None:
+        top = len(EXPRESSIONS) - 1
+        for name, value, hi in (
+            ("expression_select1", self.select1, top),
+            ("expression_intensity1", self.intensity1, BLEND_MAX),
+            ("expression_select2", self.select2, top),
+            ("expression_intensity2", self.intensity2, BLEND_MAX),
+            ("init_face", self.init_face, 1),
+            ("expression_def", self.define, 1),
+        ):
+            _check_int(name, value, 0, hi)
+
+    def fields(self) -> tuple[int, int, int, int, int, int]:
+        """The six integers a ``.fap`` file writes for FAP 2."""
+        return (
+            self.select1,
+            self.intensity1,
+            self.select2,
+            self.intensity2,
+            self.init_face,
+            self.define,
+        )
+
+
+def _check_int(name: str, value: int, lo: int, hi: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+        raise TableError(f"{name} = {value!r} is out of range {lo}..{hi}")
+
+
+def _zeros() -> NDArray[np.float32]:
+    return np.zeros(NUM_FAPS, dtype=np.float32)
+
+
+def _no_mask() -> NDArray[np.bool_]:
+    return np.zeros(NUM_FAPS, dtype=np.bool_)
+
+
+@dataclass(slots=True)
+class FapFrame:
+    """One FAP frame.
+
+    Attributes:
+        values: (68,) float32, FAP units; index ``n - 1`` holds FAP n; 0 where unmasked;
+            entries 0 and 1 (FAP 1, 2) are always 0.
+        mask: (68,) bool; True where the frame carries the FAP (FAP 1/2: iff the field set is set).
+        viseme: FAP 1 fields, or None.
+        expression: FAP 2 fields, or None.
+        number: frame number as the source counts it.
+        timestamp: capture time in seconds (source clock), or None.
+    """
+
+    values: NDArray[np.float32] = field(default_factory=_zeros)
+    mask: NDArray[np.bool_] = field(default_factory=_no_mask)
+    viseme: Viseme | None = None
+    expression: Expression | None = None
+    number: int = 0
+    timestamp: float | None = None
+
+    def __post_init__(self) -> None:
+        self.values = np.ascontiguousarray(self.values, dtype=np.float32)
+        self.mask = np.ascontiguousarray(self.mask, dtype=np.bool_)
+        if self.values.shape != (NUM_FAPS,) or self.mask.shape != (NUM_FAPS,):
+            raise TableError(
+                f"a FAP frame needs 68 values and a 68-entry mask, got {self.values.shape} "
+                f"and {self.mask.shape}"
+            )
+        if not np.all(np.isfinite(self.values)):
+            bad = [int(i) + 1 for i in np.flatnonzero(~np.isfinite(self.values))]
+            raise TableError(f"FAP values must be finite numbers; FAPs {bad} are not")
+        self.values[:2] = 0.0
+        self.mask[0] = self.viseme is not None
+        self.mask[1] = self.expression is not None
+
+    @classmethod
+    def from_mapping(
+        cls,
+        faps: Mapping[int, float],
+        *,
+        viseme: Viseme | None = None,
+        expression: Expression | None = None,
+        number: int = 0,
+        timestamp: float | None = None,
+    ) -> FapFrame:
+        """Build a frame from ``{fap_number: value}`` for low-level FAPs (3..68)."""
+        values = _zeros()
+        mask = _no_mask()
+        for number_, value in faps.items():
+            i = fap_index(number_)
+            if i < 2:
+                raise TableError(
+                    f"FAP {number_} is high-level: pass it as viseme=/expression=, not a value"
+                )
+            values[i] = value
+            mask[i] = True
+        return cls(values, mask, viseme, expression, number, timestamp)
+
+    def as_mapping(self) -> dict[int, float]:
+        """``{fap_number: value}`` for the masked low-level FAPs."""
+        return {int(i) + 1: float(self.values[i]) for i in np.flatnonzero(self.mask) if i >= 2}
+
+    def __iter__(self) -> Iterator[tuple[int, float]]:
+        return iter(self.as_mapping().items())
+
+    def get(self, number: int) -> float:
+        """The value of low-level FAP ``number`` (0 when unmasked)."""
+        return float(self.values[fap_index(number)])
+
+    def copy(self) -> FapFrame:
+        return FapFrame(
+            self.values.copy(),
+            self.mask.copy(),
+            self.viseme,
+            self.expression,
+            self.number,
+            self.timestamp,
+        )
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, FapFrame):
+            return NotImplemented
+        return (
+            bool(np.array_equal(self.values, other.values))
+            and bool(np.array_equal(self.mask, other.mask))
+            and self.viseme == other.viseme
+            and self.expression == other.expression
+            and self.number == other.number
+            and self.timestamp == other.timestamp
+        )
+
+    __hash__ = None  # type: ignore[assignment]

@@ -1,0 +1,1 @@
+"""facecast server: the deformation core and the networked hub."""

@@ -1,0 +1,29 @@
+"""Shared fixtures: where the read-only reference data lives, and skips when it is absent."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+SHARED = Path(os.environ.get("FACECAST_SHARED", ROOT.parent / "shared"))
+REALDATA = SHARED / "realdata"
+SPEC = SHARED / "spec"
+
+
+@pytest.fixture(scope="session")
+def realdata() -> Path:
+    """``../shared/realdata``; the test is skipped (with the reason) when it is absent."""
+    if not REALDATA.is_dir():
+        pytest.skip(f"reference data folder {REALDATA} is absent (set FACECAST_SHARED)")
+    return REALDATA
+
+
+@pytest.fixture(scope="session")
+def spec_dir() -> Path:
+    """``../shared/spec``; skipped when absent."""
+    if not SPEC.is_dir():
+        pytest.skip(f"spec folder {SPEC} is absent (set FACECAST_SHARED)")
+    return SPEC
