@@ -71,8 +71,10 @@ _DIRECTIONS: dict[str, tuple[Axis, int]] = {
     "forward": (Axis.Z, +1),
 }
 _ROTATIONS: dict[int, tuple[Axis, int]] = {
-    23: (Axis.Y, +1), 24: (Axis.Y, +1),  # yaw: gaze turns to the face's left
-    25: (Axis.X, +1), 26: (Axis.X, +1),  # pitch: gaze turns down
+    23: (Axis.Y, +1),
+    24: (Axis.Y, +1),  # yaw: gaze turns to the face's left
+    25: (Axis.X, +1),
+    26: (Axis.X, +1),  # pitch: gaze turns down
     48: (Axis.X, +1),  # head pitch, down
     49: (Axis.Y, +1),  # head yaw, to the face's left
     50: (Axis.Z, +1),  # head roll, top of head towards the face's right
@@ -191,14 +193,40 @@ _TABLE = """\
 
 def _build() -> tuple[Fap, ...]:
     faps: list[Fap] = [
-        Fap(1, "viseme", Fapu.NA, False, "na", 1, (), 1, (0, 14), (-14, 14),
-            Motion.HIGH_LEVEL, None, 0),
-        Fap(2, "expression", Fapu.NA, False, "na", 1, (), 1, (0, 6), (-6, 6),
-            Motion.HIGH_LEVEL, None, 0),
+        Fap(
+            1,
+            "viseme",
+            Fapu.NA,
+            False,
+            "na",
+            1,
+            (),
+            1,
+            (0, 14),
+            (-14, 14),
+            Motion.HIGH_LEVEL,
+            None,
+            0,
+        ),
+        Fap(
+            2,
+            "expression",
+            Fapu.NA,
+            False,
+            "na",
+            1,
+            (),
+            1,
+            (0, 6),
+            (-6, 6),
+            Motion.HIGH_LEVEL,
+            None,
+            0,
+        ),
     ]
     for line in _TABLE.splitlines():
-        num, name, fapu, direction, positive, group, fps, qs, imin, imax, pmin, pmax = (
-            line.split("\t")
+        num, name, fapu, direction, positive, group, fps, qs, imin, imax, pmin, pmax = line.split(
+            "\t"
         )
         number = int(num)
         points = tuple(
@@ -213,8 +241,21 @@ def _build() -> tuple[Fap, ...]:
             motion = Motion.TRANSLATION
             axis, sign = _DIRECTIONS[positive]
         faps.append(
-            Fap(number, name, Fapu(fapu), direction == "uni", positive, int(group), points,
-                int(qs), (int(imin), int(imax)), (int(pmin), int(pmax)), motion, axis, sign)
+            Fap(
+                number,
+                name,
+                Fapu(fapu),
+                direction == "uni",
+                positive,
+                int(group),
+                points,
+                int(qs),
+                (int(imin), int(imax)),
+                (int(pmin), int(pmax)),
+                motion,
+                axis,
+                sign,
+            )
         )
     return tuple(faps)
 

@@ -7,21 +7,27 @@ Left and right are the face's own: +x is the face's left.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from dataclasses import dataclass
 
 from .errors import TableError
 
 
-class FeaturePoint(NamedTuple):
-    """An MPEG-4 feature point label, e.g. ``FeaturePoint(2, 10)`` for "2.10"."""
+@dataclass(frozen=True, order=True, slots=True)
+class FeaturePoint:
+    """An MPEG-4 feature point label, e.g. ``FeaturePoint(2, 10)`` for "2.10".
+
+    Orders by (group, index), never as a string.
+    """
 
     group: int
     index: int
 
     @classmethod
-    def parse(cls, label: "str | FeaturePoint | tuple[int, int]") -> "FeaturePoint":
+    def parse(cls, label: str | FeaturePoint | tuple[int, int]) -> FeaturePoint:
         """Parse ``"2.10"`` (or pass through a tuple); raise :class:`TableError` if unknown."""
-        if isinstance(label, tuple):
+        if isinstance(label, FeaturePoint):
+            fp = label
+        elif isinstance(label, tuple):
             fp = cls(int(label[0]), int(label[1]))
         else:
             text = str(label).strip()
@@ -56,7 +62,7 @@ class FeaturePoint(NamedTuple):
         return _SIDES.get(self, 0)
 
     @property
-    def mirror(self) -> "FeaturePoint":
+    def mirror(self) -> FeaturePoint:
         """The left/right counterpart (itself on the midline)."""
         return _MIRROR.get(self, self)
 
@@ -160,14 +166,37 @@ FEATURE_POINTS: tuple[FeaturePoint, ...] = tuple(sorted(_DESCRIPTIONS))
 # Left/right pairs. MPEG-4 numbers most pairs as (odd = left, even = right) within a group,
 # but not all: these are checked against the descriptions in the unit tests.
 _PAIRS: tuple[tuple[str, str], ...] = (
-    ("2.4", "2.5"), ("2.6", "2.7"), ("2.8", "2.9"), ("2.11", "2.12"), ("2.13", "2.14"),
-    ("3.1", "3.2"), ("3.3", "3.4"), ("3.5", "3.6"), ("3.7", "3.12"), ("3.11", "3.8"),
-    ("3.9", "3.10"), ("3.13", "3.14"),
-    ("4.1", "4.2"), ("4.3", "4.4"), ("4.5", "4.6"),
-    ("5.1", "5.2"), ("5.3", "5.4"), ("6.3", "6.4"),
-    ("8.3", "8.4"), ("8.5", "8.6"), ("8.7", "8.8"), ("8.10", "8.9"),
-    ("9.1", "9.2"), ("9.5", "9.4"), ("9.7", "9.6"), ("9.13", "9.14"),
-    ("10.1", "10.2"), ("10.3", "10.4"), ("10.5", "10.6"), ("10.7", "10.8"), ("10.9", "10.10"),
+    ("2.4", "2.5"),
+    ("2.6", "2.7"),
+    ("2.8", "2.9"),
+    ("2.11", "2.12"),
+    ("2.13", "2.14"),
+    ("3.1", "3.2"),
+    ("3.3", "3.4"),
+    ("3.5", "3.6"),
+    ("3.7", "3.12"),
+    ("3.11", "3.8"),
+    ("3.9", "3.10"),
+    ("3.13", "3.14"),
+    ("4.1", "4.2"),
+    ("4.3", "4.4"),
+    ("4.5", "4.6"),
+    ("5.1", "5.2"),
+    ("5.3", "5.4"),
+    ("6.3", "6.4"),
+    ("8.3", "8.4"),
+    ("8.5", "8.6"),
+    ("8.7", "8.8"),
+    ("8.10", "8.9"),
+    ("9.1", "9.2"),
+    ("9.5", "9.4"),
+    ("9.7", "9.6"),
+    ("9.13", "9.14"),
+    ("10.1", "10.2"),
+    ("10.3", "10.4"),
+    ("10.5", "10.6"),
+    ("10.7", "10.8"),
+    ("10.9", "10.10"),
     ("11.3", "11.2"),
 )
 _MIRROR: dict[FeaturePoint, FeaturePoint] = {}
@@ -179,6 +208,6 @@ for _left, _right in _PAIRS:
     _SIDES[_lf], _SIDES[_rf] = 1, -1
 
 
-def fp(label: "str | FeaturePoint | tuple[int, int]") -> FeaturePoint:
+def fp(label: str | FeaturePoint | tuple[int, int]) -> FeaturePoint:
     """Shorthand for :meth:`FeaturePoint.parse`."""
     return FeaturePoint.parse(label)
