@@ -1,0 +1,240 @@
+"""``facecast replay``, ``facecast view`` and ``facecast loadtest``.
+
+Heavy imports (websockets, psutil, matplotlib, pyglet) happen inside the handlers, so the CLI
+starts fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+DEFAULT_URL = "ws://127.0.0.1:8765"
+
+
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add the client commands to the ``facecast`` CLI."""
+    replay = subparsers.add_parser(
+        "replay",
+        help="stream a .fap file to a session at its own frame rate",
+        description="Stream a .fap file to a session, paced on absolute monotonic deadlines "
+        "(no cumulative drift). Prints progress on stderr and the achieved fps and drift at "
+        "the end.",
+    )
+    replay.add_argument("file", type=Path, help="the .fap file")
+    replay.add_argument("--url", default=DEFAULT_URL, help="server URL (default %(default)s)")
+    replay.add_argument("--session", default="replay", help="session id (default %(default)s)")
+    replay.add_argument("--token", default=None, help="source token, if the server needs one")
+    replay.add_argument("--loop", action="store_true", help="start over at the end")
+    replay.add_argument("--speed", type=float, default=1.0, help="playback speed factor")
+    replay.add_argument("--frames", type=int, default=None, help="stop after N frames")
+    replay.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="pace the frames without a server (measures pacing drift only)",
+    )
+    replay.add_argument("--json", type=Path, default=None, help="write the result as JSON")
+    replay.set_defaults(func=_replay)
+
+    view = subparsers.add_parser(
+        "view",
+        help="watch a session in a window (or headless snapshots)",
+        description="Watch a session: a pyglet window with fps and latency, or --headless "
+        "to receive frames and save a PNG rendered by the built-in software rasteriser.",
+    )
+    view.add_argument("--url", default=DEFAULT_URL, help="server URL (default %(default)s)")
+    view.add_argument("--session", default="demo", help="session id (default %(default)s)")
+    view.add_argument("--mesh", default=None, help="mesh id (default: the session's)")
+    view.add_argument("--codec", default="q16z", choices=("f32", "q16", "q16z"))
+    view.add_argument("--token", default=None, help="viewer token, if the server needs one")
+    view.add_argument("--headless", action="store_true", help="no window: receive and render")
+    view.add_argument(
+        "--frames", type=int, default=None, help="stop after N frames (headless default 1)"
+    )
+    view.add_argument("--seconds", type=float, default=0.0, help="window: close after S seconds")
+    view.add_argument("--snapshot", type=Path, default=None, help="save the last frame as PNG")
+    view.add_argument("--size", type=int, default=512, help="image size in pixels")
+    view.add_argument(
+        "--wait", type=float, default=30.0, help="headless: seconds to wait for the frames"
+    )
+    view.add_argument("--overlay", action="store_true", help="headless: draw fps/latency text")
+    view.set_defaults(func=_view)
+
+    load = subparsers.add_parser(
+        "loadtest",
+        help="many viewers over several processes: fps and latency against viewer count",
+        description="Load-test a server on this machine (loopback only). Without --url, "
+        "starts 'facecast serve --port 0' itself. A step is held at 30 fps when the median "
+        "delivered fps >= 29.5, p99 latency <= --max-p99-ms and >= 99%% of viewers connected.",
+    )
+    load.add_argument(
+        "--url", action="append", default=None, help="server URL (loopback; repeatable)"
+    )
+    load.add_argument("--session", default="demo", help="session id (default %(default)s)")
+    load.add_argument("--viewers", type=int, default=100, help="viewers (without --ramp)")
+    load.add_argument("--sources", type=int, default=None, help="synthetic sources (see docs)")
+    load.add_argument("--seconds", type=float, default=10.0, help="measuring seconds per step")
+    load.add_argument("--codec", default="q16z", choices=("f32", "q16", "q16z"))
+    load.add_argument("--ramp", default=None, help="viewer counts, e.g. 100,500,1000,1500")
+    load.add_argument("--processes", type=int, default=None, help="worker processes")
+    load.add_argument("--max-p99-ms", type=float, default=100.0, help="p99 latency bound (ms)")
+    load.add_argument("--token", default=None, help="source token for the synthetic sources")
+    load.add_argument("--json", type=Path, default=None, help="write the report as JSON")
+    load.add_argument("--plot", type=Path, default=None, help="write a PNG plot")
+    load.set_defaults(func=_loadtest)
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from .errors import ClientError
+    from .replay import ReplayProgress, load_fap, replay
+    from .source import SourceClient
+
+    if not (math.isfinite(args.speed) and args.speed > 0):
+        raise ClientError(f"--speed must be a positive number, got {args.speed}")
+    fap = load_fap(args.file)
+    for warning in fap.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
+    rate = fap.fps * args.speed
+    print(
+        f"{args.file}: {len(fap.frames)} frames at {fap.fps:g} fps; sending at {rate:g} fps "
+        f"to {args.url} session {args.session!r}{' (dry run)' if args.dry_run else ''}",
+        file=sys.stderr,
+    )
+
+    def progress(p: ReplayProgress) -> None:
+        extra = f", {p.dropped} dropped, {p.reconnects} reconnects" if p.dropped else ""
+        print(
+            f"  {p.frames} frames sent, {p.achieved_fps:.2f} fps (target {p.target_fps:g})"
+            f"{f', loop {p.loops + 1}' if args.loop else ''}{extra}",
+            file=sys.stderr,
+        )
+
+    async def run() -> Any:
+        if args.dry_run:
+            return await replay(
+                fap.frames,
+                fap.fps,
+                None,
+                speed=args.speed,
+                loop=args.loop,
+                max_frames=args.frames,
+                progress=progress,
+            )
+        async with SourceClient(args.url, args.session, args.token, fps=rate) as source:
+            return await replay(
+                fap.frames,
+                fap.fps,
+                source,
+                speed=args.speed,
+                loop=args.loop,
+                max_frames=args.frames,
+                progress=progress,
+            )
+
+    result = asyncio.run(run())
+    stats = result.pacing
+    print(
+        f"done: {result.frames} frames in {stats.elapsed:.2f} s, achieved {stats.achieved_fps:.3f} "
+        f"fps (target {stats.target_fps:g}), drift {stats.drift * 1e3:+.3f} ms "
+        f"(mean lateness {stats.mean_late * 1e3:.3f} ms, max {stats.max_late * 1e3:.3f} ms, "
+        f"{stats.resyncs} resyncs), sent {result.sent}, dropped {result.dropped}, "
+        f"reconnects {result.reconnects}",
+        file=sys.stderr,
+    )
+    if args.json is not None:
+        args.json.write_text(json.dumps(result.as_dict(), indent=2) + "\n", encoding="utf-8")
+    return 0
+
+
+def _view(args: argparse.Namespace) -> int:
+    from .view_window import run_headless, run_window
+
+    if args.headless:
+        frames = 1 if args.frames is None else args.frames
+        result = asyncio.run(
+            run_headless(
+                args.url,
+                args.session,
+                mesh=args.mesh,
+                codec=args.codec,
+                token=args.token,
+                frames=frames,
+                snapshot=args.snapshot,
+                size=args.size,
+                wait=args.wait,
+                overlay=args.overlay,
+            )
+        )
+    else:
+        result = run_window(
+            args.url,
+            args.session,
+            mesh=args.mesh,
+            codec=args.codec,
+            token=args.token,
+            size=args.size,
+            frames=args.frames or 0,
+            snapshot=args.snapshot,
+            seconds=args.seconds,
+        )
+    print(result.summary(), file=sys.stderr)
+    if result.snapshot:
+        print(f"snapshot: {result.snapshot}", file=sys.stderr)
+    return 0
+
+
+def _loadtest(args: argparse.Namespace) -> int:
+    import os
+
+    from .errors import ClientError
+    from .loadtest import (
+        LoadtestConfig,
+        run_loadtest,
+        stderr_progress,
+        write_json,
+        write_plot,
+    )
+
+    urls = args.url or [None]
+    if args.ramp:
+        try:
+            steps = tuple(int(x) for x in args.ramp.split(",") if x.strip())
+        except ValueError:
+            raise ClientError(f"--ramp must be comma-separated counts, got {args.ramp!r}") from None
+    else:
+        steps = (args.viewers,)
+    processes = args.processes or max(2, os.cpu_count() or 2)
+    reports = []
+    progress = stderr_progress()
+    for url in urls:
+        cfg = LoadtestConfig(
+            url=url,
+            session=args.session,
+            steps=steps,
+            sources=args.sources,
+            seconds=args.seconds,
+            codec=args.codec,
+            processes=processes,
+            max_p99_ms=args.max_p99_ms,
+            token=args.token,
+        )
+        reports.append(asyncio.run(run_loadtest(cfg, progress)))
+    report = (
+        reports[0] if len(reports) == 1 else {"kind": "facecast-loadtest/multi", "runs": reports}
+    )
+    for r in reports:
+        held = r["max_viewers_held"]
+        print(
+            f"{r['config']['url']}: most viewers held at 30 fps: {held if held else 'none'}",
+            file=sys.stderr,
+        )
+    if args.json is not None:
+        write_json(report, args.json)
+    if args.plot is not None:
+        write_plot(reports[0], args.plot)
+    return 0

@@ -1,0 +1,277 @@
+"""One load-generator worker process: a share of the viewers on its own asyncio loop.
+
+Started by :mod:`client.loadtest` with the ``spawn`` start method. The parent coordinates with
+two events: ``measure`` (start counting: every viewer is connected and warmed up) and ``stop``.
+The worker reports through a queue, as plain dicts (nothing but builtins crosses processes):
+
+* ``{"kind": "progress", ...}`` about once a second (connected, failed, frames in the last
+  second, the worker's own CPU %);
+* ``{"kind": "result", ...}`` once at the end: per-viewer delivered fps, gaps and bytes in the
+  measuring window, a latency histogram (see :class:`LatencyHistogram`), CPU and errors.
+
+Viewers run with ``decode=False`` (header fields only): decoding every payload would make the
+generator, not the server, the bottleneck, and the viewer library's decode path is tested
+elsewhere.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import queue as queue_module
+import resource
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from .backoff import BackoffPolicy
+from .errors import ClientError
+from .viewer import ViewerClient
+
+log = logging.getLogger(__name__)
+
+MAX_VIEWERS_PER_WORKER = 2500
+MAX_SECONDS = 600.0
+
+HIST_MIN = 1e-5
+"""Smallest latency bin edge, seconds (anything below lands in bin 0)."""
+HIST_BINS_PER_DECADE = 60
+HIST_DECADES = 7
+HIST_BINS = HIST_BINS_PER_DECADE * HIST_DECADES
+"""1e-5 .. 100 s on a log scale: each bin is 3.9 % wide."""
+
+
+class EventLike(Protocol):
+    def is_set(self) -> bool: ...
+
+
+class QueueLike(Protocol):
+    def put(self, obj: Any, block: bool = ..., timeout: float | None = ...) -> None: ...
+
+
+@dataclass(frozen=True, slots=True)
+class WorkerConfig:
+    """What one worker does. Every field is a builtin so it crosses ``spawn`` unchanged."""
+
+    worker: int
+    url: str
+    sessions: tuple[str, ...]
+    viewers: int
+    codec: str = "q16z"
+    token: str | None = None
+    connect_rate: float = 400.0
+    connect_concurrency: int = 64
+    max_seconds: float = 120.0
+
+
+class LatencyHistogram:
+    """Log-binned latency counts: bounded memory for any run, percentiles within one bin."""
+
+    def __init__(self) -> None:
+        self.counts = np.zeros(HIST_BINS, dtype=np.int64)
+        self._scale = HIST_BINS_PER_DECADE / math.log(10.0)
+        self._log_min = math.log(HIST_MIN)
+
+    def add(self, seconds: float) -> None:
+        if seconds <= HIST_MIN:
+            self.counts[0] += 1
+            return
+        i = int((math.log(seconds) - self._log_min) * self._scale)
+        self.counts[min(i, HIST_BINS - 1)] += 1
+
+
+def percentile_from_histogram(counts: np.typing.ArrayLike, q: float) -> float | None:
+    """The ``q``-th percentile (0..100) in seconds (geometric bin centre), None when empty."""
+    c = np.asarray(counts, dtype=np.int64)
+    total = int(c.sum())
+    if total == 0:
+        return None
+    rank = max(1, math.ceil(q / 100.0 * total))
+    i = int(np.searchsorted(np.cumsum(c), rank))
+    return float(HIST_MIN * 10.0 ** ((i + 0.5) / HIST_BINS_PER_DECADE))
+
+
+@dataclass(slots=True)
+class _ViewerStats:
+    frames: int = 0
+    first: float = 0.0
+    last: float = 0.0
+    gaps: int = 0
+    bytes: int = 0
+    last_number: int | None = None
+    connected: bool = False
+    error: str | None = None
+
+    def fps(self) -> float:
+        if self.frames < 2 or self.last <= self.first:
+            return 0.0
+        return (self.frames - 1) / (self.last - self.first)
+
+
+@dataclass(slots=True)
+class _State:
+    measuring: bool = False
+    stopping: bool = False
+    window_start: float = 0.0
+    window_end: float = 0.0
+    hist: LatencyHistogram = field(default_factory=LatencyHistogram)
+    frames_tick: int = 0
+    no_source_time: int = 0
+
+
+async def _run_viewer(
+    cfg: WorkerConfig,
+    index: int,
+    stats: _ViewerStats,
+    state: _State,
+    gate: asyncio.Semaphore,
+) -> None:
+    session = cfg.sessions[index % len(cfg.sessions)]
+    client = ViewerClient(
+        cfg.url,
+        session,
+        codec=cfg.codec,
+        token=cfg.token,
+        decode=False,
+        reconnect=False,
+        backoff=BackoffPolicy(max_attempts=0),
+    )
+    try:
+        async with gate:
+            await client.connect()
+        stats.connected = True
+        async for update in client:
+            state.frames_tick += 1
+            if not state.measuring:
+                continue
+            now = update.received_at
+            if stats.frames == 0:
+                stats.first = now
+            elif stats.last_number is not None and update.number > stats.last_number + 1:
+                stats.gaps += update.number - stats.last_number - 1
+            stats.last = now
+            stats.last_number = update.number
+            stats.frames += 1
+            stats.bytes += update.nbytes
+            if update.latency is not None:
+                state.hist.add(update.latency)
+            else:
+                state.no_source_time += 1
+                state.hist.add(update.server_latency)
+    except asyncio.CancelledError:
+        raise
+    except (ClientError, OSError) as exc:
+        stats.error = str(exc)[:200]
+    finally:
+        with contextlib.suppress(Exception):
+            await client.close()
+
+
+def _raise_fd_limit(needed: int) -> None:
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    want = min(hard, max(soft, needed + 256)) if hard != resource.RLIM_INFINITY else needed + 256
+    if want > soft:
+        with contextlib.suppress(ValueError, OSError):
+            resource.setrlimit(resource.RLIMIT_NOFILE, (want, hard))
+
+
+async def _worker_main(
+    cfg: WorkerConfig, out: QueueLike, measure: EventLike, stop: EventLike
+) -> dict[str, Any]:
+    import psutil
+
+    proc = psutil.Process()
+    proc.cpu_percent(None)
+    state = _State()
+    stats = [_ViewerStats() for _ in range(cfg.viewers)]
+    gate = asyncio.Semaphore(cfg.connect_concurrency)
+    tasks: list[asyncio.Task[None]] = []
+    started = time.monotonic()
+    hard_deadline = started + min(cfg.max_seconds, MAX_SECONDS)
+    next_connect = started
+    cpu_window: list[float] = []
+
+    # Connect at a bounded rate so the server's accept loop is not the thing being measured.
+    for i in range(cfg.viewers):
+        tasks.append(asyncio.create_task(_run_viewer(cfg, i, stats[i], state, gate)))
+        next_connect += 1.0 / cfg.connect_rate
+        delay = next_connect - time.monotonic()
+        if delay > 0:
+            await asyncio.sleep(delay)
+        if stop.is_set() or time.monotonic() > hard_deadline:
+            break
+
+    last_report = time.monotonic()
+    while not stop.is_set() and time.monotonic() < hard_deadline:
+        await asyncio.sleep(0.1)
+        if measure.is_set() and not state.measuring:
+            state.measuring = True
+            state.window_start = time.time()
+            proc.cpu_percent(None)
+        now = time.monotonic()
+        if now - last_report >= 1.0:
+            cpu = proc.cpu_percent(None)
+            if state.measuring:
+                cpu_window.append(cpu)
+            with contextlib.suppress(queue_module.Full):
+                out.put(
+                    {
+                        "kind": "progress",
+                        "worker": cfg.worker,
+                        "connected": sum(1 for s in stats if s.connected and s.error is None),
+                        "failed": sum(1 for s in stats if s.error is not None),
+                        "fps_total": state.frames_tick / (now - last_report),
+                        "cpu": cpu,
+                        "measuring": state.measuring,
+                    },
+                    timeout=1.0,
+                )
+            state.frames_tick = 0
+            last_report = now
+    state.measuring = False
+    state.window_end = time.time()
+    for task in tasks:
+        task.cancel()
+    await asyncio.gather(*tasks, return_exceptions=True)
+    errors: dict[str, int] = {}
+    for s in stats:
+        if s.error is not None:
+            errors[s.error] = errors.get(s.error, 0) + 1
+    return {
+        "kind": "result",
+        "worker": cfg.worker,
+        "viewers": cfg.viewers,
+        "connected": sum(1 for s in stats if s.connected),
+        "failed": sum(1 for s in stats if s.error is not None and not s.connected),
+        "dropped_connections": sum(1 for s in stats if s.error is not None and s.connected),
+        "fps": [s.fps() for s in stats if s.connected],
+        "frames": [s.frames for s in stats if s.connected],
+        "gaps": [s.gaps for s in stats if s.connected],
+        "bytes": int(sum(s.bytes for s in stats)),
+        "latency_hist": state.hist.counts.tolist(),
+        "no_source_time": state.no_source_time,
+        "window_s": max(0.0, state.window_end - state.window_start),
+        "cpu_mean": float(np.mean(cpu_window)) if cpu_window else proc.cpu_percent(None),
+        "cpu_max": float(max(cpu_window)) if cpu_window else 0.0,
+        "errors": dict(sorted(errors.items(), key=lambda kv: -kv[1])[:5]),
+        "config": asdict(cfg),
+    }
+
+
+def run_worker(cfg: WorkerConfig, out: QueueLike, measure: EventLike, stop: EventLike) -> None:
+    """Process entry point (must be importable for ``spawn``)."""
+    logging.basicConfig(level=logging.WARNING)
+    if not 1 <= cfg.viewers <= MAX_VIEWERS_PER_WORKER:
+        out.put({"kind": "error", "worker": cfg.worker, "error": "viewers out of range"})
+        return
+    _raise_fd_limit(cfg.viewers)
+    try:
+        result = asyncio.run(_worker_main(cfg, out, measure, stop))
+    except Exception as exc:  # report any crash to the parent rather than dying silently
+        out.put({"kind": "error", "worker": cfg.worker, "error": f"{type(exc).__name__}: {exc}"})
+        return
+    out.put(result)

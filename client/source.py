@@ -1,0 +1,399 @@
+"""Asyncio FAP source: connects to ``/ws/source``, says hello, sends frames, reconnects on loss.
+
+Example::
+
+    async with SourceClient("ws://127.0.0.1:8765", "demo2", fps=30) as source:
+        pacer = Pacer(30)
+        for i in range(300):
+            await pacer.tick()
+            await source.send(FapFrame.from_mapping({3: 600.0}, number=i))
+
+Frames are stamped with ``time.time()`` (Unix seconds) when they carry no timestamp, so a viewer
+on the same machine measures source → viewer latency as ``time.time() - frame.source_time``;
+across machines that figure includes the clock offset between them.
+
+Failures: a server that refuses the handshake (HTTP status, wrong subprotocol, an ``error``
+message or a policy/protocol close after ``hello``) raises :class:`ServerRefused` at once and is
+never retried, because retrying a bad token or a protocol bug only hammers the server. A lost
+connection (server restart, network) is retried with :class:`~client.backoff.Backoff`; the frame
+that found the connection dead is dropped (counted in ``dropped``), since a live stream has no
+use for stale frames.
+
+This module also holds :func:`open_websocket`, the handshake both clients share.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from dataclasses import dataclass
+from types import TracebackType
+from typing import Self
+from urllib.parse import urlsplit, urlunsplit
+
+from websockets.asyncio.client import ClientConnection, connect
+from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidStatus
+from websockets.typing import Subprotocol
+
+from protocol.errors import CloseCode, WireError
+from protocol.frame import FapFrame
+from protocol.messages import (
+    SUBPROTOCOL,
+    Bye,
+    ErrorMessage,
+    FapMessage,
+    Message,
+    SourceHello,
+    Status,
+    Welcome,
+    decode,
+    encode,
+)
+
+from .backoff import Backoff, BackoffPolicy
+from .errors import ConnectError
+
+log = logging.getLogger(__name__)
+
+FATAL_CLOSE_CODES: frozenset[int] = frozenset(
+    {
+        CloseCode.PROTOCOL_ERROR,
+        CloseCode.UNSUPPORTED_DATA,
+        CloseCode.INVALID_PAYLOAD,
+        CloseCode.POLICY_VIOLATION,
+        CloseCode.MESSAGE_TOO_BIG,
+    }
+)
+"""Close codes that mean "you did something wrong": reconnecting would fail the same way."""
+
+HANDSHAKE_TIMEOUT = 10.0
+"""Seconds allowed for TCP connect + WebSocket upgrade + the server's reply to ``hello``."""
+
+
+class ServerRefused(ConnectError):
+    """The server refused this client: bad token, wrong subprotocol, or a protocol violation.
+
+    Attributes:
+        url: the WebSocket URL.
+        close_code: WebSocket close code (1008 = auth/policy, 1002 = protocol ...), or None.
+        reason: the close reason or the server's ``error`` message.
+        http_status: the HTTP status when the upgrade itself was refused, else None.
+    """
+
+    def __init__(
+        self,
+        url: str,
+        reason: str,
+        *,
+        close_code: int | None = None,
+        http_status: int | None = None,
+    ) -> None:
+        self.url = url
+        self.close_code = close_code
+        self.reason = reason
+        self.http_status = http_status
+        what = (
+            f"HTTP {http_status}"
+            if http_status is not None
+            else f"close code {close_code}"
+            if close_code is not None
+            else "refused"
+        )
+        hint = ""
+        if close_code == CloseCode.POLICY_VIOLATION or http_status in (401, 403):
+            hint = " (check --token / the server's auth settings)"
+        super().__init__(f"{url}: server refused the connection ({what}): {reason}{hint}")
+
+
+def endpoint_url(url: str, role: str) -> str:
+    """``url`` as a ws(s) URL ending in ``/ws/{role}``.
+
+    Accepts a server base (``ws://host:port``, ``http://host:port/``) or the full endpoint.
+    """
+    parts = urlsplit(url)
+    scheme = {"http": "ws", "https": "wss", "ws": "ws", "wss": "wss"}.get(parts.scheme)
+    if scheme is None or not parts.netloc:
+        raise ConnectError(f"{url!r} is not a ws:// or http:// URL with a host")
+    path = parts.path.rstrip("/")
+    if not path.endswith(f"/ws/{role}"):
+        path = f"{path}/ws/{role}"
+    return urlunsplit((scheme, parts.netloc, path, parts.query, ""))
+
+
+def http_base(url: str) -> str:
+    """The ``http(s)://host:port`` base of a ws or http URL (for the REST endpoints)."""
+    parts = urlsplit(url)
+    scheme = {"ws": "http", "wss": "https", "http": "http", "https": "https"}.get(parts.scheme)
+    if scheme is None or not parts.netloc:
+        raise ConnectError(f"{url!r} is not a ws:// or http:// URL with a host")
+    return urlunsplit((scheme, parts.netloc, "", "", ""))
+
+
+def _closed_error(url: str, exc: ConnectionClosed) -> ConnectError:
+    frame = exc.rcvd
+    if frame is None:
+        return ConnectError(f"{url}: connection lost before the server replied to hello")
+    if frame.code in FATAL_CLOSE_CODES:
+        return ServerRefused(url, frame.reason or "no reason given", close_code=frame.code)
+    return ConnectError(f"{url}: server closed the connection ({frame.code}: {frame.reason})")
+
+
+async def open_websocket(
+    url: str,
+    hello: Message,
+    *,
+    open_timeout: float = HANDSHAKE_TIMEOUT,
+    max_size: int | None = None,
+) -> tuple[ClientConnection, Message]:
+    """Connect with subprotocol facecast.v1, send ``hello``, return (connection, server reply).
+
+    The reply is the server's first message other than ``status`` (``welcome`` for a source,
+    ``mesh_info`` for a viewer). Per-message deflate is off: the payloads are already compressed
+    and deflate costs the server far more than it saves (see the performance notes).
+
+    Raises:
+        ServerRefused: HTTP refusal, wrong subprotocol, ``error`` reply or policy/protocol close.
+        ConnectError: the server is unreachable, timed out or dropped the connection.
+    """
+
+    async def handshake() -> tuple[ClientConnection, Message]:
+        try:
+            ws = await connect(
+                url,
+                subprotocols=[Subprotocol(SUBPROTOCOL)],
+                compression=None,
+                open_timeout=open_timeout,
+                max_size=max_size if max_size is not None else 64 * 1024 * 1024,
+                proxy=None,
+            )
+        except InvalidStatus as exc:
+            status = exc.response.status_code
+            body = exc.response.body.decode("utf-8", "replace")[:200] if exc.response.body else ""
+            raise ServerRefused(url, body or "upgrade refused", http_status=status) from exc
+        except InvalidHandshake as exc:
+            raise ServerRefused(url, f"WebSocket handshake failed: {exc}") from exc
+        except (OSError, TimeoutError) as exc:
+            raise ConnectError(f"{url}: cannot connect ({exc})") from exc
+        try:
+            if ws.subprotocol != SUBPROTOCOL:
+                raise ServerRefused(
+                    url,
+                    f"server did not accept subprotocol {SUBPROTOCOL!r} "
+                    f"(it answered {ws.subprotocol!r})",
+                )
+            await ws.send(encode(hello))
+            while True:
+                try:
+                    data = await ws.recv()
+                except ConnectionClosed as exc:
+                    raise _closed_error(url, exc) from exc
+                if isinstance(data, str):
+                    raise ServerRefused(url, "server sent a text frame; protocol v1 is binary")
+                try:
+                    reply = decode(data)
+                except WireError as exc:
+                    raise ServerRefused(
+                        url, f"unreadable reply to hello: {exc}", close_code=exc.close_code
+                    ) from exc
+                if isinstance(reply, ErrorMessage):
+                    raise ServerRefused(url, reply.message, close_code=reply.code)
+                if not isinstance(reply, Status):
+                    return ws, reply
+        except BaseException:
+            await ws.close()
+            raise
+
+    try:
+        return await asyncio.wait_for(handshake(), open_timeout)
+    except TimeoutError as exc:
+        raise ConnectError(f"{url}: no reply to hello within {open_timeout:g} s") from exc
+
+
+@dataclass(slots=True)
+class SourceCounters:
+    """Counters of one :class:`SourceClient` (monotonic over its life)."""
+
+    sent: int = 0
+    dropped: int = 0
+    reconnects: int = 0
+    bytes_sent: int = 0
+
+
+class SourceClient:
+    """A FAP source for one session. Use as ``async with SourceClient(...) as source``.
+
+    Args:
+        url: server base (``ws://127.0.0.1:8765``) or the ``/ws/source`` endpoint.
+        session: session id to animate.
+        token: source token, when the server requires one (loopback needs none in dev mode).
+        fps: the rate announced in ``hello`` (the server may rate-limit above it).
+        reconnect: retry lost connections with back-off (False: raise ConnectError on loss).
+        backoff: the back-off policy for reconnects.
+    """
+
+    def __init__(
+        self,
+        url: str,
+        session: str,
+        token: str | None = None,
+        fps: float = 30.0,
+        *,
+        reconnect: bool = True,
+        backoff: BackoffPolicy | None = None,
+    ) -> None:
+        self.url = endpoint_url(url, "source")
+        self.session = session
+        self.token = token
+        self.fps = float(fps)
+        self.hello = SourceHello(session, self.fps, token)  # validates session/fps/token now
+        self.reconnect = reconnect
+        self.counters = SourceCounters()
+        self.welcome: Welcome | None = None
+        self.status: Status | None = None
+        self.last_error: ErrorMessage | None = None
+        self._backoff = Backoff(backoff or BackoffPolicy())
+        self._ws: ClientConnection | None = None
+        self._reader: asyncio.Task[None] | None = None
+        self._closing = False
+        self._number = 0
+
+    @property
+    def connected(self) -> bool:
+        return self._ws is not None
+
+    async def __aenter__(self) -> Self:
+        await self.connect()
+        return self
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        await self.close()
+
+    async def connect(self) -> None:
+        """Open the connection (one attempt; raises ConnectError / ServerRefused on failure)."""
+        ws, reply = await open_websocket(self.url, self.hello)
+        if not isinstance(reply, Welcome):
+            await ws.close()
+            raise ServerRefused(self.url, f"expected welcome, got {type(reply).__name__}")
+        self.welcome = reply
+        if reply.max_fps < self.fps:
+            log.warning(
+                "server accepts at most %.1f fps on %s, source announced %.1f",
+                reply.max_fps,
+                self.session,
+                self.fps,
+            )
+        self._ws = ws
+        self._reader = asyncio.create_task(self._read(ws), name=f"source-reader-{self.session}")
+
+    async def _read(self, ws: ClientConnection) -> None:
+        """Drain server → source messages so the socket never backs up; keep the last status."""
+        with contextlib.suppress(ConnectionClosed):
+            async for data in ws:
+                if isinstance(data, str):
+                    continue
+                try:
+                    msg = decode(data)
+                except WireError as exc:
+                    log.warning("%s: unreadable message from server: %s", self.url, exc)
+                    continue
+                if isinstance(msg, Status):
+                    self.status = msg
+                elif isinstance(msg, ErrorMessage):
+                    self.last_error = msg
+                    log.warning("%s: server error %d: %s", self.url, msg.code, msg.message)
+
+    async def _reconnect(self) -> None:
+        while not self._closing:
+            if self._backoff.exhausted:
+                raise ConnectError(
+                    f"{self.url}: gave up after {self._backoff.attempt} reconnect attempts"
+                )
+            delay = self._backoff.next_delay()
+            log.info("%s: reconnecting in %.2f s", self.url, delay)
+            await asyncio.sleep(delay)
+            try:
+                await self.connect()
+            except ServerRefused:
+                raise
+            except ConnectError as exc:
+                log.info("%s: reconnect failed: %s", self.url, exc)
+                continue
+            self.counters.reconnects += 1
+            self._backoff.reset()
+            return
+        raise ConnectError(f"{self.url}: client is closed")
+
+    async def _lost(self, ws: ClientConnection, exc: ConnectionClosed) -> None:
+        self._ws = None
+        if self._reader is not None:
+            self._reader.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._reader
+            self._reader = None
+        frame = exc.rcvd
+        if frame is not None and frame.code in FATAL_CLOSE_CODES:
+            raise ServerRefused(self.url, frame.reason or "no reason", close_code=frame.code)
+        if not self.reconnect:
+            raise _closed_error(self.url, exc) from exc
+        log.warning("%s: connection lost (%s)", self.url, exc)
+
+    async def send(self, frame: FapFrame) -> bool:
+        """Send one frame; returns False when it was dropped because the connection was lost.
+
+        A frame without a timestamp is stamped with ``time.time()``; a frame number of 0 is
+        replaced by this client's running count (so plain ``FapFrame.from_mapping`` works).
+        Reconnects (with back-off) before sending when the connection is down.
+        """
+        if self._closing:
+            raise ConnectError(f"{self.url}: send() after close()")
+        if self._ws is None:
+            await self._reconnect()
+        ws = self._ws
+        assert ws is not None
+        if frame.timestamp is None or frame.number == 0:
+            frame = frame.copy()
+            if frame.timestamp is None:
+                frame.timestamp = time.time()
+            if frame.number == 0:
+                frame.number = self._number
+        self._number = frame.number + 1
+        data = encode(FapMessage(frame))
+        try:
+            await ws.send(data)
+        except ConnectionClosed as exc:
+            self.counters.dropped += 1
+            await self._lost(ws, exc)
+            return False
+        self.counters.sent += 1
+        self.counters.bytes_sent += len(data)
+        return True
+
+    async def close(self, reason: str = "done") -> None:
+        """Say bye and close (idempotent)."""
+        self._closing = True
+        ws, self._ws = self._ws, None
+        if ws is not None:
+            with contextlib.suppress(ConnectionClosed):
+                await ws.send(encode(Bye(reason)))
+            await ws.close()
+        if self._reader is not None:
+            self._reader.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._reader
+            self._reader = None
+
+
+def synthetic_frame(number: int, fps: float = 30.0) -> FapFrame:
+    """A deterministic talking-jaw frame: FAP 3 (open_jaw) on a 1 Hz sine, 0..600 FAPU."""
+    phase = 2.0 * math.pi * number / fps
+    return FapFrame.from_mapping(
+        {3: 300.0 * (1.0 - math.cos(phase)), 5: 60.0 * math.sin(phase)}, number=number
+    )

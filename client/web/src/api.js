@@ -1,0 +1,75 @@
+// The server's HTTP API (server/app.py): sessions, meshes, geometry, weights, FDP check.
+
+import { decode } from '@msgpack/msgpack';
+
+async function get(path, what) {
+  const response = await fetch(path, { cache: 'no-store' });
+  if (!response.ok) {
+    let detail = '';
+    try {
+      const body = await response.json();
+      detail = body.detail ?? body.message ?? '';
+    } catch { /* not JSON */ }
+    throw new Error(`${what}: HTTP ${response.status} from ${path}${detail ? ` (${detail})` : ''}`);
+  }
+  return response;
+}
+
+async function getJson(path, what) {
+  return (await get(path, what)).json();
+}
+
+/** A typed array over msgpack bin bytes, copied when misaligned. */
+function typed(bytes, Type, what) {
+  if (!(bytes instanceof Uint8Array)) throw new Error(`geometry field ${what} is not binary`);
+  if (bytes.byteLength % Type.BYTES_PER_ELEMENT !== 0) {
+    throw new Error(`geometry field ${what} has ${bytes.byteLength} bytes, not a multiple of ${Type.BYTES_PER_ELEMENT}`);
+  }
+  const aligned = bytes.byteOffset % Type.BYTES_PER_ELEMENT === 0 ? bytes : bytes.slice();
+  return new Type(aligned.buffer, aligned.byteOffset, aligned.byteLength / Type.BYTES_PER_ELEMENT);
+}
+
+export const api = {
+  sessions: () => getJson('/api/sessions', 'session list'),
+  meshes: () => getJson('/api/meshes', 'face list'),
+  mesh: (id) => getJson(`/api/meshes/${encodeURIComponent(id)}`, `face ${id}`),
+  check: (id) => getJson(`/api/meshes/${encodeURIComponent(id)}/check`, `FDP check of ${id}`),
+
+  /** Neutral geometry: {positions (V*3 f32), indices (F*3 u32), normals|null, uvs|null, fpVertices}. */
+  async geometry(id) {
+    const response = await get(`/api/meshes/${encodeURIComponent(id)}/geometry`, `geometry of ${id}`);
+    return parseGeometry(decode(new Uint8Array(await response.arrayBuffer())));
+  },
+
+  /** Weights of one feature point: (V,) float32. */
+  async weights(id, fp) {
+    const response = await get(
+      `/api/meshes/${encodeURIComponent(id)}/weights/${encodeURIComponent(fp)}`,
+      `weights of ${fp} on ${id}`,
+    );
+    return typed(new Uint8Array(await response.arrayBuffer()), Float32Array, 'weights');
+  },
+};
+
+/** Validate and type the geometry map the server sends (see server/app.py). */
+export function parseGeometry(map) {
+  const positions = typed(map.positions, Float32Array, 'positions');
+  const indices = typed(map.indices, Uint32Array, 'indices');
+  const V = positions.length / 3;
+  if (!Number.isInteger(V) || V < 1) throw new Error('geometry has no vertices');
+  if (map.vertex_count !== undefined && map.vertex_count !== V) {
+    throw new Error(`geometry says ${map.vertex_count} vertices but carries ${V}`);
+  }
+  for (let i = 0; i < indices.length; i += 1) {
+    if (indices[i] >= V) throw new Error(`triangle index ${indices[i]} >= ${V} vertices`);
+  }
+  const normals = map.normals ? typed(map.normals, Float32Array, 'normals') : null;
+  const uvs = map.uvs ? typed(map.uvs, Float32Array, 'uvs') : null;
+  return {
+    positions,
+    indices,
+    normals: normals && normals.length === positions.length ? normals : null,
+    uvs: uvs && uvs.length === V * 2 ? uvs : null,
+    featurePoints: map.feature_points ?? {},
+  };
+}

@@ -1,0 +1,460 @@
+// facecast in the browser: watch a session, puppeteer it, inspect weights, capture a webcam.
+
+import { api } from './api.js';
+import { CompactDeformer } from './compact.js';
+import { ControlPanel } from './control.js';
+import { DeltaDecoder } from './delta_codec.js';
+import { loadFapTable } from './faps.js';
+import { fillUniform, weightsToColors } from './heatmap.js';
+import { hudText } from './hud.js';
+import { FrameStats } from './stats.js';
+import { SourceStream, ViewerStream, wsUrl } from './stream.js';
+import { FaceModel, Viewer } from './viewer.js';
+
+const SOURCE_FPS = 30;
+const SOURCE_HEARTBEAT_MS = 1000;
+const MAX_PENDING_DECODES = 3;
+
+const $ = (id) => document.getElementById(id);
+
+function nowSeconds() {
+  return (performance.timeOrigin + performance.now()) / 1000;
+}
+
+function option(value, text) {
+  const o = document.createElement('option');
+  o.value = value;
+  o.textContent = text;
+  return o;
+}
+
+class App {
+  constructor() {
+    this.params = new URLSearchParams(window.location.search);
+    this.viewer = new Viewer($('view'));
+    this.stats = new FrameStats();
+    this.viewer.onRender = (t) => this.stats.render(t);
+    this.face = null;
+    this.meshId = null;
+    this.meshMeta = null;
+    this.decoder = null;
+    this.deformer = null;
+    this.scratch = null;
+    this.stream = null;
+    this.source = null;
+    this.mode = 'deltas';
+    this.connState = 'offline';
+    this.lastFrame = null;
+    this.lastStatus = null;
+    this.pendingDecodes = 0;
+    this.skipped = 0;
+    this.decodeChain = Promise.resolve();
+    this.updateMs = null;
+    this.errors = [];
+    this.heatmap = { fp: null, nonZero: 0, max: 0 };
+    this.findings = null;
+    this.sendTimer = null;
+    this.lastSend = 0;
+    this.ready = false;
+    this.capture = null;
+  }
+
+  async init() {
+    const table = await loadFapTable();
+    this.panel = new ControlPanel(
+      table,
+      {
+        sliders: $('sliders'),
+        viseme: $('viseme'),
+        expression: $('expression'),
+        intensity: $('expression-intensity'),
+        neutral: $('neutral'),
+      },
+      () => this.scheduleSend(),
+    );
+    this.panel.setEnabled(false);
+    $('become-source').addEventListener('click', () => this.toggleSource());
+    $('feature-point').addEventListener('change', (e) => this.showWeights(e.target.value || null));
+    for (const id of ['session', 'mesh', 'codec', 'compact']) {
+      $(id).addEventListener('change', () => this.watch());
+    }
+    const token = this.params.get('token');
+    if (token) $('token').value = token;
+    $('codec').value = this.params.get('codec') ?? 'q16z';
+    $('compact').checked = this.params.get('compact') === '1';
+    setInterval(() => this.updateHud(), 250);
+    await this.loadLists();
+    await this.watch();
+    if (token !== null || this.params.get('source') === '1') this.toggleSource();
+    const { Capture } = await import('./capture/capture.js');
+    this.capture = new Capture(this, {
+      start: $('capture-start'),
+      neutral: $('capture-neutral'),
+      stop: $('capture-stop'),
+      status: $('capture-status'),
+      video: $('capture-video'),
+    });
+  }
+
+  async loadLists() {
+    const [sessions, meshes] = await Promise.all([api.sessions(), api.meshes()]);
+    const sessionList = sessions.sessions ?? sessions;
+    const meshList = meshes.meshes ?? meshes;
+    const sessionSelect = $('session');
+    sessionSelect.replaceChildren();
+    for (const s of sessionList) {
+      const id = typeof s === 'string' ? s : s.id;
+      const label = typeof s === 'string' ? s : `${s.id}${s.source_present ? ' ●' : ''}`;
+      sessionSelect.append(option(id, label));
+    }
+    const meshSelect = $('mesh');
+    meshSelect.replaceChildren();
+    for (const m of meshList) {
+      const id = typeof m === 'string' ? m : m.id;
+      const label = typeof m === 'string'
+        ? m
+        : `${m.id} (${m.state === 'ready' || m.state === undefined ? `${m.vertex_count ?? '?'} vertices` : m.state})`;
+      meshSelect.append(option(id, label));
+    }
+    const wantSession = this.params.get('session');
+    if (wantSession) {
+      if (![...sessionSelect.options].some((o) => o.value === wantSession)) {
+        sessionSelect.append(option(wantSession, `${wantSession} (new)`));
+      }
+      sessionSelect.value = wantSession;
+    } else if ([...sessionSelect.options].some((o) => o.value === 'demo')) {
+      sessionSelect.value = 'demo';
+    }
+    const wantMesh = this.params.get('mesh');
+    if (wantMesh) meshSelect.value = wantMesh;
+    if (!sessionSelect.value) sessionSelect.append(option('demo', 'demo'));
+  }
+
+  /** (Re)start watching the selected session with the selected face. */
+  async watch() {
+    this.ready = false;
+    if (this.stream) this.stream.stop();
+    const session = $('session').value;
+    const mesh = $('mesh').value || null;
+    if (mesh && mesh !== this.meshId) await this.loadMesh(mesh);
+    this.stats.resetSequence();
+    this.deformer = null;
+    this.stream = new ViewerStream(
+      wsUrl('/ws/viewer'),
+      { session, mesh, codec: $('codec').value, compact: $('compact').checked, token: $('token').value || null },
+      {
+        onMeshInfo: (msg) => this.onMeshInfo(msg),
+        onOperator: (msg) => this.onOperator(msg),
+        onDelta: (msg, bytes) => this.onDelta(msg, bytes),
+        onFap: (msg, bytes) => this.onFap(msg, bytes),
+        onStatus: (msg) => this.onStatus(msg),
+        onError: (msg) => this.reportError(`server: ${msg.message} (${msg.code})`),
+        onState: (state, detail) => this.onConnState(state, detail),
+      },
+    );
+    this.stream.start();
+    if (this.source) this.restartSource();
+  }
+
+  async loadMesh(id) {
+    const [geometry, meta] = await Promise.all([api.geometry(id), api.mesh(id)]);
+    this.face = new FaceModel(geometry);
+    this.meshId = id;
+    this.meshMeta = meta;
+    this.viewer.setFace(this.face);
+    this.scratch = new Float32Array(this.face.vertexCount * 3);
+    this.heatmap = { fp: null, nonZero: 0, max: 0 };
+    this.fillFeaturePoints(meta, geometry);
+    this.loadFindings(id);
+  }
+
+  fillFeaturePoints(meta, geometry) {
+    const select = $('feature-point');
+    select.replaceChildren(option('', 'off (skin colour)'));
+    // /api/meshes/{id} lists [{label, vertex, description}]; the geometry map has {label: vertex}
+    const described = new Map((meta.feature_points ?? []).map((p) => [p.label, p.description]));
+    const labels = described.size ? [...described.keys()] : Object.keys(geometry.featurePoints ?? {});
+    labels.sort((a, b) => {
+      const [ga, ia] = a.split('.').map(Number);
+      const [gb, ib] = b.split('.').map(Number);
+      return ga - gb || ia - ib; // "2.10" after "2.9": never a string sort
+    });
+    for (const label of labels) {
+      const text = described.get(label);
+      select.append(option(label, text ? `${label} — ${text}` : label));
+    }
+  }
+
+  async loadFindings(id) {
+    const list = $('findings');
+    list.replaceChildren();
+    try {
+      const report = await api.check(id);
+      const findings = report.findings ?? report;
+      this.findings = findings;
+      $('findings-count').textContent = `(${findings.length})`;
+      for (const f of findings) {
+        const li = document.createElement('li');
+        li.className = f.severity ?? '';
+        const point = f.point && typeof f.point === 'object' ? `${f.point.group}.${f.point.index}` : f.point;
+        const where = [point ? `FP ${point}` : '', f.vertex !== null && f.vertex !== undefined ? `vertex ${f.vertex}` : '']
+          .filter(Boolean).join(', ');
+        li.textContent = `${f.severity ?? 'note'} ${f.code ?? ''}${where ? ` (${where})` : ''}: ${f.message}`;
+        if (f.fix) li.title = `fix: ${f.fix}`;
+        list.append(li);
+      }
+    } catch (err) {
+      this.findings = null;
+      $('findings-count').textContent = '(unavailable)';
+      console.warn(`facecast: ${err.message}`);
+    }
+  }
+
+  async showWeights(fp) {
+    if (!this.face) return;
+    const colors = this.face.color.array;
+    if (fp === null) {
+      fillUniform(colors);
+      this.heatmap = { fp: null, nonZero: 0, max: 0 };
+      $('heatmap-status').textContent = '';
+    } else {
+      const weights = await api.weights(this.meshId, fp);
+      if (weights.length !== this.face.vertexCount) {
+        throw new Error(`weights of ${fp}: ${weights.length} values for ${this.face.vertexCount} vertices`);
+      }
+      const { max, nonZero } = weightsToColors(weights, colors);
+      this.heatmap = { fp, nonZero, max };
+      $('heatmap-status').textContent = `${fp}: ${nonZero} vertices influenced, max weight ${max.toFixed(3)}`;
+    }
+    this.face.colorsChanged();
+    this.viewer.requestRender();
+  }
+
+  async onMeshInfo(msg) {
+    if (msg.mesh !== this.meshId) {
+      await this.loadMesh(msg.mesh);
+      if ($('mesh').value !== msg.mesh) $('mesh').value = msg.mesh;
+    }
+    if (msg.vertices !== this.face.vertexCount) {
+      this.reportError(`mesh_info says ${msg.vertices} vertices, the loaded face ${msg.mesh} has ${this.face.vertexCount}`);
+      return;
+    }
+    this.info = msg;
+    this.decoder = new DeltaDecoder(msg.vertices, msg.step);
+    this.mode = msg.compact ? 'compact' : 'deltas';
+    this.stats.codec = msg.compact ? 'compact (fap)' : msg.codec;
+    this.stats.resetSequence();
+    this.ready = true;
+  }
+
+  onOperator(msg) {
+    try {
+      this.deformer = new CompactDeformer(msg, this.face.neutral);
+      this.mode = 'compact';
+      this.stats.codec = 'compact (fap)';
+    } catch (err) {
+      this.reportError(`compact operator: ${err.message}`);
+    }
+  }
+
+  latencyOf(msg) {
+    return typeof msg.t_srv === 'number' ? (nowSeconds() - msg.t_srv) * 1000 : null;
+  }
+
+  onDelta(msg, bytes) {
+    if (!this.decoder) return;
+    const received = performance.now();
+    this.stats.frame(received, msg.n, bytes.byteLength, this.latencyOf(msg));
+    const codec = msg.codec;
+    if (codec === 'q16z') {
+      if (this.pendingDecodes >= MAX_PENDING_DECODES) {
+        this.skipped += 1; // frames decode independently: the next one supersedes this one
+        return;
+      }
+      this.pendingDecodes += 1;
+      const decoder = this.decoder;
+      this.decodeChain = this.decodeChain
+        .then(() => decoder.inflate(msg.d))
+        .then((raw) => {
+          if (decoder === this.decoder) this.applyPayload('q16', raw, msg.n);
+        })
+        .catch((err) => this.reportError(`frame ${msg.n}: ${err.message}`))
+        .finally(() => { this.pendingDecodes -= 1; });
+      return;
+    }
+    try {
+      this.applyPayload(codec, msg.d, msg.n);
+    } catch (err) {
+      this.reportError(`frame ${msg.n}: ${err.message}`);
+    }
+  }
+
+  applyPayload(codec, bytes, number) {
+    const t0 = performance.now();
+    const deltas = this.decoder.decode(codec, bytes);
+    this.face.applyDeltas(deltas);
+    this.noteUpdate(performance.now() - t0, number);
+  }
+
+  onFap(msg) {
+    if (!this.deformer) return; // fap frames before the operator mean nothing yet
+    const received = performance.now();
+    const bytes = 0;
+    this.stats.frame(received, msg.n, bytes, this.latencyOf(msg));
+    const t0 = performance.now();
+    this.deformer.deformInto(msg.f, this.scratch);
+    this.face.applyDeltas(this.scratch);
+    this.noteUpdate(performance.now() - t0, msg.n);
+  }
+
+  noteUpdate(ms, number) {
+    this.updateMs = this.updateMs === null ? ms : 0.9 * this.updateMs + 0.1 * ms;
+    this.lastFrame = number;
+    this.viewer.requestRender();
+  }
+
+  onStatus(msg) {
+    this.lastStatus = msg;
+    const text = msg.source
+      ? `source live, ${msg.fps_in.toFixed(1)} fps in${msg.viewers !== undefined ? `, ${msg.viewers} viewers` : ''}`
+      : 'no source: the face rests';
+    $('source-status').textContent = msg.message ? `${text} (${msg.message})` : text;
+  }
+
+  onConnState(state, detail) {
+    this.connState = state;
+    const pill = $('conn-state');
+    pill.textContent = state;
+    pill.className = `pill ${state}`;
+    if (state === 'retrying' || state === 'failed') {
+      this.ready = false;
+      this.stats.resetSequence();
+      this.banner(`viewer ${state}: ${detail}`);
+    } else if (state === 'live') {
+      this.banner(null);
+    }
+  }
+
+  banner(text) {
+    const b = $('banner');
+    b.hidden = !text;
+    b.textContent = text ?? '';
+  }
+
+  reportError(text) {
+    this.errors.push(text);
+    console.warn(`facecast: ${text}`);
+    this.banner(text);
+  }
+
+  // --- being a source -------------------------------------------------------------------
+  /** Take control of the session as its source (or give it back). */
+  toggleSource() {
+    if (this.source) {
+      this.source.stop();
+      this.source = null;
+      this.panel.setEnabled(false);
+      $('become-source').textContent = 'Take control';
+      $('control-status').textContent = 'viewing only';
+      return;
+    }
+    this.restartSource();
+    $('become-source').textContent = 'Release control';
+  }
+
+  restartSource(kind = 'panel') {
+    if (this.source) this.source.stop();
+    this.sourceKind = kind;
+    const session = $('session').value;
+    this.source = new SourceStream(
+      wsUrl('/ws/source'),
+      { session, fps: SOURCE_FPS, token: $('token').value || null },
+      {
+        onWelcome: () => {
+          $('control-status').textContent = `source of session ${session} (${kind})`;
+          this.panel.setEnabled(kind === 'panel');
+          if (kind === 'panel') this.sendNow();
+        },
+        onError: (msg) => {
+          $('control-status').textContent = `refused: ${msg.message}`;
+        },
+        onState: (state, detail) => {
+          if (state !== 'live') {
+            this.panel.setEnabled(false);
+            if (state !== 'connecting') $('control-status').textContent = `source ${state} ${detail}`;
+          }
+        },
+      },
+    );
+    this.source.start();
+    if (!this.heartbeat) {
+      this.heartbeat = setInterval(() => {
+        if (this.source && this.sourceKind === 'panel' && performance.now() - this.lastSend > SOURCE_HEARTBEAT_MS) this.sendNow();
+      }, SOURCE_HEARTBEAT_MS / 2);
+    }
+  }
+
+  /** Panel edits are sent at most SOURCE_FPS times a second; the last edit always goes out. */
+  scheduleSend() {
+    if (this.sendTimer !== null) return;
+    const wait = Math.max(0, 1000 / SOURCE_FPS - (performance.now() - this.lastSend));
+    this.sendTimer = setTimeout(() => {
+      this.sendTimer = null;
+      this.sendNow();
+    }, wait);
+  }
+
+  sendNow() {
+    if (!this.source || this.sourceKind !== 'panel') return;
+    this.lastSend = performance.now();
+    this.source.sendFrame(this.panel.state.nextFrame(nowSeconds()));
+  }
+
+  updateHud() {
+    const s = this.stats.snapshot(performance.now());
+    const extra = { state: this.connState, mode: this.mode, updateMs: this.updateMs };
+    $('hud').textContent = hudText(s, extra);
+  }
+
+  /** State for the browser tests (window.__facecast). */
+  snapshot() {
+    return {
+      ready: this.ready,
+      session: $('session').value,
+      mesh: this.meshId,
+      mode: this.mode,
+      connection: this.connState,
+      info: this.info ? { vertices: this.info.vertices, codec: this.info.codec, step: this.info.step, compact: this.info.compact } : null,
+      lastFrame: this.lastFrame,
+      stats: this.stats.snapshot(performance.now()),
+      skipped: this.skipped,
+      source: this.source ? { state: this.source.state, ready: this.source.ready, kind: this.sourceKind } : null,
+      status: this.lastStatus,
+      heatmap: this.heatmap,
+      findings: this.findings ? this.findings.length : null,
+      errors: this.errors.slice(),
+      capture: this.capture ? this.capture.snapshot() : null,
+      updateMs: this.updateMs,
+    };
+  }
+}
+
+const app = new App();
+window.__facecast = {
+  app,
+  state: () => app.snapshot(),
+  positions: () => (app.face ? Array.from(app.face.position.array) : null),
+  colors: () => (app.face ? Array.from(app.face.color.array) : null),
+  setFap: (fap, value) => app.panel.setFap(fap, value),
+  neutral: () => app.panel.neutral(),
+  takeControl: () => { if (!app.source) app.toggleSource(); },
+  showWeights: (fp) => app.showWeights(fp),
+  renderNow: () => app.viewer.renderNow(),
+  bench: async (options) => (await import('./bench.js')).benchUpdate(options),
+  initError: null,
+};
+app.init().catch((err) => {
+  window.__facecast.initError = String(err && err.message ? err.message : err);
+  app.reportError(`start-up failed: ${window.__facecast.initError}`);
+  console.error(err);
+});

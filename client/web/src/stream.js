@@ -1,0 +1,225 @@
+// WebSocket connections to the server (protocol v1): a viewer that reconnects with back-off,
+// and a source that sends FAP frames. Messages are msgpack maps with a "type" key.
+
+import { Backoff } from './backoff.js';
+import { SUBPROTOCOL, PROTOCOL_VERSION, encodeMessage, decodeMessage } from './wire.js';
+
+/** ws:// or wss:// URL for `path` on the page's own server. */
+export function wsUrl(path, base = window.location) {
+  const scheme = base.protocol === 'https:' ? 'wss:' : 'ws:';
+  return `${scheme}//${base.host}${path}`;
+}
+
+/** Close codes after which reconnecting with the same hello cannot help. */
+const FATAL_CLOSE_CODES = new Set([1002, 1003, 1007, 1008]);
+
+/**
+ * One logical connection kept alive across losses.
+ * Subclasses provide hello() and handle(msg, bytes).
+ */
+class ReconnectingSocket {
+  constructor(url, { backoff = new Backoff(), onState = () => {} } = {}) {
+    this.url = url;
+    this.backoff = backoff;
+    this.onState = onState;
+    this.ws = null;
+    this.timer = null;
+    this.stopped = true;
+    this.state = 'offline';
+    this.lastClose = null;
+  }
+
+  start() {
+    this.stopped = false;
+    this.open();
+  }
+
+  stop() {
+    this.stopped = true;
+    clearTimeout(this.timer);
+    this.timer = null;
+    if (this.ws) {
+      const ws = this.ws;
+      this.ws = null;
+      try {
+        if (ws.readyState === WebSocket.OPEN) ws.send(encodeMessage({ type: 'bye', reason: 'page closed the stream' }));
+      } catch { /* the socket is going anyway */ }
+      ws.close(1000);
+    }
+    this.setState('offline');
+  }
+
+  setState(state, detail = '') {
+    this.state = state;
+    this.onState(state, detail);
+  }
+
+  open() {
+    const ws = new WebSocket(this.url, SUBPROTOCOL);
+    ws.binaryType = 'arraybuffer';
+    this.ws = ws;
+    this.setState('connecting');
+    ws.onopen = () => {
+      if (ws.protocol !== SUBPROTOCOL) {
+        ws.close(1002, 'subprotocol not agreed');
+        return;
+      }
+      ws.send(encodeMessage(this.hello()));
+    };
+    ws.onmessage = (event) => {
+      if (typeof event.data === 'string') return; // v1 is binary-only; the server never sends text
+      const bytes = new Uint8Array(event.data);
+      let msg;
+      try {
+        msg = decodeMessage(bytes);
+      } catch (err) {
+        console.warn(`facecast: undecodable message (${err.message})`);
+        ws.close(1007, 'bad msgpack');
+        return;
+      }
+      this.handle(msg, bytes);
+    };
+    ws.onclose = (event) => {
+      if (this.ws !== ws) return; // stopped or replaced
+      this.ws = null;
+      this.lastClose = { code: event.code, reason: event.reason };
+      this.closed(event);
+      if (this.stopped) return;
+      if (FATAL_CLOSE_CODES.has(event.code)) {
+        this.setState('failed', `${event.code} ${event.reason}`);
+        return;
+      }
+      const delay = this.backoff.next();
+      this.setState('retrying', `${event.code || ''} ${event.reason || 'connection lost'}; retry in ${delay.toFixed(1)} s`);
+      this.timer = setTimeout(() => this.open(), delay * 1000);
+    };
+    ws.onerror = () => { /* onclose follows with the code */ };
+  }
+
+  send(msg) {
+    if (!this.ws || this.ws.readyState !== WebSocket.OPEN) return false;
+    this.ws.send(encodeMessage(msg));
+    return true;
+  }
+
+  /** The server accepted the hello: the link is up, so the next loss starts the back-off afresh. */
+  established() {
+    this.backoff.reset();
+    this.setState('live');
+  }
+
+  closed() {}
+}
+
+/**
+ * A viewer: hello {role: viewer}; receives mesh_info, then delta frames (or, in compact mode,
+ * one operator and fap frames), status and error.
+ */
+export class ViewerStream extends ReconnectingSocket {
+  /**
+   * @param {string} url ws URL of /ws/viewer
+   * @param {{session: string, mesh?: string|null, codec?: string, compact?: boolean,
+   *          token?: string|null}} hello
+   * @param {object} handlers onMeshInfo, onOperator, onDelta(msg, bytes), onFap(msg, bytes),
+   *   onStatus, onError, onState(state, detail)
+   */
+  constructor(url, hello, handlers) {
+    super(url, { onState: handlers.onState });
+    this.params = hello;
+    this.handlers = handlers;
+    this.info = null;
+  }
+
+  hello() {
+    const { session, mesh = null, codec = 'q16z', compact = false, token = null } = this.params;
+    const msg = { type: 'hello', role: 'viewer', v: PROTOCOL_VERSION, session, codec, compact };
+    if (mesh) msg.mesh = mesh;
+    if (token) msg.token = token;
+    return msg;
+  }
+
+  handle(msg, bytes) {
+    const h = this.handlers;
+    switch (msg.type) {
+      case 'mesh_info':
+        this.info = msg;
+        this.established();
+        h.onMeshInfo?.(msg);
+        break;
+      case 'operator':
+        h.onOperator?.(msg);
+        break;
+      case 'delta':
+        h.onDelta?.(msg, bytes);
+        break;
+      case 'fap':
+        h.onFap?.(msg, bytes);
+        break;
+      case 'status':
+        h.onStatus?.(msg);
+        break;
+      case 'error':
+        h.onError?.(msg);
+        break;
+      case 'bye':
+        break;
+      default:
+        console.warn(`facecast: ignoring unexpected ${msg.type} message`);
+    }
+  }
+}
+
+/** A source: hello {role: source}; after welcome it may send fap frames. */
+export class SourceStream extends ReconnectingSocket {
+  /**
+   * @param {string} url ws URL of /ws/source
+   * @param {{session: string, fps: number, token?: string|null}} hello
+   * @param {object} handlers onWelcome, onStatus, onError, onState
+   */
+  constructor(url, hello, handlers) {
+    super(url, { onState: handlers.onState });
+    this.params = hello;
+    this.handlers = handlers;
+    this.welcome = null;
+  }
+
+  hello() {
+    const { session, fps, token = null } = this.params;
+    const msg = { type: 'hello', role: 'source', v: PROTOCOL_VERSION, session, fps };
+    if (token) msg.token = token;
+    return msg;
+  }
+
+  get ready() {
+    return this.welcome !== null && this.ws !== null && this.ws.readyState === WebSocket.OPEN;
+  }
+
+  handle(msg) {
+    const h = this.handlers;
+    switch (msg.type) {
+      case 'welcome':
+        this.welcome = msg;
+        this.established();
+        h.onWelcome?.(msg);
+        break;
+      case 'status':
+        h.onStatus?.(msg);
+        break;
+      case 'error':
+        h.onError?.(msg);
+        break;
+      default:
+        break;
+    }
+  }
+
+  closed() {
+    this.welcome = null;
+  }
+
+  /** Send one frame {n, t, f, vis?, exp?}; false when not connected. */
+  sendFrame(frame) {
+    if (!this.ready) return false;
+    return this.send({ type: 'fap', ...frame });
+  }
+}

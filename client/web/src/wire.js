@@ -1,0 +1,10 @@
+// The page's view of the wire: re-exported from protocol.js (owned by the wire helper), so
+// everything in the page that speaks protocol v1 goes through one import.
+export {
+  SUBPROTOCOL,
+  PROTOCOL_VERSION,
+  encodeMessage,
+  decodeMessage,
+  decodeDeltasSync,
+  inflate,
+} from './protocol.js';

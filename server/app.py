@@ -1,0 +1,493 @@
+"""The FastAPI application: HTTP API, WebSocket endpoints, static web page, and its runner.
+
+:func:`create_app` builds an app whose state (faces, hub, auth, recorder, metrics) is created in
+the lifespan and reachable as ``app.state.facecast`` — nothing lives in module globals, so
+several apps can run in one process (tests). :class:`FacecastServer` is a uvicorn server that
+drains viewers and closes them with 1001 before uvicorn's own shutdown, and reports the port it
+bound (``--port 0``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import shutil
+import socket
+import tempfile
+import time
+from collections.abc import AsyncIterator, Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import uvicorn
+from fastapi import FastAPI, HTTPException, Request, Response, WebSocket
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
+from starlette.datastructures import UploadFile
+from starlette.staticfiles import StaticFiles
+
+from protocol.errors import TableError
+from protocol.feature_points import FeaturePoint
+
+from .auth import Authenticator, bearer
+from .config import SESSION_NAME, ServerConfig
+from .errors import AuthError, ServerError
+from .hub import Hub
+from .metrics import Metrics
+from .recording import Recorder
+from .uploads import (
+    FDP_SUFFIXES,
+    MESH_SUFFIXES,
+    FaceEntry,
+    FaceRegistry,
+    ServedFace,
+    UploadError,
+    call_with_progress,
+    geometry_bytes,
+    safe_id,
+    suffix_of,
+)
+from .ws import Endpoints
+
+log = logging.getLogger(__name__)
+
+WEB_PACKAGES = ("three", "@msgpack/msgpack", "fzstd", "@mediapipe/face_mesh")
+"""The only node_modules packages the page may load from this server."""
+DEMO_SESSION = "demo"
+DEMO_FACE = "demo"
+
+
+def default_web_dir() -> Path:
+    return Path(__file__).resolve().parent.parent / "client" / "web"
+
+
+@dataclass(eq=False)
+class AppState:
+    """Everything one running app owns; created by the lifespan, closed at shutdown."""
+
+    config: ServerConfig
+    metrics: Metrics
+    auth: Authenticator
+    faces: FaceRegistry
+    hub: Hub
+    recorder: Recorder | None
+    upload_dir: Path
+    started: float = field(default_factory=time.time)
+    tasks: list[asyncio.Task[None]] = field(default_factory=list)
+    _own_upload_dir: bool = False
+
+
+FaceFactory = Callable[[ServerConfig, FaceRegistry], None]
+"""Loads the start-up faces into the registry (blocking; runs in a worker thread)."""
+
+
+def load_startup_faces(config: ServerConfig, registry: FaceRegistry) -> None:
+    """The demo face (unless disabled) and every configured ``--mesh/--fdp`` pair."""
+    from .face import Face
+
+    if config.demo:
+        entry = registry.reserve(DEMO_FACE, "demo")
+        registry.load_now(
+            entry,
+            lambda progress: call_with_progress(Face.demo, progress, mode=config.weights_mode),
+        )
+    for spec in config.faces:
+        entry = registry.reserve(spec.face_id(), "config")
+        registry.load_now(
+            entry,
+            lambda progress, spec=spec: call_with_progress(  # type: ignore[misc]
+                Face.load,
+                progress,
+                spec.mesh,
+                spec.fdp,
+                mode=config.weights_mode,
+                cache_dir=config.cache_dir,
+            ),
+        )
+
+
+def _state(request: Request | WebSocket) -> AppState:
+    state: AppState = request.app.state.facecast
+    return state
+
+
+def _host(request: Request) -> str | None:
+    return request.client.host if request.client is not None else None
+
+
+def _entry(st: AppState, mesh_id: str) -> FaceEntry:
+    entry = st.faces.get(mesh_id)
+    if entry is None:
+        raise HTTPException(404, f"no mesh {mesh_id!r}; see /api/meshes")
+    return entry
+
+
+def _ready(entry: FaceEntry) -> ServedFace:
+    if entry.face is None or entry.state != "ready":
+        raise HTTPException(409, f"mesh {entry.id!r} is {entry.state}")
+    return entry.face
+
+
+def create_app(
+    config: ServerConfig,
+    *,
+    face_factory: FaceFactory = load_startup_faces,
+    faces: Mapping[str, ServedFace] | None = None,
+) -> FastAPI:
+    """The facecast app. ``faces`` (already built) skip ``face_factory`` (tests, embedding)."""
+    Authenticator.check_startup(config)
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        st = await _start(config, face_factory, faces)
+        app.state.facecast = st
+        try:
+            yield
+        finally:
+            await _stop(st)
+
+    app = FastAPI(
+        title="facecast",
+        version="1",
+        summary="MPEG-4 facial animation server: FAP streams in, vertex deltas out",
+        lifespan=lifespan,
+    )
+    _routes(app, config)
+
+    @app.websocket("/ws/source")
+    async def ws_source(websocket: WebSocket) -> None:
+        await Endpoints(_state(websocket)).source(websocket)
+
+    @app.websocket("/ws/viewer")
+    async def ws_viewer(websocket: WebSocket) -> None:
+        await Endpoints(_state(websocket)).viewer(websocket)
+
+    _static(app, config.web_dir or default_web_dir())
+    return app
+
+
+async def _start(
+    config: ServerConfig, face_factory: FaceFactory, faces: Mapping[str, ServedFace] | None
+) -> AppState:
+    metrics = Metrics()
+    registry = FaceRegistry()
+    if faces is not None:
+        for face_id, face in faces.items():
+            entry = registry.reserve(face_id, "given")
+            registry.load_now(entry, lambda _progress, face=face: face)  # type: ignore[misc]
+    else:
+        await asyncio.to_thread(face_factory, config, registry)
+    hub = Hub(
+        registry,
+        metrics,
+        offload_vertices=config.offload_vertices,
+        threads=config.deform_threads,
+    )
+    recorder = Recorder(config.record_dir) if config.record_dir is not None else None
+    if config.cache_dir is not None:
+        upload_dir, own = config.cache_dir / "uploads", False
+        upload_dir.mkdir(parents=True, exist_ok=True)
+    else:
+        upload_dir, own = Path(tempfile.mkdtemp(prefix="facecast-uploads-")), True
+    auth = Authenticator(config)
+    st = AppState(config, metrics, auth, registry, hub, recorder, upload_dir, _own_upload_dir=own)
+    if auth.dev_mode:
+        log.warning(
+            "dev mode: listening on loopback with no token configured; loopback peers may "
+            "publish and upload without a token (set tokens before exposing this server)"
+        )
+    if config.demo and registry.ready_face(DEMO_FACE) is not None:
+        from .demo_animation import DemoAnimation, drive
+
+        st.tasks.append(
+            asyncio.create_task(drive(hub, DEMO_SESSION, DemoAnimation()), name="demo-animation")
+        )
+    return st
+
+
+async def _stop(st: AppState) -> None:
+    for task in st.tasks:
+        task.cancel()
+    for task in st.tasks:
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+    await st.hub.close()
+    if st.recorder is not None:
+        await asyncio.to_thread(st.recorder.close)
+    if st._own_upload_dir:
+        shutil.rmtree(st.upload_dir, ignore_errors=True)
+
+
+def _routes(app: FastAPI, config: ServerConfig) -> None:
+    @app.exception_handler(AuthError)
+    async def auth_error(request: Request, exc: AuthError) -> JSONResponse:
+        return JSONResponse(
+            {"detail": str(exc)}, status_code=401, headers={"WWW-Authenticate": "Bearer"}
+        )
+
+    @app.exception_handler(UploadError)
+    async def upload_error(request: Request, exc: UploadError) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=exc.status)
+
+    @app.get("/healthz", tags=["ops"])
+    async def healthz(request: Request) -> dict[str, Any]:
+        st = _state(request)
+        return {
+            "status": "ok",
+            "uptime": round(time.time() - st.started, 3),
+            "faces": len(st.faces),
+            "sessions": len(st.hub.sessions),
+            "connections": st.hub.connections(),
+        }
+
+    @app.get("/metrics", tags=["ops"], response_class=Response)
+    async def metrics(request: Request) -> Response:
+        st = _state(request)
+        st.hub.refresh_gauges()
+        return Response(st.metrics.render(), media_type=st.metrics.content_type)
+
+    @app.get("/api/meshes", tags=["meshes"])
+    async def list_meshes(request: Request) -> list[dict[str, Any]]:
+        return [entry.summary() for entry in _state(request).faces]
+
+    @app.get("/api/meshes/{mesh_id}", tags=["meshes"])
+    async def mesh_details(request: Request, mesh_id: str) -> dict[str, Any]:
+        return _entry(_state(request), mesh_id).details()
+
+    @app.get("/api/meshes/{mesh_id}/geometry", tags=["meshes"], response_class=Response)
+    async def geometry(request: Request, mesh_id: str) -> Response:
+        """Neutral geometry as one msgpack map (see ``server.uploads.geometry_bytes``)."""
+        entry = _entry(_state(request), mesh_id)
+        _ready(entry)
+        data, etag = await asyncio.to_thread(entry.cached, "geometry", geometry_bytes)
+        headers = {"ETag": etag, "Cache-Control": "public, max-age=60, must-revalidate"}
+        if etag in (request.headers.get("if-none-match") or ""):
+            return Response(status_code=304, headers=headers)
+        return Response(data, media_type="application/msgpack", headers=headers)
+
+    @app.get("/api/meshes/{mesh_id}/weights/{label}", tags=["meshes"], response_class=Response)
+    async def weights(request: Request, mesh_id: str, label: str) -> Response:
+        """The heat-map of one feature point: (V,) float32 little-endian, one per vertex."""
+        face = _ready(_entry(_state(request), mesh_id))
+        try:
+            fp = FeaturePoint.parse(label)
+        except TableError as exc:
+            raise HTTPException(404, str(exc)) from None
+        try:
+            values = await asyncio.to_thread(face.fp_weights, fp)
+        except (ServerError, KeyError, ValueError) as exc:
+            raise HTTPException(
+                404, f"feature point {label} has no weights on this mesh: {exc}"
+            ) from None
+        data = values.astype("<f4").tobytes()
+        return Response(
+            data,
+            media_type="application/octet-stream",
+            headers={"X-Vertex-Count": str(len(values)), "X-Dtype": "float32"},
+        )
+
+    @app.get("/api/meshes/{mesh_id}/check", tags=["meshes"])
+    async def check(request: Request, mesh_id: str) -> dict[str, Any]:
+        """FDP check findings for a loaded face (see ``facecast fdp check``)."""
+        face = _ready(_entry(_state(request), mesh_id))
+        findings = await asyncio.to_thread(_check_findings, face)
+        return {"mesh": mesh_id, "findings": findings}
+
+    @app.post("/api/meshes", tags=["meshes"], status_code=202)
+    async def upload(request: Request) -> JSONResponse:
+        """Multipart ``mesh`` + ``fdp`` files (optional ``id``); needs the admin token."""
+        st = _state(request)
+        st.auth.check_admin(bearer(request.headers.get("authorization")), _host(request))
+        return await _upload(st, request)
+
+    @app.get("/api/sessions", tags=["sessions"])
+    async def list_sessions(request: Request) -> list[dict[str, Any]]:
+        out = []
+        for session in _state(request).hub.sessions.values():
+            snap = session.snapshot()
+            snap["viewers"] = len(session.viewers)
+            out.append(snap)
+        return out
+
+    @app.get("/api/sessions/{session_id}", tags=["sessions"])
+    async def session_details(request: Request, session_id: str) -> dict[str, Any]:
+        session = _state(request).hub.session(session_id, create=False)
+        if session is None:
+            raise HTTPException(404, f"no session {session_id!r}")
+        return session.snapshot()
+
+    @app.post("/api/sessions/{session_id}/token", tags=["sessions"])
+    async def issue_token(request: Request, session_id: str) -> dict[str, str]:
+        """A new source token for one session (admin); it replaces the session's old one."""
+        st = _state(request)
+        st.auth.check_admin(bearer(request.headers.get("authorization")), _host(request))
+        if not SESSION_NAME.match(session_id):
+            raise HTTPException(400, "session ids are 1..64 of [A-Za-z0-9_.-]")
+        return {"session": session_id, "token": st.auth.issue_source_token(session_id)}
+
+
+def _check_findings(face: ServedFace) -> list[dict[str, Any]]:
+    from .fdp_check import check_resolved
+    from .mesh import Mesh
+
+    mesh = getattr(face, "mesh", None)
+    if mesh is None:
+        mesh = Mesh(face.neutral.astype("f8"), face.triangles.astype("i8"), face.uvs)
+    return [finding.to_dict() for finding in check_resolved(mesh, face.fdp)]
+
+
+async def _upload(st: AppState, request: Request) -> JSONResponse:
+    limit = st.config.max_upload_bytes
+    length = request.headers.get("content-length")
+    if length is None:
+        raise UploadError("uploads need a Content-Length header", 411)
+    if not length.isdigit() or int(length) > limit:
+        raise UploadError(f"upload larger than the limit of {limit} bytes", 413)
+    async with request.form(max_files=2, max_fields=4, max_part_size=1024) as form:
+        mesh, fdp = form.get("mesh"), form.get("fdp")
+        if not isinstance(mesh, UploadFile) or not isinstance(fdp, UploadFile):
+            raise UploadError("send multipart form files 'mesh' and 'fdp'")
+        given = form.get("id")
+        face_id = safe_id(given if isinstance(given, str) and given else mesh.filename or "")
+        mesh_suffix = suffix_of(mesh.filename or "", MESH_SUFFIXES, "mesh")
+        fdp_suffix = suffix_of(fdp.filename or "", FDP_SUFFIXES, "fdp")
+        existing = st.faces.get(face_id)
+        if existing is not None and existing.state != "failed":
+            raise UploadError(f"a face with id {face_id!r} already exists", 409)
+        folder = st.upload_dir / face_id
+        mesh_path = folder / f"mesh{mesh_suffix}"
+        fdp_path = folder / f"fdp{fdp_suffix}"
+
+        def save() -> None:
+            folder.mkdir(parents=True, exist_ok=True)
+            for upload, path in ((mesh, mesh_path), (fdp, fdp_path)):
+                upload.file.seek(0)
+                with path.open("wb") as out:
+                    shutil.copyfileobj(upload.file, out)
+
+        await asyncio.to_thread(save)
+    if existing is not None:
+        st.faces.forget(face_id)
+    entry = st.faces.reserve(face_id, "upload")
+    config = st.config
+
+    def loader(progress: Callable[[str, int, int], None]) -> ServedFace:
+        from .face import Face
+
+        face: ServedFace = call_with_progress(
+            Face.load,
+            progress,
+            mesh_path,
+            fdp_path,
+            mode=config.weights_mode,
+            cache_dir=config.cache_dir,
+        )
+        return face
+
+    st.faces.load_in_background(entry, loader)
+    log.info(
+        "upload accepted id=%s mesh_bytes=%d fdp_bytes=%d",
+        face_id,
+        mesh_path.stat().st_size,
+        fdp_path.stat().st_size,
+    )
+    return JSONResponse(
+        {"id": face_id, "state": entry.state, "status": f"/api/meshes/{face_id}"},
+        status_code=202,
+        headers={"Location": f"/api/meshes/{face_id}"},
+    )
+
+
+def _static(app: FastAPI, web: Path) -> None:
+    index = web / "index.html"
+
+    @app.get("/", include_in_schema=False, response_model=None)
+    async def root() -> Response:
+        if index.is_file():
+            return FileResponse(index, headers={"Cache-Control": "no-cache"})
+        return HTMLResponse(
+            "<!doctype html><title>facecast</title><h1>facecast</h1>"
+            "<p>The web page is not built here; the API is at <a href='/docs'>/docs</a>.</p>"
+        )
+
+    if (web / "src").is_dir():
+        app.mount("/src", StaticFiles(directory=web / "src"), name="web-src")
+    for package in WEB_PACKAGES:
+        folder = web / "node_modules" / package
+        if folder.is_dir():
+            app.mount(
+                f"/node_modules/{package}",
+                StaticFiles(directory=folder),
+                name=f"npm-{package}",
+            )
+
+
+class FacecastServer(uvicorn.Server):
+    """uvicorn with facecast's shutdown: drain viewers and close them with 1001 first."""
+
+    def __init__(
+        self,
+        config: uvicorn.Config,
+        app: FastAPI,
+        on_started: Callable[[int], None] | None = None,
+    ) -> None:
+        super().__init__(config)
+        self.fc_app = app
+        self.on_started = on_started
+        self.bound_port: int | None = None
+
+    async def startup(self, sockets: Any = None) -> None:
+        await super().startup(sockets)
+        if self.started and self.servers:
+            self.bound_port = int(self.servers[0].sockets[0].getsockname()[1])
+            if self.on_started is not None:
+                self.on_started(self.bound_port)
+
+    async def shutdown(self, sockets: Any = None) -> None:
+        st: AppState | None = getattr(self.fc_app.state, "facecast", None)
+        if st is not None:
+            st.hub.begin_shutdown(1001, "server shutting down")
+            remaining = await st.hub.drain(st.config.shutdown_drain)
+            log.info("drained remaining=%d", remaining)
+        await super().shutdown(sockets)
+
+
+def bind_socket(config: ServerConfig) -> socket.socket:
+    """The listening socket, with the per-connection send buffer set on it.
+
+    Accepted sockets inherit SO_SNDBUF from the listener on Linux (and it turns off send-buffer
+    autotuning, which would otherwise let megabytes of stale frames queue for a slow viewer).
+    """
+    infos = socket.getaddrinfo(config.host, config.port, type=socket.SOCK_STREAM)
+    family, kind, proto, _, address = infos[0]
+    sock = socket.socket(family, kind, proto)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, config.send_buffer_bytes)
+        sock.bind(address)
+    except OSError:
+        sock.close()
+        raise
+    sock.set_inheritable(True)
+    return sock
+
+
+def uvicorn_config(app: FastAPI, config: ServerConfig) -> uvicorn.Config:
+    """uvicorn settings facecast relies on: no per-message deflate, bounded message size."""
+    return uvicorn.Config(
+        app,
+        host=config.host,
+        port=config.port,
+        ws="websockets-sansio",
+        ws_per_message_deflate=False,  # compression is done once per frame by the codec
+        ws_max_size=config.max_message_bytes,
+        ws_ping_interval=20.0,
+        ws_ping_timeout=20.0,
+        lifespan="on",
+        log_config=None,
+        access_log=False,
+        proxy_headers=False,  # peer addresses decide dev mode: never take them from headers
+        timeout_graceful_shutdown=5,
+        log_level=config.log_level,
+    )

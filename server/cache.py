@@ -1,0 +1,159 @@
+"""On-disk cache of deformation weights, keyed by everything that determines them.
+
+The key is a SHA-256 over the algorithm version, the weights parameters (mode, angle limit) and
+the exact bytes of the arrays the initialisation reads (vertices, triangles, FP vertices, masks).
+Entries are ``numpy.savez`` archives read with ``allow_pickle=False`` (never pickle), written to a
+temporary file and renamed into place so a crash or a concurrent writer never leaves a torn
+entry. A damaged or mismatching entry is reported, ignored and rewritten.
+
+Location: ``cache_dir`` argument, else ``$FACECAST_CACHE_DIR``, else ``./.facecast-cache/``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import tempfile
+import zipfile
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .weights import (
+    ALGORITHM_VERSION,
+    Mode,
+    ProgressFn,
+    WeightParams,
+    Weights,
+    WeightTable,
+    compute_weights,
+)
+
+log = logging.getLogger(__name__)
+
+CACHE_ENV = "FACECAST_CACHE_DIR"
+DEFAULT_DIR = ".facecast-cache"
+_TABLE_FIELDS = ("control", "indptr", "columns", "coef", "weight", "distance")
+
+
+def default_cache_dir(explicit: str | os.PathLike[str] | None = None) -> Path:
+    """The cache directory: ``explicit``, else ``$FACECAST_CACHE_DIR``, else ``.facecast-cache``
+    under the current directory."""
+    if explicit is not None:
+        return Path(explicit)
+    env = os.environ.get(CACHE_ENV)
+    return Path(env) if env else Path.cwd() / DEFAULT_DIR
+
+
+def weights_key(
+    vertices: NDArray[np.floating],
+    triangles: NDArray[np.integer],
+    fp_vertices: NDArray[np.integer],
+    masks: NDArray[np.bool_],
+    params: WeightParams,
+) -> str:
+    """Hex SHA-256 identifying the weights these inputs produce."""
+    h = hashlib.sha256()
+    h.update(f"facecast-weights/{ALGORITHM_VERSION}/{params.mode.value}/".encode())
+    h.update(np.float64(params.angle_limit).tobytes())
+    for name, arr, dtype in (
+        ("v", vertices, np.float64),
+        ("t", triangles, np.int64),
+        ("fp", fp_vertices, np.int64),
+        ("m", masks, np.uint8),
+    ):
+        a = np.ascontiguousarray(arr, dtype=dtype)
+        h.update(f"{name}{a.shape}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def entry_path(directory: Path, key: str) -> Path:
+    return directory / f"weights-{key[:40]}.npz"
+
+
+def save_weights(path: Path, key: str, weights: Weights) -> None:
+    """Write ``weights`` atomically to ``path``."""
+    arrays: dict[str, NDArray[np.generic]] = {
+        "key": np.array(key),
+        "version": np.array(ALGORITHM_VERSION),
+        "mode": np.array(weights.params.mode.value),
+        "angle_limit": np.array(weights.params.angle_limit),
+        "vertex_count": np.array(weights.vertex_count),
+        "fp_vertices": weights.fp_vertices,
+        "masks": weights.masks,
+        "axis_table": weights.axis_table,
+        "tables": np.array(len(weights.tables)),
+    }
+    for i, t in enumerate(weights.tables):
+        for name in _TABLE_FIELDS:
+            arrays[f"t{i}_{name}"] = getattr(t, name)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.stem, suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, **arrays)  # type: ignore[arg-type]
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load_weights(path: Path, key: str) -> Weights | None:
+    """The cached weights at ``path`` if it holds ``key``; None if absent or unusable."""
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if str(z["key"]) != key or int(z["version"]) != ALGORITHM_VERSION:
+                log.warning("weights cache %s does not match its key; recomputing", path)
+                return None
+            params = WeightParams(Mode(str(z["mode"])), float(z["angle_limit"]))
+            n = int(z["vertex_count"])
+            tables = []
+            for i in range(int(z["tables"])):
+                fields = {name: np.asarray(z[f"t{i}_{name}"]) for name in _TABLE_FIELDS}
+                t = WeightTable(**fields)
+                if t.indptr.shape != (n + 1,) or t.columns.shape != t.coef.shape:
+                    raise ValueError(f"table {i} has inconsistent shapes")
+                tables.append(t)
+            return Weights(
+                n,
+                np.asarray(z["fp_vertices"], dtype=np.int64),
+                np.asarray(z["masks"], dtype=np.bool_),
+                params,
+                tables,
+                np.asarray(z["axis_table"], dtype=np.int64),
+            )
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as exc:
+        log.warning("weights cache %s is unreadable (%s); recomputing", path, exc)
+        return None
+
+
+def cached_weights(
+    vertices: NDArray[np.floating],
+    triangles: NDArray[np.integer],
+    fp_vertices: NDArray[np.integer],
+    masks: NDArray[np.bool_],
+    params: WeightParams,
+    cache_dir: str | os.PathLike[str] | None = None,
+    progress: ProgressFn | None = None,
+) -> tuple[Weights, bool]:
+    """Weights from the cache, or computed and stored. Returns (weights, was_cached).
+
+    A cache directory that cannot be written is logged and skipped: weights are still returned.
+    """
+    directory = default_cache_dir(cache_dir)
+    key = weights_key(vertices, triangles, fp_vertices, masks, params)
+    path = entry_path(directory, key)
+    hit = load_weights(path, key)
+    if hit is not None:
+        return hit, True
+    weights = compute_weights(vertices, triangles, fp_vertices, masks, params, progress)
+    try:
+        save_weights(path, key, weights)
+    except OSError as exc:
+        log.warning("cannot write the weights cache %s (%s); continuing without it", path, exc)
+    return weights, False

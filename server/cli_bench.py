@@ -1,0 +1,102 @@
+"""``facecast bench …``: reproducible benchmarks with JSON output.
+
+Each benchmark lives in its own module exposing ``register_bench(subparsers)`` (which sets
+``func`` to a handler returning an exit code) and ``run(args) -> dict``. ``bench all`` runs every
+one in this process, side by side, and collates their JSON under one object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+BENCH_MODULES: tuple[tuple[str, str], ...] = (
+    ("deform", "server.bench_deform"),
+    ("codec", "server.bench_codec"),
+    ("fidelity", "server.bench_fidelity"),
+    ("fanout", "server.bench_fanout"),
+)
+
+
+def _available() -> list[tuple[str, Any]]:
+    found: list[tuple[str, Any]] = []
+    for name, module_name in BENCH_MODULES:
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            if exc.name != module_name:
+                raise
+            continue
+        if hasattr(module, "register_bench"):
+            found.append((name, module))
+    return found
+
+
+def machine_info() -> dict[str, Any]:
+    """What a reader needs to weigh the figures: the machine and library versions."""
+    import os
+
+    import numpy as np
+
+    return {
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "machine": platform.machine(),
+        "cpus": os.cpu_count(),
+        "platform": platform.platform(),
+        "when": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+
+
+def write_report(report: dict[str, Any], out: str | None) -> None:
+    """Print the JSON report to stdout, and to ``out`` when given."""
+    text = json.dumps(report, indent=2, sort_keys=False)
+    if out:
+        Path(out).write_text(text + "\n", encoding="utf-8")
+        print(f"wrote {out}", file=sys.stderr)
+    print(text)
+
+
+def _run_all(args: argparse.Namespace) -> int:
+    report: dict[str, Any] = {"machine": machine_info(), "benchmarks": {}}
+    parser = argparse.ArgumentParser(prog="facecast bench")
+    sub = parser.add_subparsers(dest="bench")
+    modules = _available()
+    for _, module in modules:
+        module.register_bench(sub)
+    for name, module in modules:
+        if name in args.skip:
+            continue
+        argv = [name, *(["--quick"] if args.quick else [])]
+        sub_args = parser.parse_args(argv)
+        print(f"== bench {name}", file=sys.stderr)
+        started = time.perf_counter()
+        result = module.run(sub_args)
+        result["elapsed_s"] = round(time.perf_counter() - started, 2)
+        report["benchmarks"][name] = result
+    write_report(report, args.json)
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    bench = subparsers.add_parser("bench", help="run benchmarks (JSON on stdout)")
+    sub = bench.add_subparsers(dest="bench", metavar="BENCH")
+    for _, module in _available():
+        module.register_bench(sub)
+    every = sub.add_parser("all", help="run every benchmark side by side and collate the JSON")
+    every.add_argument("--json", metavar="OUT", help="also write the report to OUT")
+    every.add_argument("--quick", action="store_true", help="CI-sized runs")
+    every.add_argument("--skip", action="append", default=[], help="skip a benchmark by name")
+    every.set_defaults(func=_run_all)
+
+    def _usage(_args: argparse.Namespace) -> int:
+        bench.print_help()
+        return 2
+
+    bench.set_defaults(func=_usage)

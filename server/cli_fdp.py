@@ -1,0 +1,101 @@
+"""``facecast fdp check`` (lint an FDP against its mesh) and ``facecast fdp import``.
+
+``check MESH FDP [--json]`` prints one row per finding (see :mod:`server.fdp_check`) and exits
+1 when there is an error. ``MESH`` may be ``demo`` (the embedded MediaPipe face; FDP then
+defaults to the shipped demo FDP). ``import IN --mesh MESH --out OUT.json`` converts an Xface
+``.fdp`` or old-Greta ``*_FDPs.txt`` file to ``facecast-fdp/1`` JSON for that mesh.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+DEMO = "demo"
+
+
+def register(subparsers: Any) -> None:
+    parser = subparsers.add_parser("fdp", help="feature point definitions: check, import")
+    sub = parser.add_subparsers(dest="fdp_command", metavar="ACTION")
+    parser.set_defaults(func=lambda args: _usage(parser))
+
+    check = sub.add_parser("check", help="lint an FDP against its mesh")
+    check.add_argument("mesh", help=f"mesh file (OBJ/PLY/GLB/glTF/STL) or {DEMO!r}")
+    check.add_argument("fdp", nargs="?", help="FDP file (facecast-fdp/1 JSON, Xface, Greta)")
+    check.add_argument("--json", action="store_true", help="print the findings as JSON")
+    check.set_defaults(func=_check)
+
+    imp = sub.add_parser("import", help="convert an Xface/Greta FDP to facecast-fdp/1 JSON")
+    imp.add_argument("input", help="Xface .fdp or old-Greta *_FDPs.txt")
+    imp.add_argument("--mesh", required=True, help="the mesh the FDP belongs to")
+    imp.add_argument("--out", required=True, help="output .json path")
+    imp.set_defaults(func=_import)
+
+
+def _usage(parser: argparse.ArgumentParser) -> int:
+    parser.print_help()
+    return 2
+
+
+def _load_mesh(spec: str) -> Any:
+    if spec == DEMO:
+        from .demo import demo_mesh
+
+        return demo_mesh()
+    from .mesh import load_mesh
+
+    return load_mesh(spec)
+
+
+def _check(args: argparse.Namespace) -> int:
+    from .errors import FdpError
+    from .fdp_check import Severity, check_fdp, format_table
+    from .fdp_formats import RawFdp, parse_json
+
+    mesh = _load_mesh(args.mesh)
+    source: RawFdp | str
+    if args.fdp is None:
+        if args.mesh != DEMO:
+            raise FdpError(
+                "fdp check: give the FDP file after the mesh (only 'demo' has a default)"
+            )
+        from .demo import DEMO_FDP_RESOURCE, demo_fdp_text
+
+        source = parse_json(demo_fdp_text(), f"server/data/{DEMO_FDP_RESOURCE}")
+    else:
+        source = args.fdp
+    findings = check_fdp(mesh, source)
+    if args.json:
+        doc = {
+            "mesh": args.mesh,
+            "fdp": args.fdp,
+            "vertex_count": mesh.vertex_count,
+            "findings": [f.to_dict() for f in findings],
+        }
+        print(json.dumps(doc, indent=2))
+    else:
+        sys.stdout.write(format_table(findings))
+    return 1 if any(f.severity is Severity.ERROR for f in findings) else 0
+
+
+def _import(args: argparse.Namespace) -> int:
+    from .fdp import detach_far_points, resolve_fdp, save_fdp
+    from .fdp_formats import parse_fdp_file
+
+    raw = parse_fdp_file(args.input)
+    mesh = _load_mesh(args.mesh)
+    fdp = resolve_fdp(raw, mesh, strict=False)
+    notes = list(fdp.warnings) + detach_far_points(fdp, mesh)
+    fdp.mesh_name = Path(args.mesh).name if args.mesh != DEMO else None
+    for note in notes:
+        print(f"note: {note}", file=sys.stderr)
+    save_fdp(fdp, args.out)
+    print(
+        f"wrote {args.out}: {len(fdp.points)} feature points on {mesh.vertex_count} vertices, "
+        f"{len(fdp.reference_points)} off the mesh, {len(fdp.rigid_parts)} rigid parts, "
+        f"FAPU0 given: {', '.join(u.value for u in fdp.fapu0) or 'none'}"
+    )
+    return 0

@@ -1,0 +1,324 @@
+"""Typed server configuration: defaults < ``facecast.toml`` < ``FACECAST_*`` environment < CLI.
+
+Every setting has one name used in all three places: ``port`` in the TOML file is
+``FACECAST_PORT`` in the environment and ``--port`` on the command line. Per-session source
+tokens live in TOML tables (``[sessions.NAME] source_token = "..."``) or in
+``FACECAST_SESSION_<NAME>_TOKEN``. Values are checked when the configuration is built, and a
+:class:`~server.errors.ConfigError` names the setting, where it came from and what is allowed.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import re
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+from .errors import ConfigError
+
+DEFAULT_PORT = 8765
+SESSION_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+"""Session and face ids: URL- and file-name-safe, no path separators, no leading dot."""
+
+CODECS = ("f32", "q16", "q16z")
+
+
+@dataclass(frozen=True, slots=True)
+class FaceSpec:
+    """A face to load at start-up: mesh and FDP files; ``id`` defaults to the mesh stem."""
+
+    mesh: Path
+    fdp: Path
+    id: str = ""
+
+    def face_id(self) -> str:
+        return self.id or self.mesh.stem
+
+
+@dataclass(frozen=True, slots=True)
+class SessionConfig:
+    """A configured session; ``source_token`` authorises publishing to it."""
+
+    name: str
+    source_token: str | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class ServerConfig:
+    """Everything ``facecast serve`` can be told. Times in seconds, sizes in bytes."""
+
+    host: str = "127.0.0.1"
+    port: int = DEFAULT_PORT
+    demo: bool = True
+    faces: tuple[FaceSpec, ...] = ()
+    sessions: Mapping[str, SessionConfig] = field(default_factory=dict)
+    source_token: str | None = None
+    """Fallback token for sessions without a token of their own."""
+    viewer_token: str | None = None
+    admin_token: str | None = None
+    record_dir: Path | None = None
+    cache_dir: Path | None = None
+    web_dir: Path | None = None
+    weights_mode: str = "robust"
+    default_codec: str = "q16z"
+    max_message_bytes: int = 64 * 1024
+    """Largest WebSocket message accepted from a client (a FAP frame is a few hundred bytes)."""
+    max_upload_bytes: int = 64 * 1024 * 1024
+    hello_timeout: float = 5.0
+    source_idle_timeout: float = 30.0
+    max_source_fps: float = 120.0
+    rate_slack: float = 1.5
+    """A source may exceed its declared fps by this factor before frames are dropped."""
+    offload_vertices: int = 5000
+    """Faces with more vertices are deformed in a worker thread, off the event loop."""
+    deform_threads: int = 2
+    shutdown_drain: float = 2.0
+    send_buffer_bytes: int = 256 * 1024
+    """Kernel send buffer per connection: bounds what a stalled viewer can have in flight
+    (memory and latency); above it the viewer's mailbox starts replacing frames."""
+    log_level: str = "info"
+
+    def __post_init__(self) -> None:
+        _check(self)
+
+    @property
+    def loopback(self) -> bool:
+        """True when the server listens on loopback only (dev mode is possible)."""
+        return is_loopback(self.host)
+
+    @property
+    def any_token(self) -> bool:
+        return bool(
+            self.source_token
+            or self.viewer_token
+            or self.admin_token
+            or any(s.source_token for s in self.sessions.values())
+        )
+
+    def url(self, port: int | None = None, session: str = "demo") -> str:
+        host = self.host
+        if host in ("0.0.0.0", "::", ""):
+            host = "127.0.0.1"
+        elif ":" in host:
+            host = f"[{host}]"
+        return f"http://{host}:{self.port if port is None else port}/?session={session}"
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+_SIMPLE = {
+    f.name: f
+    for f in fields(ServerConfig)
+    if f.name not in ("faces", "sessions")  # structured, handled separately
+}
+_PATHS = {"record_dir", "cache_dir", "web_dir"}
+_FLOATS = {
+    "hello_timeout",
+    "source_idle_timeout",
+    "max_source_fps",
+    "rate_slack",
+    "shutdown_drain",
+}
+_INTS = {
+    "port",
+    "max_message_bytes",
+    "max_upload_bytes",
+    "offload_vertices",
+    "deform_threads",
+    "send_buffer_bytes",
+}
+_BOOLS = {"demo"}
+
+
+def _check(cfg: ServerConfig) -> None:
+    def bad(name: str, why: str) -> ConfigError:
+        return ConfigError(f"setting {name} = {getattr(cfg, name)!r}: {why}")
+
+    if not 0 <= cfg.port <= 65535:
+        raise bad("port", "must be 0..65535 (0 picks a free port)")
+    if not cfg.host:
+        raise bad("host", "must be an address or host name")
+    if cfg.default_codec not in CODECS:
+        raise bad("default_codec", f"must be one of {', '.join(CODECS)}")
+    if cfg.weights_mode not in ("robust", "paper"):
+        raise bad("weights_mode", "must be 'robust' or 'paper'")
+    for name in ("max_message_bytes", "max_upload_bytes", "deform_threads", "send_buffer_bytes"):
+        if getattr(cfg, name) < 1:
+            raise bad(name, "must be a positive integer")
+    if cfg.offload_vertices < 0:
+        raise bad("offload_vertices", "must be >= 0")
+    for name in ("hello_timeout", "source_idle_timeout", "max_source_fps", "shutdown_drain"):
+        if not getattr(cfg, name) > 0:
+            raise bad(name, "must be a positive number of seconds (or fps)")
+    if not cfg.rate_slack >= 1.0:
+        raise bad("rate_slack", "must be >= 1.0")
+    if cfg.log_level.lower() not in ("debug", "info", "warning", "error"):
+        raise bad("log_level", "must be debug, info, warning or error")
+    for name, session in cfg.sessions.items():
+        if not SESSION_NAME.match(name):
+            raise ConfigError(
+                f"session name {name!r} is invalid: use letters, digits, '_', '-', '.' (max 64)"
+            )
+        if session.source_token is not None and len(session.source_token) < 8:
+            raise ConfigError(f"sessions.{name}.source_token is too short: use >= 8 characters")
+    for name in ("source_token", "viewer_token", "admin_token"):
+        token = getattr(cfg, name)
+        if token is not None and len(token) < 8:
+            raise ConfigError(f"setting {name} is too short: use at least 8 characters")
+    ids = [f.face_id() for f in cfg.faces]
+    for face_id in ids:
+        if not SESSION_NAME.match(face_id):
+            raise ConfigError(f"face id {face_id!r} (from the mesh file name) is not a safe id")
+    if len(set(ids)) != len(ids):
+        raise ConfigError(f"two faces share an id: {sorted(ids)}; rename one mesh file")
+
+
+def _coerce(name: str, value: Any, origin: str) -> Any:
+    """Turn a TOML value or an environment string into the setting's type."""
+    try:
+        if name in _BOOLS:
+            if isinstance(value, bool):
+                return value
+            text = str(value).strip().lower()
+            if text in ("1", "true", "yes", "on"):
+                return True
+            if text in ("0", "false", "no", "off"):
+                return False
+            raise ValueError("expected true/false")
+        if name in _INTS:
+            if isinstance(value, bool | float):
+                raise ValueError("expected an integer")
+            return int(value)
+        if name in _FLOATS:
+            if isinstance(value, bool):
+                raise ValueError("expected a number")
+            return float(value)
+        if name in _PATHS:
+            return None if value in (None, "") else Path(str(value))
+        if value is None:
+            return None
+        if not isinstance(value, str):
+            raise ValueError("expected a string")
+        return value
+    except ValueError as exc:
+        raise ConfigError(f"setting {name} from {origin}: {value!r} is invalid ({exc})") from None
+
+
+def _from_table(table: Mapping[str, Any], origin: str) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in table.items():
+        name = key.replace("-", "_")
+        if name == "sessions":
+            if not isinstance(value, Mapping):
+                raise ConfigError(f"{origin}: [sessions] must be a table of tables")
+            sessions: dict[str, SessionConfig] = {}
+            for sname, body in value.items():
+                if not isinstance(body, Mapping):
+                    raise ConfigError(f"{origin}: [sessions.{sname}] must be a table")
+                unknown = set(body) - {"source_token"}
+                if unknown:
+                    raise ConfigError(
+                        f"{origin}: [sessions.{sname}] unknown keys {sorted(unknown)}"
+                    )
+                token = body.get("source_token")
+                if token is not None and not isinstance(token, str):
+                    raise ConfigError(f"{origin}: sessions.{sname}.source_token must be a string")
+                sessions[sname] = SessionConfig(sname, token)
+            out["sessions"] = sessions
+        elif name == "faces":
+            if not isinstance(value, list):
+                raise ConfigError(f"{origin}: faces must be an array of {{mesh=, fdp=}} tables")
+            specs = []
+            for i, item in enumerate(value):
+                if not isinstance(item, Mapping) or "mesh" not in item or "fdp" not in item:
+                    raise ConfigError(f"{origin}: faces[{i}] needs mesh = '...' and fdp = '...'")
+                specs.append(
+                    FaceSpec(
+                        Path(str(item["mesh"])), Path(str(item["fdp"])), str(item.get("id", ""))
+                    )
+                )
+            out["faces"] = tuple(specs)
+        elif name in _SIMPLE:
+            out[name] = _coerce(name, value, origin)
+        else:
+            raise ConfigError(f"{origin}: unknown setting {key!r}")
+    return out
+
+
+def _from_env(env: Mapping[str, str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    sessions: dict[str, SessionConfig] = {}
+    for key, value in env.items():
+        if not key.startswith("FACECAST_"):
+            continue
+        name = key[len("FACECAST_") :].lower()
+        if name.startswith("session_") and name.endswith("_token"):
+            sname = key[len("FACECAST_SESSION_") : -len("_TOKEN")]
+            sessions[sname.lower()] = SessionConfig(sname.lower(), value)
+        elif name in _SIMPLE:
+            out[name] = _coerce(name, value, f"environment {key}")
+        # Other FACECAST_* variables belong to other tools (FACECAST_SHARED, ...).
+    if sessions:
+        out["sessions"] = sessions
+    return out
+
+
+def load_config(
+    path: Path | None = None,
+    *,
+    env: Mapping[str, str] | None = None,
+    overrides: Mapping[str, Any] | None = None,
+) -> ServerConfig:
+    """Build the configuration from a TOML file, the environment and CLI overrides.
+
+    ``overrides`` holds already-typed values (``None`` means "not given"); ``faces`` given on
+    the command line are appended to the file's faces, sessions are merged per name.
+    """
+    merged: dict[str, Any] = {}
+    if path is not None:
+        try:
+            text = path.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise ConfigError(f"cannot read config file {path}: {exc.strerror}") from None
+        try:
+            table = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+        merged.update(_from_table(table, str(path)))
+    env_values = _from_env(env or {})
+    sessions = dict(merged.get("sessions", {}))
+    sessions.update(env_values.pop("sessions", {}))
+    merged.update(env_values)
+    faces = tuple(merged.get("faces", ()))
+    for key, value in (overrides or {}).items():
+        if value is None:
+            continue
+        if key == "faces":
+            faces = faces + tuple(value)
+        elif key == "sessions":
+            sessions.update(value)
+        elif key in _SIMPLE:
+            merged[key] = value
+        else:
+            raise ConfigError(f"unknown setting {key!r}")
+    merged["faces"] = faces
+    merged["sessions"] = sessions
+    try:
+        return ServerConfig(**merged)
+    except TypeError as exc:  # a wrongly typed value that slipped through
+        raise ConfigError(f"invalid configuration: {exc}") from None
+
+
+def with_port(cfg: ServerConfig, port: int) -> ServerConfig:
+    """The same configuration with the port actually bound (after ``--port 0``)."""
+    return replace(cfg, port=port)

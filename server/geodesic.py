@@ -1,0 +1,238 @@
+"""Surface distances on a triangle mesh: the edge graph, geodesic Voronoi regions, FP neighbours.
+
+"Surface distance" is the paper's: the sum of neutral-pose edge lengths along the shortest
+edge path (deformation.md §1). Holes (mouth, eyes) matter only through connectivity, which is
+why everything here works on the edge graph and never on Euclidean distance.
+
+Shapes: vertices (V, 3) float64 mesh units; triangles (F, 3) int; sources (K,) vertex indices.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import WeightsError
+
+# Relative slack when deciding that two path lengths are "the same": exact float ties are the
+# case that matters (mirror-symmetric meshes sum identical edge lengths), rounding noise must not
+# turn a strict inequality into a tie.
+_TIE_RTOL = 1e-12
+
+
+@dataclass(frozen=True, slots=True)
+class EdgeGraph:
+    """The mesh's undirected edge graph as a symmetric CSR matrix of edge lengths.
+
+    Attributes:
+        matrix: scipy ``csr_matrix`` (V, V) float64, entry (u, w) = |v_u - v_w| for each edge.
+        edges: (E, 2) int64 unique undirected edges, u < w.
+        lengths: (E,) float64 edge lengths, mesh units.
+    """
+
+    matrix: object
+    edges: NDArray[np.int64]
+    lengths: NDArray[np.float64]
+
+    @property
+    def indptr(self) -> NDArray[np.int32]:
+        return self.matrix.indptr  # type: ignore[attr-defined,no-any-return]
+
+    @property
+    def indices(self) -> NDArray[np.int32]:
+        return self.matrix.indices  # type: ignore[attr-defined,no-any-return]
+
+    @property
+    def data(self) -> NDArray[np.float64]:
+        return self.matrix.data  # type: ignore[attr-defined,no-any-return]
+
+
+def unique_edges(
+    triangles: NDArray[np.integer], n_vertices: int | None = None
+) -> NDArray[np.int64]:
+    """(E, 2) int64 unique undirected edges (u < w) of (F, 3) triangles, sorted."""
+    tri = np.asarray(triangles, dtype=np.int64)
+    if tri.size == 0:
+        return np.empty((0, 2), dtype=np.int64)
+    n = int(tri.max()) + 1 if n_vertices is None else n_vertices
+    a = tri.reshape(-1)
+    b = tri[:, [1, 2, 0]].reshape(-1)
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    # One int64 key per edge, then sort + dedupe: measured ~15x faster than np.unique on
+    # numpy 2.x for the 600k half-edges of a 100k-vertex face, and far faster than axis=0.
+    key = unique_int((lo * n + hi)[lo != hi])
+    return np.stack([key // n, key % n], axis=1)
+
+
+def unique_int(keys: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Sorted unique values of an int64 array."""
+    k = np.sort(keys)
+    if k.size == 0:
+        return k
+    keep = np.empty(k.size, dtype=np.bool_)
+    keep[0] = True
+    np.not_equal(k[1:], k[:-1], out=keep[1:])
+    return k[keep]
+
+
+def edge_graph(vertices: NDArray[np.floating], triangles: NDArray[np.integer]) -> EdgeGraph:
+    """Build the symmetric edge-length graph of a triangle mesh.
+
+    Zero-length edges (coincident vertices) get a tiny positive length: csgraph would otherwise
+    treat an explicit 0 as "no edge" in some code paths, silently splitting the surface.
+    """
+    from scipy.sparse import csr_matrix
+
+    verts = np.asarray(vertices, dtype=np.float64)
+    n = verts.shape[0]
+    tri = np.asarray(triangles, dtype=np.int64)
+    if tri.size and (tri.min() < 0 or tri.max() >= n):
+        raise WeightsError(
+            f"triangles reference vertex {int(tri.max())} but the mesh has {n} vertices"
+        )
+    edges = unique_edges(tri, n)
+    lengths = np.linalg.norm(verts[edges[:, 0]] - verts[edges[:, 1]], axis=1)
+    if lengths.size:
+        scale = float(lengths.max()) or 1.0
+        np.maximum(lengths, scale * 1e-12, out=lengths)
+    rows = np.concatenate([edges[:, 0], edges[:, 1]])
+    cols = np.concatenate([edges[:, 1], edges[:, 0]])
+    data = np.concatenate([lengths, lengths])
+    # Column order within a row does not matter to csgraph or to the region kernel.
+    matrix = csr_matrix((data, (rows, cols)), shape=(n, n))
+    return EdgeGraph(matrix, edges, lengths)
+
+
+def distances_from(
+    graph: EdgeGraph, sources: NDArray[np.integer], limit: float = np.inf
+) -> NDArray[np.float64]:
+    """(len(sources), V) float64 surface distances from each source; ``inf`` beyond ``limit``."""
+    from scipy.sparse.csgraph import dijkstra
+
+    src = np.asarray(sources, dtype=np.int64)
+    if src.size == 0:
+        n = int(graph.matrix.shape[0])  # type: ignore[attr-defined]
+        return np.empty((0, n))
+    out = dijkstra(graph.matrix, directed=False, indices=src, limit=float(limit))
+    return np.atleast_2d(np.asarray(out, dtype=np.float64))
+
+
+@dataclass(frozen=True, slots=True)
+class Voronoi:
+    """Geodesic Voronoi partition of the vertices among a set of sources.
+
+    Attributes:
+        distance: (V,) float64 distance to the nearest source (``inf`` if unreachable).
+        region: (V,) int64 position in ``sources`` of the owning source, -1 if unreachable.
+            Ties are broken by (distance, source position), as deformation.md §2.1 fixes.
+    """
+
+    distance: NDArray[np.float64]
+    region: NDArray[np.int64]
+
+
+def voronoi(graph: EdgeGraph, sources: NDArray[np.integer]) -> Voronoi:
+    """Grow a region from every source at once; each vertex joins the first that reaches it.
+
+    scipy's multi-source Dijkstra gives the distances, but its choice among equally near
+    sources depends on heap order. We re-derive the owner deterministically: a vertex belongs to
+    the lowest-numbered region among the neighbours that lie on one of its shortest paths,
+    which, processed in order of distance, equals "lowest source index among the nearest".
+    """
+    from scipy.sparse.csgraph import dijkstra
+
+    src = np.asarray(sources, dtype=np.int64)
+    n = int(graph.matrix.shape[0])  # type: ignore[attr-defined]
+    if src.size == 0:
+        return Voronoi(np.full(n, np.inf), np.full(n, -1, dtype=np.int64))
+    dist = np.asarray(dijkstra(graph.matrix, directed=False, indices=src, min_only=True))
+    order = np.argsort(dist, kind="stable")
+    region = _assign_regions(
+        graph.indptr.astype(np.int64),
+        graph.indices.astype(np.int64),
+        graph.data,
+        dist,
+        order.astype(np.int64),
+        src,
+    )
+    return Voronoi(dist, region)
+
+
+def _assign_regions_py(
+    indptr: NDArray[np.int64],
+    indices: NDArray[np.int64],
+    data: NDArray[np.float64],
+    dist: NDArray[np.float64],
+    order: NDArray[np.int64],
+    sources: NDArray[np.int64],
+    rtol: float,
+) -> NDArray[np.int64]:
+    """Owner of every vertex, visiting vertices by increasing distance (compiled by numba)."""
+    n = dist.shape[0]
+    region = np.full(n, -1, dtype=np.int64)
+    is_source = np.full(n, -1, dtype=np.int64)
+    for s in range(sources.shape[0]):
+        if is_source[sources[s]] < 0:
+            is_source[sources[s]] = s
+    for t in range(n):
+        v = order[t]
+        dv = dist[v]
+        if not np.isfinite(dv):
+            break
+        if is_source[v] >= 0:
+            region[v] = is_source[v]
+            continue
+        best = -1
+        slack = dv * rtol
+        for k in range(indptr[v], indptr[v + 1]):
+            u = indices[k]
+            ru = region[u]
+            if ru >= 0 and dist[u] + data[k] <= dv + slack and (best < 0 or ru < best):
+                best = ru
+        region[v] = best
+    return region
+
+
+_assign_regions_jit = numba.njit(cache=True)(_assign_regions_py)
+
+
+def _assign_regions(
+    indptr: NDArray[np.int64],
+    indices: NDArray[np.int64],
+    data: NDArray[np.float64],
+    dist: NDArray[np.float64],
+    order: NDArray[np.int64],
+    sources: NDArray[np.int64],
+) -> NDArray[np.int64]:
+    out = _assign_regions_jit(indptr, indices, data, dist, order, sources, _TIE_RTOL)
+    return np.asarray(out, dtype=np.int64)
+
+
+def region_adjacency(
+    graph: EdgeGraph, vor: Voronoi, n_sources: int
+) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """Pairs of neighbouring regions (an edge joins them) and an upper bound on their distance.
+
+    Returns:
+        pairs: (M, 2) int64 region pairs (i < j).
+        bound: (M,) float64 — for each pair, min over joining edges (u, w) of
+            dist(u) + |uw| + dist(w), an upper bound on the source-to-source surface distance.
+    """
+    e = graph.edges
+    ru, rw = vor.region[e[:, 0]], vor.region[e[:, 1]]
+    cross = (ru != rw) & (ru >= 0) & (rw >= 0)
+    if not np.any(cross):
+        return np.empty((0, 2), dtype=np.int64), np.empty(0)
+    a, b = ru[cross], rw[cross]
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    through = vor.distance[e[cross, 0]] + graph.lengths[cross] + vor.distance[e[cross, 1]]
+    key = lo * n_sources + hi
+    uniq = unique_int(key)
+    inverse = np.searchsorted(uniq, key)
+    bound = np.full(uniq.size, np.inf)
+    np.minimum.at(bound, inverse, through)
+    pairs = np.stack([uniq // n_sources, uniq % n_sources], axis=1)
+    return pairs, bound

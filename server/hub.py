@@ -1,0 +1,629 @@
+"""The hub: sessions, their latest pose, and the fan-out to viewers (the server's hot path).
+
+Flow of one accepted source frame::
+
+    source handler --submit()--> Session._pending (one slot; a newer frame supersedes it)
+        --> Session processor task: per face that has viewers, deform once; per codec in use,
+            encode once; per compact viewer group, one ``fap`` message
+        --> the SAME bytes object is put into every viewer's one-frame Mailbox
+        --> one sender task per viewer (in server/ws.py) awaits its mailbox and sends.
+
+Nothing here awaits a viewer: a slow viewer's unsent frame is replaced by the newer one and
+counted as a drop, so it never slows the source or the other viewers, and memory per viewer is
+bounded by one frame. Large faces are deformed in a worker thread so the event loop never
+stalls for long.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import itertools
+import logging
+import time
+from collections.abc import Iterable, Iterator
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from protocol.codecs import DeltaEncoder, step_for
+from protocol.frame import FapFrame
+from protocol.messages import Codec, DeltaFrame, FapMessage, Status, encode
+
+from .errors import ServerError
+from .metrics import Metrics
+
+log = logging.getLogger(__name__)
+
+FAP_KEY = "fap"
+"""Output key of compact viewers: they receive FAP frames, not deltas."""
+
+OutputKey = tuple[str, str]
+"""(face id, codec value) or (``""``, ``FAP_KEY``)."""
+
+
+class DeformableFace(Protocol):
+    """What the hub needs of a face (``server.face.Face`` provides it)."""
+
+    @property
+    def vertex_count(self) -> int: ...
+
+    @property
+    def bbox_diagonal(self) -> float: ...
+
+    def deform_into(self, frame: FapFrame, out: NDArray[np.float32]) -> object: ...
+
+
+class SessionBusyError(ServerError):
+    """A session already has a (non-preemptible) source."""
+
+
+class HubFullError(ServerError):
+    """Too many sessions; no idle one can be evicted."""
+
+
+class FaceLookup(Protocol):
+    def ready_face(self, face_id: str) -> DeformableFace | None: ...
+
+
+# --- rates -----------------------------------------------------------------------------------
+class RateMeter:
+    """Events per second over the last completed one-second bucket (cheap enough per send)."""
+
+    __slots__ = ("_bucket", "_count", "_last")
+
+    def __init__(self) -> None:
+        self._bucket = 0
+        self._count = 0
+        self._last = 0
+
+    def tick(self, now: float, n: int = 1) -> None:
+        bucket = int(now)
+        if bucket != self._bucket:
+            self._last = self._count if bucket == self._bucket + 1 else 0
+            self._bucket = bucket
+            self._count = 0
+        self._count += n
+
+    def rate(self, now: float) -> float:
+        bucket = int(now)
+        if bucket == self._bucket:
+            return float(self._last)
+        if bucket == self._bucket + 1:
+            return float(self._count)
+        return 0.0
+
+
+# --- mailboxes -------------------------------------------------------------------------------
+@dataclass(slots=True)
+class Packet:
+    """One frame message for viewers; ``data`` is shared by every viewer of its output."""
+
+    data: bytes
+    seq: int
+    arrival: float
+    """time.monotonic() when the source frame arrived (latency metric)."""
+
+
+class Mailbox:
+    """A viewer's one-frame slot plus one slot for the latest control message (status).
+
+    ``put_frame`` never blocks and never queues: an unsent frame is replaced (a drop).
+    ``close`` lets the sender drain what is in the slots, then ``get`` returns None.
+    """
+
+    __slots__ = ("_closed", "_control", "_event", "_frame", "close_code", "close_reason", "drops")
+
+    def __init__(self) -> None:
+        self._frame: Packet | None = None
+        self._control: bytes | None = None
+        self._event = asyncio.Event()
+        self._closed = False
+        self.drops = 0
+        self.close_code = 1000
+        self.close_reason = ""
+
+    def put_frame(self, packet: Packet) -> bool:
+        """Store ``packet``; True when it replaced an unsent frame (counted in ``drops``)."""
+        replaced = self._frame is not None
+        if replaced:
+            self.drops += 1
+        self._frame = packet
+        self._event.set()
+        return replaced
+
+    def put_control(self, data: bytes) -> None:
+        self._control = data
+        self._event.set()
+
+    def close(self, code: int = 1000, reason: str = "") -> None:
+        if not self._closed:
+            self._closed = True
+            self.close_code = code
+            self.close_reason = reason
+        self._event.set()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    @property
+    def pending(self) -> int:
+        return (self._frame is not None) + (self._control is not None)
+
+    async def get(self) -> Packet | bytes | None:
+        """The next thing to send: a control message first, then the frame; None once closed."""
+        while True:
+            if self._control is not None:
+                data, self._control = self._control, None
+                return data
+            if self._frame is not None:
+                packet, self._frame = self._frame, None
+                return packet
+            if self._closed:
+                return None
+            self._event.clear()
+            await self._event.wait()
+
+
+# --- viewers and sources ---------------------------------------------------------------------
+_ids = itertools.count(1)
+
+
+@dataclass(eq=False, slots=True)
+class Viewer:
+    """One viewer connection as the hub sees it."""
+
+    session: Session
+    face_id: str
+    codec: Codec
+    compact: bool
+    peer: str = ""
+    id: int = field(default_factory=lambda: next(_ids))
+    mailbox: Mailbox = field(default_factory=Mailbox)
+    last_seq: int = 0
+    sent: int = 0
+
+    @property
+    def key(self) -> OutputKey:
+        return ("", FAP_KEY) if self.compact else (self.face_id, self.codec.value)
+
+
+@dataclass(eq=False, slots=True)
+class SourceLease:
+    """The right to publish into one session, held by one source connection."""
+
+    session: Session
+    fps: float
+    peer: str = ""
+    preemptible: bool = False
+    id: int = field(default_factory=lambda: next(_ids))
+    ended: asyncio.Event = field(default_factory=asyncio.Event)
+    end_code: int = 1000
+    end_reason: str = ""
+
+    @property
+    def active(self) -> bool:
+        return self.session.source is self
+
+    def end(self, code: int, reason: str) -> None:
+        """Ask the connection holding this lease to close (shutdown, preemption)."""
+        self.end_code, self.end_reason = code, reason
+        self.ended.set()
+
+
+@dataclass(slots=True)
+class Accepted:
+    frame: FapFrame
+    seq: int
+    arrival: float
+
+
+class _Renderer:
+    """Per-session, per-face buffers and encoders; used by one processor task at a time."""
+
+    __slots__ = ("buffer", "encoders", "face", "step")
+
+    def __init__(self, face: DeformableFace) -> None:
+        self.face = face
+        self.buffer = np.zeros((face.vertex_count, 3), dtype=np.float32)
+        self.step = step_for(face.bbox_diagonal)
+        self.encoders: dict[str, DeltaEncoder] = {}
+
+    def render(
+        self, face_id: str, item: Accepted, codecs: Iterable[str], metrics: Metrics
+    ) -> dict[OutputKey, bytes]:
+        """Deform once, encode once per codec; returns the message bytes per output key."""
+        t0 = time.perf_counter()
+        self.face.deform_into(item.frame, self.buffer)
+        t1 = time.perf_counter()
+        metrics.deform_seconds.labels(face_id).observe(t1 - t0)
+        out: dict[OutputKey, bytes] = {}
+        server_time = time.time()
+        for codec in codecs:
+            encoder = self.encoders.get(codec)
+            if encoder is None:
+                encoder = self.encoders[codec] = DeltaEncoder(
+                    codec, self.face.vertex_count, self.step
+                )
+            t2 = time.perf_counter()
+            payload = encoder.encode(self.buffer)
+            msg = DeltaFrame(
+                item.frame.number, item.frame.timestamp, server_time, Codec(codec), payload
+            )
+            out[(face_id, codec)] = encode(msg)
+            metrics.encode_seconds.labels(codec).observe(time.perf_counter() - t2)
+        return out
+
+
+# --- sessions --------------------------------------------------------------------------------
+class Session:
+    """One animation stream: at most one source, any number of viewers, the latest pose."""
+
+    def __init__(self, name: str, hub: Hub) -> None:
+        self.name = name
+        self._hub = hub
+        self.source: SourceLease | None = None
+        self.latest: Accepted | None = None
+        self._pending: Accepted | None = None
+        self._wake = asyncio.Event()
+        self._seq = 0
+        self.viewers: dict[int, Viewer] = {}
+        self.groups: dict[OutputKey, dict[int, Viewer]] = {}
+        self._outputs: dict[OutputKey, bytes] = {}
+        self._outputs_seq = 0
+        self._renderers: dict[str, _Renderer] = {}
+        self.fps_in = RateMeter()
+        self.fps_out = RateMeter()
+        self.frames_in = 0
+        self.frames_out = 0
+        self.rate_dropped = 0
+        self.skipped = 0
+        self.drops = 0
+        self.had_source = False
+        self.created = time.monotonic()
+        self.last_activity = self.created
+        m = hub.metrics
+        self._m_in = m.frames_in.labels(name)
+        self._m_out = m.frames_out.labels(name)
+        self._m_drops = m.viewer_drops.labels(name)
+        self._m_skipped = m.frames_skipped.labels(name)
+        self._m_latency = m.latency_seconds.labels(name)
+        self._m_viewers = m.viewers.labels(name)
+        self._m_sources = m.sources.labels(name)
+        self._m_rate_dropped = m.frames_rate_dropped.labels(name)
+        self._task = asyncio.get_running_loop().create_task(
+            self._process_forever(), name=f"session-{name}"
+        )
+
+    # -- source side --------------------------------------------------------------------------
+    def submit(self, frame: FapFrame, arrival: float) -> None:
+        """Accept one frame from this session's source; never blocks."""
+        self._seq += 1
+        self.frames_in += 1
+        self._m_in.inc()
+        self.fps_in.tick(arrival)
+        self.last_activity = arrival
+        if self._pending is not None:
+            self.skipped += 1
+            self._m_skipped.inc()
+        self._pending = Accepted(frame, self._seq, arrival)
+        self._wake.set()
+
+    def count_rate_dropped(self) -> None:
+        self.rate_dropped += 1
+        self._m_rate_dropped.inc()
+
+    # -- viewer side --------------------------------------------------------------------------
+    def sent(self, viewer: Viewer, packet: Packet) -> None:
+        """Bookkeeping after a sender wrote ``packet`` to ``viewer`` (called by the adapter)."""
+        now = time.monotonic()
+        viewer.sent += 1
+        self.frames_out += 1
+        self._m_out.inc()
+        self.fps_out.tick(now)
+        self._m_latency.observe(now - packet.arrival)
+
+    def status_bytes(self, message: str | None = None) -> bytes:
+        now = time.monotonic()
+        source = self.source
+        return encode(
+            Status(
+                source_present=source is not None,
+                fps=self.fps_in.rate(now),
+                fps_out=self.fps_out.rate(now),
+                viewers=len(self.viewers),
+                message=message,
+            )
+        )
+
+    def broadcast_status(self, message: str | None = None) -> None:
+        data = self.status_bytes(message)
+        for viewer in self.viewers.values():
+            viewer.mailbox.put_control(data)
+
+    def _add_viewer(self, viewer: Viewer) -> None:
+        self.viewers[viewer.id] = viewer
+        self.groups.setdefault(viewer.key, {})[viewer.id] = viewer
+        self._m_viewers.set(len(self.viewers))
+        viewer.mailbox.put_control(self.status_bytes())
+        latest = self.latest
+        if latest is None:
+            return
+        data = self._outputs.get(viewer.key) if self._outputs_seq == latest.seq else None
+        if data is not None:
+            viewer.last_seq = latest.seq
+            viewer.mailbox.put_frame(Packet(data, latest.seq, latest.arrival))
+        elif self._pending is None:
+            # Not rendered for this face/codec yet: the processor renders the latest pose again
+            # for the outputs it lacks and delivers it to viewers that have not had it.
+            self._pending = latest
+            self._wake.set()
+
+    def _remove_viewer(self, viewer: Viewer) -> None:
+        if self.viewers.pop(viewer.id, None) is None:
+            return
+        group = self.groups.get(viewer.key)
+        if group is not None:
+            group.pop(viewer.id, None)
+            if not group:
+                del self.groups[viewer.key]
+        self._m_viewers.set(len(self.viewers))
+        self.drops += viewer.mailbox.drops
+        self.last_activity = time.monotonic()
+
+    # -- processing ---------------------------------------------------------------------------
+    async def _process_forever(self) -> None:
+        while True:
+            await self._wake.wait()
+            self._wake.clear()
+            item, self._pending = self._pending, None
+            if item is None:
+                continue
+            try:
+                await self._process(item)
+            except Exception:  # a bad frame or a face bug must not kill the session
+                log.exception("frame processing failed session=%s seq=%d", self.name, item.seq)
+
+    async def _process(self, item: Accepted) -> None:
+        hub = self._hub
+        if self._outputs_seq != item.seq:
+            self._outputs = {}
+            self._outputs_seq = item.seq
+        outputs = self._outputs
+        wanted: dict[str, list[str]] = {}
+        for face_id, codec in self.groups:
+            if (face_id, codec) in outputs:
+                continue
+            if codec == FAP_KEY:
+                outputs[(face_id, codec)] = encode(FapMessage(item.frame))
+            else:
+                wanted.setdefault(face_id, []).append(codec)
+        for face_id, codecs in wanted.items():
+            face = hub.faces.ready_face(face_id)
+            if face is None:
+                continue
+            renderer = self._renderers.get(face_id)
+            if renderer is None or renderer.face is not face:
+                renderer = self._renderers[face_id] = _Renderer(face)
+            if face.vertex_count > hub.offload_vertices:
+                loop = asyncio.get_running_loop()
+                rendered = await loop.run_in_executor(
+                    hub.executor, renderer.render, face_id, item, codecs, hub.metrics
+                )
+            else:
+                rendered = renderer.render(face_id, item, codecs, hub.metrics)
+            outputs.update(rendered)
+        self.latest = item
+        self._fan_out(item, outputs)
+
+    def _fan_out(self, item: Accepted, outputs: dict[OutputKey, bytes]) -> None:
+        drops = 0
+        for key, group in self.groups.items():
+            data = outputs.get(key)
+            if data is None:
+                continue  # joined during an off-loop render: served by the re-render below
+            packet = Packet(data, item.seq, item.arrival)
+            for viewer in group.values():
+                if viewer.last_seq >= item.seq:
+                    continue
+                viewer.last_seq = item.seq
+                drops += viewer.mailbox.put_frame(packet)
+        if drops:
+            self._m_drops.inc(drops)
+        # Viewers who joined while a render ran off the loop lack this pose; render it for them.
+        if self._pending is None and any(key not in outputs for key in self.groups):
+            self._pending = item
+            self._wake.set()
+
+    def viewer_drops(self) -> int:
+        return self.drops + sum(v.mailbox.drops for v in self.viewers.values())
+
+    def snapshot(self) -> dict[str, object]:
+        now = time.monotonic()
+        source = self.source
+        return {
+            "id": self.name,
+            "source_present": source is not None,
+            "source": None
+            if source is None
+            else {"declared_fps": source.fps, "builtin": source.preemptible},
+            "fps_in": self.fps_in.rate(now),
+            "fps_out": self.fps_out.rate(now),
+            "frames_in": self.frames_in,
+            "frames_out": self.frames_out,
+            "frames_rate_dropped": self.rate_dropped,
+            "frames_skipped": self.skipped,
+            "viewer_drops": self.viewer_drops(),
+            "latest_frame": None if self.latest is None else self.latest.frame.number,
+            "viewers": [
+                {
+                    "id": v.id,
+                    "mesh": v.face_id,
+                    "codec": v.codec.value,
+                    "compact": v.compact,
+                    "sent": v.sent,
+                    "drops": v.mailbox.drops,
+                }
+                for v in self.viewers.values()
+            ],
+        }
+
+    async def close(self) -> None:
+        self._task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await self._task
+
+
+# --- the hub ---------------------------------------------------------------------------------
+class Hub:
+    """All sessions of one server; created and closed by the app lifespan."""
+
+    def __init__(
+        self,
+        faces: FaceLookup,
+        metrics: Metrics,
+        *,
+        offload_vertices: int = 5000,
+        threads: int = 2,
+        max_sessions: int = 256,
+    ) -> None:
+        self.faces = faces
+        self.metrics = metrics
+        self.offload_vertices = offload_vertices
+        self.max_sessions = max_sessions
+        self.executor = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="deform")
+        self.sessions: dict[str, Session] = {}
+        self.closing = False
+        self._drained = asyncio.Event()
+
+    def session(self, name: str, *, create: bool = True) -> Session | None:
+        session = self.sessions.get(name)
+        if session is None and create:
+            if len(self.sessions) >= self.max_sessions:
+                self._evict()
+            session = self.sessions[name] = Session(name, self)
+        return session
+
+    def _evict(self) -> None:
+        idle = [s for s in self.sessions.values() if s.source is None and not s.viewers]
+        if not idle:
+            raise HubFullError(f"the server already runs {len(self.sessions)} sessions")
+        victim = min(idle, key=lambda s: s.last_activity)
+        del self.sessions[victim.name]
+        asyncio.get_running_loop().create_task(victim.close())
+
+    def attach_source(
+        self, name: str, fps: float, *, peer: str = "", preemptible: bool = False
+    ) -> SourceLease:
+        """Make a source the publisher of session ``name``; raises :class:`SessionBusyError`."""
+        session = self.session(name)
+        assert session is not None
+        current = session.source
+        if current is not None:
+            if not current.preemptible or preemptible:
+                raise SessionBusyError(f"session {name!r} already has a source")
+            current.end(1000, "preempted by a live source")
+        lease = SourceLease(session, fps, peer, preemptible)
+        session.source = lease
+        session.had_source = True
+        session._m_sources.set(1)
+        if current is None or not preemptible:
+            session.broadcast_status("source connected")
+        log.info(
+            "source attached session=%s peer=%s fps=%s builtin=%s", name, peer, fps, preemptible
+        )
+        return lease
+
+    def detach_source(self, lease: SourceLease, reason: str = "source gone") -> None:
+        session = lease.session
+        if session.source is not lease:
+            return
+        session.source = None
+        session._m_sources.set(0)
+        session.last_activity = time.monotonic()
+        # The pose holds: viewers keep the last frame and learn that the source left.
+        session.broadcast_status(reason)
+        log.info("source detached session=%s reason=%s", session.name, reason)
+        self._check_drained()
+
+    def publish(self, lease: SourceLease, frame: FapFrame, arrival: float) -> bool:
+        """Submit a frame from ``lease``; False if the lease is no longer the session's source."""
+        session = lease.session
+        if session.source is not lease:
+            return False
+        session.submit(frame, arrival)
+        return True
+
+    def add_viewer(
+        self, name: str, face_id: str, codec: Codec, compact: bool, peer: str = ""
+    ) -> Viewer:
+        session = self.session(name)
+        assert session is not None
+        viewer = Viewer(session, face_id, codec, compact, peer)
+        session._add_viewer(viewer)
+        log.info(
+            "viewer joined session=%s viewer=%d mesh=%s codec=%s compact=%s peer=%s",
+            name,
+            viewer.id,
+            face_id,
+            codec.value,
+            compact,
+            peer,
+        )
+        return viewer
+
+    def remove_viewer(self, viewer: Viewer) -> None:
+        viewer.session._remove_viewer(viewer)
+        viewer.mailbox.close()
+        log.info(
+            "viewer left session=%s viewer=%d sent=%d drops=%d",
+            viewer.session.name,
+            viewer.id,
+            viewer.sent,
+            viewer.mailbox.drops,
+        )
+        self._check_drained()
+
+    def all_viewers(self) -> Iterator[Viewer]:
+        for session in self.sessions.values():
+            yield from session.viewers.values()
+
+    def begin_shutdown(self, code: int = 1001, reason: str = "server shutting down") -> None:
+        """Ask every connection to finish: viewers drain their mailbox, then close with ``code``."""
+        self.closing = True
+        for session in self.sessions.values():
+            if session.source is not None:
+                session.source.end(code, reason)
+            for viewer in session.viewers.values():
+                viewer.mailbox.close(code, reason)
+
+    def _check_drained(self) -> None:
+        if self.closing and not self.connections():
+            self._drained.set()
+
+    async def drain(self, seconds: float) -> int:
+        """After :meth:`begin_shutdown`: wait for every connection to leave; returns those left."""
+        self._check_drained()
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(seconds):
+                await self._drained.wait()
+        return self.connections()
+
+    def connections(self) -> int:
+        return sum(len(s.viewers) + (s.source is not None) for s in self.sessions.values())
+
+    async def close(self) -> None:
+        self.begin_shutdown()
+        for session in list(self.sessions.values()):
+            await session.close()
+        self.executor.shutdown(wait=True, cancel_futures=True)
+
+    def refresh_gauges(self) -> None:
+        now = time.monotonic()
+        for session in self.sessions.values():
+            self.metrics.fps_in.labels(session.name).set(session.fps_in.rate(now))
+            self.metrics.fps_out.labels(session.name).set(session.fps_out.rate(now))

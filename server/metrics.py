@@ -1,0 +1,98 @@
+"""Prometheus metrics in a registry owned by one app instance (never the global default).
+
+Labels are bounded: per session and per face or codec, never per viewer (per-viewer drops are in
+``/api/sessions/{id}``).
+"""
+
+from __future__ import annotations
+
+from prometheus_client import (
+    CollectorRegistry,
+    Counter,
+    Gauge,
+    Histogram,
+    generate_latest,
+)
+from prometheus_client.exposition import CONTENT_TYPE_LATEST
+
+# Work per frame is microseconds to a few milliseconds; latency up to a few hundred ms.
+_WORK_BUCKETS = (1e-5, 3e-5, 1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 0.1)
+_LATENCY_BUCKETS = (2.5e-4, 5e-4, 1e-3, 2.5e-3, 5e-3, 1e-2, 2.5e-2, 5e-2, 0.1, 0.25, 1.0)
+
+
+class Metrics:
+    """All facecast metrics, registered in ``self.registry``."""
+
+    content_type = CONTENT_TYPE_LATEST
+
+    def __init__(self) -> None:
+        r = self.registry = CollectorRegistry(auto_describe=True)
+        self.frames_in = Counter(
+            "facecast_frames_in", "FAP frames accepted from sources", ["session"], registry=r
+        )
+        self.frames_rate_dropped = Counter(
+            "facecast_frames_rate_dropped",
+            "source frames dropped for exceeding the declared frame rate",
+            ["session"],
+            registry=r,
+        )
+        self.frames_skipped = Counter(
+            "facecast_frames_skipped",
+            "accepted frames superseded before they were deformed (deformation slower than input)",
+            ["session"],
+            registry=r,
+        )
+        self.frames_out = Counter(
+            "facecast_frames_out", "frame messages sent to viewers", ["session"], registry=r
+        )
+        self.viewer_drops = Counter(
+            "facecast_viewer_drops",
+            "frames replaced in a viewer's mailbox before it could be sent (slow viewer)",
+            ["session"],
+            registry=r,
+        )
+        self.fps_in = Gauge(
+            "facecast_fps_in", "source frames per second (last seconds)", ["session"], registry=r
+        )
+        self.fps_out = Gauge(
+            "facecast_fps_out",
+            "frames per second to viewers (last seconds)",
+            ["session"],
+            registry=r,
+        )
+        self.viewers = Gauge("facecast_viewers", "connected viewers", ["session"], registry=r)
+        self.sources = Gauge("facecast_sources", "connected sources", ["session"], registry=r)
+        self.deform_seconds = Histogram(
+            "facecast_deform_seconds",
+            "time to deform one frame for one face",
+            ["face"],
+            buckets=_WORK_BUCKETS,
+            registry=r,
+        )
+        self.encode_seconds = Histogram(
+            "facecast_encode_seconds",
+            "time to encode one frame of deltas with one codec",
+            ["codec"],
+            buckets=_WORK_BUCKETS,
+            registry=r,
+        )
+        self.latency_seconds = Histogram(
+            "facecast_latency_seconds",
+            "server-side latency: source frame arrival to the send of its message to a viewer",
+            ["session"],
+            buckets=_LATENCY_BUCKETS,
+            registry=r,
+        )
+        self.ws_closed = Counter(
+            "facecast_ws_closed",
+            "WebSocket connections closed by the server, by role and close code",
+            ["role", "code"],
+            registry=r,
+        )
+        self.recorded = Counter(
+            "facecast_recorded_frames", "frames written to recordings", ["session"], registry=r
+        )
+
+    def render(self) -> bytes:
+        """The Prometheus text exposition of this registry."""
+        return generate_latest(self.registry)

@@ -1,0 +1,546 @@
+"""Feature-point deformation weights: the initialisation step of deformation.md §2-§5.
+
+Given a mesh and its feature points (FPs), compute for every vertex P and every FP_i that
+influences it the weight W_iP (eq. 3/4) and the normalised linear coefficient of eq. (5):
+
+    c_iP = (W_iP / d_iP) / sum_k (W_kP / d_kP)     [x min(1, sum_k W_kP) in robust modes, fix 2]
+
+so that a frame is ``delta_P = sum_i c_iP D_i``. One table per distinct per-axis control set (§4).
+
+Modes (§5): ``faithful`` = fixes 1, 3, 8, 9, 10; ``robust`` (default) = + 2, 4, 5;
+``continuous`` = robust + 6. All arithmetic is float64.
+
+Shapes: vertices (V, 3) float64 mesh units; triangles (F, 3) int; fp_vertices (K,) int64;
+masks (K, 3) bool (True = the FP is a control point along that axis).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import WeightsError
+from .geodesic import EdgeGraph, distances_from, edge_graph, region_adjacency, voronoi
+
+ALGORITHM_VERSION = 1
+"""Bumped whenever the weights a given input produces change (invalidates caches)."""
+
+ProgressFn = Callable[[str, int, int], None]
+"""progress(stage, done, total): called during long computations."""
+
+# Dense per-batch distance rows are (batch, V) float64; keep a batch under this many bytes.
+_BATCH_BYTES = 64 * 2**20
+
+
+class Mode(StrEnum):
+    """Which of the §5 fixes apply."""
+
+    FAITHFUL = "faithful"
+    ROBUST = "robust"
+    CONTINUOUS = "continuous"
+
+    @classmethod
+    def parse(cls, value: str | Mode) -> Mode:
+        try:
+            return cls(value)
+        except ValueError:
+            names = ", ".join(m.value for m in cls)
+            raise WeightsError(f"unknown weights mode {value!r}: use one of {names}") from None
+
+
+@dataclass(frozen=True, slots=True)
+class WeightParams:
+    """Tunable parameters of the initialisation.
+
+    ``angle_limit``: the eq. (1) limit in radians, in (0, pi/2]: a neighbour FP_j counts for the
+    distance d of FP_i at P only if the angle (P - FP_i, FP_j - FP_i) is strictly below it.
+    """
+
+    mode: Mode = Mode.ROBUST
+    angle_limit: float = math.pi / 2
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "mode", Mode.parse(self.mode))
+        if not (0.0 < self.angle_limit <= math.pi / 2 + 1e-12):
+            raise WeightsError(
+                f"angle_limit = {self.angle_limit!r} rad: must be in (0, pi/2] "
+                "(eq. 2 needs positive cosines)"
+            )
+
+
+@dataclass(slots=True)
+class WeightTable:
+    """Weights for one control set (the FPs constrained on one or more axes).
+
+    Rows are vertices, columns are FP positions 0..K-1 in the face's FP order (only columns in
+    ``control`` occur). CSR layout, rows sorted by column.
+
+    Attributes:
+        control: (S,) int64 FP positions in this control set, ascending.
+        indptr: (V + 1,) int64.
+        columns: (nnz,) int64 FP positions.
+        coef: (nnz,) float64 normalised eq. (5) coefficients, in [0, 1].
+        weight: (nnz,) float64 raw W_iP (eq. 3), in (0, 1]; 1 at the FP itself.
+        distance: (nnz,) float64 d_iP, surface distance from the FP (0 at the FP).
+    """
+
+    control: NDArray[np.int64]
+    indptr: NDArray[np.int64]
+    columns: NDArray[np.int64]
+    coef: NDArray[np.float64]
+    weight: NDArray[np.float64]
+    distance: NDArray[np.float64]
+
+    @property
+    def vertex_count(self) -> int:
+        return int(self.indptr.shape[0] - 1)
+
+    def coef_matrix(self, k: int) -> object:
+        """scipy ``csr_matrix`` (V, k) of the eq. (5) coefficients."""
+        from scipy.sparse import csr_matrix
+
+        return csr_matrix(
+            (self.coef, self.columns, self.indptr), shape=(self.vertex_count, k), copy=False
+        )
+
+    def row_lengths(self) -> NDArray[np.int64]:
+        return np.diff(self.indptr)
+
+    def coverage(self) -> NDArray[np.float64]:
+        """(V,) float64 sum of raw weights per vertex (fix 2 fades by min(1, coverage))."""
+        rows = np.repeat(np.arange(self.vertex_count), self.row_lengths())
+        return np.bincount(rows, self.weight, minlength=self.vertex_count).astype(np.float64)
+
+
+@dataclass(slots=True)
+class Weights:
+    """All weights of one face: one :class:`WeightTable` per distinct control set.
+
+    Attributes:
+        vertex_count: V.
+        fp_vertices: (K,) int64 vertex of each FP, in the face's FP order.
+        masks: (K, 3) bool per-axis constraints.
+        params: the parameters used.
+        tables: the distinct tables.
+        axis_table: (3,) int64: table index used for axis x, y, z (-1: no FP constrained there).
+        timings: seconds per stage of the computation (not persisted).
+    """
+
+    vertex_count: int
+    fp_vertices: NDArray[np.int64]
+    masks: NDArray[np.bool_]
+    params: WeightParams
+    tables: list[WeightTable]
+    axis_table: NDArray[np.int64]
+    timings: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def fp_count(self) -> int:
+        return int(self.fp_vertices.shape[0])
+
+    @property
+    def shared(self) -> bool:
+        """True when all three axes use one table (the usual all-constrained FDP)."""
+        return bool(np.all(self.axis_table == self.axis_table[0]) and self.axis_table[0] >= 0)
+
+    def fp_weight(self, k: int) -> NDArray[np.float64]:
+        """(V,) float64 raw weight of FP position ``k`` at each vertex, max over axes."""
+        out = np.zeros(self.vertex_count)
+        for table in self.tables:
+            hit = table.columns == k
+            if np.any(hit):
+                rows = np.repeat(np.arange(self.vertex_count), table.row_lengths())[hit]
+                np.maximum.at(out, rows, table.weight[hit])
+        return out
+
+    def with_rows(
+        self,
+        cleared: NDArray[np.int64],
+        follow: NDArray[np.int64],
+        follow_fp: int | None,
+    ) -> Weights:
+        """A copy where ``cleared`` vertices have empty rows and ``follow`` vertices move
+        exactly with FP position ``follow_fp`` (on the axes where it is a control point).
+
+        Used for rigid parts: eyeballs (rotated separately), teeth and tongue (follow the jaw).
+        """
+        n = self.vertex_count
+        touched = np.zeros(n, dtype=np.bool_)
+        touched[cleared] = True
+        touched[follow] = True
+        follow_u = np.unique(follow)
+        tables = []
+        for t in self.tables:
+            rows = np.repeat(np.arange(n), t.row_lengths())
+            keep = ~touched[rows]
+            r, c = rows[keep], t.columns[keep]
+            coef, w, d = t.coef[keep], t.weight[keep], t.distance[keep]
+            if follow_fp is not None and follow_fp in t.control and follow_u.size:
+                r = np.concatenate([r, follow_u])
+                c = np.concatenate([c, np.full(follow_u.size, follow_fp, dtype=np.int64)])
+                ones = np.ones(follow_u.size)
+                coef = np.concatenate([coef, ones])
+                w = np.concatenate([w, ones])
+                d = np.concatenate([d, np.zeros(follow_u.size)])
+            order = np.lexsort((c, r))
+            indptr = np.zeros(n + 1, dtype=np.int64)
+            np.cumsum(np.bincount(r, minlength=n), out=indptr[1:])
+            tables.append(WeightTable(t.control, indptr, c[order], coef[order], w[order], d[order]))
+        return Weights(
+            n, self.fp_vertices, self.masks, self.params, tables, self.axis_table, self.timings
+        )
+
+    def apply(self, displacements: NDArray[np.floating]) -> NDArray[np.float64]:
+        """Reference eq. (5) with scipy: (K, 3) FP displacements -> (V, 3) float64 deltas.
+
+        The float64 check for the compiled kernel in :mod:`server.operator`.
+        """
+        d = np.asarray(displacements, dtype=np.float64)
+        if d.shape != (self.fp_count, 3):
+            raise WeightsError(f"FP displacements must be ({self.fp_count}, 3), got {d.shape}")
+        out = np.zeros((self.vertex_count, 3))
+        for axis in range(3):
+            t = int(self.axis_table[axis])
+            if t >= 0:
+                m = self.tables[t].coef_matrix(self.fp_count)
+                col = d[:, axis] * self.masks[:, axis]
+                out[:, axis] = m @ col  # type: ignore[operator]
+        return out
+
+
+def _validate(
+    vertices: NDArray[np.floating],
+    triangles: NDArray[np.integer],
+    fp_vertices: NDArray[np.integer],
+    masks: NDArray[np.bool_] | None,
+) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_]]:
+    verts = np.asarray(vertices, dtype=np.float64)
+    if verts.ndim != 2 or verts.shape[1] != 3 or verts.shape[0] == 0:
+        raise WeightsError(f"vertices must be a non-empty (V, 3) array, got shape {verts.shape}")
+    if not np.all(np.isfinite(verts)):
+        bad = int(np.flatnonzero(~np.all(np.isfinite(verts), axis=1))[0])
+        raise WeightsError(f"vertex {bad} has a non-finite coordinate {verts[bad].tolist()}")
+    tri = np.asarray(triangles)
+    if tri.ndim != 2 or tri.shape[1] != 3 or not np.issubdtype(tri.dtype, np.integer):
+        raise WeightsError(f"triangles must be an (F, 3) integer array, got {tri.shape}")
+    tri = tri.astype(np.int64)
+    n = verts.shape[0]
+    if tri.size and (tri.min() < 0 or tri.max() >= n):
+        bad = int(np.flatnonzero((tri < 0).any(1) | (tri >= n).any(1))[0])
+        raise WeightsError(
+            f"triangle {bad} = {tri[bad].tolist()} references a vertex outside 0..{n - 1}"
+        )
+    fps = np.asarray(fp_vertices)
+    if fps.ndim != 1 or not np.issubdtype(fps.dtype, np.integer):
+        raise WeightsError(f"fp_vertices must be a (K,) integer array, got {fps.shape}")
+    fps = fps.astype(np.int64)
+    if fps.size and (fps.min() < 0 or fps.max() >= n):
+        bad = int(np.flatnonzero((fps < 0) | (fps >= n))[0])
+        raise WeightsError(
+            f"feature point #{bad} is on vertex {int(fps[bad])}, outside the mesh's 0..{n - 1}"
+        )
+    uniq, counts = np.unique(fps, return_counts=True)
+    if np.any(counts > 1):
+        v = int(uniq[counts > 1][0])
+        who = np.flatnonzero(fps == v).tolist()
+        raise WeightsError(
+            f"feature points #{who} share vertex {v}: each FP needs its own vertex (fix 9)"
+        )
+    m = np.ones((fps.size, 3), dtype=np.bool_) if masks is None else np.asarray(masks, bool)
+    if m.shape != (fps.size, 3):
+        raise WeightsError(f"masks must be ({fps.size}, 3) bool, got {m.shape}")
+    return verts, tri, fps, m
+
+
+def compute_weights(
+    vertices: NDArray[np.floating],
+    triangles: NDArray[np.integer],
+    fp_vertices: NDArray[np.integer],
+    masks: NDArray[np.bool_] | None = None,
+    params: WeightParams | None = None,
+    progress: ProgressFn | None = None,
+) -> Weights:
+    """Run the initialisation (§2, §4, §5) and return every table.
+
+    Raises :class:`WeightsError` for unusable input (non-finite vertices, triangles or FPs out
+    of range, two FPs on one vertex).
+    """
+    params = params or WeightParams()
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    verts, tri, fps, m = _validate(vertices, triangles, fp_vertices, masks)
+    graph = edge_graph(verts, tri)
+    timings["graph"] = time.perf_counter() - t0
+
+    tables: list[WeightTable] = []
+    keys: dict[tuple[int, ...], int] = {}
+    axis_table = np.full(3, -1, dtype=np.int64)
+    for axis in range(3):
+        control = tuple(int(i) for i in np.flatnonzero(m[:, axis]))
+        if not control:
+            continue
+        if control not in keys:
+            keys[control] = len(tables)
+            tables.append(
+                _table(
+                    verts,
+                    graph,
+                    fps,
+                    np.asarray(control, dtype=np.int64),
+                    params,
+                    timings,
+                    progress,
+                )
+            )
+        axis_table[axis] = keys[control]
+    timings["total"] = time.perf_counter() - t0
+    return Weights(verts.shape[0], fps, m, params, tables, axis_table, timings)
+
+
+def _batches(limits: NDArray[np.float64], n_vertices: int) -> list[NDArray[np.int64]]:
+    """Group sources with similar Dijkstra limits into batches of bounded memory.
+
+    A batch searches every source up to the batch's largest limit, so a batch only takes
+    sources whose limit is within 25 % of its smallest: lip FPs must not search as far as the
+    forehead's.
+    """
+    size = max(1, _BATCH_BYTES // (8 * max(n_vertices, 1)))
+    order = np.argsort(limits, kind="stable")
+    out: list[NDArray[np.int64]] = []
+    start = 0
+    for i in range(1, order.size + 1):
+        if i == order.size or i - start >= size or limits[order[i]] > 1.25 * limits[order[start]]:
+            out.append(order[start:i])
+            start = i
+    return out
+
+
+def _table(
+    verts: NDArray[np.float64],
+    graph: EdgeGraph,
+    fps: NDArray[np.int64],
+    control: NDArray[np.int64],
+    params: WeightParams,
+    timings: dict[str, float],
+    progress: ProgressFn | None,
+) -> WeightTable:
+    n = verts.shape[0]
+    src = fps[control]
+    s_count = src.size
+    t = time.perf_counter()
+
+    # §2.1 regions and neighbours.
+    vor = voronoi(graph, src)
+    pairs, bound = region_adjacency(graph, vor, s_count)
+    neighbours: list[list[int]] = [[] for _ in range(s_count)]
+    limit = np.zeros(s_count)
+    for (i, j), b in zip(pairs.tolist(), bound.tolist(), strict=True):
+        neighbours[i].append(j)
+        neighbours[j].append(i)
+        limit[i] = max(limit[i], b)
+        limit[j] = max(limit[j], b)
+    timings["regions"] = timings.get("regions", 0.0) + time.perf_counter() - t
+
+    t = time.perf_counter()
+    rows_v: list[NDArray[np.int64]] = []
+    rows_k: list[NDArray[np.int64]] = []
+    rows_w: list[NDArray[np.float64]] = []
+    rows_d: list[NDArray[np.float64]] = []
+    done = 0
+    t_dij = 0.0
+    for batch in _batches(limit, n):
+        t1 = time.perf_counter()
+        # Slight slack so a path of exactly `limit` (a neighbour FP) is not cut off.
+        lim = float(limit[batch].max()) * (1.0 + 1e-9)
+        dist = distances_from(graph, src[batch], lim)
+        t_dij += time.perf_counter() - t1
+        for row, s in enumerate(batch.tolist()):
+            nb = np.asarray(sorted(neighbours[s]), dtype=np.int64)
+            d_s = dist[row]
+            d_nb = d_s[src[nb]] if nb.size else np.empty(0)
+            if nb.size and not np.all(np.isfinite(d_nb)):  # cannot happen: limit >= bound
+                raise WeightsError(f"internal: neighbour distance beyond the limit for FP #{s}")
+            lim_s = lim
+            while True:
+                picked = _influence(verts, graph, src, s, nb, d_s, d_nb, params)
+                if picked is None or params.mode is not Mode.FAITHFUL or not np.isfinite(lim_s):
+                    break
+                # Faithful 1-neighbour d = d12/cos is unbounded: widen until nothing passes at
+                # the edge of the searched disc.
+                if not _touches_frontier(graph, picked[0], d_s):
+                    break
+                lim_s = lim_s * 2.0 if lim_s * 2.0 < _graph_diameter_bound(graph) else np.inf
+                t1 = time.perf_counter()
+                d_s = distances_from(graph, src[s : s + 1], lim_s)[0]
+                t_dij += time.perf_counter() - t1
+            if picked is not None:
+                v, w, dp = picked
+                rows_v.append(v)
+                rows_k.append(np.full(v.size, control[s], dtype=np.int64))
+                rows_w.append(w)
+                rows_d.append(dp)
+            done += 1
+            if progress is not None:
+                progress("weights", done, s_count)
+    timings["dijkstra"] = timings.get("dijkstra", 0.0) + t_dij
+    timings["weights"] = timings.get("weights", 0.0) + time.perf_counter() - t - t_dij
+
+    t = time.perf_counter()
+    table = _assemble(n, src, control, params, rows_v, rows_k, rows_w, rows_d)
+    timings["assemble"] = timings.get("assemble", 0.0) + time.perf_counter() - t
+    return table
+
+
+def _graph_diameter_bound(graph: EdgeGraph) -> float:
+    return float(graph.lengths.sum())
+
+
+def _touches_frontier(
+    graph: EdgeGraph, picked: NDArray[np.int64], d_s: NDArray[np.float64]
+) -> bool:
+    """True if a picked vertex has a mesh neighbour the bounded search did not reach."""
+    ptr, idx = graph.indptr, graph.indices
+    starts, ends = ptr[picked], ptr[picked + 1]
+    lens = ends - starts
+    if lens.sum() == 0:
+        return False
+    flat = np.repeat(starts - np.cumsum(lens) + lens, lens) + np.arange(lens.sum())
+    return bool(np.any(~np.isfinite(d_s[idx[flat]])))
+
+
+def _influence(
+    verts: NDArray[np.float64],
+    graph: EdgeGraph,
+    src: NDArray[np.int64],
+    s: int,
+    nb: NDArray[np.int64],
+    d_s: NDArray[np.float64],
+    d_nb: NDArray[np.float64],
+    params: WeightParams,
+) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]] | None:
+    """FP ``s``'s influence set (§2.2-2.5): vertices, raw weights W and distances d_iP.
+
+    The FP's own vertex is not included (fix 1 sets its row separately).
+    """
+    mode = params.mode
+    origin = src[s]
+    reached = np.flatnonzero(np.isfinite(d_s))
+    reached = reached[reached != origin]
+    if reached.size == 0 or nb.size == 0:
+        return None
+    d_cap = float(d_nb.max())
+    d_p = d_s[reached]
+
+    vec = verts[reached] - verts[origin]
+    nbv = verts[src[nb]] - verts[origin]
+    norm = np.linalg.norm(vec, axis=1)
+    nb_norm = np.linalg.norm(nbv, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cos = (vec @ nbv.T) / (norm[:, None] * nb_norm[None, :])
+    # Coincident positions have no direction; treat them as straight ahead of the neighbour.
+    cos = np.where(np.isfinite(cos), np.clip(cos, -1.0, 1.0), 1.0)
+    passes = cos > math.cos(params.angle_limit)
+    n_pass = passes.sum(axis=1)
+
+    if mode is Mode.CONTINUOUS:
+        c = np.where(passes, cos, 0.0)
+        with np.errstate(divide="ignore"):
+            e = np.minimum(d_nb[None, :] / np.where(passes, cos, 1.0), d_cap)
+        num = (c * e).sum(axis=1)
+        den = c.sum(axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            d = np.where(n_pass > 0, num / den, d_cap)
+    else:
+        # The two passing neighbours with the smallest angle; ties go to the lower FP index
+        # because nb is sorted and the sort is stable (fix 10).
+        ranked = np.where(passes, cos, -np.inf)
+        order = np.argsort(-ranked, axis=1, kind="stable")
+        first = order[:, 0]
+        second = order[:, 1] if nb.size > 1 else first
+        rows = np.arange(reached.size)
+        c2, c3 = cos[rows, first], cos[rows, second]
+        d12, d13 = d_nb[first], d_nb[second]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            two = (d12 * c2 + d13 * c3) / (c2 + c3)
+            one = d12 / c2
+        if mode is Mode.FAITHFUL:
+            none = 0.0  # no influence (§2.3, faithful reading)
+        else:
+            one = np.minimum(one, d_cap)  # fix 4
+            none = d_cap  # fix 5
+        d = np.where(n_pass >= 2, two, np.where(n_pass == 1, one, none))
+
+    inside = d_p < d  # strict (fix 8)
+    if not np.any(inside):
+        return None
+    cand = reached[inside]
+    # §2.5 [impl]: the influence region grows only through passing vertices, so keep the
+    # connected piece of the passing set that contains the FP.
+    keep = _component_with(graph, origin, cand)
+    sel = np.flatnonzero(inside)[keep]
+    v = reached[sel]
+    w = np.sin(0.5 * math.pi * (1.0 - d_p[sel] / d[sel]))
+    return v, w, d_p[sel]
+
+
+def _component_with(graph: EdgeGraph, origin: int, cand: NDArray[np.int64]) -> NDArray[np.bool_]:
+    """Mask over ``cand``: vertices connected to ``origin`` through ``cand`` vertices only."""
+    from scipy.sparse.csgraph import connected_components
+
+    nodes = np.concatenate([[origin], cand])
+    sub = graph.matrix[nodes][:, nodes]  # type: ignore[index]
+    _, labels = connected_components(sub, directed=False)
+    return np.asarray(labels[1:] == labels[0])
+
+
+def _assemble(
+    n: int,
+    src: NDArray[np.int64],
+    control: NDArray[np.int64],
+    params: WeightParams,
+    rows_v: list[NDArray[np.int64]],
+    rows_k: list[NDArray[np.int64]],
+    rows_w: list[NDArray[np.float64]],
+    rows_d: list[NDArray[np.float64]],
+) -> WeightTable:
+    """Eq. (5) normalisation, fixes 1/2/3/8, and the CSR layout."""
+    if rows_v:
+        v = np.concatenate(rows_v)
+        k = np.concatenate(rows_k)
+        w = np.concatenate(rows_w)
+        dp = np.concatenate(rows_d)
+    else:
+        v = np.empty(0, np.int64)
+        k = np.empty(0, np.int64)
+        w = np.empty(0)
+        dp = np.empty(0)
+    # Fix 1: an FP's vertex moves exactly with it; whatever else reached it is dropped.
+    is_fp = np.zeros(n, dtype=np.bool_)
+    is_fp[src] = True
+    keep = ~is_fp[v]
+    v, k, w, dp = v[keep], k[keep], w[keep], dp[keep]
+
+    wd = w / dp
+    denom = np.bincount(v, wd, minlength=n)
+    coef = wd / denom[v]
+    if params.mode is not Mode.FAITHFUL:
+        coverage = np.bincount(v, w, minlength=n)
+        coef *= np.minimum(1.0, coverage)[v]  # fix 2: fade where coverage < 1
+
+    v = np.concatenate([v, src])
+    k = np.concatenate([k, control])
+    w = np.concatenate([w, np.ones(src.size)])
+    dp = np.concatenate([dp, np.zeros(src.size)])
+    coef = np.concatenate([coef, np.ones(src.size)])
+
+    order = np.lexsort((k, v))
+    v, k, w, dp, coef = v[order], k[order], w[order], dp[order], coef[order]
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(v, minlength=n), out=indptr[1:])
+    return WeightTable(control.copy(), indptr, k, coef, w, dp)

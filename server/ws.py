@@ -1,0 +1,378 @@
+"""WebSocket adapters for ``/ws/source`` and ``/ws/viewer``: protocol v1 over Starlette.
+
+The protocol rules live in :class:`protocol.connection.ServerConnection` (sans-I/O); this
+module moves bytes between it and the socket, checks credentials and rates, and hands frames to
+the hub. The handshake and control messages go through the connection object; the per-frame
+bytes a viewer receives are the hub's shared, pre-encoded messages, sent as they are.
+
+Close codes: no ``facecast.v1`` subprotocol -> the handshake is refused (HTTP 403, the
+pre-accept form of 1002); protocol faults -> the code the connection records (1002/1003/1007/
+1009); bad credentials and rate abuse -> 1008; busy session or loading mesh -> 1013; server
+shutdown -> 1001 after the viewer's mailbox is drained.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from typing import TYPE_CHECKING
+
+from starlette.websockets import WebSocket, WebSocketDisconnect
+
+from protocol.codecs import step_for
+from protocol.connection import ServerConnection
+from protocol.errors import CloseCode, WireError
+from protocol.messages import (
+    MAX_FPS,
+    SUBPROTOCOL,
+    Bye,
+    FapMessage,
+    MeshInfo,
+    Role,
+    SourceHello,
+    Status,
+    ViewerHello,
+    Welcome,
+)
+
+from .errors import AuthError
+from .hub import HubFullError, Packet, SessionBusyError, SourceLease, Viewer
+from .uploads import operator_bytes
+
+if TYPE_CHECKING:
+    from .app import AppState
+
+log = logging.getLogger(__name__)
+
+_GONE = (WebSocketDisconnect, RuntimeError, OSError)
+"""What Starlette/uvicorn raise when the peer is already gone."""
+
+
+class RateLimiter:
+    """Token bucket for one source: ``rate`` frames/s sustained, ``burst`` at once.
+
+    Frames over the budget are dropped. ``abusive`` turns True when drops persist: each drop
+    adds one to a score that drains at ``rate`` per second, and the source is closed once the
+    score passes ``2 × rate`` (a short burst over budget is only trimmed, a sustained flood
+    well above the declared rate is cut off within a fraction of a second).
+    """
+
+    __slots__ = ("_last", "_score", "_tokens", "burst", "rate")
+
+    def __init__(self, rate: float, burst: float) -> None:
+        self.rate = rate
+        self.burst = burst
+        self._tokens = burst
+        self._score = 0.0
+        self._last = time.monotonic()
+
+    def allow(self, now: float) -> bool:
+        elapsed = max(0.0, now - self._last)
+        self._last = now
+        self._tokens = min(self.burst, self._tokens + elapsed * self.rate)
+        self._score = max(0.0, self._score - elapsed * self.rate)
+        if self._tokens >= 1.0:
+            self._tokens -= 1.0
+            return True
+        self._score += 1.0
+        return False
+
+    @property
+    def abusive(self) -> bool:
+        return self._score > 2.0 * self.rate + 10.0
+
+
+class Endpoints:
+    """The two WebSocket endpoints, bound to one app's state."""
+
+    def __init__(self, state: AppState) -> None:
+        self.state = state
+
+    # -- plumbing -----------------------------------------------------------------------------
+    async def _accept(self, ws: WebSocket, role: str) -> bool:
+        offered = ws.scope.get("subprotocols") or []
+        if SUBPROTOCOL not in offered:
+            log.info("refused role=%s peer=%s reason=no-subprotocol", role, _peer(ws))
+            self.state.metrics.ws_closed.labels(role, "1002").inc()
+            await ws.close(code=CloseCode.PROTOCOL_ERROR)  # before accept: HTTP 403
+            return False
+        if self.state.hub.closing:
+            await ws.close(code=CloseCode.GOING_AWAY)
+            return False
+        await ws.accept(subprotocol=SUBPROTOCOL)
+        return True
+
+    async def _flush(self, ws: WebSocket, conn: ServerConnection) -> None:
+        for data in conn.data_to_send():
+            await ws.send_bytes(data)
+
+    async def _close(
+        self,
+        ws: WebSocket,
+        conn: ServerConnection,
+        role: str,
+        code: int | None = None,
+        reason: str | None = None,
+    ) -> None:
+        code = code if code is not None else (conn.close_code or CloseCode.NORMAL)
+        reason = reason if reason is not None else (conn.close_reason or "")
+        try:
+            await self._flush(ws, conn)
+            await ws.close(code=code, reason=reason[:120])
+        except _GONE:
+            pass
+        conn.connection_lost()
+        self.state.metrics.ws_closed.labels(role, str(code)).inc()
+
+    async def _receive(self, ws: WebSocket, conn: ServerConnection, limit: float | None) -> bool:
+        """Feed the next WebSocket message to ``conn``; False when the peer disconnected.
+
+        Raises WireError (protocol fault) or TimeoutError.
+        """
+        async with asyncio.timeout(limit):
+            message = await ws.receive()
+        if message["type"] == "websocket.disconnect":
+            conn.connection_lost()
+            return False
+        data = message.get("bytes")
+        if data is not None:
+            conn.receive_data(data)
+        else:
+            conn.receive_text(message.get("text") or "")
+        return True
+
+    async def _hello(
+        self, ws: WebSocket, conn: ServerConnection, role: str
+    ) -> SourceHello | ViewerHello | None:
+        try:
+            if not await self._receive(ws, conn, self.state.config.hello_timeout):
+                return None
+        except TimeoutError:
+            conn.fail(CloseCode.POLICY_VIOLATION, "no hello within the hello timeout")
+            await self._close(ws, conn, role)
+            return None
+        except WireError as exc:
+            log.info(
+                "protocol fault role=%s peer=%s code=%d error=%s",
+                role,
+                _peer(ws),
+                exc.close_code,
+                exc,
+            )
+            await self._close(ws, conn, role)
+            return None
+        for event in conn.events_received():
+            if isinstance(event, SourceHello | ViewerHello):
+                return event
+        await self._close(ws, conn, role)
+        return None
+
+    # -- sources ------------------------------------------------------------------------------
+    async def source(self, ws: WebSocket) -> None:
+        if not await self._accept(ws, "source"):
+            return
+        st = self.state
+        conn = ServerConnection(Role.SOURCE, max_size=st.config.max_message_bytes)
+        hello = await self._hello(ws, conn, "source")
+        if not isinstance(hello, SourceHello):
+            return
+        peer = _peer(ws)
+        try:
+            st.auth.check_source(hello.session, hello.token, _host(ws))
+        except AuthError as exc:
+            log.warning("source refused session=%s peer=%s reason=%s", hello.session, peer, exc)
+            conn.fail(CloseCode.POLICY_VIOLATION, str(exc))
+            await self._close(ws, conn, "source")
+            return
+        declared = min(hello.fps, st.config.max_source_fps)
+        budget = min(declared * st.config.rate_slack, MAX_FPS)
+        try:
+            lease = st.hub.attach_source(hello.session, declared, peer=peer)
+        except (SessionBusyError, HubFullError) as exc:
+            conn.fail(CloseCode.TRY_AGAIN_LATER, str(exc))
+            await self._close(ws, conn, "source")
+            return
+        try:
+            conn.send(Welcome(hello.session, budget))
+            await self._flush(ws, conn)
+            reader = asyncio.create_task(self._source_reader(ws, conn, lease, budget))
+            ended = asyncio.create_task(lease.ended.wait())
+            await asyncio.wait({reader, ended}, return_when=asyncio.FIRST_COMPLETED)
+            if not reader.done():  # shutdown or preemption
+                reader.cancel()
+                conn.send(Status(False, 0.0, message=lease.end_reason))
+                await self._close(ws, conn, "source", lease.end_code, lease.end_reason)
+            else:
+                ended.cancel()
+                reason = reader.result()
+                if conn.close_code is not None or reason != "disconnected":
+                    await self._close(ws, conn, "source")
+        except _GONE:
+            pass
+        finally:
+            st.hub.detach_source(lease)
+
+    async def _source_reader(
+        self, ws: WebSocket, conn: ServerConnection, lease: SourceLease, budget: float
+    ) -> str:
+        st = self.state
+        session = lease.session
+        limiter = RateLimiter(budget, burst=max(5.0, budget))
+        recorder = st.recorder
+        idle = st.config.source_idle_timeout
+        while True:
+            try:
+                if not await self._receive(ws, conn, idle):
+                    return "disconnected"
+            except TimeoutError:
+                conn.fail(CloseCode.GOING_AWAY, f"no frame for {idle:g} s")
+                return "idle"
+            except WireError as exc:
+                log.info(
+                    "protocol fault role=source session=%s code=%d error=%s",
+                    session.name,
+                    exc.close_code,
+                    exc,
+                )
+                return "protocol"
+            for event in conn.events_received():
+                if isinstance(event, FapMessage):
+                    now = time.monotonic()
+                    if not limiter.allow(now):
+                        session.count_rate_dropped()
+                        if limiter.abusive:
+                            log.warning(
+                                "source closed session=%s reason=rate budget=%.0f",
+                                session.name,
+                                budget,
+                            )
+                            conn.fail(
+                                CloseCode.POLICY_VIOLATION,
+                                f"frames far above the declared rate ({budget:g}/s)",
+                            )
+                            return "rate"
+                        continue
+                    if not st.hub.publish(lease, event.frame, now):
+                        return "superseded"
+                    if recorder is not None:
+                        recorder.record(session.name, lease.fps, event.frame, time.time())
+                elif isinstance(event, Bye):
+                    return "bye"
+
+    # -- viewers ------------------------------------------------------------------------------
+    async def viewer(self, ws: WebSocket) -> None:
+        if not await self._accept(ws, "viewer"):
+            return
+        st = self.state
+        conn = ServerConnection(Role.VIEWER, max_size=st.config.max_message_bytes)
+        hello = await self._hello(ws, conn, "viewer")
+        if not isinstance(hello, ViewerHello):
+            return
+        try:
+            st.auth.check_viewer(hello.session, hello.token, _host(ws))
+        except AuthError as exc:
+            log.warning(
+                "viewer refused session=%s peer=%s reason=%s", hello.session, _peer(ws), exc
+            )
+            conn.fail(CloseCode.POLICY_VIOLATION, str(exc))
+            await self._close(ws, conn, "viewer")
+            return
+        face_id = hello.mesh or st.faces.default_id or ""
+        entry = st.faces.get(face_id)
+        if entry is None or entry.state == "failed":
+            conn.fail(CloseCode.POLICY_VIOLATION, f"no mesh {face_id!r} on this server")
+            await self._close(ws, conn, "viewer")
+            return
+        face = entry.face
+        if face is None or entry.state != "ready":
+            conn.fail(CloseCode.TRY_AGAIN_LATER, f"mesh {face_id!r} is still loading")
+            await self._close(ws, conn, "viewer")
+            return
+        try:
+            conn.send(
+                MeshInfo(
+                    mesh=face_id,
+                    vertices=face.vertex_count,
+                    codec=hello.codec,
+                    step=step_for(face.bbox_diagonal),
+                    bbox_diagonal=face.bbox_diagonal,
+                    compact=hello.compact,
+                    faces=tuple(st.faces.ready_ids()),
+                )
+            )
+            await self._flush(ws, conn)
+            if hello.compact:
+                data, _ = await asyncio.to_thread(entry.cached, "operator", operator_bytes)
+                await ws.send_bytes(data)
+            viewer = st.hub.add_viewer(
+                hello.session, face_id, hello.codec, hello.compact, _peer(ws)
+            )
+        except HubFullError as exc:
+            conn.fail(CloseCode.TRY_AGAIN_LATER, str(exc))
+            await self._close(ws, conn, "viewer")
+            return
+        except _GONE:
+            return
+        try:
+            await self._serve_viewer(ws, conn, viewer)
+        finally:
+            st.hub.remove_viewer(viewer)
+
+    async def _serve_viewer(self, ws: WebSocket, conn: ServerConnection, viewer: Viewer) -> None:
+        sender = asyncio.create_task(self._viewer_sender(ws, viewer))
+        reader = asyncio.create_task(self._viewer_reader(ws, conn))
+        try:
+            await asyncio.wait({sender, reader}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            if not sender.done():
+                sender.cancel()
+            if not reader.done():
+                reader.cancel()
+        if sender.done() and not sender.cancelled() and sender.exception() is None:
+            # The mailbox was closed (shutdown) and drained: close with its code.
+            box = viewer.mailbox
+            await self._close(ws, conn, "viewer", box.close_code, box.close_reason)
+        elif reader.done() and not reader.cancelled() and reader.result():
+            await self._close(ws, conn, "viewer")
+
+    async def _viewer_sender(self, ws: WebSocket, viewer: Viewer) -> None:
+        box = viewer.mailbox
+        session = viewer.session
+        send = ws.send_bytes
+        while True:
+            item = await box.get()
+            if item is None:
+                return
+            if isinstance(item, Packet):
+                await send(item.data)
+                session.sent(viewer, item)
+            else:
+                await send(item)
+
+    async def _viewer_reader(self, ws: WebSocket, conn: ServerConnection) -> bool:
+        """Read until the viewer leaves; True when the server should close (bye, fault)."""
+        while True:
+            try:
+                if not await self._receive(ws, conn, None):
+                    return False
+            except WireError as exc:
+                log.info(
+                    "protocol fault role=viewer peer=%s code=%d error=%s",
+                    _peer(ws),
+                    exc.close_code,
+                    exc,
+                )
+                return True
+            for event in conn.events_received():
+                if isinstance(event, Bye):
+                    return True
+
+
+def _host(ws: WebSocket) -> str | None:
+    return ws.client.host if ws.client is not None else None
+
+
+def _peer(ws: WebSocket) -> str:
+    client = ws.client
+    return f"{client.host}:{client.port}" if client is not None else "?"

@@ -1,0 +1,257 @@
+"""Real-server fixtures: ``facecast serve`` in a subprocess on 127.0.0.1, port 0.
+
+The server is the real thing (uvicorn, websockets-sansio, the demo face); tests talk to it
+with the ``websockets`` client library and ``httpx``. Each fixture reads the URL the server
+prints, and stops it with SIGINT (a normal shutdown) at the end.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import AsyncIterator, Iterator, Mapping
+from contextlib import asynccontextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import psutil
+import pytest
+from websockets.asyncio.client import ClientConnection, connect
+from websockets.exceptions import ConnectionClosed
+
+from protocol.frame import FapFrame
+from protocol.messages import (
+    SUBPROTOCOL,
+    Codec,
+    DeltaFrame,
+    FapMessage,
+    MeshInfo,
+    Message,
+    SourceHello,
+    Status,
+    ViewerHello,
+    Welcome,
+    decode,
+    encode,
+)
+
+ROOT = Path(__file__).resolve().parents[2]
+START_TIMEOUT = 60.0
+
+
+@dataclass
+class ServerProcess:
+    """One ``facecast serve`` subprocess."""
+
+    args: list[str]
+    env: Mapping[str, str] = field(default_factory=dict)
+    proc: subprocess.Popen[str] | None = None
+    url: str = ""
+    base: str = ""
+    ws: str = ""
+    port: int = 0
+    log: list[str] = field(default_factory=list)
+    _reader: threading.Thread | None = None
+
+    def start(self) -> ServerProcess:
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", **self.env}
+        env.pop("FACECAST_CONFIG", None)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "server.cli_serve", "--host", "127.0.0.1", "--port", "0",
+             *self.args],
+            cwd=ROOT,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        ready = threading.Event()
+
+        def read() -> None:
+            assert self.proc is not None and self.proc.stdout is not None
+            for line in self.proc.stdout:
+                self.log.append(line.rstrip("\n"))
+                if line.startswith("facecast serving: "):
+                    self.url = line.split(": ", 1)[1].strip()
+                    ready.set()
+            ready.set()
+
+        self._reader = threading.Thread(target=read, daemon=True)
+        self._reader.start()
+        if not ready.wait(START_TIMEOUT) or not self.url:
+            self.stop()
+            raise RuntimeError("server did not start:\n" + "\n".join(self.log[-40:]))
+        self.base = self.url.split("/?")[0]
+        self.port = int(self.base.rsplit(":", 1)[1])
+        self.ws = self.base.replace("http://", "ws://")
+        return self
+
+    def rss(self) -> int:
+        assert self.proc is not None
+        return int(psutil.Process(self.proc.pid).memory_info().rss)
+
+    def stop(self, timeout: float = 20.0) -> int:
+        """SIGINT (uvicorn's graceful shutdown), then wait; returns the exit code."""
+        if self.proc is None:
+            return 0
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        if self._reader is not None:
+            self._reader.join(5)
+        return int(self.proc.returncode or 0)
+
+    def logged(self, text: str) -> bool:
+        return any(text in line for line in self.log)
+
+
+@pytest.fixture(scope="session")
+def weights_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("cache")
+
+
+@pytest.fixture(scope="session")
+def dev_server(weights_cache: Path) -> Iterator[ServerProcess]:
+    """Loopback, no tokens (dev mode), demo face and session, short hello timeout."""
+    server = ServerProcess(
+        ["--cache-dir", str(weights_cache)],
+        env={"FACECAST_HELLO_TIMEOUT": "1.0", "FACECAST_SOURCE_IDLE_TIMEOUT": "10"},
+    ).start()
+    yield server
+    server.stop()
+
+
+@pytest.fixture
+def spawn(weights_cache: Path) -> Iterator[Any]:
+    """Start extra servers inside one test; all are stopped afterwards."""
+    started: list[ServerProcess] = []
+
+    def start(*args: str, env: Mapping[str, str] | None = None) -> ServerProcess:
+        server = ServerProcess(["--cache-dir", str(weights_cache), *args], env or {}).start()
+        started.append(server)
+        return server
+
+    yield start
+    for server in started:
+        server.stop()
+
+
+# --- protocol helpers ------------------------------------------------------------------------
+def ws_connect(url: str, **kwargs: Any) -> Any:
+    kwargs.setdefault("subprotocols", [SUBPROTOCOL])
+    kwargs.setdefault("compression", None)
+    kwargs.setdefault("proxy", None)
+    kwargs.setdefault("max_size", 64 * 1024 * 1024)
+    kwargs.setdefault("open_timeout", 10)
+    return connect(url, **kwargs)
+
+
+async def recv_message(ws: ClientConnection, timeout: float = 5.0) -> Message:
+    data = await asyncio.wait_for(ws.recv(), timeout)
+    assert isinstance(data, bytes), "protocol v1 messages are binary"
+    return decode(data)
+
+
+async def recv_until(ws: ClientConnection, kind: type[Any], timeout: float = 5.0) -> Any:
+    """The next message of type ``kind``, skipping others (status, ...)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        msg = await recv_message(ws, max(0.01, deadline - time.monotonic()))
+        if isinstance(msg, kind):
+            return msg
+
+
+async def close_code(ws: ClientConnection, timeout: float = 5.0) -> int | None:
+    """Read until the server closes; the close code it sent."""
+    try:
+        async with asyncio.timeout(timeout):
+            while True:
+                await ws.recv()
+    except ConnectionClosed as exc:
+        return exc.rcvd.code if exc.rcvd is not None else None
+
+
+def frame(number: int, jaw: float = 0.0, t: float | None = None) -> FapFrame:
+    """A frame whose values identify it: open_jaw and head yaw follow ``number``."""
+    return FapFrame.from_mapping(
+        {3: jaw or float(10 + number % 400), 49: float(100 * (number % 50)), 31: 50.0},
+        number=number,
+        timestamp=t if t is not None else time.time(),
+    )
+
+
+@asynccontextmanager
+async def source(
+    server: ServerProcess, session: str, fps: float = 30.0, token: str | None = None
+) -> AsyncIterator[ClientConnection]:
+    async with ws_connect(f"{server.ws}/ws/source") as ws:
+        await ws.send(encode(SourceHello(session, fps, token)))
+        welcome = await recv_until(ws, Welcome)
+        assert welcome.session == session
+        yield ws
+
+
+@asynccontextmanager
+async def viewer(
+    server: ServerProcess,
+    session: str,
+    codec: Codec = Codec.F32,
+    mesh: str | None = None,
+    compact: bool = False,
+    token: str | None = None,
+    **kwargs: Any,
+) -> AsyncIterator[tuple[ClientConnection, MeshInfo]]:
+    async with ws_connect(f"{server.ws}/ws/viewer", **kwargs) as ws:
+        await ws.send(encode(ViewerHello(session, mesh, codec, token, compact)))
+        info = await recv_until(ws, MeshInfo)
+        yield ws, info
+
+
+async def send_frames(
+    ws: ClientConnection, numbers: range, fps: float, jaw: float = 0.0
+) -> None:
+    """Send frames paced on a monotonic deadline."""
+    start = time.monotonic()
+    for i, n in enumerate(numbers):
+        await ws.send(encode(FapMessage(frame(n, jaw))))
+        delay = start + (i + 1) / fps - time.monotonic()
+        if delay > 0:
+            await asyncio.sleep(delay)
+
+
+async def collect_deltas(
+    ws: ClientConnection, last: int, timeout: float = 10.0
+) -> tuple[list[DeltaFrame], list[Status]]:
+    """Delta frames until frame number ``last`` arrives (statuses on the side)."""
+    deltas: list[DeltaFrame] = []
+    statuses: list[Status] = []
+    deadline = time.monotonic() + timeout
+    while True:
+        msg = await recv_message(ws, max(0.01, deadline - time.monotonic()))
+        if isinstance(msg, DeltaFrame):
+            deltas.append(msg)
+            if msg.number >= last:
+                return deltas, statuses
+        elif isinstance(msg, Status):
+            statuses.append(msg)
+
+
+def demo_face() -> Any:
+    from server.face import Face
+
+    return Face.demo()
+
+
+def f32(payload: bytes, vertices: int) -> np.ndarray[Any, np.dtype[np.float32]]:
+    return np.frombuffer(payload, dtype="<f4").reshape(vertices, 3)

@@ -1,0 +1,173 @@
+"""Fan-out on a real server: order, late joiners, slow viewers, source loss and resume."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import time
+
+import httpx
+import numpy as np
+
+from protocol.codecs import decode_deltas
+from protocol.messages import CompactOperator, DeltaFrame, FapMessage, Status, encode
+
+from .conftest import (
+    ServerProcess,
+    collect_deltas,
+    demo_face,
+    f32,
+    frame,
+    recv_until,
+    send_frames,
+    source,
+    viewer,
+)
+from protocol.messages import Codec
+
+
+async def test_every_viewer_receives_every_frame_in_order(dev_server: ServerProcess) -> None:
+    session = "order"
+    numbers = range(1, 41)
+    async with (
+        viewer(dev_server, session, Codec.F32) as (v1, info),
+        viewer(dev_server, session, Codec.F32) as (v2, _),
+        viewer(dev_server, session, Codec.Q16Z) as (v3, info3),
+        viewer(dev_server, session, compact=True) as (v4, info4),
+        source(dev_server, session, fps=60) as src,
+    ):
+        assert info.mesh == "demo" and info.vertices > 400
+        assert info4.compact
+        operator = await recv_until(v4, CompactOperator)
+        assert operator.vertices == info4.vertices
+
+        async def compact_numbers() -> list[int]:
+            got: list[int] = []
+            while not got or got[-1] < numbers[-1]:
+                msg = await recv_until(v4, FapMessage)
+                got.append(msg.frame.number)
+            return got
+
+        results = await asyncio.gather(
+            collect_deltas(v1, numbers[-1]),
+            collect_deltas(v2, numbers[-1]),
+            collect_deltas(v3, numbers[-1]),
+            compact_numbers(),
+            send_frames(src, numbers, fps=40),
+        )
+    for deltas, _statuses in results[:3]:
+        assert [d.number for d in deltas] == list(numbers)
+    assert results[3] == list(numbers)
+
+    # The payload is the real deformation of the frame that was sent.
+    face = demo_face()
+    last = results[0][0][-1]
+    expected = face.deform(frame(numbers[-1]))
+    np.testing.assert_allclose(f32(last.payload, info.vertices), expected, atol=1e-5)
+    assert float(np.abs(expected).max()) > 0
+    # q16z decodes to the same pose within its step.
+    q = results[2][0][-1]
+    decoded = decode_deltas(Codec.Q16Z, q.payload, info3.vertices, info3.step)
+    np.testing.assert_allclose(decoded, expected, atol=info3.step)
+    # The same bytes object went to both f32 viewers: equal payloads, frame by frame.
+    assert [d.payload for d in results[0][0]] == [d.payload for d in results[1][0]]
+
+
+async def test_late_joiner_gets_the_current_pose_at_once(dev_server: ServerProcess) -> None:
+    session = "late"
+    async with source(dev_server, session, fps=30) as src:
+        await send_frames(src, range(1, 6), fps=30)
+        await asyncio.sleep(0.2)  # the source now holds still at frame 5
+        started = time.monotonic()
+        async with viewer(dev_server, session, Codec.F32) as (ws, info):
+            first = await recv_until(ws, DeltaFrame, timeout=2.0)
+            waited = time.monotonic() - started
+        assert first.number == 5
+        expected = demo_face().deform(frame(5))
+        np.testing.assert_allclose(f32(first.payload, info.vertices), expected, atol=1e-5)
+        assert waited < 2.0
+
+
+async def test_source_loss_holds_the_pose_and_a_new_source_resumes(
+    dev_server: ServerProcess,
+) -> None:
+    session = "resume"
+    async with viewer(dev_server, session, Codec.F32) as (ws, _info):
+        async with source(dev_server, session) as src:
+            status = await recv_until(ws, Status)  # may be the initial "no source" one
+            await send_frames(src, range(1, 11), fps=50)
+            deltas, _ = await collect_deltas(ws, 10)
+        # The source is gone: a status says so, and no new pose arrives.
+        gone = await recv_until(ws, Status, timeout=3.0)
+        while gone.source_present:
+            gone = await recv_until(ws, Status, timeout=3.0)
+        assert gone.source_present is False
+        try:
+            extra = await asyncio.wait_for(ws.recv(), 0.3)
+        except TimeoutError:
+            extra = None
+        assert extra is None, "no frames while the source is away"
+        async with httpx.AsyncClient(base_url=dev_server.base, trust_env=False) as http:
+            snap = (await http.get(f"/api/sessions/{session}")).json()
+        assert snap["source_present"] is False and snap["latest_frame"] == 10
+
+        async with source(dev_server, session) as src2:
+            back = await recv_until(ws, Status, timeout=3.0)
+            assert back.source_present is True
+            await send_frames(src2, range(11, 21), fps=50)
+            resumed, _ = await collect_deltas(ws, 20)
+        assert status is not None
+        assert [d.number for d in deltas] == list(range(1, 11))
+        assert [d.number for d in resumed] == list(range(11, 21))
+
+
+def _stalled_socket(port: int) -> socket.socket:
+    """A client socket with a tiny receive buffer, so a viewer that stops reading stalls fast."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    sock.connect(("127.0.0.1", port))
+    return sock
+
+
+async def test_a_stalled_viewer_does_not_slow_the_others(dev_server: ServerProcess) -> None:
+    session = "stall"
+    count = 360
+    fps = 120.0
+    async with (
+        viewer(
+            dev_server, session, Codec.F32, sock=_stalled_socket(dev_server.port), max_queue=1
+        ) as (stalled, _),
+        viewer(dev_server, session, Codec.F32) as (fast1, _),
+        viewer(dev_server, session, Codec.Q16) as (fast2, _),
+        source(dev_server, session, fps=fps) as src,
+    ):
+        rss_before = dev_server.rss()
+        started = time.monotonic()
+        results = await asyncio.gather(
+            collect_deltas(fast1, count, timeout=20),
+            collect_deltas(fast2, count, timeout=20),
+            send_frames(src, range(1, count + 1), fps=fps),
+        )
+        elapsed = time.monotonic() - started
+        rss_after = dev_server.rss()
+        async with httpx.AsyncClient(base_url=dev_server.base, trust_env=False) as http:
+            snap = (await http.get(f"/api/sessions/{session}")).json()
+        assert stalled.state.name == "OPEN"
+    for deltas, _ in results[:2]:
+        assert [d.number for d in deltas] == list(range(1, count + 1))
+    # The fast viewers kept pace with the source (3 s of frames), not with the stalled one.
+    assert elapsed < count / fps + 2.0
+    stalled_stats = [v for v in snap["viewers"] if v["sent"] < count // 2]
+    assert len(stalled_stats) == 1, snap["viewers"]
+    assert stalled_stats[0]["drops"] > 0
+    assert snap["frames_in"] >= count
+    # One frame slot per viewer: memory does not grow with the frames the stalled viewer missed.
+    assert rss_after - rss_before < 20 * 1024 * 1024
+
+
+async def test_fap_frames_from_a_viewer_are_refused(dev_server: ServerProcess) -> None:
+    from .conftest import close_code
+
+    async with viewer(dev_server, "no-publish", Codec.F32) as (ws, _):
+        await ws.send(encode(FapMessage(frame(1))))
+        assert await close_code(ws) == 1002

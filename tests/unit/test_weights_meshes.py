@@ -1,0 +1,123 @@
+"""Generated test meshes for the weights tests: a mirror-symmetric grid with a mouth-like slit.
+
+Also imported by ``tests/property/test_weights_props.py``. The tests here check the generator
+itself (so a broken fixture cannot make the weights tests pass vacuously).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from server.geodesic import edge_graph, unique_edges
+
+
+@dataclass(frozen=True)
+class SlitGrid:
+    """A planar grid, x in [-half, half] columns, rows 0..rows-1, spacing 1, z = bump.
+
+    The middle row has a slit for |column| < slit: its vertices are duplicated, the copies
+    (``lower``) belong to the triangles below, the originals (``upper``) to those above, so the
+    two lips share no edge. Triangulation and FPs are mirror-symmetric about x = 0.
+
+    Attributes:
+        vertices (V, 3) float64, triangles (F, 3) int64, fps (K,) int64 FP vertices,
+        mirror (V,) int64 vertex -> its mirror image, fp_mirror (K,) int64 FP -> mirror FP,
+        upper / lower: vertices of the two lips of the slit (same order, same positions),
+        lip_fp_upper / lip_fp_lower: FP positions of the slit's middle points (column 0).
+    """
+
+    vertices: NDArray[np.float64]
+    triangles: NDArray[np.int64]
+    fps: NDArray[np.int64]
+    mirror: NDArray[np.int64]
+    fp_mirror: NDArray[np.int64]
+    upper: NDArray[np.int64]
+    lower: NDArray[np.int64]
+    lip_fp_upper: int
+    lip_fp_lower: int
+    mid_row: int
+
+
+def slit_grid(half: int = 8, rows: int = 17, slit: int = 5, step: int = 4, bump: float = 0.0) -> SlitGrid:
+    """Build a :class:`SlitGrid` (FPs every ``step`` columns/rows, plus both slit middles)."""
+    cols = 2 * half + 1
+    mid = rows // 2
+
+    def vid(j: int, i: int) -> int:  # row j, column i in -half..half
+        return j * cols + (i + half)
+
+    xs = np.arange(-half, half + 1, dtype=np.float64)
+    ys = np.arange(rows, dtype=np.float64)
+    gx, gy = np.meshgrid(xs, ys)
+    gz = bump * np.cos(gx / half * np.pi / 2) * np.cos((gy - mid) / rows * np.pi)
+    verts = np.stack([gx.ravel(), gy.ravel(), gz.ravel()], axis=1)
+    slit_cols = [i for i in range(-half, half + 1) if abs(i) < slit]
+    dup = {vid(mid, i): verts.shape[0] + n for n, i in enumerate(slit_cols)}
+    verts = np.concatenate([verts, verts[[vid(mid, i) for i in slit_cols]]])
+
+    tris: list[list[int]] = []
+    for j in range(rows - 1):
+        for i in range(-half, half):
+            a, b, c, d = vid(j, i), vid(j, i + 1), vid(j + 1, i), vid(j + 1, i + 1)
+            if j + 1 == mid:  # the band just below the slit uses the lower copies on top
+                c, d = dup.get(c, c), dup.get(d, d)
+            if i >= 0:
+                tris += [[a, b, d], [a, d, c]]
+            else:  # mirrored diagonal
+                tris += [[a, b, c], [b, d, c]]
+    triangles = np.asarray(tris, dtype=np.int64)
+
+    n = verts.shape[0]
+    mirror = np.empty(n, dtype=np.int64)
+    for j in range(rows):
+        for i in range(-half, half + 1):
+            mirror[vid(j, i)] = vid(j, -i)
+    for i in slit_cols:
+        mirror[dup[vid(mid, i)]] = dup[vid(mid, -i)]
+
+    fp_list: list[int] = []
+    for j in range(0, rows, step):
+        for i in range(-(half // step) * step, half + 1, step):
+            if j != mid:
+                fp_list.append(vid(j, i))
+    fp_list += [vid(mid, 0), dup[vid(mid, 0)]]
+    fps = np.asarray(fp_list, dtype=np.int64)
+    pos = {int(v): k for k, v in enumerate(fps)}
+    fp_mirror = np.asarray([pos[int(mirror[v])] for v in fps], dtype=np.int64)
+    upper = np.asarray([vid(mid, i) for i in slit_cols], dtype=np.int64)
+    lower = np.asarray([dup[vid(mid, i)] for i in slit_cols], dtype=np.int64)
+    return SlitGrid(
+        verts, triangles, fps, mirror, fp_mirror, upper, lower, len(fp_list) - 2,
+        len(fp_list) - 1, mid,
+    )  # fmt: skip
+
+
+def test_slit_lips_share_no_edge() -> None:
+    g = slit_grid()
+    edges = unique_edges(g.triangles)
+    upper, lower = set(g.upper.tolist()), set(g.lower.tolist())
+    crossing = [e for e in edges.tolist() if (e[0] in upper and e[1] in lower) or
+                (e[1] in upper and e[0] in lower)]  # fmt: skip
+    assert crossing == []
+    assert np.array_equal(g.vertices[g.upper], g.vertices[g.lower])
+
+
+def test_mirror_maps_edges_to_edges() -> None:
+    g = slit_grid(bump=2.0)
+    edges = {tuple(e) for e in unique_edges(g.triangles).tolist()}
+    mirrored = {tuple(sorted((int(g.mirror[a]), int(g.mirror[b])))) for a, b in edges}
+    assert mirrored == edges
+    flipped = g.vertices[g.mirror] * np.array([-1.0, 1.0, 1.0])
+    assert np.allclose(flipped, g.vertices)
+    assert np.array_equal(g.fps[g.fp_mirror], g.mirror[g.fps])
+
+
+def test_grid_is_connected_around_the_slit() -> None:
+    from scipy.sparse.csgraph import connected_components
+
+    g = slit_grid()
+    n, _ = connected_components(edge_graph(g.vertices, g.triangles).matrix, directed=False)
+    assert n == 1
