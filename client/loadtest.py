@@ -15,7 +15,8 @@ memory (psutil on the pid when self-hosted, else ``/metrics``).
 
 ``--ramp 100,500,1000`` runs one step per count and reports the largest count *held at 30 fps*:
 median delivered fps >= 29.5, p99 latency <= ``--max-p99-ms`` (default 100 ms) and at least 99 %
-of the viewers connected. The ramp stops at the first step that is not held.
+of the viewers connected. The ramp stops after two consecutive steps that are not held (one
+miss may be noise on a shared machine); the report's ``max_viewers_held`` is the largest held.
 
 Sessions other than the built-in demo (which the server animates itself at 30 fps) get
 ``--sources`` synthetic sources paced at 30 fps by this process; with M > 1 sources the sessions
@@ -207,17 +208,35 @@ def _read_port(proc: subprocess.Popen[str], lines: list[str], timeout: float) ->
     return found[0] if found else None
 
 
+def _listening_pid(url: str) -> int | None:
+    """The pid listening on ``url``'s loopback port, when this user may see it (else None)."""
+    import psutil
+
+    port = urlsplit(url).port
+    if port is None:
+        return None
+    try:
+        for conn in psutil.net_connections(kind="tcp"):
+            if conn.status == psutil.CONN_LISTEN and conn.laddr and conn.laddr.port == port:
+                return int(conn.pid) if conn.pid is not None else None
+    except (psutil.Error, OSError):
+        return None
+    return None
+
+
 class ServerProbe:
     """Server CPU % and RSS: psutil on the pid when known, else the Prometheus ``/metrics``."""
 
     def __init__(self, server: ServerHandle) -> None:
         self._base = http_base(server.url)
         self._proc: Any = None
-        if server.pid is not None:
+        pid = server.pid if server.pid is not None else _listening_pid(server.url)
+        self.method = "psutil" if pid is not None else "/metrics"
+        if pid is not None:
             import psutil
 
             with contextlib.suppress(psutil.Error):
-                self._proc = psutil.Process(server.pid)
+                self._proc = psutil.Process(pid)
                 self._proc.cpu_percent(None)
         self._last: tuple[float, float] | None = None
         self.cpu: list[float] = []
@@ -498,7 +517,7 @@ async def run_step(
             "cpu_mean": float(np.mean(probe.cpu)) if probe.cpu else None,
             "cpu_max": float(np.max(probe.cpu)) if probe.cpu else None,
             "rss_mib_max": float(np.max(probe.rss)) if probe.rss else None,
-            "source": "psutil" if server.pid is not None else "/metrics",
+            "source": probe.method,
         },
         "warnings": warnings,
         "errors": errors,
@@ -538,6 +557,7 @@ async def run_loadtest(cfg: LoadtestConfig, progress: Callable[[str], None]) -> 
         server = ServerHandle(cfg.url)
     started = time.time()
     steps: list[dict[str, Any]] = []
+    misses = 0
     try:
         probe = ServerProbe(server)
         for viewers in cfg.steps:
@@ -551,7 +571,8 @@ async def run_loadtest(cfg: LoadtestConfig, progress: Callable[[str], None]) -> 
                 f"({step['latency_basis']}), gaps/viewer {step['gaps_per_viewer']:.2f}, "
                 f"{step['bytes_per_frame']:.0f} B/frame"
             )
-            if not step["held"]:
+            misses = 0 if step["held"] else misses + 1
+            if misses >= 2:
                 break
     finally:
         if cfg.url is None:

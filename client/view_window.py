@@ -427,7 +427,8 @@ def run_window(
     """Open a pyglet window showing the live face with fps and latency; blocks until closed.
 
     ``frames`` / ``seconds`` > 0 close the window after that many frames / seconds (scripts and
-    tests under Xvfb); ``snapshot`` saves the last rendered image (with its text) on exit.
+    tests under Xvfb); ``snapshot`` saves the window's pixels as read back from GL on exit (the
+    rendered image with the text drawn over it, if the GL cannot be read back).
     """
     pyglet = _import_pyglet()
     shared = _Shared()
@@ -486,8 +487,23 @@ def run_window(
         label2.text = f"{count} frames, {gaps} gaps" + (f"  error: {error}" if error else "")
         elapsed = time.monotonic() - state["started"]
         if (frames and count >= frames) or (seconds and elapsed >= seconds) or shared.done.is_set():
+            if snapshot is not None:
+                state["grab"] = grab()
             window.close()
             pyglet.app.exit()
+
+    def grab() -> NDArray[np.uint8] | None:
+        """The window's own pixels (what GL drew, text included), top row first."""
+        try:
+            window.switch_to()
+            on_draw()
+            buffer = pyglet.image.get_buffer_manager().get_color_buffer().get_image_data()
+            raw = buffer.get_data("RGB", buffer.width * 3)
+        except Exception as exc:  # a GL without readback: fall back to the rendered image
+            log.warning("cannot read the window back (%s); saving the rendered image", exc)
+            return None
+        pixels = np.frombuffer(raw, dtype=np.uint8).reshape(buffer.height, buffer.width, 3)
+        return np.ascontiguousarray(pixels[::-1])
 
     pyglet.clock.schedule_interval(tick, 1 / 60)
     try:
@@ -514,7 +530,10 @@ def run_window(
             raise final_error
         raise ClientError(str(final_error))
     if snapshot is not None:
-        save_png(draw_overlay(state["image"], [label.text, label2.text]), snapshot)
+        grabbed = state.get("grab")
+        if grabbed is None:
+            grabbed = draw_overlay(state["image"], [label.text, label2.text])
+        save_png(grabbed, snapshot)
     return result
 
 

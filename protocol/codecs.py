@@ -18,7 +18,7 @@ frames or skip ahead at any time.
     against zstd is measured in ``server/bench_codec.py`` (see PROTOCOL.md).
 
 The step is a per-mesh constant announced in ``mesh_info``: :func:`step_for` picks
-``2e-4 × bbox diagonal``, so the error is ≤ 1e-4 × diagonal and codes reach ±6.5 diagonals.
+``1.99e-4 × bbox diagonal``, so the error is < 1e-4 × diagonal and codes reach ±6.5 diagonals.
 """
 
 from __future__ import annotations
@@ -35,8 +35,10 @@ from .messages import Codec
 Q16_MAX: Final = 32767
 """Largest |code|; -32768 is never produced (the range stays symmetric)."""
 
-STEP_FRACTION: Final = 2e-4
-"""Default step as a fraction of the bbox diagonal: max error = 1e-4 × diagonal."""
+STEP_FRACTION: Final = 1.99e-4
+"""Default step as a fraction of the bbox diagonal. Rounding costs step/2 = 0.995e-4 × diagonal;
+the 0.5 % margin absorbs the float32 rounding of the decoded value, so the total error stays
+under 1e-4 × diagonal. Codes still reach ±32767 × step = ±6.5 diagonals."""
 
 DEFLATE_LEVEL: Final = 1
 """zlib level for q16z: level 1 is within a few per cent of level 6 on deltas, several × faster."""

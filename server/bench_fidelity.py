@@ -237,3 +237,123 @@ def score(
         if len(sel):
             result["regions"][region] = float(errors[:, sel].mean())
     return result
+
+
+def _default_track() -> Path:
+    return Path("..") / "shared" / "realdata" / "tracks" / "single_face_mediapipe478.npz"
+
+
+def _regions(
+    neutral: Array, fp_vertices: NDArray[np.int64], points: tuple[FeaturePoint, ...]
+) -> dict[str, NDArray[np.int64]]:
+    fp_pos = neutral[fp_vertices]
+    nearest = np.argmin(np.linalg.norm(neutral[:, None] - fp_pos[None], axis=-1), axis=1)
+    names = np.array([region_of(p) for p in points])
+    per_vertex = names[nearest]
+    return {r: np.flatnonzero(per_vertex == r) for r in REGIONS if np.any(per_vertex == r)}
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    """Score every deformer on the track; returns the JSON-ready report."""
+    from .face import Face
+
+    track_path = Path(args.track) if args.track else _default_track()
+    if not track_path.is_file():
+        raise FileNotFoundError(f"track file {track_path} not found (pass --track FILE.npz)")
+    track = load_mediapipe_track(track_path)
+    print(f"fidelity: {track_path.name}: {len(track.points)} frames", file=sys.stderr)
+    faces = {mode: Face.demo(mode=mode) for mode in ("faithful", "robust", "continuous")}
+    face = faces["robust"]
+    neutral = np.asarray(face.neutral, dtype=np.float64)
+    fp_vertices = np.asarray(face.weights.fp_vertices, dtype=np.int64)
+    truth, _ = aligned_displacements(track, neutral, args.neutral)
+    left_pupil = face.fdp.position("3.5", neutral)
+    right_pupil = face.fdp.position("3.6", neutral)
+    if left_pupil is None or right_pupil is None:
+        raise ValueError("the demo FDP lacks the pupils 3.5/3.6 needed for the IPD")
+    ipd = float(np.linalg.norm(left_pupil - right_pupil))
+    regions = _regions(neutral, fp_vertices, face.feature_points)
+
+    if args.fit_track:
+        fit = load_mediapipe_track(Path(args.fit_track))
+        fit_truth, _ = aligned_displacements(fit, neutral, args.neutral)
+        scored = truth
+        fit_note = f"fitted on {Path(args.fit_track).name}, scored on {track_path.name}"
+    else:
+        half = len(truth) // 2
+        fit_truth, scored = truth[:half], truth[half:]
+        fit_note = (
+            f"fitted on the first {half} frames of {track_path.name}, scored on the other "
+            f"{len(truth) - half}; every other deformer is scored on those same frames"
+        )
+    deformers: dict[str, Deformer] = {
+        "none": lambda d: np.zeros_like(neutral),
+        "raised_cosine": raised_cosine_deformer(neutral, fp_vertices),
+        "thin_plate_spline": thin_plate_deformer(neutral, fp_vertices),
+    }
+    for mode, f in faces.items():
+        deformers[f"paper_{mode}"] = f.weights.apply
+    deformers["fitted_linear_bound"] = fitted_linear_bound(fit_truth[:, fp_vertices], fit_truth)
+    results = []
+    for name, deformer in deformers.items():
+        print(f"fidelity: scoring {name}", file=sys.stderr)
+        results.append(score(name, deformer, scored, fp_vertices, neutral, regions, ipd))
+    by_name = {r["deformer"]: r for r in results}
+    robust = by_name["paper_robust"]["mean"]
+    report: dict[str, Any] = {
+        "track": track_path.name,
+        "frames_scored": len(scored),
+        "neutral_frame": args.neutral,
+        "ipd_mesh_units": ipd,
+        "units": "mesh units of the canonical face (cm)",
+        "fit": fit_note,
+        "results": results,
+        "goals": {
+            "robust_vs_tps": robust / by_name["thin_plate_spline"]["mean"],
+            "robust_vs_raised_cosine": robust / by_name["raised_cosine"]["mean"],
+            "robust_lip_crossings": by_name["paper_robust"]["lip_crossing_frames"],
+            "targets": "robust/tps <= 0.6, robust/raised_cosine <= 0.8, zero lip crossings",
+        },
+    }
+    if args.plot:
+        _plot(results, Path(args.plot))
+    return report
+
+
+def _plot(results: list[dict[str, Any]], out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [r["deformer"] for r in results]
+    fig, ax = plt.subplots(figsize=(8, 4))
+    x = np.arange(len(names))
+    ax.bar(x - 0.2, [r["mean_ipd"] for r in results], 0.4, label="mean")
+    ax.bar(x + 0.2, [r["p95_ipd"] for r in results], 0.4, label="95th percentile")
+    ax.set_xticks(x, names, rotation=30, ha="right")
+    ax.set_ylabel("vertex error / inter-pupil distance")
+    ax.set_title("Deformer fidelity on a tracked real face (non-FP vertices)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    print(f"wrote {out}", file=sys.stderr)
+
+
+def register_bench(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = subparsers.add_parser("fidelity", help="deformer error against a tracked real face")
+    p.add_argument("--track", metavar="FILE.npz", help="MediaPipe track (default: realdata)")
+    p.add_argument("--fit-track", metavar="FILE.npz", help="track to fit the linear bound on")
+    p.add_argument("--neutral", type=int, default=0, help="neutral frame index (default 0)")
+    p.add_argument("--json", metavar="OUT", help="also write the JSON report to OUT")
+    p.add_argument("--plot", metavar="OUT.png", help="bar chart of the errors")
+    p.add_argument("--quick", action="store_true", help="accepted for bench all; no effect")
+    p.set_defaults(func=_main)
+
+
+def _main(args: argparse.Namespace) -> int:
+    from .cli_bench import write_report
+
+    write_report(run(args), args.json)
+    return 0

@@ -60,6 +60,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         result = func(args)
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:
+        # stdout was closed early (e.g. piped into `head`): not an error of ours.
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except Exception as exc:  # the user-facing boundary: our errors become one clear line
         from protocol.errors import ProtocolError
 

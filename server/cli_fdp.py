@@ -32,6 +32,13 @@ def register(subparsers: Any) -> None:
     imp.add_argument("input", help="Xface .fdp or old-Greta *_FDPs.txt")
     imp.add_argument("--mesh", required=True, help="the mesh the FDP belongs to")
     imp.add_argument("--out", required=True, help="output .json path")
+    imp.add_argument(
+        "--point",
+        action="append",
+        default=[],
+        metavar="FP=VERTEX",
+        help="add or replace a feature point, e.g. --point 9.15=2151 (repeatable)",
+    )
     imp.set_defaults(func=_import)
 
 
@@ -87,6 +94,7 @@ def _import(args: argparse.Namespace) -> int:
 
     raw = parse_fdp_file(args.input)
     mesh = _load_mesh(args.mesh)
+    _apply_point_options(raw, args.point)
     fdp = resolve_fdp(raw, mesh, strict=False)
     notes = list(fdp.warnings) + detach_far_points(fdp, mesh)
     fdp.mesh_name = Path(args.mesh).name if args.mesh != DEMO else None
@@ -99,3 +107,23 @@ def _import(args: argparse.Namespace) -> int:
         f"FAPU0 given: {', '.join(u.value for u in fdp.fapu0) or 'none'}"
     )
     return 0
+
+
+def _apply_point_options(raw: Any, options: list[str]) -> None:
+    from protocol.errors import TableError
+    from protocol.feature_points import FeaturePoint
+
+    from .errors import FdpError
+    from .fdp_formats import RawPoint
+
+    for option in options:
+        label, sep, vertex = option.partition("=")
+        try:
+            key = FeaturePoint.parse(label)
+            index = int(vertex)
+        except (TableError, ValueError) as exc:
+            raise FdpError(f"--point {option!r}: expected FP=VERTEX, e.g. 9.15=2151") from exc
+        if not sep:
+            raise FdpError(f"--point {option!r}: expected FP=VERTEX, e.g. 9.15=2151")
+        raw.points = [p for p in raw.points if p.fp != key]
+        raw.points.append(RawPoint(fp=key, vertex=index, item=f"--point {option}"))

@@ -135,6 +135,11 @@ def resolve_fdp(raw: RawFdp, mesh: Mesh, *, strict: bool = True) -> Fdp:
     """
     src = raw.source
     warnings = list(raw.warnings)
+    if raw.mesh and Path(raw.mesh).name != Path(mesh.source).name:
+        warnings.append(
+            f"{src}: made for mesh {raw.mesh!r}, used with {Path(mesh.source).name!r}; "
+            "check that the vertex order is the same"
+        )
     points: dict[FeaturePoint, FdpPoint] = {}
     references: dict[FeaturePoint, NDArray[np.float64]] = {}
     owner: dict[int, FeaturePoint] = {}
@@ -283,7 +288,8 @@ def fdp_to_raw(fdp: Fdp) -> RawFdp:
     for p in fdp.points.values():
         raw.points.append(RawPoint(fp=p.fp, vertex=p.vertex, mask=p.mask))
     for key, pos in fdp.reference_points.items():
-        raw.points.append(RawPoint(fp=key, position=tuple(float(c) for c in pos), snap=False))  # type: ignore[arg-type]
+        xyz = (float(pos[0]), float(pos[1]), float(pos[2]))
+        raw.points.append(RawPoint(fp=key, position=xyz, snap=False))
     raw.fapu0 = dict(fdp.fapu0)
     for part in fdp.rigid_parts:
         raw.rigid_parts.append(

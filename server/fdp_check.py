@@ -24,6 +24,7 @@ output and the web heat-map. Checks, in order:
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import asdict, dataclass
 from enum import Enum
 from pathlib import Path
@@ -54,6 +55,8 @@ PLAUSIBLE_RATIOS: dict[tuple[Fapu, Fapu], tuple[float, float]] = {
     (Fapu.ES, Fapu.ENS): (0.8, 2.0),
     (Fapu.IRISD, Fapu.ES): (0.05, 0.6),
 }
+
+_FP_IN_MESSAGE = re.compile(r"\(FP (\d+\.\d+)\)")
 
 _EYEBALL_FAPS = {"left_eye": (23, 25, 27), "right_eye": (24, 26, 28)}
 
@@ -109,8 +112,15 @@ def check_fdp(mesh: Mesh, fdp: RawFdp | str | Path) -> list[Finding]:
     findings += _duplicates(raw, mesh)
     resolved = resolve_fdp(raw, mesh, strict=False)
     for w in raw.warnings:
+        m = _FP_IN_MESSAGE.search(w)
         findings.append(
-            _find(Severity.INFO, "import", w, "nothing to do unless the point is needed")
+            _find(
+                Severity.INFO,
+                "import",
+                w,
+                "nothing to do unless the point is needed",
+                point=FeaturePoint.parse(m.group(1)) if m else None,
+            )
         )
     if resolved.head_pivot_estimated and resolved.head_pivot is not None:
         findings.append(
@@ -262,7 +272,8 @@ def _missing(fdp: Fdp) -> list[Finding]:
                     Severity.INFO,
                     "missing",
                     f"FP {key} ({key.description}) is off the mesh: FAPs {names} will do nothing",
-                    "expected for pupils of a face without eyeballs; otherwise put it on a vertex",
+                    "expected when the mesh lacks that part (eyeballs, tongue); otherwise put it "
+                    "on a vertex",
                     point=key,
                 )
             )

@@ -128,37 +128,49 @@ class Voronoi:
         distance: (V,) float64 distance to the nearest source (``inf`` if unreachable).
         region: (V,) int64 position in ``sources`` of the owning source, -1 if unreachable.
             Ties are broken by (distance, source position), as deformation.md §2.1 fixes.
+        owners: (V, ceil(S / 64)) uint64 bitset of *every* nearest source (all the tied
+            ones). Neighbour detection uses it, so that a tie on a mirror plane does not make
+            the left FP a neighbour while its mirror image is not.
     """
 
     distance: NDArray[np.float64]
     region: NDArray[np.int64]
+    owners: NDArray[np.uint64]
 
 
 def voronoi(graph: EdgeGraph, sources: NDArray[np.integer]) -> Voronoi:
     """Grow a region from every source at once; each vertex joins the first that reaches it.
 
     scipy's multi-source Dijkstra gives the distances, but its choice among equally near
-    sources depends on heap order. We re-derive the owner deterministically: a vertex belongs to
-    the lowest-numbered region among the neighbours that lie on one of its shortest paths,
-    which, processed in order of distance, equals "lowest source index among the nearest".
+    sources depends on heap order. We re-derive the owners deterministically, visiting vertices
+    by increasing distance: a vertex's nearest sources are the union of those of its
+    neighbours that lie on one of its shortest paths, and its region the lowest of them.
     """
     from scipy.sparse.csgraph import dijkstra
 
     src = np.asarray(sources, dtype=np.int64)
     n = int(graph.matrix.shape[0])  # type: ignore[attr-defined]
+    words = max(1, (src.size + 63) // 64)
     if src.size == 0:
-        return Voronoi(np.full(n, np.inf), np.full(n, -1, dtype=np.int64))
+        return Voronoi(
+            np.full(n, np.inf), np.full(n, -1, dtype=np.int64), np.zeros((n, 1), np.uint64)
+        )
     dist = np.asarray(dijkstra(graph.matrix, directed=False, indices=src, min_only=True))
     order = np.argsort(dist, kind="stable")
-    region = _assign_regions(
+    region = np.full(n, -1, dtype=np.int64)
+    owners = np.zeros((n, words), dtype=np.uint64)
+    _assign_regions(
         graph.indptr.astype(np.int64),
         graph.indices.astype(np.int64),
         graph.data,
         dist,
         order.astype(np.int64),
         src,
+        _TIE_RTOL,
+        region,
+        owners,
     )
-    return Voronoi(dist, region)
+    return Voronoi(dist, region, owners)
 
 
 def _assign_regions_py(
@@ -169,10 +181,12 @@ def _assign_regions_py(
     order: NDArray[np.int64],
     sources: NDArray[np.int64],
     rtol: float,
-) -> NDArray[np.int64]:
-    """Owner of every vertex, visiting vertices by increasing distance (compiled by numba)."""
+    region: NDArray[np.int64],
+    owners: NDArray[np.uint64],
+) -> None:
+    """Fill ``region`` and ``owners`` (compiled by numba)."""
     n = dist.shape[0]
-    region = np.full(n, -1, dtype=np.int64)
+    words = owners.shape[1]
     is_source = np.full(n, -1, dtype=np.int64)
     for s in range(sources.shape[0]):
         if is_source[sources[s]] < 0:
@@ -183,32 +197,100 @@ def _assign_regions_py(
         if not np.isfinite(dv):
             break
         if is_source[v] >= 0:
-            region[v] = is_source[v]
+            s = is_source[v]
+            region[v] = s
+            owners[v, s // 64] = np.uint64(1) << np.uint64(s % 64)
             continue
         best = -1
         slack = dv * rtol
         for k in range(indptr[v], indptr[v + 1]):
             u = indices[k]
             ru = region[u]
-            if ru >= 0 and dist[u] + data[k] <= dv + slack and (best < 0 or ru < best):
-                best = ru
+            if ru >= 0 and dist[u] + data[k] <= dv + slack:
+                if best < 0 or ru < best:
+                    best = ru
+                for w in range(words):
+                    owners[v, w] |= owners[u, w]
         region[v] = best
-    return region
 
 
-_assign_regions_jit = numba.njit(cache=True)(_assign_regions_py)
-
-
-def _assign_regions(
-    indptr: NDArray[np.int64],
-    indices: NDArray[np.int64],
-    data: NDArray[np.float64],
+def _pair_bounds_py(
+    edges: NDArray[np.int64],
+    lengths: NDArray[np.float64],
     dist: NDArray[np.float64],
-    order: NDArray[np.int64],
-    sources: NDArray[np.int64],
-) -> NDArray[np.int64]:
-    out = _assign_regions_jit(indptr, indices, data, dist, order, sources, _TIE_RTOL)
-    return np.asarray(out, dtype=np.int64)
+    owners: NDArray[np.uint64],
+    n_sources: int,
+) -> NDArray[np.float64]:
+    """(S, S) min over joining edges of dist(u) + |uw| + dist(w); inf for non-neighbours."""
+    bound = np.full((n_sources, n_sources), np.inf)
+    words = owners.shape[1]
+    for e in range(edges.shape[0]):
+        u, w = edges[e, 0], edges[e, 1]
+        if not (np.isfinite(dist[u]) and np.isfinite(dist[w])):
+            continue
+        through = dist[u] + lengths[e] + dist[w]
+        same = True
+        for x in range(words):
+            if owners[u, x] != owners[w, x]:
+                same = False
+        if same:  # any pair in a shared owner set is handled by the tied-vertex pass below
+            continue
+        for xa in range(words):
+            a_bits = owners[u, xa]
+            while a_bits:
+                low = a_bits & (~a_bits + np.uint64(1))
+                i = xa * 64 + _bit_index(low)
+                a_bits ^= low
+                for xb in range(words):
+                    b_bits = owners[w, xb]
+                    while b_bits:
+                        lowb = b_bits & (~b_bits + np.uint64(1))
+                        j = xb * 64 + _bit_index(lowb)
+                        b_bits ^= lowb
+                        if i != j and through < bound[i, j]:
+                            bound[i, j] = through
+                            bound[j, i] = through
+    # A tied vertex is itself on the border of all its regions.
+    for v in range(owners.shape[0]):
+        if not np.isfinite(dist[v]):
+            continue
+        count = 0
+        for x in range(words):
+            bits = owners[v, x]
+            while bits:
+                bits &= bits - np.uint64(1)
+                count += 1
+        if count < 2:
+            continue
+        ids = np.empty(count, dtype=np.int64)
+        c = 0
+        for x in range(words):
+            bits = owners[v, x]
+            while bits:
+                low = bits & (~bits + np.uint64(1))
+                ids[c] = x * 64 + _bit_index(low)
+                c += 1
+                bits ^= low
+        for a in range(count):
+            for b in range(a + 1, count):
+                if 2.0 * dist[v] < bound[ids[a], ids[b]]:
+                    bound[ids[a], ids[b]] = 2.0 * dist[v]
+                    bound[ids[b], ids[a]] = 2.0 * dist[v]
+    return bound
+
+
+def _bit_index_py(bit: np.uint64) -> int:
+    """Position of the single set bit of ``bit``."""
+    i = 0
+    while bit > np.uint64(1):
+        bit >>= np.uint64(1)
+        i += 1
+    return i
+
+
+_bit_index = numba.njit(cache=True, inline="always")(_bit_index_py)
+_assign_regions = numba.njit(cache=True)(_assign_regions_py)
+_pair_bounds = numba.njit(cache=True)(_pair_bounds_py)
 
 
 def region_adjacency(
@@ -216,23 +298,17 @@ def region_adjacency(
 ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
     """Pairs of neighbouring regions (an edge joins them) and an upper bound on their distance.
 
+    Tied vertices count for every region they are nearest to (see :class:`Voronoi`).
+
     Returns:
-        pairs: (M, 2) int64 region pairs (i < j).
+        pairs: (M, 2) int64 region pairs (i < j), sorted.
         bound: (M,) float64 — for each pair, min over joining edges (u, w) of
             dist(u) + |uw| + dist(w), an upper bound on the source-to-source surface distance.
     """
-    e = graph.edges
-    ru, rw = vor.region[e[:, 0]], vor.region[e[:, 1]]
-    cross = (ru != rw) & (ru >= 0) & (rw >= 0)
-    if not np.any(cross):
-        return np.empty((0, 2), dtype=np.int64), np.empty(0)
-    a, b = ru[cross], rw[cross]
-    lo, hi = np.minimum(a, b), np.maximum(a, b)
-    through = vor.distance[e[cross, 0]] + graph.lengths[cross] + vor.distance[e[cross, 1]]
-    key = lo * n_sources + hi
-    uniq = unique_int(key)
-    inverse = np.searchsorted(uniq, key)
-    bound = np.full(uniq.size, np.inf)
-    np.minimum.at(bound, inverse, through)
-    pairs = np.stack([uniq // n_sources, uniq % n_sources], axis=1)
-    return pairs, bound
+    bounds = np.asarray(
+        _pair_bounds(graph.edges, graph.lengths, vor.distance, vor.owners, n_sources)
+    )
+    i, j = np.triu_indices(n_sources, 1)
+    ok = np.isfinite(bounds[i, j])
+    pairs = np.stack([i[ok], j[ok]], axis=1).astype(np.int64)
+    return pairs, bounds[i[ok], j[ok]].astype(np.float64)

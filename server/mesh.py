@@ -153,8 +153,9 @@ class Mesh:
             return labels
         ids, counts = np.unique(raw[used], return_counts=True)
         order = ids[np.argsort(-counts, kind="stable")]
-        remap = {int(old): new for new, old in enumerate(order.tolist())}
-        labels[used] = [remap[int(r)] for r in raw[used]]
+        remap = np.full(int(raw.max()) + 1, -1, dtype=np.int64)
+        remap[order] = np.arange(len(order), dtype=np.int64)
+        labels[used] = remap[raw[used]]
         return labels
 
     def component_count(self) -> int:

@@ -18,7 +18,9 @@ Neutral frame: ``neutral=N`` uses frame N. Otherwise (auto) the frame whose mout
 closed and, among those within 1 % of the face size of that minimum, whose eyes are the most
 open: mouth = distance 2.2–2.3 (else 8.1–8.2), eyes = mean of 3.1–3.3 and 3.2–3.4, both
 divided by the RMS radius of the head points so that moving towards the camera does not
-matter. Without those points it falls back to the first frame with a complete head.
+matter (distances in the image plane for trackers whose depth is a model guess), and both
+median-filtered over 5 frames so that one mistracked frame is never chosen. Without those
+points it falls back to the first frame with a complete head.
 """
 
 from __future__ import annotations
@@ -45,6 +47,9 @@ Progress = Callable[[int, int], None]
 
 NEUTRAL_MOUTH_TOLERANCE = 0.01
 """Mouth gaps within this fraction of the head radius of the smallest count as closed."""
+
+NEUTRAL_SMOOTHING = 5
+"""Frames of the running median applied to the mouth and eye measures before choosing."""
 
 
 @dataclass(slots=True)
@@ -150,24 +155,62 @@ class TrackResult:
 
 
 def _distance(track: Track, a: str, b: str) -> Array | None:
+    """Per-frame distance of two FPs; in the image plane when the tracker's depth is a guess."""
     rows = {fp: i for i, fp in enumerate(track.labels)}
     ia, ib = rows.get(FeaturePoint.parse(a)), rows.get(FeaturePoint.parse(b))
     if ia is None or ib is None:
         return None
-    return np.asarray(np.linalg.norm(track.points[:, ia] - track.points[:, ib], axis=1))
+    axes = slice(None) if track.use_depth else slice(0, 2)
+    diff = track.points[:, ia, axes] - track.points[:, ib, axes]
+    return np.asarray(np.linalg.norm(diff, axis=1))
 
 
 def _head_radius(track: Track) -> Array:
-    head = track.head
+    head = track.head if track.use_depth else track.head[:, :, :2]
     complete = np.all(np.isfinite(head), axis=(1, 2))
-    centred = head - np.nanmean(head, axis=1, keepdims=True)
-    radius = np.sqrt(np.nanmean(np.sum(centred**2, axis=2), axis=1))
-    radius[~complete] = np.nan
-    return np.asarray(radius)
+    radius = np.full(head.shape[0], np.nan)
+    full = head[complete]
+    centred = full - full.mean(axis=1, keepdims=True)
+    radius[complete] = np.sqrt(np.mean(np.sum(centred**2, axis=2), axis=1))
+    return radius
+
+
+def _running_median(x: Array, width: int) -> Array:
+    """Centred running median over ``width`` frames, ignoring NaN (NaN if a window has none)."""
+    half = width // 2
+    windows = np.lib.stride_tricks.sliding_window_view(
+        np.pad(x, half, constant_values=np.nan), width
+    )
+    out = np.full(x.shape, np.nan)
+    ok = np.isfinite(windows).any(axis=1)
+    out[ok] = np.nanmedian(windows[ok], axis=1)
+    return out
+
+
+def _measure(
+    track: Track, pairs: tuple[tuple[str, str], ...], usable: NDArray[np.bool_]
+) -> Array | None:
+    """Mean FP-pair distance / head radius, median-smoothed; None if never measurable."""
+    found = [d for d in (_distance(track, a, b) for a, b in pairs) if d is not None]
+    if not found:
+        return None
+    raw = np.mean(found, axis=0) / _head_radius(track)
+    raw[~usable] = np.nan
+    if not np.isfinite(raw).any():
+        return None
+    smooth = _running_median(raw, NEUTRAL_SMOOTHING)
+    smooth[~np.isfinite(raw)] = np.nan  # the neutral frame itself must be fully tracked
+    return smooth
 
 
 def choose_neutral(track: Track) -> tuple[int, str]:
-    """The auto-picked neutral frame and why (module doc)."""
+    """The auto-picked neutral frame and why (module doc).
+
+    The measures are median-filtered over :data:`NEUTRAL_SMOOTHING` frames first: taking the
+    maximum eye opening of raw per-frame values would favour a single mistracked frame (the
+    first frame of the py-feat MediaPipe clip is one), and that error would then sit in every
+    FAP of the take.
+    """
     radius = _head_radius(track)
     usable = np.isfinite(radius) & (radius > 0)
     if not usable.any():
@@ -175,33 +218,25 @@ def choose_neutral(track: Track) -> tuple[int, str]:
             f"{track.source}: no frame shows all {track.head.shape[1]} head points; "
             "pass --neutral N for a frame where the face is fully tracked"
         )
-    mouth = _distance(track, "2.2", "2.3")
-    mouth_name = "2.2-2.3"
-    if mouth is None or not np.isfinite(mouth[usable]).any():
-        mouth, mouth_name = _distance(track, "8.1", "8.2"), "8.1-8.2"
-    lids = [
-        d for d in (_distance(track, "3.1", "3.3"), _distance(track, "3.2", "3.4")) if d is not None
-    ]
-    eyes = np.mean(lids, axis=0) if lids else None
+    mouth, mouth_name = _measure(track, (("2.2", "2.3"),), usable), "2.2-2.3"
+    if mouth is None:
+        mouth, mouth_name = _measure(track, (("8.1", "8.2"),), usable), "8.1-8.2"
+    eyes = _measure(track, (("3.1", "3.3"), ("3.2", "3.4")), usable)
     candidates = usable.copy()
-    reason = []
-    if mouth is not None and np.isfinite(mouth[candidates]).any():
-        m = mouth / radius
-        candidates &= np.isfinite(m)
-        closed = float(np.nanmin(m[candidates]))
-        candidates &= m <= closed + NEUTRAL_MOUTH_TOLERANCE
+    reason: list[str] = []
+    if mouth is not None:
+        candidates &= np.isfinite(mouth)
+        closed = float(np.min(mouth[candidates]))
+        candidates &= mouth <= closed + NEUTRAL_MOUTH_TOLERANCE
         reason.append(f"mouth {mouth_name} most closed")
     if eyes is not None and np.isfinite(eyes[candidates]).any():
-        e = np.where(candidates, eyes / radius, -np.inf)
-        e[~np.isfinite(e)] = -np.inf
+        candidates &= np.isfinite(eyes)
         reason.append("eyes most open")
-        return int(np.argmax(e)), "auto: " + ", ".join(reason)
-    if reason:
-        m = np.where(candidates, mouth / radius if mouth is not None else 0.0, np.inf)
-        return int(np.nanargmin(m)), "auto: " + ", ".join(reason)
-    return int(
-        np.flatnonzero(usable)[0]
-    ), "auto: first frame with a complete head (no lip/eye points)"
+        return int(np.argmax(np.where(candidates, eyes, -np.inf))), "auto: " + ", ".join(reason)
+    if mouth is not None:
+        return int(np.argmin(np.where(candidates, mouth, np.inf))), "auto: " + ", ".join(reason)
+    first = int(np.flatnonzero(usable)[0])
+    return first, "auto: first frame with a complete head (no lip or eyelid points)"
 
 
 def _fit_rms(pose: RigidPose, neutral: Array, current: Array) -> float:

@@ -8,6 +8,7 @@ test on any of them.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -239,7 +240,10 @@ class FapSource:
         self.number = 0
         self.lock = threading.Lock()
         self.stopped = threading.Event()
-        self.conn = connect(f"{ws_base}/ws/source", subprotocols=[SUBPROTOCOL])
+        self.exits = contextlib.ExitStack()
+        self.conn = self.exits.enter_context(
+            connect(f"{ws_base}/ws/source", subprotocols=[SUBPROTOCOL])
+        )
         self.conn.send(encode(SourceHello(session, fps)))
         reply = decode(self.conn.recv(timeout=10))
         if not isinstance(reply, Welcome):
@@ -273,7 +277,7 @@ class FapSource:
     def close(self) -> None:
         self.stopped.set()
         self.thread.join(5)
-        self.conn.close()
+        self.exits.close()
 
 
 @pytest.fixture

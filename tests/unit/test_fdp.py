@@ -261,3 +261,20 @@ def test_detach_far_points() -> None:
     assert fdp.reference_points[fp("6.1")].tolist() == [0.0, -4.2, 12.0]
     assert len(notes) == 1
     assert "6.1" in notes[0]
+
+
+def test_documented_example_parses() -> None:
+    docs = Path(__file__).resolve().parents[2] / "docs" / "FDP.md"
+    text = docs.read_text(encoding="utf-8")
+    example = text.split("```json\n", 1)[1].split("```", 1)[0]
+    raw = parse_json(example, "docs/FDP.md")
+    assert raw.mesh == "head.glb"
+    assert {p.fp.label for p in raw.points} == {"2.1", "2.2", "4.1", "3.5", "8.3"}
+    assert raw.fapu0 == {Fapu.MNS: 1.9, Fapu.ES: 6.3}
+    assert [r.name for r in raw.rigid_parts] == ["left_eye", "right_eye", "lower_teeth"]
+    assert raw.visemes[10] == {3: 400.0, 5: -20.0}
+
+
+def test_mesh_name_mismatch_is_a_warning(tmp_path: Path) -> None:
+    fdp = load_fdp(write(tmp_path, doc(mesh="other.obj")), toy_mesh())
+    assert any("made for mesh 'other.obj'" in w for w in fdp.warnings)

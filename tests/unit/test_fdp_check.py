@@ -250,3 +250,46 @@ def test_cli_import_xface_needs_matching_mesh(realdata: Path, tmp_path: Path) ->
              "--mesh", str(realdata / "meshes/greta_head/greta_head.obj"),
              "--out", str(tmp_path / "x.json")]
         )  # fmt: skip
+
+
+def test_cli_import_point_option_completes_greta(realdata: Path, tmp_path: Path) -> None:
+    from protocol.faps import DISTANCE_FAPUS
+    from server.fdp import compute_fapu0
+
+    mesh_path = realdata / "meshes/greta_head/greta_head.obj"
+    out = tmp_path / "greta.fdp.json"
+    argv = ["fdp", "import", str(realdata / "meshes/greta_head/greta_FDPs.txt"),
+            "--mesh", str(mesh_path), "--out", str(out), "--point", "9.15=2151"]  # fmt: skip
+    assert run_cli(argv) == 0
+    mesh = load_mesh(mesh_path)
+    fdp = load_fdp(out, mesh)
+    assert fdp.vertex("9.15") == 2151
+    assert set(compute_fapu0(fdp, mesh.vertices)) == set(DISTANCE_FAPUS)
+    assert not [f for f in check_fdp(mesh, out) if f.severity is Severity.ERROR]
+
+
+def test_cli_import_bad_point_option(realdata: Path, tmp_path: Path) -> None:
+    from server.errors import FdpError
+
+    argv = ["fdp", "import", str(realdata / "meshes/greta_head/greta_FDPs.txt"),
+            "--mesh", str(realdata / "meshes/greta_head/greta_head.obj"),
+            "--out", str(tmp_path / "x.json"), "--point", "9.16=3"]  # fmt: skip
+    with pytest.raises(FdpError, match=r"--point '9\.16=3': expected FP=VERTEX"):
+        run_cli(argv)
+
+
+def test_mirrored_mesh_reported(package: Path, demo_raw: RawFdp) -> None:
+    mesh = demo.demo_mesh(package)
+    mirrored = Mesh(mesh.vertices * [-1, 1, 1], mesh.faces[:, ::-1], source="mirrored.obj")
+    findings = check_fdp(mirrored, demo_raw)
+    side = [f for f in findings if f.code == "side"]
+    assert any("mesh is mirrored" in f.message for f in side)
+    assert {f.point for f in side if f.point} >= {"2.4", "3.7", "8.10"}
+    assert any(f.code == "fapu" and f.severity is Severity.ERROR for f in findings)  # ES0 < 0
+
+
+def test_upper_below_lower_reported() -> None:
+    mesh, content = _toy()
+    pts = content["points"]
+    pts["2.2"], pts["2.3"] = pts["2.3"], pts["2.2"]
+    assert codes(_lint(mesh, content))["order"] == ["2.2"]

@@ -99,8 +99,9 @@ def test_point_cloud_is_not_a_mesh(tmp_path: Path) -> None:
         load_mesh(path)
 
 
-def test_nan_vertex_named(tmp_path: Path) -> None:
-    text = "v 0 0 0\nv 1 0 0\nv nan 1 0\nv 0 0 1\nf 1 2 3\nf 1 2 4\n"
+@pytest.mark.parametrize("bad", ["nan", "inf", "-inf"])
+def test_non_finite_vertex_named(tmp_path: Path, bad: str) -> None:
+    text = f"v 0 0 0\nv 1 0 0\nv {bad} 1 0\nv 0 0 1\nf 1 2 3\nf 1 2 4\n"
     path = _write(tmp_path / "nan.obj", text)
     with pytest.raises(MeshError, match=r"nan\.obj: vertex 2 \(0-based\) has a non-finite"):
         load_mesh(path)

@@ -133,7 +133,11 @@ def test_head_angles_invert_head_rotation(angles: tuple[float, float, float]) ->
 
 def test_fapu_substitutes_are_reported() -> None:
     face = load_face(outer_lip_only=True)
-    pts = {fp: p for fp, p in zip(face.labels, face.points, strict=True) if fp not in (FP("3.5"), FP("3.6"))}
+    pts = {
+        fp: p
+        for fp, p in zip(face.labels, face.points, strict=True)
+        if fp not in (FP("3.5"), FP("3.6"))
+    }
     m = measure_fapu(pts)
     assert m.fapu0[Fapu.ES] == pytest.approx(64.0)  # eye-corner midpoints (18+46)/2 * 2
     assert m.fapu0[Fapu.MNS] == pytest.approx(31.0)  # 9.15 to the 8.1/8.2 midpoint (-76)

@@ -16,7 +16,13 @@ from client.tracking.faps_from_points import INNER_FROM_OUTER
 from client.tracking.headmotion import METHODS, Method
 from client.tracking.pipeline import track_faps
 from protocol.faps import AU_RADIANS, FAPS, fap, fap_index
-from tests.unit.test_tracking_synth import SynthFace, load_face, random_motion, synth_fapu0, synth_track
+from tests.unit.test_tracking_synth import (
+    SynthFace,
+    load_face,
+    random_motion,
+    synth_fapu0,
+    synth_track,
+)
 
 FRAMES = 40
 HEAD = (48, 49, 50)
@@ -42,9 +48,7 @@ def _known_faps(
 def _measurable(face: SynthFace) -> tuple[int, ...]:
     labels = set(face.labels)
     return tuple(
-        f.number
-        for f in FAPS
-        if f.motion.value == "translation" and f.feature_point in labels
+        f.number for f in FAPS if f.motion.value == "translation" and f.feature_point in labels
     )
 
 
@@ -102,7 +106,9 @@ def _noise_errors(method: Method) -> dict[str, float]:
         [(got[1:, n - 1] - known[1:, n - 1]) * unit_mm(n) for n in translational]
     )
     # unidirectional FAPs are clamped at 0, which only ever reduces their error
-    err_fap = {n: float(np.sqrt(np.mean((got[1:, n - 1] - known[1:, n - 1]) ** 2))) for n in produced}
+    err_fap = {
+        n: float(np.sqrt(np.mean((got[1:, n - 1] - known[1:, n - 1]) ** 2))) for n in produced
+    }
     head_deg = np.degrees((got[1:, 47:50] - known[1:, 47:50]) * AU_RADIANS)
     return {
         "fp_rms_mm": float(np.sqrt(np.mean(err_mm**2))),
@@ -128,7 +134,10 @@ def test_error_at_half_a_millimetre_of_noise(
     figures = noise_figures[method]
     for key, value in figures.items():
         record_property(f"{method}_{key}", round(value, 4))
-    print(f"\n{method} @ {NOISE_MM} mm noise: " + ", ".join(f"{k}={v:.3f}" for k, v in figures.items()))
+    print(
+        f"\n{method} @ {NOISE_MM} mm noise: "
+        + ", ".join(f"{k}={v:.3f}" for k, v in figures.items())
+    )
     # Four head markers ~150 mm apart, face points up to ~150 mm from them: tracking.md's
     # Monte-Carlo (3 markers) gives ~1.1° and ~2.3 mm; with 4 markers both must stay below.
     assert figures["head_rms_deg"] < 1.0

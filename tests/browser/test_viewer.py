@@ -1,0 +1,177 @@
+"""The web viewer against a real server: frames arrive, the page deforms exactly as the server,
+the puppeteer panel drives a second viewer, the heat-map colours the mesh, and the per-frame
+update cost of a 10k-vertex face is measured in the page."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+from collections.abc import Callable
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+
+from .conftest import Browser, FapSource, Page, Server
+
+pytestmark = pytest.mark.browser
+
+JAW = {3: 800.0}
+
+
+@cache
+def demo_face() -> Any:
+    from server.face import Face
+
+    return Face.demo()
+
+
+def expected_positions(faps: dict[int, float]) -> NDArray[np.float32]:
+    """Neutral + the server's deformation of ``faps``: (V, 3) float32, mesh units."""
+    face = demo_face()
+    return np.asarray(face.neutral + face.deform(faps), dtype=np.float32)
+
+
+def page_positions(page: Page) -> NDArray[np.float32]:
+    values = page.page.evaluate("window.__facecast.positions()")
+    return np.asarray(values, dtype=np.float32).reshape(-1, 3)
+
+
+def wait_positions(
+    page: Page, expected: NDArray[np.float32], tolerance: float, timeout: float = 15.0
+) -> float:
+    """Poll until the page's positions match ``expected``; returns the max error."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    error = float("inf")
+    while time.monotonic() < deadline:
+        got = page_positions(page)
+        if got.shape == expected.shape:
+            error = float(np.abs(got - expected).max())
+            if error <= tolerance:
+                return error
+        page.page.wait_for_timeout(100)
+    raise AssertionError(f"page positions never matched the server's: max error {error}")
+
+
+def screenshot(page: Page) -> NDArray[np.uint8]:
+    from PIL import Image
+
+    page.page.evaluate("window.__facecast.renderNow()")
+    png = page.page.locator("#view canvas").screenshot()
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
+
+
+def test_demo_session_streams_frames(server: Server, pages: Browser) -> None:
+    page = pages.open(f"{server.base}/?session=demo")
+    page.wait_for("s.ready && s.stats.framesIn >= 30", timeout=30)
+    s = page.state()
+    assert s["mesh"] == "demo"
+    assert s["info"]["vertices"] == demo_face().vertex_count
+    assert s["stats"]["codec"] == "q16z"
+    assert s["stats"]["bytesPerFrame"] > 0
+    assert s["status"] is not None and s["status"]["source"] is True
+    hud = page.page.locator("#hud").inner_text()
+    for field in ("frames in", "rendered", "latency", "drops", "bytes/frame", "codec"):
+        assert field in hud
+    # the demo animation moves the face: positions are not the neutral ones
+    moved = np.abs(page_positions(page) - demo_face().neutral).max()
+    assert moved > 0
+    page.assert_clean()
+
+
+@pytest.mark.parametrize("codec", ["q16z", "f32", "compact"])
+def test_page_deforms_like_the_server(
+    server: Server, pages: Browser, fap_source: Callable[..., FapSource], codec: str
+) -> None:
+    session = f"jaw-{codec}"
+    source = fap_source(session)
+    query = "codec=f32&compact=1" if codec == "compact" else f"codec={codec}"
+    page = pages.open(f"{server.base}/?session={session}&{query}")
+    page.wait_for("s.ready && s.lastFrame !== null", timeout=30)
+    neutral = expected_positions({})
+    wait_positions(page, neutral, 1e-6)
+    closed = screenshot(page)
+
+    source.set(JAW)
+    state = page.state()
+    step = state["info"]["step"]
+    # q16z: each component within step/2 (+ float32 rounding); f32 exact up to rounding;
+    # compact: the page's own float32 arithmetic over the sparse operator
+    tolerance = {"q16z": step / 2 + 1e-5, "f32": 1e-5, "compact": 1e-4}[codec]
+    expected = expected_positions(JAW)
+    error = wait_positions(page, expected, tolerance)
+    print(f"\n{codec}: max |page - server| = {error:.3g} mesh units (bound {tolerance:.3g})")
+    assert page.state()["mode"] == ("compact" if codec == "compact" else "deltas")
+    jaw = demo_face().feature_point_vertex("2.1")
+    assert page_positions(page)[jaw, 1] < neutral[jaw, 1], "the chin went down"
+
+    opened = screenshot(page)
+    changed = np.abs(opened.astype(int) - closed.astype(int)).sum(axis=2) > 30
+    assert changed.mean() > 0.002, f"only {changed.mean():.4%} of the pixels changed"
+    page.assert_clean()
+
+
+def test_slider_drives_a_second_viewer(server: Server, pages: Browser) -> None:
+    session = "puppet"
+    puppeteer = pages.open(f"{server.base}/?session={session}&source=1")
+    puppeteer.wait_for("s.ready && s.source && s.source.ready", timeout=30)
+    watcher = pages.open(f"{server.base}/?session={session}")
+    watcher.wait_for("s.ready && s.status && s.status.source", timeout=30)
+    neutral = expected_positions({})
+    wait_positions(watcher, neutral, 1e-3)
+
+    puppeteer.page.locator("#fap-3").fill("1000")  # a person dragging open_jaw
+    assert puppeteer.page.locator('output[for="fap-3"]').inner_text() == "1000"
+    tolerance = watcher.state()["info"]["step"] / 2 + 1e-5
+    wait_positions(watcher, expected_positions({3: 1000.0}), tolerance)
+
+    puppeteer.page.locator("#neutral").click()
+    wait_positions(watcher, neutral, tolerance)
+    puppeteer.assert_clean()
+    watcher.assert_clean()
+
+
+def test_heatmap_colours_the_mesh(server: Server, pages: Browser) -> None:
+    page = pages.open(f"{server.base}/?session=demo")
+    page.wait_for("s.ready", timeout=30)
+    page.page.wait_for_function("document.querySelectorAll('#feature-point option').length > 10")
+    plain = screenshot(page)
+    page.page.select_option("#feature-point", "8.3")  # the left lip corner: a wide region
+    page.wait_for("s.heatmap.fp === '8.3' && s.heatmap.nonZero > 0")
+    colors = np.asarray(page.page.evaluate("window.__facecast.colors()")).reshape(-1, 3)
+    weights = demo_face().fp_weights("8.3")
+    assert page.state()["heatmap"]["nonZero"] == int(np.count_nonzero(weights > 0))
+    distinct = np.unique(np.round(colors, 3), axis=0)
+    assert len(distinct) > 10, "the heat-map is not a ramp of colours"
+    # the hottest vertex is the feature point's own (weight 1)
+    hottest = int(np.argmax(colors[:, 0] + colors[:, 1] - colors[:, 2]))
+    assert weights[hottest] == pytest.approx(weights.max())
+    heat = screenshot(page)
+    assert np.abs(heat.astype(int) - plain.astype(int)).sum(axis=2).mean() > 1
+    assert page.state()["findings"] is not None
+    assert page.page.locator("#findings li").count() == page.state()["findings"]
+    page.assert_clean()
+
+
+def test_update_cost_of_a_10k_vertex_face(server: Server, pages: Browser) -> None:
+    """Decode (q16) + positions + normals per frame in the page; reported, loosely bounded."""
+    page = pages.open(f"{server.base}/?session=demo")
+    page.wait_for("s.ready", timeout=30)
+    result = page.page.evaluate("window.__facecast.bench({vertices: 10000, frames: 300})")
+    print(
+        "\nper-frame update of a {vertices}-vertex face ({triangles} triangles): "
+        "mean {meanMs:.3f} ms, median {medianMs:.3f} ms, p90 {p90Ms:.3f} ms "
+        "(decode {decodeMs:.3f}, apply {applyMs:.3f}, normals {normalsMs:.3f})".format(**result)
+    )
+    out = os.environ.get("FACECAST_BENCH_JSON")
+    if out:
+        Path(out).write_text(json.dumps({"browser_update": result}, indent=1))
+    assert result["vertices"] >= 10000
+    assert result["meanMs"] < 5.0, result  # generous: the target is < 1 ms
+    page.assert_clean()

@@ -1,0 +1,202 @@
+"""SourceClient / ViewerClient against a scripted WebSocket server on loopback.
+
+A minimal facecast.v1 peer (websockets' asyncio server) lets each test decide exactly when the
+connection drops and with which close code, which the real server cannot be made to do on cue.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import AsyncIterator, Awaitable, Callable
+from contextlib import asynccontextmanager
+
+import numpy as np
+import pytest
+from websockets.asyncio.server import ServerConnection, serve
+from websockets.typing import Subprotocol
+
+from client.backoff import BackoffPolicy
+from client.errors import ConnectError
+from client.source import ServerRefused, SourceClient, endpoint_url, http_base
+from client.viewer import ViewerClient
+from protocol.codecs import encode_deltas
+from protocol.frame import FapFrame
+from protocol.messages import (
+    SUBPROTOCOL,
+    Codec,
+    DeltaFrame,
+    ErrorMessage,
+    FapMessage,
+    MeshInfo,
+    SourceHello,
+    ViewerHello,
+    Welcome,
+    decode,
+    encode,
+)
+
+FAST = BackoffPolicy(initial=0.01, maximum=0.05, jitter=0.0, max_attempts=20)
+V = 5
+STEP = 1e-3
+
+Handler = Callable[[ServerConnection], Awaitable[None]]
+
+
+@asynccontextmanager
+async def scripted(handler: Handler, subprotocol: str | None = SUBPROTOCOL) -> AsyncIterator[str]:
+    """A loopback server running ``handler`` per connection; yields its ws:// base URL."""
+    protocols = [Subprotocol(subprotocol)] if subprotocol else None
+
+    def select(conn: ServerConnection, offered: object) -> Subprotocol | None:
+        return Subprotocol(subprotocol) if subprotocol else None
+
+    async with serve(
+        handler, "127.0.0.1", 0, subprotocols=protocols, select_subprotocol=select
+    ) as server:
+        port = next(iter(server.sockets)).getsockname()[1]
+        yield f"ws://127.0.0.1:{port}"
+
+
+async def test_source_reconnects_after_a_drop_and_counts_it() -> None:
+    connections: list[list[FapFrame]] = []
+
+    async def handler(ws: ServerConnection) -> None:
+        hello = decode(await ws.recv())  # type: ignore[arg-type]
+        assert isinstance(hello, SourceHello)
+        await ws.send(encode(Welcome(hello.session, 60.0)))
+        frames: list[FapFrame] = []
+        connections.append(frames)
+        async for data in ws:
+            msg = decode(data)  # type: ignore[arg-type]
+            if isinstance(msg, FapMessage):
+                frames.append(msg.frame)
+                if len(connections) == 1 and len(frames) == 3:
+                    await ws.close(1011, "simulated crash")
+                    return
+
+    async with (
+        scripted(handler) as url,
+        SourceClient(url, "s1", fps=30, backoff=FAST) as source,
+    ):
+        sent = []
+        for i in range(10):
+            sent.append(await source.send(FapFrame.from_mapping({3: 100.0 + i}, number=i + 1)))
+            await asyncio.sleep(0.02)
+        counters = source.counters
+    assert counters.reconnects == 1
+    assert counters.sent + counters.dropped == 10
+    assert counters.dropped >= 1
+    assert sent.count(False) == counters.dropped
+    assert len(connections) == 2
+    assert [f.number for f in connections[0]] == [1, 2, 3]
+    # Frames carry a Unix timestamp stamped at send time.
+    stamp = connections[1][-1].timestamp
+    assert stamp is not None
+    assert abs(stamp - time.time()) < 5
+
+
+async def test_source_refused_by_error_message_is_not_retried() -> None:
+    attempts = 0
+
+    async def handler(ws: ServerConnection) -> None:
+        nonlocal attempts
+        attempts += 1
+        await ws.recv()
+        await ws.send(encode(ErrorMessage(1008, "bad source token")))
+        await ws.close(1008, "bad source token")
+
+    async with scripted(handler) as url:
+        with pytest.raises(ServerRefused, match="bad source token") as info:
+            async with SourceClient(url, "s1", token="nope", backoff=FAST):
+                pass
+    assert info.value.close_code == 1008
+    assert "token" in str(info.value)
+    assert attempts == 1
+
+
+async def test_wrong_subprotocol_is_a_clear_connect_error() -> None:
+    async def handler(ws: ServerConnection) -> None:
+        await ws.recv()
+
+    async with scripted(handler, subprotocol=None) as url:
+        with pytest.raises(ServerRefused, match=r"facecast\.v1"):
+            async with SourceClient(url, "s1"):
+                pass
+
+
+async def test_nothing_listening_is_a_connect_error() -> None:
+    async with scripted(lambda ws: ws.wait_closed()) as url:
+        pass  # the server is closed again: its port refuses connections now
+    with pytest.raises(ConnectError, match="cannot connect") as info:
+        async with ViewerClient(url, "s1"):
+            pass
+    assert not isinstance(info.value, ServerRefused)
+
+
+async def test_viewer_counts_gaps_decodes_and_reconnects() -> None:
+    deltas = np.arange(V * 3, dtype=np.float32).reshape(V, 3) * 1e-3
+    plans = [[1, 2, 5, 6], [7, 8]]  # frame numbers sent on the first and second connection
+
+    async def handler(ws: ServerConnection) -> None:
+        hello = decode(await ws.recv())  # type: ignore[arg-type]
+        assert isinstance(hello, ViewerHello)
+        await ws.send(encode(MeshInfo("m", V, hello.codec, STEP, 1.0)))
+        plan = plans.pop(0) if plans else []
+        for n in plan:
+            payload = encode_deltas(hello.codec, deltas * n, STEP)
+            await ws.send(encode(DeltaFrame(n, time.time(), time.time(), hello.codec, payload)))
+        if plans:
+            await ws.close(1001, "restarting")
+        else:
+            await ws.wait_closed()
+
+    async with scripted(handler) as url, ViewerClient(url, "s1", codec="q16", backoff=FAST) as v:
+        got = []
+        async for update in v:
+            got.append(update)
+            if update.number == 8:
+                break
+        counters = v.counters
+    assert [u.number for u in got] == [1, 2, 5, 6, 7, 8]
+    assert counters.gaps == 2  # 3 and 4
+    assert counters.reconnects == 1
+    for u in got:
+        assert u.deltas is not None
+        assert u.deltas.shape == (V, 3)
+        assert u.deltas.dtype == np.float32
+        np.testing.assert_allclose(u.deltas, deltas * u.number, atol=STEP / 2 + 1e-7)
+        assert u.latency is not None
+        assert 0 <= u.latency < 5
+
+
+async def test_viewer_policy_close_raises_instead_of_retrying() -> None:
+    async def handler(ws: ServerConnection) -> None:
+        await ws.recv()
+        await ws.send(encode(MeshInfo("m", V, Codec.F32, STEP, 1.0)))
+        await ws.close(1008, "viewer token revoked")
+
+    async with scripted(handler) as url, ViewerClient(url, "s1", codec="f32", backoff=FAST) as v:
+        with pytest.raises(ServerRefused, match="revoked") as info:
+            async for _ in v:
+                pass
+    assert info.value.close_code == 1008
+
+
+@pytest.mark.parametrize(
+    ("given", "role", "expected"),
+    [
+        ("ws://127.0.0.1:8765", "source", "ws://127.0.0.1:8765/ws/source"),
+        ("http://127.0.0.1:8765/", "viewer", "ws://127.0.0.1:8765/ws/viewer"),
+        ("ws://h:1/ws/viewer", "viewer", "ws://h:1/ws/viewer"),
+        ("https://h/prefix", "source", "wss://h/prefix/ws/source"),
+    ],
+)
+def test_endpoint_url(given: str, role: str, expected: str) -> None:
+    assert endpoint_url(given, role) == expected
+
+
+def test_http_base_and_bad_urls() -> None:
+    assert http_base("ws://127.0.0.1:9/ws/viewer") == "http://127.0.0.1:9"
+    with pytest.raises(ConnectError, match="not a ws"):
+        endpoint_url("ftp://x", "source")

@@ -1,0 +1,151 @@
+"""The Python viewer: the software rasteriser, headless snapshots, and the window under Xvfb."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import importlib.util
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from client.source import SourceClient
+from client.view_window import SoftwareRenderer, run_headless
+from protocol.frame import FapFrame
+
+from .conftest import ServerProcess
+
+BACKGROUND = (24, 26, 32)
+
+
+def _two_triangles() -> tuple[np.ndarray, np.ndarray]:
+    """A big far triangle and a small near one in front of its centre."""
+    vertices = np.array(
+        [
+            [-1.0, -1.0, 0.0],
+            [1.0, -1.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [-0.2, -0.2, 0.5],
+            [0.2, -0.2, 0.5],
+            [0.0, 0.2, 0.5],
+        ],
+        dtype=np.float32,
+    )
+    return vertices, np.array([[0, 1, 2], [3, 4, 5]], dtype=np.int64)
+
+
+def test_rasteriser_fills_triangles_and_keeps_the_background() -> None:
+    vertices, triangles = _two_triangles()
+    image = SoftwareRenderer(triangles[:1], vertices, 64, 64).render(vertices)
+    assert image.shape == (64, 64, 3)
+    assert image.dtype == np.uint8
+    assert tuple(image[32, 32]) != BACKGROUND  # inside the triangle
+    assert tuple(image[2, 2]) == BACKGROUND  # outside, top-left corner
+    covered = np.any(image != BACKGROUND, axis=2).mean()
+    assert 0.3 < covered < 0.6  # half the framed square, minus the margin
+
+
+@pytest.mark.parametrize("order", [[0, 1], [1, 0]])
+def test_z_buffer_shows_the_nearest_triangle_whatever_the_order(order: list[int]) -> None:
+    vertices, triangles = _two_triangles()
+    # Tilt the near triangle so its shade differs from the far one's.
+    vertices[3:, 2] += np.array([0.0, 0.3, 0.0], dtype=np.float32)
+    renderer = SoftwareRenderer(triangles[order], vertices, 64, 64)
+    image = renderer.render(vertices)
+    far_only = SoftwareRenderer(triangles[:1], vertices, 64, 64).render(vertices)
+    near_only = SoftwareRenderer(triangles[1:], vertices, 64, 64).render(vertices)
+    centre = (33, 32)
+    assert tuple(image[centre]) == tuple(near_only[centre])
+    assert tuple(image[centre]) != tuple(far_only[centre])
+
+
+def test_rasteriser_is_deterministic_and_checks_shapes() -> None:
+    vertices, triangles = _two_triangles()
+    renderer = SoftwareRenderer(triangles, vertices, 48, 48)
+    assert np.array_equal(renderer.render(vertices), renderer.render(vertices.copy()))
+    with pytest.raises(ValueError, match="vertices must be"):
+        renderer.render(vertices[:3])
+    with pytest.raises(ValueError, match="triangle indices"):
+        SoftwareRenderer(np.array([[0, 1, 9]]), vertices, 48, 48)
+
+
+async def _hold_jaw_open(url: str, session: str, stop: asyncio.Event) -> None:
+    async with SourceClient(url, session, fps=30) as source:
+        n = 1
+        while not stop.is_set():
+            await source.send(FapFrame.from_mapping({3: 600.0}, number=n))
+            n += 1
+            await asyncio.sleep(1 / 30)
+
+
+async def test_snapshot_differs_when_the_jaw_opens(
+    dev_server: ServerProcess, tmp_path: Path
+) -> None:
+    session = "clients-jaw"
+    neutral_a, neutral_b, jaw = (tmp_path / f"{n}.png" for n in ("a", "b", "jaw"))
+    for path in (neutral_a, neutral_b):
+        result = await run_headless(dev_server.ws, session, frames=0, snapshot=path, size=160)
+        assert result.frames == 0
+    assert neutral_a.read_bytes() == neutral_b.read_bytes()  # deterministic pixels
+
+    stop = asyncio.Event()
+    source = asyncio.create_task(_hold_jaw_open(dev_server.ws, session, stop))
+    try:
+        result = await run_headless(
+            dev_server.ws, session, frames=5, snapshot=jaw, size=160, wait=15.0
+        )
+    finally:
+        stop.set()
+        with contextlib.suppress(Exception):
+            await asyncio.wait_for(source, 5.0)
+    assert result.frames == 5
+    assert result.latency_p50_ms < 2000
+
+    a = np.asarray(Image.open(neutral_a).convert("RGB"))
+    b = np.asarray(Image.open(jaw).convert("RGB"))
+    changed = np.any(a != b, axis=2)
+    assert changed.sum() > 50
+    rows = np.flatnonzero(changed.any(axis=1))
+    # An open jaw changes the lower face, not the forehead.
+    assert rows.mean() > a.shape[0] / 2
+
+
+@pytest.mark.skipif(shutil.which("xvfb-run") is None, reason="xvfb-run is not installed")
+@pytest.mark.skipif(importlib.util.find_spec("pyglet") is None, reason="pyglet is not installed")
+def test_window_runs_under_xvfb(dev_server: ServerProcess, tmp_path: Path) -> None:
+    out = tmp_path / "window.png"
+    code = "import sys; from server.cli import main; sys.exit(main(sys.argv[1:]))"
+    proc = subprocess.run(
+        [
+            "xvfb-run",
+            "-a",
+            sys.executable,
+            "-c",
+            code,
+            "view",
+            "--url",
+            dev_server.ws,
+            "--session",
+            "demo",
+            "--frames",
+            "10",
+            "--size",
+            "200",
+            "--snapshot",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "10 frames" in proc.stderr or "frames," in proc.stderr
+    image = np.asarray(Image.open(out).convert("RGB"))
+    assert image.shape == (200, 200, 3)
+    assert np.any(image != BACKGROUND, axis=2).mean() > 0.2  # a face, not an empty window
