@@ -96,10 +96,17 @@ def _replay(args: argparse.Namespace) -> int:
 
     if not (math.isfinite(args.speed) and args.speed > 0):
         raise ClientError(f"--speed must be a positive number, got {args.speed}")
+    from protocol.messages import MAX_FPS
+
     fap = load_fap(args.file)
     for warning in fap.warnings:
         print(f"warning: {warning}", file=sys.stderr)
     rate = fap.fps * args.speed
+    if rate > MAX_FPS and not args.dry_run:
+        raise ClientError(
+            f"{fap.fps:g} fps × speed {args.speed:g} = {rate:g} fps is above the protocol's "
+            f"{MAX_FPS:g} fps limit; lower --speed (or use --dry-run to measure pacing)"
+        )
     print(
         f"{args.file}: {len(fap.frames)} frames at {fap.fps:g} fps; sending at {rate:g} fps "
         f"to {args.url} session {args.session!r}{' (dry run)' if args.dry_run else ''}",

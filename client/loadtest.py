@@ -296,9 +296,12 @@ def _split(total: int, parts: int) -> list[int]:
     return [base + (1 if i < extra else 0) for i in range(parts) if base + (i < extra) > 0]
 
 
-async def _drive_source(url: str, session: str, token: str | None, stop: asyncio.Event) -> None:
+async def _drive_source(
+    url: str, session: str, token: str | None, stop: asyncio.Event, ready: asyncio.Event
+) -> None:
     """A synthetic 30 fps source for ``session`` until ``stop`` (the step's own source)."""
     async with SourceClient(url, session, token, fps=TARGET_FPS) as source:
+        ready.set()
         pacer = Pacer(TARGET_FPS)
         number = 0
         while not stop.is_set():
@@ -369,12 +372,30 @@ async def run_step(
     """Run one step of ``viewers`` viewers; returns its summary (see :func:`_step_summary`)."""
     import psutil
 
+    sessions = cfg.sessions()
+    # Sources first: they must be streaming before the viewers' warm-up starts, and connecting
+    # them before the workers spawn keeps their handshake clear of the spawn CPU spike.
+    source_stop = asyncio.Event()
+    source_tasks: list[asyncio.Task[None]] = []
+    for session in sessions if cfg.source_count else ():
+        ready = asyncio.Event()
+        task = asyncio.create_task(
+            _drive_source(server.url, session, cfg.token, source_stop, ready)
+        )
+        source_tasks.append(task)
+        waiter = asyncio.create_task(ready.wait())
+        await asyncio.wait({task, waiter}, timeout=30.0, return_when=asyncio.FIRST_COMPLETED)
+        waiter.cancel()
+        if task.done():
+            source_stop.set()
+            await asyncio.gather(*source_tasks, return_exceptions=True)
+            raise ClientError(f"the load-test source for {session!r} failed: {task.exception()}")
+
     ctx = mp.get_context("spawn")
     out = ctx.Queue()
     measure = ctx.Event()
     stop = ctx.Event()
     shares = _split(viewers, min(cfg.processes, viewers))
-    sessions = cfg.sessions()
     workers = []
     for i, share in enumerate(shares):
         wcfg = WorkerConfig(
@@ -394,11 +415,6 @@ async def run_step(
 
     me = psutil.Process()
     me.cpu_percent(None)
-    source_stop = asyncio.Event()
-    source_tasks = [
-        asyncio.create_task(_drive_source(server.url, s, cfg.token, source_stop))
-        for s in (sessions if cfg.source_count else ())
-    ]
     latest: dict[int, dict[str, Any]] = {}
     results: dict[int, dict[str, Any]] = {}
     errors: list[str] = []

@@ -29,6 +29,7 @@ import contextlib
 import logging
 import math
 import time
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from types import TracebackType
 from typing import Self
@@ -212,6 +213,31 @@ async def open_websocket(
         raise ConnectError(f"{url}: no reply to hello within {open_timeout:g} s") from exc
 
 
+INITIAL_ATTEMPTS = 3
+"""Connection attempts ``async with`` makes before giving up (a server still starting, a
+transient reset); refusals (:class:`ServerRefused`) are never retried."""
+
+
+async def connect_with_retry(
+    connect_once: Callable[[], Awaitable[object]], backoff: Backoff, attempts: int
+) -> None:
+    """Call ``connect_once`` up to ``attempts`` times, sleeping ``backoff`` between failures."""
+    for attempt in range(1, attempts + 1):
+        try:
+            await connect_once()
+        except ServerRefused:
+            raise
+        except ConnectError as exc:
+            if attempt == attempts:
+                raise
+            delay = backoff.next_delay()
+            log.info("%s; retrying in %.2f s", exc, delay)
+            await asyncio.sleep(delay)
+        else:
+            backoff.reset()
+            return
+
+
 @dataclass(slots=True)
 class SourceCounters:
     """Counters of one :class:`SourceClient` (monotonic over its life)."""
@@ -265,7 +291,7 @@ class SourceClient:
         return self._ws is not None
 
     async def __aenter__(self) -> Self:
-        await self.connect()
+        await connect_with_retry(self.connect, self._backoff, INITIAL_ATTEMPTS)
         return self
 
     async def __aexit__(

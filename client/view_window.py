@@ -457,8 +457,10 @@ def run_window(
         "texture": None,
         "started": time.monotonic(),
     }
-    label = pyglet.text.Label("connecting…", x=8, y=size - 18, color=(240, 240, 240, 255))
-    label2 = pyglet.text.Label("", x=8, y=size - 36, color=(200, 200, 200, 255))
+    label = pyglet.text.Label(
+        "connecting…", x=8, y=size - 18, font_size=10, color=(240, 240, 240, 255)
+    )
+    label2 = pyglet.text.Label("", x=8, y=size - 36, font_size=10, color=(200, 200, 200, 255))
 
     def upload(image: NDArray[np.uint8]) -> Any:
         data = np.ascontiguousarray(image).tobytes()

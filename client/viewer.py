@@ -63,7 +63,15 @@ from protocol.messages import (
 
 from .backoff import Backoff, BackoffPolicy
 from .errors import ConnectError
-from .source import FATAL_CLOSE_CODES, ServerRefused, endpoint_url, http_base, open_websocket
+from .source import (
+    FATAL_CLOSE_CODES,
+    INITIAL_ATTEMPTS,
+    ServerRefused,
+    connect_with_retry,
+    endpoint_url,
+    http_base,
+    open_websocket,
+)
 
 log = logging.getLogger(__name__)
 
@@ -123,6 +131,21 @@ class ViewerCounters:
     reconnects: int = 0
     bytes_received: int = 0
     undecodable: int = 0
+    latency_last: float | None = None
+    latency_max: float = 0.0
+    latency_sum: float = 0.0
+    latency_count: int = 0
+
+    @property
+    def latency_mean(self) -> float | None:
+        """Mean source → viewer latency in seconds over frames that carried a Unix stamp."""
+        return self.latency_sum / self.latency_count if self.latency_count else None
+
+    def add_latency(self, seconds: float) -> None:
+        self.latency_last = seconds
+        self.latency_max = max(self.latency_max, seconds)
+        self.latency_sum += seconds
+        self.latency_count += 1
 
 
 def _array(value: Any, dtype: str, width: int, what: str) -> NDArray[Any]:
@@ -241,7 +264,7 @@ class ViewerClient:
         self._closing = False
 
     async def __aenter__(self) -> Self:
-        await self.connect()
+        await connect_with_retry(self.connect, self._backoff, INITIAL_ATTEMPTS)
         return self
 
     async def __aexit__(
@@ -367,14 +390,14 @@ class ViewerClient:
             self.counters.gaps += number - last - 1
         self._last_number = number
         self.counters.received += 1
+        latency = None
+        if source_time is not None and abs(now - source_time) < PLAUSIBLE_CLOCK_SKEW:
+            latency = now - source_time
+            self.counters.add_latency(latency)
         return ViewerUpdate(
             number=number,
             deltas=deltas,
-            latency=(
-                now - source_time
-                if source_time is not None and abs(now - source_time) < PLAUSIBLE_CLOCK_SKEW
-                else None
-            ),
+            latency=latency,
             server_latency=now - server_time,
             received_at=now,
             nbytes=len(data),

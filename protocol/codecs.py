@@ -125,13 +125,17 @@ class DeltaEncoder:
         scaled = self._scaled
         np.multiply(deltas.T, self._inv_step, out=scaled)
         np.rint(scaled, out=scaled)
-        if not np.isfinite(scaled).all():
-            raise CodecError("deltas contain NaN or infinity", field="deltas")
-        over = np.count_nonzero(np.abs(scaled) > Q16_MAX)
-        self.saturated = int(over)
-        self.saturated_total += self.saturated
-        if over:
+        # Two reductions settle the common case; NaN fails both comparisons, so NaN, inf and
+        # saturation all take the slow branch, which allocates only when something is wrong.
+        hi, lo = float(scaled.max()), float(scaled.min())
+        over = 0
+        if not (hi <= Q16_MAX and lo >= -Q16_MAX):
+            if not np.isfinite(scaled).all():
+                raise CodecError("deltas contain NaN or infinity", field="deltas")
+            over = int(np.count_nonzero(scaled > Q16_MAX) + np.count_nonzero(scaled < -Q16_MAX))
             np.clip(scaled, -Q16_MAX, Q16_MAX, out=scaled)
+        self.saturated = over
+        self.saturated_total += over
         np.copyto(self._codes, scaled, casting="unsafe")
         raw = self._codes.tobytes()
         if self.codec is Codec.Q16:

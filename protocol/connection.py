@@ -30,7 +30,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from enum import IntEnum, StrEnum
-from typing import Final, TypeAlias
+from typing import Final, NoReturn, TypeAlias
 
 from .codecs import payload_size
 from .errors import CloseCode, WireError
@@ -175,6 +175,8 @@ class Connection:
         """Feed one complete binary WebSocket message. Raises WireError on a peer fault."""
         if self.state is State.CLOSED:
             raise _local("receive_data() after connection_lost()")
+        if self.state is State.CLOSING:
+            return  # in flight when we said bye; nothing the peer says matters any more
         if len(data) > self.max_size:
             self._peer_fault(
                 _peer(
@@ -182,8 +184,6 @@ class Connection:
                     "too_big",
                 )
             )
-        if self.state is State.CLOSING:
-            return  # in flight when we said bye; nothing the peer says matters any more
         try:
             msg = decode(data)
             self._receive(msg)
@@ -389,7 +389,7 @@ class Connection:
             if not info.compact or not self.operator_sent:
                 raise fault("fap frames go to compact viewers only, after the operator")
 
-    def _peer_fault(self, exc: WireError) -> None:
+    def _peer_fault(self, exc: WireError) -> NoReturn:
         if self.state not in (State.CLOSING, State.CLOSED):
             if self.side is Side.SERVER:
                 self._outgoing.append(encode(ErrorMessage(int(exc.close_code), str(exc)[:1024])))

@@ -560,22 +560,10 @@ def _same(a: NDArray[Any] | None, b: NDArray[Any] | None) -> bool:
     return bool(np.array_equal(a, b))
 
 
-class _Shaped:
-    """Binary data that arrived with a separate shape field (used only while decoding)."""
-
-    __slots__ = ("data", "shape")
-
-    def __init__(self, data: bytes, shape: tuple[int, ...]) -> None:
-        self.data = data
-        self.shape = shape
-
-
 def _shape_of(value: object, fld: str) -> tuple[int, ...]:
     if isinstance(value, np.ndarray):
         return tuple(int(s) for s in value.shape)
-    if isinstance(value, _Shaped):
-        return value.shape
-    raise _bad("expected an array", fld)
+    raise _bad("expected a numpy array", fld)
 
 
 Message: TypeAlias = (
@@ -795,28 +783,24 @@ def _fields(value: object, fld: str, count: int, cls: Any) -> Any:
         raise _bad(str(exc), fld) from exc
 
 
-def _shaped(obj: Mapping[str, Any], key: str, shape_key: str) -> _Shaped:
-    data = _bytes(_need(obj, key), key)
+def _shape(obj: Mapping[str, Any], shape_key: str) -> tuple[int, ...]:
     raw_shape = _need(obj, shape_key)
     if not isinstance(raw_shape, list) or not 1 <= len(raw_shape) <= 3:
         raise _bad("expected a list of 1..3 dimensions", shape_key)
-    shape = tuple(_int(s, shape_key, 0, MAX_VERTICES) for s in raw_shape)
-    return _Shaped(data, shape)
+    return tuple(_int(s, shape_key, 0, MAX_VERTICES) for s in raw_shape)
 
 
 def _operator(obj: Mapping[str, Any]) -> CompactOperator:
     v = _int(_need(obj, "vertices"), "vertices", 1, MAX_VERTICES)
     k = _int(_need(obj, "feature_points"), "feature_points", 1, MAX_FEATURE_POINTS)
-    indices = _shaped(obj, "indices", "ell_shape")
-    weights = _shaped(obj, "weights", "weights_shape")
-    if len(indices.shape) != 2 or indices.shape[0] != v:
-        raise _bad(f"expected [{v}, W]", "ell_shape")
-    if weights.shape not in ((v, indices.shape[1]), (v, indices.shape[1], 3)):
-        raise _bad(
-            f"expected [{v}, {indices.shape[1]}] or [{v}, {indices.shape[1]}, 3]", "weights_shape"
-        )
-    index_array = _array(indices.data, "indices", np.uint8, indices.shape)
-    weight_array = _array(weights.data, "weights", np.float32, weights.shape)
+    ell = _shape(obj, "ell_shape")
+    if len(ell) != 2 or ell[0] != v or not 1 <= ell[1] <= MAX_ELL_WIDTH:
+        raise _bad(f"expected [{v}, 1..{MAX_ELL_WIDTH}]", "ell_shape")
+    wshape = _shape(obj, "weights_shape")
+    if wshape not in ((v, ell[1]), (v, ell[1], 3)):
+        raise _bad(f"expected [{v}, {ell[1]}] or [{v}, {ell[1]}, 3]", "weights_shape")
+    index_array = _array(_bytes(_need(obj, "indices"), "indices"), "indices", np.uint8, ell)
+    weight_array = _array(_bytes(_need(obj, "weights"), "weights"), "weights", np.float32, wshape)
     fap_matrix = _array(_bytes(_need(obj, "A"), "A"), "A", np.float32, (3 * k, NUM_FAPS))
     raw_rigid = obj.get("rigid", [])
     if not isinstance(raw_rigid, list):

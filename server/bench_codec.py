@@ -247,6 +247,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "bytes_p50": int(np.percentile(sizes, 50)),
             "bytes_p95": int(np.percentile(sizes, 95)),
             "bytes_max": int(sizes.max()),
+            "frames_over_goal": round(float(np.mean(sizes > GOAL_BYTES)), 4),
             "encode_us": round(_time_per_frame(enc, frames, repeat), 2),
             "decode_us": round(_time_per_frame(dec, payloads, repeat), 2),
             "max_error": err,
@@ -271,7 +272,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "error_budget": budget,
         "codecs": results,
         "goal_bytes_per_frame": GOAL_BYTES,
-        "q16z_meets_goal": bool(v1["bytes_p95"] <= GOAL_BYTES),
+        "q16z_mean_meets_goal": bool(v1["bytes_mean"] <= GOAL_BYTES),
+        "q16z_p95_meets_goal": bool(v1["bytes_p95"] <= GOAL_BYTES),
         "q16z_within_error_budget": bool(v1["max_error"] <= budget * (1 + 1e-6)),
         "deflate_vs_zstd": None
         if zstd is None

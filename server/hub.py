@@ -2,7 +2,8 @@
 
 Flow of one accepted source frame::
 
-    source handler --submit()--> Session._pending (one slot; a newer frame supersedes it)
+    source handler --submit()--> Session inbox (a few frames; when deformation falls behind,
+                                  the oldest is skipped, so the backlog never grows)
         --> Session processor task: per face that has viewers, deform once; per codec in use,
             encode once; per compact viewer group, one ``fap`` message
         --> the SAME bytes object is put into every viewer's one-frame Mailbox
@@ -21,6 +22,7 @@ import contextlib
 import itertools
 import logging
 import time
+from collections import deque
 from collections.abc import Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -37,6 +39,9 @@ from .errors import ServerError
 from .metrics import Metrics
 
 log = logging.getLogger(__name__)
+
+INBOX_FRAMES = 4
+"""Accepted frames a session holds while its processor is busy; older ones are skipped."""
 
 FAP_KEY = "fap"
 """Output key of compact viewers: they receive FAP frames, not deltas."""
@@ -268,7 +273,8 @@ class Session:
         self._hub = hub
         self.source: SourceLease | None = None
         self.latest: Accepted | None = None
-        self._pending: Accepted | None = None
+        self._inbox: deque[Accepted] = deque()
+        self._rerender = False
         self._wake = asyncio.Event()
         self._seq = 0
         self.viewers: dict[int, Viewer] = {}
@@ -307,10 +313,11 @@ class Session:
         self._m_in.inc()
         self.fps_in.tick(arrival)
         self.last_activity = arrival
-        if self._pending is not None:
+        if len(self._inbox) >= INBOX_FRAMES:
+            self._inbox.popleft()
             self.skipped += 1
             self._m_skipped.inc()
-        self._pending = Accepted(frame, self._seq, arrival)
+        self._inbox.append(Accepted(frame, self._seq, arrival))
         self._wake.set()
 
     def count_rate_dropped(self) -> None:
@@ -357,10 +364,10 @@ class Session:
         if data is not None:
             viewer.last_seq = latest.seq
             viewer.mailbox.put_frame(Packet(data, latest.seq, latest.arrival))
-        elif self._pending is None:
+        elif not self._inbox:
             # Not rendered for this face/codec yet: the processor renders the latest pose again
             # for the outputs it lacks and delivers it to viewers that have not had it.
-            self._pending = latest
+            self._rerender = True
             self._wake.set()
 
     def _remove_viewer(self, viewer: Viewer) -> None:
@@ -380,16 +387,25 @@ class Session:
         while True:
             await self._wake.wait()
             self._wake.clear()
-            item, self._pending = self._pending, None
-            if item is None:
-                continue
-            try:
-                await self._process(item)
-            except Exception:  # a bad frame or a face bug must not kill the session
-                log.exception("frame processing failed session=%s seq=%d", self.name, item.seq)
+            while self._inbox or self._rerender:
+                if self._inbox:
+                    item: Accepted | None = self._inbox.popleft()
+                    self._rerender = False  # a new frame renders for every viewer anyway
+                else:
+                    item, self._rerender = self.latest, False
+                if item is None:
+                    continue
+                try:
+                    await self._process(item)
+                except Exception:  # a bad frame or a face bug must not kill the session
+                    log.exception("frame failed session=%s seq=%d", self.name, item.seq)
+                # Let the viewer senders take this frame before the next one replaces it.
+                await asyncio.sleep(0)
 
     async def _process(self, item: Accepted) -> None:
         hub = self._hub
+        if item.seq < self._outputs_seq:
+            return  # an older pose than the one already rendered
         if self._outputs_seq != item.seq:
             self._outputs = {}
             self._outputs_seq = item.seq
@@ -435,8 +451,8 @@ class Session:
         if drops:
             self._m_drops.inc(drops)
         # Viewers who joined while a render ran off the loop lack this pose; render it for them.
-        if self._pending is None and any(key not in outputs for key in self.groups):
-            self._pending = item
+        if not self._inbox and any(key not in outputs for key in self.groups):
+            self._rerender = True
             self._wake.set()
 
     def viewer_drops(self) -> int:
@@ -614,7 +630,11 @@ class Hub:
         return self.connections()
 
     def connections(self) -> int:
-        return sum(len(s.viewers) + (s.source is not None) for s in self.sessions.values())
+        """Open viewer and source connections (the built-in demo source is not one)."""
+        return sum(
+            len(s.viewers) + (s.source is not None and not s.source.preemptible)
+            for s in self.sessions.values()
+        )
 
     async def close(self) -> None:
         self.begin_shutdown()

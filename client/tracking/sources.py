@@ -49,6 +49,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import zipfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
@@ -422,7 +423,7 @@ def read_mediapipe(path: str | Path, landmark_map: LandmarkMap | None = None) ->
             width, height = float(npz["width"]), float(npz["height"])
     except OSError as exc:
         raise TrackingError(f"{p}: cannot read the MediaPipe track: {exc}") from None
-    except ValueError as exc:  # not an npz, or object arrays that would need pickle
+    except (ValueError, EOFError, zipfile.BadZipFile) as exc:  # not an npz, truncated, pickled
         raise TrackingError(f"{p}: not a numpy .npz without pickled objects ({exc})") from None
     if raw.ndim != 3 or raw.shape[2] != 3 or raw.shape[1] < 468:
         raise TrackingError(f"{p}: landmarks must be frames x 468 (or 478) x 3, got {raw.shape}")

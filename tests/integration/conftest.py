@@ -64,8 +64,16 @@ class ServerProcess:
         env = {**os.environ, "PYTHONUNBUFFERED": "1", **self.env}
         env.pop("FACECAST_CONFIG", None)
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "server.cli_serve", "--host", "127.0.0.1", "--port", "0",
-             *self.args],
+            [
+                sys.executable,
+                "-m",
+                "server.cli_serve",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                "0",
+                *self.args,
+            ],
             cwd=ROOT,
             env=env,
             stdout=subprocess.PIPE,
@@ -218,9 +226,7 @@ async def viewer(
         yield ws, info
 
 
-async def send_frames(
-    ws: ClientConnection, numbers: range, fps: float, jaw: float = 0.0
-) -> None:
+async def send_frames(ws: ClientConnection, numbers: range, fps: float, jaw: float = 0.0) -> None:
     """Send frames paced on a monotonic deadline."""
     start = time.monotonic()
     for i, n in enumerate(numbers):

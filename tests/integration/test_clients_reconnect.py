@@ -161,6 +161,9 @@ async def test_viewer_counts_gaps_decodes_and_reconnects() -> None:
     assert [u.number for u in got] == [1, 2, 5, 6, 7, 8]
     assert counters.gaps == 2  # 3 and 4
     assert counters.reconnects == 1
+    assert counters.latency_count == 6
+    assert counters.latency_mean is not None
+    assert 0 <= counters.latency_mean <= counters.latency_max < 5
     for u in got:
         assert u.deltas is not None
         assert u.deltas.shape == (V, 3)

@@ -135,7 +135,12 @@ async def test_a_stalled_viewer_does_not_slow_the_others(dev_server: ServerProce
     fps = 120.0
     async with (
         viewer(
-            dev_server, session, Codec.F32, sock=_stalled_socket(dev_server.port), max_queue=1
+            dev_server,
+            session,
+            Codec.F32,
+            sock=_stalled_socket(dev_server.port),
+            max_queue=1,
+            close_timeout=0.5,
         ) as (stalled, _),
         viewer(dev_server, session, Codec.F32) as (fast1, _),
         viewer(dev_server, session, Codec.Q16) as (fast2, _),

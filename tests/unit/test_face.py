@@ -68,7 +68,8 @@ def test_jaw_moves_chin_by_exactly_mns0(demo: Face) -> None:
 def test_every_translation_fap_moves_its_fp_exactly(demo: Face) -> None:
     for number in _translation_faps(demo):
         f = FAPS[fap_index(number)]
-        assert f.axis is not None and f.feature_point is not None
+        assert f.axis is not None
+        assert f.feature_point is not None
         d = demo.deform({number: 100.0})
         if f.unidirectional:
             assert np.any(d)
@@ -93,7 +94,13 @@ def test_frame_kinds_agree(demo: Face) -> None:
 def test_no_motion_for_zero_and_for_absent_fps(demo: Face) -> None:
     assert not np.any(demo.deform({}))
     assert not np.any(demo.deform({3: 0.0, 48: 0.0}))
-    absent = [f.number for f in FAPS if f.feature_point is not None and f.motion is Motion.TRANSLATION and f.feature_point not in demo.feature_points]  # fmt: skip
+    absent = [
+        f.number
+        for f in FAPS
+        if f.motion is Motion.TRANSLATION
+        and f.feature_point is not None
+        and f.feature_point not in demo.feature_points
+    ]
     assert absent  # the demo face has no tongue or ears
     assert not np.any(demo.deform(dict.fromkeys(absent, 300.0)))
     assert not np.any(demo.deform({29: 200.0, 30: 200.0}))  # pupil scaling: not a mesh motion
@@ -137,7 +144,9 @@ def test_feature_point_vertex(demo: Face) -> None:
         demo.feature_point_vertex("2.99")
 
 
-def _client_deform(op: dict[str, np.ndarray], values: np.ndarray, neutral: np.ndarray) -> np.ndarray:
+def _client_deform(
+    op: dict[str, np.ndarray], values: np.ndarray, neutral: np.ndarray
+) -> np.ndarray:
     """What a viewer does with compact_operator(): numpy only, no server code."""
     vals = values.astype(np.float64).copy()
     uni = op["unidirectional"]
@@ -155,7 +164,7 @@ def _client_deform(op: dict[str, np.ndarray], values: np.ndarray, neutral: np.nd
             if number:
                 rot = axis_rotation(int(axis), sign * vals[number - 1] * 1e-5) @ rot
         pos[verts] = (pos[verts] - pivot) @ rot.T + pivot
-    return pos - neutral
+    return np.asarray(pos - neutral)
 
 
 def test_compact_operator_reproduces_deform(demo: Face) -> None:

@@ -49,7 +49,9 @@ def test_left_and_right_faps_are_mirror_images(mode: Mode) -> None:
         moved_right = set(image[np.flatnonzero(np.any(d_right != 0, axis=1))].tolist())
         assert moved_left == moved_right, (left, right)
         tol = 1e-6 * size + 10 * asymmetry
-        np.testing.assert_allclose(d_left, d_right[image] * flip, atol=tol, err_msg=f"{left}/{right}")
+        np.testing.assert_allclose(
+            d_left, d_right[image] * flip, atol=tol, err_msg=f"{left}/{right}"
+        )
 
 
 def test_raise_inner_eyebrows_named_case() -> None:
@@ -60,6 +62,10 @@ def test_raise_inner_eyebrows_named_case() -> None:
     d32 = face.deform({32: 400.0})
     l_brow, r_brow = face.feature_point_vertex("4.1"), face.feature_point_vertex("4.2")
     assert image[l_brow] == r_brow
-    assert d31[l_brow, 1] > 0 and d32[r_brow, 1] > 0
-    assert not np.any(d31[r_brow]) and not np.any(d32[l_brow])
-    np.testing.assert_allclose(np.linalg.norm(d31, axis=1), np.linalg.norm(d32[image], axis=1), atol=1e-6)
+    assert d31[l_brow, 1] > 0
+    assert d32[r_brow, 1] > 0
+    assert not np.any(d31[r_brow])
+    assert not np.any(d32[l_brow])
+    np.testing.assert_allclose(
+        np.linalg.norm(d31, axis=1), np.linalg.norm(d32[image], axis=1), atol=1e-6
+    )

@@ -194,14 +194,28 @@ def test_fp_displacements_is_the_inverse_of_the_extractor() -> None:
 
 def test_auto_neutral_is_the_closed_mouth_open_eyes_frame() -> None:
     face = load_face()
-    faps: list[dict[int, float]] = [
-        {4: -200.0, 5: -300.0},  # mouth open
-        {19: 300.0, 20: 300.0},  # eyes half closed, mouth closed
-        {19: -50.0, 20: -50.0, 21: -20.0},  # eyes wide, mouth closed: the neutral
-        {4: -40.0, 19: -80.0},  # eyes wider but the mouth open a bit
-    ]
-    track = synth_track(face, faps, [(0, 0, 0)] * 4, [[0, 0, 0]] * 4)
+    faps: list[dict[int, float]] = (
+        [{4: -200.0, 5: -300.0}] * 6  # mouth open
+        + [{19: 300.0, 20: 300.0}] * 6  # eyes half closed, mouth closed
+        + [{19: -50.0, 20: -50.0, 21: -20.0}] * 6  # eyes wide, mouth closed: the neutral
+        + [{4: -40.0, 19: -80.0}] * 6  # eyes wider but the mouth open a bit
+    )
+    faps[8] = {19: -150.0, 20: -150.0}  # one mistracked frame with huge eyes: never chosen
+    track = synth_track(face, faps, [(0, 0, 0)] * 24, [[0, 0, 0]] * 24)
     index, reason = choose_neutral(track)
-    assert index == 2
+    assert 12 <= index < 18
     assert "mouth" in reason
     assert "eyes" in reason
+
+
+def test_auto_neutral_without_lips_or_eyes_takes_the_first_complete_frame() -> None:
+    face = load_face()
+    track = synth_track(face, [{}] * 4, [(0, 0, 0)] * 4, [[0, 0, 0]] * 4)
+    keep = [i for i, fp in enumerate(track.labels) if fp.group in (4, 9)]
+    track.labels = tuple(track.labels[i] for i in keep)
+    track.points = track.points[:, keep]
+    track.head[0, 0] = np.nan
+    assert choose_neutral(track) == (
+        1,
+        "auto: first frame with a complete head (no lip or eyelid points)",
+    )

@@ -53,10 +53,16 @@ def _measurable(face: SynthFace) -> tuple[int, ...]:
 
 
 def _run(
-    method: Method, *, noise: float, outer_only: bool = False, frames: int = FRAMES, seed: int = 5
+    method: Method,
+    *,
+    noise: float,
+    outer_only: bool = False,
+    frames: int = FRAMES,
+    seed: int = 5,
+    head_markers: int = 4,
 ) -> tuple[np.ndarray, np.ndarray, tuple[int, ...], Callable[[int], float]]:
     """(known, recovered) as (frames, 68) arrays, the produced FAPs, and FAPU0 per FAP (mm)."""
-    face = load_face(outer_lip_only=outer_only)
+    face = load_face(outer_lip_only=outer_only, head_markers=head_markers)
     rng = np.random.default_rng(seed)
     faps = _known_faps(rng, _measurable(face), frames, outer_only=outer_only)
     angles, shifts = random_motion(rng, frames)
@@ -99,8 +105,10 @@ def test_zero_noise_round_trip_is_exact_not_just_within_a_step() -> None:
 NOISE_MM = 0.5
 
 
-def _noise_errors(method: Method) -> dict[str, float]:
-    known, got, produced, unit_mm = _run(method, noise=NOISE_MM, frames=200, seed=11)
+def _noise_errors(method: Method, head_markers: int = 4) -> dict[str, float]:
+    known, got, produced, unit_mm = _run(
+        method, noise=NOISE_MM, frames=200, seed=11, head_markers=head_markers
+    )
     translational = [n for n in produced if n not in HEAD]
     err_mm = np.concatenate(
         [(got[1:, n - 1] - known[1:, n - 1]) * unit_mm(n) for n in translational]
@@ -123,6 +131,23 @@ def _noise_errors(method: Method) -> dict[str, float]:
 @pytest.fixture(scope="module")
 def noise_figures() -> dict[str, dict[str, float]]:
     return {m: _noise_errors(m) for m in METHODS}
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_three_head_markers_at_half_a_millimetre_of_noise(
+    method: Method, record_property: Callable[[str, object], None]
+) -> None:
+    """The paper's minimal set: the linear method then sees every marker Kabsch sees."""
+    figures = _noise_errors(method, head_markers=3)
+    for key, value in figures.items():
+        record_property(f"{method}_3markers_{key}", round(value, 4))
+    print(
+        f"\n{method} (3 head markers) @ {NOISE_MM} mm: "
+        + ", ".join(f"{k}={v:.3f}" for k, v in figures.items())
+    )
+    # tracking.md's 3-marker Monte-Carlo: ~1.1° rotation RMS, ~2.3 mm at the face points
+    assert figures["head_rms_deg"] < 1.5
+    assert figures["fp_rms_mm"] < 3.0
 
 
 @pytest.mark.parametrize("method", METHODS)

@@ -131,6 +131,10 @@ def test_mediapipe_reader_rejects_bad_files(tmp_path: Path) -> None:
     text.write_text("not a zip")
     with pytest.raises(TrackingError, match=r"text\.npz"):
         read_mediapipe(text)
+    truncated = tmp_path / "truncated.npz"
+    truncated.write_bytes(missing.read_bytes()[:200])
+    with pytest.raises(TrackingError, match=r"truncated\.npz"):
+        read_mediapipe(truncated)
 
 
 # -- the shipped MediaPipe map, checked against the canonical mesh ------------------------------
@@ -412,3 +416,24 @@ def test_c3d_reader_names_missing_markers(tmp_path: Path) -> None:
     (tmp_path / "junk.c3d").write_bytes(b"\x00" * 100)
     with pytest.raises(TrackingError, match=r"junk\.c3d"):
         read_c3d(tmp_path / "junk.c3d", mm)
+
+
+def test_synthetic_c3d_through_the_command_line(
+    synthetic_c3d: tuple[Path, Path, list[dict[int, float]], list[tuple[float, float, float]]],
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from protocol.fapfile import read_fap
+    from server.cli import main
+
+    c3d_path, map_path, faps, _ = synthetic_c3d
+    out = tmp_path / "take.fap"
+    argv = ["track", "c3d", str(c3d_path), "--map", str(map_path), "--neutral", "0"]
+    assert main([*argv, "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "1 frames held the last head pose: 9" in err
+    assert "FP 8.3 lost in 3 frames" in err
+    fap = read_fap(out.read_text(), str(out), strict=True)
+    assert fap.fps == 100.0
+    assert len(fap.frames) == 12
+    assert fap.frames[2].get(3) == round(faps[2][3])

@@ -38,13 +38,14 @@ class SynthFace:
     inner_lip: frozenset[FeaturePoint]
 
 
-def load_face(*, outer_lip_only: bool = False) -> SynthFace:
+def load_face(*, outer_lip_only: bool = False, head_markers: int = 4) -> SynthFace:
+    """The synthetic face; ``head_markers=3`` keeps the front/left/right triangle only."""
     doc = json.loads(FACE_FILE.read_text(encoding="utf-8"))
     inner = frozenset(FeaturePoint.parse(x) for x in doc["outer_lip_only"])
     items = sorted((FeaturePoint.parse(k), v) for k, v in doc["feature_points"].items())
     if outer_lip_only:
         items = [(fp, v) for fp, v in items if fp not in inner]
-    heads = doc["head_markers"]
+    heads = dict(list(doc["head_markers"].items())[:head_markers])
     return SynthFace(
         labels=tuple(fp for fp, _ in items),
         points=np.array([v for _, v in items], dtype=np.float64),
@@ -114,12 +115,18 @@ def synth_track(
 def random_motion(
     rng: np.random.Generator, frames: int, max_deg: float = 12.0, max_mm: float = 30.0
 ) -> tuple[list[tuple[float, float, float]], list[list[float]]]:
-    """Per-frame head FAPs (AU) up to ±max_deg per axis (combined up to ~20°) and shifts."""
+    """Per-frame head FAPs (AU) up to ±max_deg per axis (combined up to ~20°) and shifts.
+
+    Frame 0 is the neutral pose (no rotation, no shift).
+    """
     lim = np.radians(max_deg) / AU_RADIANS
-    angles = [tuple(float(a) for a in rng.uniform(-lim, lim, 3)) for _ in range(frames)]
-    shifts = [list(rng.uniform(-max_mm, max_mm, 3)) for _ in range(frames)]
-    angles[0], shifts[0] = (0.0, 0.0, 0.0), [0.0, 0.0, 0.0]
-    return angles, shifts  # type: ignore[return-value]
+    angles: list[tuple[float, float, float]] = [(0.0, 0.0, 0.0)]
+    shifts: list[list[float]] = [[0.0, 0.0, 0.0]]
+    for _ in range(frames - 1):
+        p, y, r = (float(a) for a in rng.uniform(-lim, lim, 3))
+        angles.append((p, y, r))
+        shifts.append([float(c) for c in rng.uniform(-max_mm, max_mm, 3)])
+    return angles, shifts
 
 
 # -- the synthetic face itself ------------------------------------------------------------------

@@ -21,7 +21,9 @@ def grid() -> SlitGrid:
 
 @pytest.fixture(scope="module", params=MODES, ids=[m.value for m in MODES])
 def weights(request: pytest.FixtureRequest, grid: SlitGrid) -> Weights:
-    return compute_weights(grid.vertices, grid.triangles, grid.fps, params=WeightParams(request.param))
+    return compute_weights(
+        grid.vertices, grid.triangles, grid.fps, params=WeightParams(request.param)
+    )
 
 
 def _random_d(k: int, seed: int) -> np.ndarray:
@@ -83,7 +85,9 @@ def test_slit_separates_the_lips(weights: Weights, grid: SlitGrid) -> None:
     d = np.zeros((len(grid.fps), 3))
     d[grid.lip_fp_lower, 1] = -1.0  # drop the lower lip's middle
     out = weights.apply(d)
-    lower_motion = float(np.linalg.norm(out[grid.vertices.shape[0] - grid.lower.size :], axis=1).max())
+    lower_motion = float(
+        np.linalg.norm(out[grid.vertices.shape[0] - grid.lower.size :], axis=1).max()
+    )
     assert lower_motion == pytest.approx(1.0)
     middle = np.abs(grid.vertices[grid.upper, 0]) <= (grid.upper.size // 2) / 2
     upper_motion = np.linalg.norm(out[grid.upper[middle]], axis=1)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from protocol.faps import NUM_FAPS, Fapu, fap, fap_index
+from protocol.faps import NUM_FAPS, Fapu, Motion, fap, fap_index
 from protocol.feature_points import FEATURE_POINTS, FeaturePoint
 from server.operator import UNIDIRECTIONAL, DeformOperator, build_ell, fap_matrix
 from server.weights import Mode, WeightParams, compute_weights
@@ -67,13 +67,18 @@ def test_fap_matrix_folds_fapu_and_direction() -> None:
     assert a[9, fap_index(53)] == pytest.approx(FAPU[Fapu.MW])  # stretch_l_cornerlip_o: left
     # 4 FPs, the FAPs that move them and nothing else.
     moved = {int(n) + 1 for n in np.flatnonzero(np.any(a != 0, axis=0))}
-    expected = {f.number for f in map(fap, range(3, 69)) if f.feature_point in fps and f.axis is not None and f.motion.value == "translation"}  # fmt: skip
+    expected = {
+        f.number
+        for f in map(fap, range(3, 69))
+        if f.feature_point in fps and f.motion is Motion.TRANSLATION
+    }
     assert moved == expected
 
 
 def test_unidirectional_faps_clamp_at_zero() -> None:
     op = _operator(Mode.ROBUST)
-    assert UNIDIRECTIONAL[fap_index(3)] and not UNIDIRECTIONAL[fap_index(5)]
+    assert UNIDIRECTIONAL[fap_index(3)]
+    assert not UNIDIRECTIONAL[fap_index(5)]
     vals = np.zeros(NUM_FAPS, dtype=np.float32)
     vals[fap_index(3)] = -500.0  # open_jaw cannot close past neutral
     assert not np.any(op.fp_displacements(vals))

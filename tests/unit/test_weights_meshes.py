@@ -41,7 +41,9 @@ class SlitGrid:
     mid_row: int
 
 
-def slit_grid(half: int = 8, rows: int = 17, slit: int = 5, step: int = 4, bump: float = 0.0) -> SlitGrid:
+def slit_grid(
+    half: int = 8, rows: int = 17, slit: int = 5, step: int = 4, bump: float = 0.0
+) -> SlitGrid:
     """Build a :class:`SlitGrid` (FPs every ``step`` columns/rows, plus both slit middles)."""
     cols = 2 * half + 1
     mid = rows // 2

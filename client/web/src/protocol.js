@@ -519,7 +519,28 @@ export async function inflate(payload, expected) {
     throw new CodecError(`q16z payload is not a zlib stream (${err.message})`);
   }
   if (size !== expected) throw new CodecError(`q16z payload inflates to ${size} bytes, expected ${expected}`);
+  // Some DecompressionStream implementations ignore bytes after the zlib stream; the stream's
+  // Adler-32 trailer must be the payload's last 4 bytes, which catches appended junk too.
+  const n = payload.length;
+  const trailer = ((payload[n - 4] << 24) | (payload[n - 3] << 16) | (payload[n - 2] << 8) | payload[n - 1]) >>> 0;
+  if (n < 6 || trailer !== adler32(raw)) throw new CodecError('q16z payload has bytes after its zlib stream');
   return raw;
+}
+
+/** Adler-32 (RFC 1950) of `bytes`. */
+export function adler32(bytes) {
+  let a = 1;
+  let b = 0;
+  for (let i = 0; i < bytes.length; ) {
+    const end = Math.min(i + 3800, bytes.length); // 3800 steps cannot overflow before the modulo
+    for (; i < end; i++) {
+      a += bytes[i];
+      b += a;
+    }
+    a %= 65521;
+    b %= 65521;
+  }
+  return ((b << 16) | a) >>> 0;
 }
 
 /**

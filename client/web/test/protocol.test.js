@@ -9,6 +9,7 @@ import { fileURLToPath } from 'node:url';
 
 import {
   CLOSE_CODES,
+  adler32,
   CodecError,
   SUBPROTOCOL,
   WireError,
@@ -137,6 +138,19 @@ test('q16z refuses a decompression bomb and truncated streams', async () => {
   const good = new Uint8Array(deflateSync(new Uint8Array(60)));
   await assert.rejects(decodeDeltas('q16z', good.subarray(0, good.length - 3), 10, 0.001), CodecError);
   await assert.rejects(decodeDeltas('q16z', new Uint8Array([1, 2, 3]), 10, 0.001), CodecError);
+  const junk = new Uint8Array([...good, 0, 1]);
+  await assert.rejects(decodeDeltas('q16z', junk, 10, 0.001), /after its zlib stream/);
+  assert.equal((await decodeDeltas('q16z', good, 10, 0.001)).length, 30);
+});
+
+test('adler32 matches zlib', () => {
+  const nodeAdler = (b) => {
+    const z = deflateSync(b); // a zlib stream ends with the big-endian Adler-32 of its input
+    return z.readUInt32BE(z.length - 4);
+  };
+  const data = new Uint8Array(20000).map((_, i) => (i * 7919) & 0xff);
+  assert.equal(adler32(data), nodeAdler(data));
+  assert.equal(adler32(new Uint8Array(0)), 1);
 });
 
 test('f32 and q16 check sizes and values synchronously', () => {
