@@ -118,6 +118,9 @@ def serve(args: argparse.Namespace) -> int:
     sock = bind_socket(config)
     try:
         asyncio.run(server.serve(sockets=[sock]))
+    except KeyboardInterrupt:
+        # uvicorn re-raises the SIGINT it handled once its graceful shutdown is done.
+        pass
     finally:
         sock.close()
     if not server.started:

@@ -8,6 +8,7 @@ prints, and stops it with SIGINT (a normal shutdown) at the end.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import os
 import signal
 import subprocess
@@ -224,6 +225,11 @@ async def viewer(
         await ws.send(encode(ViewerHello(session, mesh, codec, token, compact)))
         info = await recv_until(ws, MeshInfo)
         yield ws, info
+        # Read what is still queued: a client that stopped reading cannot see the server's
+        # close frame, and would wait out its close timeout.
+        with contextlib.suppress(Exception):
+            for _ in range(10_000):
+                await asyncio.wait_for(ws.recv(), 0.05)
 
 
 async def send_frames(ws: ClientConnection, numbers: range, fps: float, jaw: float = 0.0) -> None:

@@ -5,12 +5,13 @@ from __future__ import annotations
 import asyncio
 import contextlib
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
 from client.replay import load_fap, replay
-from client.source import SourceClient
+from client.source import ServerRefused, SourceClient
 from client.viewer import ViewerClient, ViewerUpdate
 from protocol.frame import FapFrame
 
@@ -107,3 +108,14 @@ async def test_geometry_matches_mesh_info(dev_server: ServerProcess) -> None:
     assert int(geometry.triangles.max()) < info.vertices
     extent = geometry.vertices.max(axis=0) - geometry.vertices.min(axis=0)
     assert float(np.linalg.norm(extent)) == pytest.approx(info.bbox_diagonal, rel=1e-3)
+
+
+async def test_real_server_refuses_a_bad_source_token_with_1008(spawn: Any) -> None:
+    server = spawn("--source-token", "clients-token-123")
+    with pytest.raises(ServerRefused, match="token") as info:
+        async with SourceClient(server.ws, "clients-auth", token="wrong-token-456"):
+            pass
+    assert info.value.close_code == 1008
+    async with SourceClient(server.ws, "clients-auth", token="clients-token-123") as source:
+        assert await source.send(FapFrame.from_mapping({3: 100.0}, number=1))
+    assert source.counters.sent == 1
