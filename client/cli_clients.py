@@ -70,14 +70,20 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="many viewers over several processes: fps and latency against viewer count",
         description="Load-test a server on this machine (loopback only). Without --url, "
         "starts 'facecast serve --port 0' itself. A step is held at 30 fps when the median "
-        "delivered fps >= 29.5, p99 latency <= --max-p99-ms and >= 99%% of viewers connected.",
+        "delivered fps >= 29.5, p99 latency <= --max-p99-ms and >= 99% of viewers connected.",
     )
     load.add_argument(
         "--url", action="append", default=None, help="server URL (loopback; repeatable)"
     )
     load.add_argument("--session", default="demo", help="session id (default %(default)s)")
     load.add_argument("--viewers", type=int, default=100, help="viewers (without --ramp)")
-    load.add_argument("--sources", type=int, default=None, help="synthetic sources (see docs)")
+    load.add_argument(
+        "--sources",
+        type=int,
+        default=None,
+        help="synthetic 30 fps sources (default 0 for demo, else 1; M > 1 drives sessions "
+        "S, S.2 … S.M)",
+    )
     load.add_argument("--seconds", type=float, default=10.0, help="measuring seconds per step")
     load.add_argument("--codec", default="q16z", choices=("f32", "q16", "q16z"))
     load.add_argument("--ramp", default=None, help="viewer counts, e.g. 100,500,1000,1500")

@@ -340,6 +340,10 @@ def _step_summary(
         "fps_median": median_fps,
         "fps_p5": float(np.percentile(fps, 5)) if len(fps) else 0.0,
         "fps_min": float(fps.min()) if len(fps) else 0.0,
+        "fps_per_viewer_quantiles": {
+            f"p{q}": float(np.percentile(fps, q)) if len(fps) else 0.0
+            for q in (1, 5, 25, 50, 75, 99)
+        },
         "latency_ms": {"p50": pct(50), "p95": pct(95), "p99": pct(99)},
         "latency_basis": ("server" if frames and no_source_time > frames // 2 else "source"),
         "frames": frames,
@@ -419,6 +423,8 @@ async def run_step(
     results: dict[int, dict[str, Any]] = {}
     errors: list[str] = []
     own_cpu: list[float] = []
+    machine_cpu: list[float] = []
+    psutil.cpu_percent(None)
     warnings: list[str] = []
 
     def drain() -> None:
@@ -482,8 +488,10 @@ async def run_step(
                 next_sample += 1.0
                 cpu_server, rss = await asyncio.to_thread(probe.sample)
                 mine = float(me.cpu_percent(None))
+                machine = float(psutil.cpu_percent(None))
                 if phase == "measuring":
                     own_cpu.append(mine)
+                    machine_cpu.append(machine)
                 fps_total = sum(p["fps_total"] for p in latest.values())
                 worker_cpu = [p["cpu"] for p in latest.values()]
                 progress(
@@ -493,7 +501,7 @@ async def run_step(
                     f"cpu: self {mine:3.0f}% workers "
                     f"{'/'.join(f'{c:.0f}' for c in worker_cpu) or '-'}%  server "
                     f"{'-' if cpu_server is None else f'{cpu_server:.0f}%'}"
-                    f"{'' if rss is None else f' {rss:.0f} MiB'}"
+                    f"{'' if rss is None else f' {rss:.0f} MiB'}  machine {machine:.0f}%"
                 )
                 for p in latest.values():
                     if phase == "measuring" and p["cpu"] > WORKER_CPU_WARN:
@@ -521,6 +529,14 @@ async def run_step(
         if r["cpu_max"] > WORKER_CPU_WARN:
             text = f"worker {r['worker']} peaked at {r['cpu_max']:.0f}% CPU"
             warnings.append(text)
+    ours = (np.mean(probe.cpu) if probe.cpu else 0.0) + sum(r["cpu_mean"] for r in results.values())
+    cores = psutil.cpu_count() or 1
+    busy = float(np.mean(machine_cpu)) if machine_cpu else None
+    if busy is not None and busy > 85.0 and ours < 0.6 * busy * cores:
+        warnings.append(
+            f"the machine was {busy:.0f}% busy but the server and the generator used only "
+            f"{ours / cores:.0f}%: other processes competed for the CPU, figures are pessimistic"
+        )
     missing = [i for i in range(len(workers)) if i not in results]
     errors += [f"worker {i} reported no result" for i in missing]
     extra = {
@@ -534,6 +550,11 @@ async def run_step(
             "cpu_max": float(np.max(probe.cpu)) if probe.cpu else None,
             "rss_mib_max": float(np.max(probe.rss)) if probe.rss else None,
             "source": probe.method,
+        },
+        "machine": {
+            "cpu_percent_mean": busy,
+            "cpu_percent_note": "all cores, 100 = every core busy",
+            "loadavg_1min": os.getloadavg()[0],
         },
         "warnings": warnings,
         "errors": errors,
@@ -575,7 +596,7 @@ async def run_loadtest(cfg: LoadtestConfig, progress: Callable[[str], None]) -> 
     steps: list[dict[str, Any]] = []
     misses = 0
     try:
-        probe = ServerProbe(server)
+        probe = await asyncio.to_thread(ServerProbe, server)
         for viewers in cfg.steps:
             step = await run_step(cfg, server, viewers, probe, progress)
             steps.append(step)
@@ -587,6 +608,9 @@ async def run_loadtest(cfg: LoadtestConfig, progress: Callable[[str], None]) -> 
                 f"({step['latency_basis']}), gaps/viewer {step['gaps_per_viewer']:.2f}, "
                 f"{step['bytes_per_frame']:.0f} B/frame"
             )
+            for text in step["warnings"]:
+                if text.startswith("the machine was"):
+                    progress("warning: " + text)
             misses = 0 if step["held"] else misses + 1
             if misses >= 2:
                 break

@@ -8,8 +8,8 @@ Example::
             await pacer.tick()
             await source.send(FapFrame.from_mapping({3: 600.0}, number=i))
 
-Frames are stamped with ``time.time()`` (Unix seconds) when they carry no timestamp, so a viewer
-on the same machine measures source → viewer latency as ``time.time() - frame.source_time``;
+Frames are stamped with ``time.time()`` (Unix seconds) when they carry no Unix timestamp, so a
+viewer on the same machine measures source → viewer latency as ``time.time() - source_time``;
 across machines that figure includes the clock offset between them.
 
 Failures: a server that refuses the handshake (HTTP status, wrong subprotocol, an ``error``
@@ -69,6 +69,11 @@ FATAL_CLOSE_CODES: frozenset[int] = frozenset(
     }
 )
 """Close codes that mean "you did something wrong": reconnecting would fail the same way."""
+
+RELATIVE_TIME_LIMIT = 1e9
+"""Timestamps below this (before September 2001 as Unix time) are stream-relative (a ``.fap``
+file's ``index / fps``): the client replaces them with the send time so viewers can measure
+latency."""
 
 HANDSHAKE_TIMEOUT = 10.0
 """Seconds allowed for TCP connect + WebSocket upgrade + the server's reply to ``hello``."""
@@ -374,7 +379,8 @@ class SourceClient:
     async def send(self, frame: FapFrame) -> bool:
         """Send one frame; returns False when it was dropped because the connection was lost.
 
-        A frame without a timestamp is stamped with ``time.time()``; a frame number of 0 is
+        A frame without a Unix timestamp (None, or a stream-relative time below
+        :data:`RELATIVE_TIME_LIMIT`) is stamped with ``time.time()``; a frame number of 0 is
         replaced by this client's running count (so plain ``FapFrame.from_mapping`` works).
         Reconnects (with back-off) before sending when the connection is down.
         """
@@ -384,9 +390,10 @@ class SourceClient:
             await self._reconnect()
         ws = self._ws
         assert ws is not None
-        if frame.timestamp is None or frame.number == 0:
+        relative = frame.timestamp is None or frame.timestamp < RELATIVE_TIME_LIMIT
+        if relative or frame.number == 0:
             frame = frame.copy()
-            if frame.timestamp is None:
+            if relative:
                 frame.timestamp = time.time()
             if frame.number == 0:
                 frame.number = self._number

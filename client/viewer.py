@@ -18,7 +18,7 @@ time). ``server_latency`` uses the server's stamp taken when it deformed the fra
 Counters: ``received`` frames, ``gaps`` (frame numbers skipped between consecutive frames: drops
 the viewer saw, by the server's latest-frame policy or the network), ``reconnects`` and bytes.
 A frame number going backwards (the source restarted or looped) resets the gap baseline rather
-than counting a gap.
+than counting a gap, and so does a reconnect (the outage shows in ``reconnects``).
 
 On a lost connection the client reconnects with back-off and continues the iteration (a fresh
 ``mesh_info`` replaces :attr:`ViewerClient.mesh_info`); refused handshakes raise

@@ -75,7 +75,26 @@ class AppState:
     upload_dir: Path
     started: float = field(default_factory=time.time)
     tasks: list[asyncio.Task[None]] = field(default_factory=list)
+    loop_lag_max: float = 0.0
+    """Worst event-loop lag seen (seconds), see :func:`watch_loop`."""
     _own_upload_dir: bool = False
+
+
+LOOP_TICK = 0.01
+
+
+async def watch_loop(st: AppState) -> None:
+    """Measure event-loop lag: how late a 10 ms timer fires (CPU work on the loop shows here)."""
+    observe = st.metrics.loop_lag_seconds.observe
+    while True:
+        before = time.monotonic()
+        await asyncio.sleep(LOOP_TICK)
+        lag = max(0.0, time.monotonic() - before - LOOP_TICK)
+        observe(lag)
+        if lag > st.loop_lag_max:
+            st.loop_lag_max = lag
+            if lag > 0.1:
+                log.warning("event loop stalled seconds=%.3f", lag)
 
 
 FaceFactory = Callable[[ServerConfig, FaceRegistry], None]
@@ -197,6 +216,7 @@ async def _start(
             "dev mode: listening on loopback with no token configured; loopback peers may "
             "publish and upload without a token (set tokens before exposing this server)"
         )
+    st.tasks.append(asyncio.create_task(watch_loop(st), name="loop-watch"))
     if config.demo and registry.ready_face(DEMO_FACE) is not None:
         from .demo_animation import DemoAnimation, drive
 
@@ -239,6 +259,8 @@ def _routes(app: FastAPI, config: ServerConfig) -> None:
             "faces": len(st.faces),
             "sessions": len(st.hub.sessions),
             "connections": st.hub.connections(),
+            "loop_lag_max_ms": round(st.loop_lag_max * 1e3, 3),
+            "recording": None if st.recorder is None else str(st.recorder.directory),
         }
 
     @app.get("/metrics", tags=["ops"], response_class=Response)

@@ -174,7 +174,7 @@ def _morph(args: argparse.Namespace) -> int:
     elapsed = time.perf_counter() - started
     out = trimesh.Trimesh(result.mesh.vertices, result.mesh.faces, process=False)
     if result.mesh.uvs is not None:
-        out.visual = trimesh.visual.TextureVisuals(uv=result.mesh.uvs)
+        out.visual = trimesh.visual.TextureVisuals(uv=result.mesh.uvs)  # type: ignore[no-untyped-call]
     out.export(args.out)
     print(
         json.dumps(

@@ -107,7 +107,10 @@ class Face:
         self.rigid = RigidMotion(self.neutral, self.head_pivot, self._eyes, self.fapu, face_id)
         self.init_seconds = init_seconds
         self.weights_cached = weights_cached
-        self._bbox_diagonal = mesh.bbox_diagonal
+        used = np.zeros(mesh.vertex_count, dtype=np.bool_)
+        used[mesh.faces.reshape(-1)] = True  # unreferenced vertices (Greta's corners) excluded
+        pts = mesh.vertices[used] if used.any() else mesh.vertices
+        self._bbox_diagonal = float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)))
 
     # -- construction ------------------------------------------------------------------------
 

@@ -40,7 +40,7 @@ from .metrics import Metrics
 
 log = logging.getLogger(__name__)
 
-INBOX_FRAMES = 4
+INBOX_FRAMES = 8
 """Accepted frames a session holds while its processor is busy; older ones are skipped."""
 
 FAP_KEY = "fap"

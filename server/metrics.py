@@ -89,6 +89,12 @@ class Metrics:
             ["role", "code"],
             registry=r,
         )
+        self.loop_lag_seconds = Histogram(
+            "facecast_loop_lag_seconds",
+            "how late the event loop woke a 10 ms timer (a stall blocks every connection)",
+            buckets=(1e-3, 2.5e-3, 5e-3, 1e-2, 2.5e-2, 5e-2, 0.1, 0.25, 1.0),
+            registry=r,
+        )
         self.recorded = Counter(
             "facecast_recorded_frames", "frames written to recordings", ["session"], registry=r
         )

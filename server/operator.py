@@ -121,11 +121,45 @@ def _rotate_py(
         out[v, 2] = rot[2, 0] * px + rot[2, 1] * py + rot[2, 2] * pz - qz
 
 
+def _fp_disp_py(
+    values: NDArray[np.float32],
+    a: NDArray[np.float32],
+    unidirectional: NDArray[np.bool_],
+    out: NDArray[np.float32],
+) -> None:
+    # out (3K,) <- A @ values, with unidirectional FAPs clamped at 0; skips zero FAPs (a frame
+    # usually carries a handful of non-zero values).
+    rows = a.shape[0]
+    for r in range(rows):
+        out[r] = np.float32(0.0)
+    for n in range(values.shape[0]):
+        x = values[n]
+        if unidirectional[n] and x < 0:
+            x = np.float32(0.0)
+        if x != 0:
+            for r in range(rows):
+                out[r] += a[r, n] * x
+
+
+def _any_nonzero_py(values: NDArray[np.float32], indices: NDArray[np.int64]) -> bool:
+    for i in indices:
+        if values[i] != 0:
+            return True
+    return False
+
+
 # fastmath lets LLVM vectorise the float32 accumulations; nogil lets a server thread pool run
 # frames of different faces side by side. parallel stays off: two shared cores.
 _ell_shared = numba.njit(cache=True, fastmath=True, nogil=True, boundscheck=False)(_ell_shared_py)
 _ell_axes = numba.njit(cache=True, fastmath=True, nogil=True, boundscheck=False)(_ell_axes_py)
 _rotate = numba.njit(cache=True, fastmath=True, nogil=True, boundscheck=False)(_rotate_py)
+_fp_disp = numba.njit(cache=True, nogil=True)(_fp_disp_py)
+_any_nonzero_jit = numba.njit(cache=True, nogil=True)(_any_nonzero_py)
+
+
+def any_nonzero(values: NDArray[np.float32], indices: NDArray[np.int64]) -> bool:
+    """True if any ``values[indices]`` is non-zero (a few hundred ns, no temporaries)."""
+    return bool(_any_nonzero_jit(values, indices))
 
 
 def rotate_displacements(
@@ -282,13 +316,10 @@ class DeformOperator:
 
         Unidirectional FAPs are clamped at 0 first.
         """
-        vals = np.asarray(fap_values, dtype=np.float32)
-        if np.any(vals[UNIDIRECTIONAL] < 0):
-            vals = vals.copy()
-            np.maximum(vals, 0.0, out=vals, where=UNIDIRECTIONAL)
+        vals = np.ascontiguousarray(fap_values, dtype=np.float32)
         if out is None:
             out = np.empty((self.fp_count, 3), dtype=np.float32)
-        np.dot(self.fap_matrix, vals, out=out.reshape(-1))
+        _fp_disp(vals, self.fap_matrix, UNIDIRECTIONAL, out.reshape(-1))
         return out
 
     def apply_fp(self, fp_disp: NDArray[np.float32], out: NDArray[np.float32]) -> None:

@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 
 from protocol.faps import AU_RADIANS, Fapu, fap, fap_index
 
-from .operator import rotate_displacements
+from .operator import any_nonzero, rotate_displacements
 
 log = logging.getLogger(__name__)
 
@@ -36,8 +36,9 @@ EYE_FAPS: dict[str, tuple[int, int, int]] = {
     "left_eye": (25, 23, 27),  # pitch, yaw (applied in this order), thrust
     "right_eye": (26, 24, 28),
 }
-_EYE_FAP_INDICES = np.array([fap_index(n) for t in EYE_FAPS.values() for n in t])
-_HEAD_FAP_INDICES = np.array([fap_index(n) for n in HEAD_FAPS])
+_EYE_FAP_INDICES = np.array([fap_index(n) for t in EYE_FAPS.values() for n in t], dtype=np.int64)
+_HEAD_FAP_INDICES = np.array([fap_index(n) for n in HEAD_FAPS], dtype=np.int64)
+_RIGID_FAP_INDICES = np.concatenate([_HEAD_FAP_INDICES, _EYE_FAP_INDICES]).astype(np.int64)
 
 
 def axis_rotation(axis: int, angle: float) -> NDArray[np.float64]:
@@ -108,11 +109,11 @@ class RigidMotion:
 
     def active(self, values: NDArray[np.floating]) -> bool:
         """True if the frame has any non-zero rigid FAP."""
-        return bool(np.any(values[_HEAD_FAP_INDICES]) or np.any(values[_EYE_FAP_INDICES]))
+        return any_nonzero(values, _RIGID_FAP_INDICES)
 
     def apply(self, values: NDArray[np.floating], out: NDArray[np.float32]) -> None:
         """Turn ``out`` (V, 3) float32 local deltas into final deltas for FAP vector ``values``."""
-        if np.any(values[_EYE_FAP_INDICES]):
+        if any_nonzero(values, _EYE_FAP_INDICES):
             if not self.eyes and not self._warned_no_eyes:
                 log.warning(
                     "face %s has no eyeball parts (left_eye/right_eye): eyeball FAPs 23-28 "
@@ -127,5 +128,5 @@ class RigidMotion:
                 if shift:
                     out[eye.vertices, 2] += np.float32(shift)
                 rotate_displacements(self.neutral, out, rot, eye.pivot, eye.vertices)
-        if np.any(values[_HEAD_FAP_INDICES]):
+        if any_nonzero(values, _HEAD_FAP_INDICES):
             rotate_displacements(self.neutral, out, head_rotation(values), self.head_pivot)

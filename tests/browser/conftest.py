@@ -150,13 +150,15 @@ class Page:
 
     def wait_for(self, js: str, timeout: float = 20.0) -> None:
         """Wait until the expression ``js`` (evaluated with ``s = __facecast.state()``) is true."""
+        state = "window.__facecast && window.__facecast.state()"
         self.page.wait_for_function(
-            f"() => {{ const s = window.__facecast && window.__facecast.state(); return !!(s && ({js})); }}",
-            timeout=timeout * 1000,
+            f"() => {{ const s = {state}; return !!(s && ({js})); }}", timeout=timeout * 1000
         )
 
-    def assert_clean(self) -> None:
-        assert not self.errors, "the page logged errors:\n" + "\n".join(self.errors)
+    def assert_clean(self, allow: tuple[str, ...] = ()) -> None:
+        """No console errors (except those containing one of ``allow``) and none reported."""
+        errors = [e for e in self.errors if not any(a in e for a in allow)]
+        assert not errors, "the page logged errors:\n" + "\n".join(errors)
         fc_errors = self.state()["errors"]
         assert not fc_errors, f"the page reported errors: {fc_errors}"
 
@@ -190,28 +192,34 @@ class Browser:
         self.contexts.clear()
 
 
-def launch(chromium: Path, extra_args: list[str] | None = None) -> Browser:
+@pytest.fixture(scope="session")
+def playwright(chromium: Path) -> Iterator[Any]:
+    """One Playwright driver per test session (the sync API allows one per thread)."""
     from playwright.sync_api import sync_playwright
 
     pw = sync_playwright().start()
     try:
-        browser = pw.chromium.launch(
-            executable_path=str(chromium), args=[*CHROMIUM_ARGS, *(extra_args or [])]
-        )
-    except Exception:
+        yield pw
+    finally:
         pw.stop()
-        raise
-    return Browser(pw, browser)
+
+
+def launch(playwright: Any, chromium: Path, extra_args: list[str] | None = None) -> Browser:
+    """Start Debian's Chromium headless with the shared flags plus ``extra_args``."""
+    browser = playwright.chromium.launch(
+        executable_path=str(chromium), args=[*CHROMIUM_ARGS, *(extra_args or [])]
+    )
+    return Browser(playwright, browser)
 
 
 @pytest.fixture(scope="session")
-def browser(chromium: Path) -> Iterator[Browser]:
-    b = launch(chromium)
+def browser(playwright: Any, chromium: Path) -> Iterator[Browser]:
+    b = launch(playwright, chromium)
     try:
         yield b
     finally:
+        b.close_pages()
         b.browser.close()
-        b.playwright.stop()
 
 
 @pytest.fixture
@@ -232,6 +240,7 @@ class FapSource:
 
     def __init__(self, ws_base: str, session: str, fps: float = 20.0) -> None:
         from websockets.sync.client import connect
+        from websockets.typing import Subprotocol
 
         from protocol.messages import SUBPROTOCOL, SourceHello, Welcome, decode, encode
 
@@ -242,10 +251,11 @@ class FapSource:
         self.stopped = threading.Event()
         self.exits = contextlib.ExitStack()
         self.conn = self.exits.enter_context(
-            connect(f"{ws_base}/ws/source", subprotocols=[SUBPROTOCOL])
+            connect(f"{ws_base}/ws/source", subprotocols=[Subprotocol(SUBPROTOCOL)])
         )
         self.conn.send(encode(SourceHello(session, fps)))
-        reply = decode(self.conn.recv(timeout=10))
+        raw = self.conn.recv(timeout=10)
+        reply = decode(raw.encode() if isinstance(raw, str) else raw)
         if not isinstance(reply, Welcome):
             raise RuntimeError(f"source hello refused: {reply}")
         self.thread = threading.Thread(target=self._run, daemon=True)

@@ -75,7 +75,8 @@ def test_demo_session_streams_frames(server: Server, pages: Browser) -> None:
     assert s["info"]["vertices"] == demo_face().vertex_count
     assert s["stats"]["codec"] == "q16z"
     assert s["stats"]["bytesPerFrame"] > 0
-    assert s["status"] is not None and s["status"]["source"] is True
+    assert s["status"] is not None
+    assert s["status"]["source"] is True
     hud = page.page.locator("#hud").inner_text()
     for field in ("frames in", "rendered", "latency", "drops", "bytes/frame", "codec"):
         assert field in hud
@@ -133,6 +134,16 @@ def test_slider_drives_a_second_viewer(server: Server, pages: Browser) -> None:
 
     puppeteer.page.locator("#neutral").click()
     wait_positions(watcher, neutral, tolerance)
+
+    # the viseme picker sends FAP 1; the server's high-level tables move the lips
+    puppeteer.page.select_option("#viseme", "10")  # "aa", as in "car"
+    watcher.page.wait_for_function(
+        "(n) => window.__facecast.positions().some((v, i) => Math.abs(v - n[i]) > 1e-3)",
+        arg=neutral.ravel().tolist(),
+        timeout=15000,
+    )
+    puppeteer.page.locator("#neutral").click()
+    wait_positions(watcher, neutral, tolerance)
     puppeteer.assert_clean()
     watcher.assert_clean()
 
@@ -175,3 +186,52 @@ def test_update_cost_of_a_10k_vertex_face(server: Server, pages: Browser) -> Non
     assert result["vertices"] >= 10000
     assert result["meanMs"] < 5.0, result  # generous: the target is < 1 ms
     page.assert_clean()
+
+
+def test_viewer_reconnects_after_a_server_restart(
+    pages: Browser, tmp_path_factory: pytest.TempPathFactory
+) -> None:
+    from .conftest import _start_server, _stop_server
+
+    cache = tmp_path_factory.mktemp("restart-cache")
+    first = _start_server(cache)
+    second = None
+    try:
+        page = pages.open(f"{first.base}/?session=demo")
+        page.wait_for("s.ready && s.stats.framesIn >= 5", timeout=30)
+        port = first.base.rsplit(":", 1)[1]
+        _stop_server(first)
+        page.wait_for("s.connection === 'retrying'", timeout=15)
+        assert "retry" in page.page.locator("#banner").inner_text()
+        frames_before = page.state()["stats"]["framesIn"]
+        second = _start_server(cache, "--port", port)
+        page.wait_for(f"s.connection === 'live' && s.stats.framesIn > {frames_before + 5}", 30)
+        assert page.page.locator("#banner").is_hidden()
+        # Chromium itself logs each refused attempt while the server is down: expected here
+        page.assert_clean(allow=("net::ERR_CONNECTION_REFUSED",))
+    finally:
+        _stop_server(first)
+        if second is not None:
+            _stop_server(second)
+
+
+def test_source_token_is_required_when_configured(
+    pages: Browser, tmp_path_factory: pytest.TempPathFactory
+) -> None:
+    """With a source token configured (no dev mode), the panel is a source only with it."""
+    from .conftest import _start_server, _stop_server
+
+    srv = _start_server(tmp_path_factory.mktemp("token-cache"), "--source-token", "s3cret")
+    try:
+        refused = pages.open(f"{srv.base}/?session=guarded&source=1")
+        refused.wait_for("s.source && s.source.state === 'failed'", timeout=30)
+        assert "refused" in refused.page.locator("#control-status").inner_text() or (
+            "failed" in refused.page.locator("#control-status").inner_text()
+        )
+        assert refused.page.locator("#fap-3").is_disabled()
+        allowed = pages.open(f"{srv.base}/?session=guarded&token=s3cret")
+        allowed.wait_for("s.ready && s.source && s.source.ready", timeout=30)
+        assert allowed.page.locator("#fap-3").is_enabled()
+        allowed.assert_clean()
+    finally:
+        _stop_server(srv)

@@ -84,7 +84,8 @@ class ServerProcess:
         ready = threading.Event()
 
         def read() -> None:
-            assert self.proc is not None and self.proc.stdout is not None
+            assert self.proc is not None
+            assert self.proc.stdout is not None
             for line in self.proc.stdout:
                 self.log.append(line.rstrip("\n"))
                 if line.startswith("facecast serving: "):
@@ -135,7 +136,13 @@ def dev_server(weights_cache: Path) -> Iterator[ServerProcess]:
     """Loopback, no tokens (dev mode), demo face and session, short hello timeout."""
     server = ServerProcess(
         ["--cache-dir", str(weights_cache)],
-        env={"FACECAST_HELLO_TIMEOUT": "1.0", "FACECAST_SOURCE_IDLE_TIMEOUT": "10"},
+        env={
+            "FACECAST_HELLO_TIMEOUT": "1.0",
+            "FACECAST_SOURCE_IDLE_TIMEOUT": "10",
+            # Uploaded test faces (4,631 vertices) take the worker-thread path.
+            "FACECAST_OFFLOAD_VERTICES": "1000",
+            "FACECAST_MAX_UPLOAD_BYTES": "1000000",
+        },
     ).start()
     yield server
     server.stop()
@@ -166,25 +173,25 @@ def ws_connect(url: str, **kwargs: Any) -> Any:
     return connect(url, **kwargs)
 
 
-async def recv_message(ws: ClientConnection, timeout: float = 5.0) -> Message:
-    data = await asyncio.wait_for(ws.recv(), timeout)
+async def recv_message(ws: ClientConnection, seconds: float = 5.0) -> Message:
+    data = await asyncio.wait_for(ws.recv(), seconds)
     assert isinstance(data, bytes), "protocol v1 messages are binary"
     return decode(data)
 
 
-async def recv_until(ws: ClientConnection, kind: type[Any], timeout: float = 5.0) -> Any:
+async def recv_until(ws: ClientConnection, kind: type[Any], seconds: float = 5.0) -> Any:
     """The next message of type ``kind``, skipping others (status, ...)."""
-    deadline = time.monotonic() + timeout
+    deadline = time.monotonic() + seconds
     while True:
         msg = await recv_message(ws, max(0.01, deadline - time.monotonic()))
         if isinstance(msg, kind):
             return msg
 
 
-async def close_code(ws: ClientConnection, timeout: float = 5.0) -> int | None:
+async def close_code(ws: ClientConnection, seconds: float = 5.0) -> int | None:
     """Read until the server closes; the close code it sent."""
     try:
-        async with asyncio.timeout(timeout):
+        async with asyncio.timeout(seconds):
             while True:
                 await ws.recv()
     except ConnectionClosed as exc:
@@ -228,8 +235,9 @@ async def viewer(
         # Read what is still queued: a client that stopped reading cannot see the server's
         # close frame, and would wait out its close timeout.
         with contextlib.suppress(Exception):
-            for _ in range(10_000):
-                await asyncio.wait_for(ws.recv(), 0.05)
+            async with asyncio.timeout(0.5):  # a live session never goes quiet
+                while True:
+                    await asyncio.wait_for(ws.recv(), 0.05)
 
 
 async def send_frames(ws: ClientConnection, numbers: range, fps: float, jaw: float = 0.0) -> None:
@@ -243,12 +251,12 @@ async def send_frames(ws: ClientConnection, numbers: range, fps: float, jaw: flo
 
 
 async def collect_deltas(
-    ws: ClientConnection, last: int, timeout: float = 10.0
+    ws: ClientConnection, last: int, seconds: float = 10.0
 ) -> tuple[list[DeltaFrame], list[Status]]:
     """Delta frames until frame number ``last`` arrives (statuses on the side)."""
     deltas: list[DeltaFrame] = []
     statuses: list[Status] = []
-    deadline = time.monotonic() + timeout
+    deadline = time.monotonic() + seconds
     while True:
         msg = await recv_message(ws, max(0.01, deadline - time.monotonic()))
         if isinstance(msg, DeltaFrame):

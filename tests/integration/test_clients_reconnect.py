@@ -81,7 +81,9 @@ async def test_source_reconnects_after_a_drop_and_counts_it() -> None:
     ):
         sent = []
         for i in range(10):
-            sent.append(await source.send(FapFrame.from_mapping({3: 100.0 + i}, number=i + 1)))
+            # A .fap file's stream-relative time (i / fps) is replaced by the send time.
+            frame = FapFrame.from_mapping({3: 100.0 + i}, number=i + 1, timestamp=i / 30)
+            sent.append(await source.send(frame))
             await asyncio.sleep(0.02)
         counters = source.counters
     assert counters.reconnects == 1
@@ -91,9 +93,9 @@ async def test_source_reconnects_after_a_drop_and_counts_it() -> None:
     assert len(connections) == 2
     assert [f.number for f in connections[0]] == [1, 2, 3]
     # Frames carry a Unix timestamp stamped at send time.
-    stamp = connections[1][-1].timestamp
-    assert stamp is not None
-    assert abs(stamp - time.time()) < 5
+    for frame in connections[0] + connections[1]:
+        assert frame.timestamp is not None
+        assert abs(frame.timestamp - time.time()) < 5
 
 
 async def test_source_refused_by_error_message_is_not_retried() -> None:

@@ -55,7 +55,8 @@ async def _source_refused(server: ServerProcess, session: str, token: str | None
     async with ws_connect(f"{server.ws}/ws/source") as ws:
         await ws.send(encode(SourceHello(session, 30.0, token)))
         error = await recv_message(ws)
-        assert isinstance(error, ErrorMessage) and error.code == 1008
+        assert isinstance(error, ErrorMessage)
+        assert error.code == 1008
         assert (token or "-") not in error.message
         assert await close_code(ws) == 1008
 
@@ -83,7 +84,8 @@ async def test_viewer_without_the_viewer_token_is_refused(secure: ServerProcess)
     async with ws_connect(f"{secure.ws}/ws/viewer") as ws:
         await ws.send(encode(ViewerHello("alpha", None, Codec.F32, None)))
         error = await recv_message(ws)
-        assert isinstance(error, ErrorMessage) and error.code == 1008
+        assert isinstance(error, ErrorMessage)
+        assert error.code == 1008
         assert await close_code(ws) == 1008
 
 

@@ -1,4 +1,4 @@
-"""HTTP endpoints of a real server: health, meshes, geometry, heat-maps, sessions, metrics, uploads."""
+"""HTTP endpoints of a real server: health, meshes, geometry, heat-maps, sessions, uploads."""
 
 from __future__ import annotations
 
@@ -14,7 +14,9 @@ import pytest
 
 from protocol.messages import Codec, DeltaFrame
 
-from .conftest import ServerProcess, demo_face, recv_until, send_frames, source, viewer
+from .conftest import ROOT, ServerProcess, demo_face, recv_until, send_frames, source, viewer
+
+THREE = ROOT / "client" / "web" / "node_modules" / "three" / "package.json"
 
 
 @pytest.fixture
@@ -25,7 +27,8 @@ async def http(dev_server: ServerProcess) -> Any:
 
 async def test_health_and_openapi(http: httpx.AsyncClient) -> None:
     health = (await http.get("/healthz")).json()
-    assert health["status"] == "ok" and health["faces"] >= 1
+    assert health["status"] == "ok"
+    assert health["faces"] >= 1
     spec = (await http.get("/openapi.json")).json()
     assert "/api/meshes/{mesh_id}/geometry" in spec["paths"]
     assert (await http.get("/docs")).status_code == 200
@@ -34,7 +37,8 @@ async def test_health_and_openapi(http: httpx.AsyncClient) -> None:
 async def test_mesh_list_and_details(http: httpx.AsyncClient) -> None:
     meshes = (await http.get("/api/meshes")).json()
     demo = next(m for m in meshes if m["id"] == "demo")
-    assert demo["state"] == "ready" and demo["weights"]["progress"] == 1.0
+    assert demo["state"] == "ready"
+    assert demo["weights"]["progress"] == 1.0
     details = (await http.get("/api/meshes/demo")).json()
     face = demo_face()
     assert details["vertex_count"] == face.vertex_count
@@ -61,7 +65,8 @@ async def test_geometry_is_msgpack_with_an_etag(http: httpx.AsyncClient) -> None
     assert doc["feature_points"]["2.1"] == face.feature_point_vertex("2.1")
     etag = response.headers["etag"]
     again = await http.get("/api/meshes/demo/geometry", headers={"If-None-Match": etag})
-    assert again.status_code == 304 and not again.content
+    assert again.status_code == 304
+    assert not again.content
 
 
 async def test_weights_heat_map(http: httpx.AsyncClient) -> None:
@@ -70,7 +75,8 @@ async def test_weights_heat_map(http: httpx.AsyncClient) -> None:
     values = np.frombuffer(response.content, "<f4")
     face = demo_face()
     np.testing.assert_allclose(values, face.fp_weights("2.1"), rtol=1e-6)
-    assert values.max() > 0 and values[face.feature_point_vertex("2.1")] == values.max()
+    assert values.max() > 0
+    assert values[face.feature_point_vertex("2.1")] == values.max()
     assert (await http.get("/api/meshes/demo/weights/99.9")).status_code == 404
 
 
@@ -78,7 +84,8 @@ async def test_fdp_check_findings(http: httpx.AsyncClient) -> None:
     response = await http.get("/api/meshes/demo/check")
     assert response.status_code == 200
     body = response.json()
-    assert body["mesh"] == "demo" and isinstance(body["findings"], list)
+    assert body["mesh"] == "demo"
+    assert isinstance(body["findings"], list)
     for finding in body["findings"]:
         assert {"severity", "code", "message"} <= set(finding)
 
@@ -95,8 +102,10 @@ async def test_sessions_and_metrics(dev_server: ServerProcess, http: httpx.Async
         snap = (await http.get(f"/api/sessions/{session}")).json()
         listed = (await http.get("/api/sessions")).json()
         metrics = (await http.get("/metrics")).text
-    assert snap["source_present"] is True and snap["frames_in"] == 30
-    assert snap["frames_out"] >= 1 and len(snap["viewers"]) == 1
+    assert snap["source_present"] is True
+    assert snap["frames_in"] == 30
+    assert snap["frames_out"] >= 1
+    assert len(snap["viewers"]) == 1
     assert snap["viewers"][0]["codec"] == "q16z"
     assert snap["fps_in"] > 0
     assert any(s["id"] == session for s in listed)
@@ -111,9 +120,9 @@ async def test_static_page_and_restricted_node_modules(
     dev_server: ServerProcess, http: httpx.AsyncClient
 ) -> None:
     root = await http.get("/?session=demo")
-    assert root.status_code == 200 and "<" in root.text
-    web = Path(__file__).resolve().parents[2] / "client" / "web"
-    if (web / "node_modules" / "three" / "package.json").is_file():
+    assert root.status_code == 200
+    assert "<" in root.text
+    if await asyncio.to_thread(THREE.is_file):
         assert (await http.get("/node_modules/three/package.json")).status_code == 200
     assert (await http.get("/node_modules/.package-lock.json")).status_code == 404
     assert (await http.get("/src/../../../server/app.py")).status_code == 404
@@ -146,7 +155,7 @@ def test_upload_computes_weights_in_the_background(
         response = _upload(http, mesh, fdp, id="../../etc/greta up")
         assert response.status_code == 202, response.text
         face_id = response.json()["id"]
-        assert face_id == "greta_up" or "/" not in face_id and ".." not in face_id
+        assert face_id == "greta_up"  # base name only, unsafe characters replaced
         details = _wait_state(http, face_id)
         assert details["state"] == "ready", details
         assert details["vertex_count"] == 4631
@@ -161,9 +170,13 @@ def test_upload_computes_weights_in_the_background(
         bad = _upload(http, junk, fdp)
         assert bad.status_code == 202
         failed = _wait_state(http, bad.json()["id"])
-        assert failed["state"] == "failed" and failed["error"]
-        # Wrong file kinds are refused at once.
+        assert failed["state"] == "failed"
+        assert failed["error"]
+        # Wrong file kinds are refused at once, and so is anything over the size limit.
         assert _upload(http, fdp, fdp).status_code == 400
+        huge = tmp_path / "huge.obj"
+        huge.write_bytes(b"v 0 0 0\n" * 150_000)  # 1.2 MB; the dev server allows 1 MB
+        assert _upload(http, huge, fdp).status_code == 413
 
 
 async def test_uploaded_face_can_be_watched(dev_server: ServerProcess, realdata: Path) -> None:
@@ -178,10 +191,23 @@ async def test_uploaded_face_can_be_watched(dev_server: ServerProcess, realdata:
         viewer(dev_server, session, Codec.Q16Z, mesh=face_id) as (greta_ws, greta_info),
         source(dev_server, session) as src,
     ):
-        assert greta_info.mesh == face_id and greta_info.vertices == 4631
+        assert greta_info.mesh == face_id
+        assert greta_info.vertices == 4631
         assert demo_info.mesh == "demo"
         await send_frames(src, range(1, 4), fps=30)
         a = await recv_until(demo_ws, DeltaFrame)
         b = await recv_until(greta_ws, DeltaFrame)
     assert len(a.payload) == 12 * demo_info.vertices
-    assert b.codec == Codec.Q16Z and a.number == b.number == 1
+    assert b.codec == Codec.Q16Z
+    assert a.number == b.number == 1
+
+
+async def test_the_event_loop_never_stalled(http: httpx.AsyncClient) -> None:
+    """After the fan-out, upload and watch tests on this server (the file order runs it last):
+    weights, JIT compiles and large deformations stay off the loop. Any of them on the loop
+    shows up as a lag of hundreds of milliseconds to seconds; scheduling noise stays far below.
+    """
+    health = (await http.get("/healthz")).json()
+    assert health["loop_lag_max_ms"] < 250
+    metrics = (await http.get("/metrics")).text
+    assert "facecast_loop_lag_seconds_count" in metrics

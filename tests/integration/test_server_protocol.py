@@ -37,7 +37,8 @@ async def test_handshake_without_the_subprotocol_is_refused(dev_server: ServerPr
 
 async def test_per_message_deflate_is_off_even_when_offered(dev_server: ServerProcess) -> None:
     async with ws_connect(f"{dev_server.ws}/ws/viewer", compression="deflate") as ws:
-        assert ws.request is not None and ws.response is not None
+        assert ws.request is not None
+        assert ws.response is not None
         assert "permessage-deflate" in ws.request.headers.get("Sec-WebSocket-Extensions", "")
         assert "Sec-WebSocket-Extensions" not in ws.response.headers
         assert ws.response.headers["Sec-WebSocket-Protocol"] == "facecast.v1"
@@ -93,7 +94,7 @@ async def test_malformed_frame_after_hello_closes_the_source(dev_server: ServerP
 async def test_no_hello_closes_after_the_hello_timeout(dev_server: ServerProcess) -> None:
     # The dev server runs with FACECAST_HELLO_TIMEOUT=1.0.
     async with ws_connect(f"{dev_server.ws}/ws/viewer") as ws:
-        assert await close_code(ws, timeout=5.0) == 1008
+        assert await close_code(ws, seconds=5.0) == 1008
 
 
 async def test_a_source_flooding_far_above_its_rate_is_dropped_then_closed(

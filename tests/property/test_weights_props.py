@@ -95,8 +95,10 @@ def test_symmetric_grid_gives_symmetric_weights(grid: SlitGrid, mode: Mode) -> N
 @SETTINGS
 @given(grids, modes)
 def test_slit_lips_do_not_drag_each_other(grid: SlitGrid, mode: Mode) -> None:
-    """Only the lower lip's middle FP moves: upper-lip vertices at least two edges from the
-    slit's ends move less than 5 % (the path round the end of the slit is long)."""
+    """Only the lower lip's middle FP moves (corners and upper middle are anchors): upper-lip
+    vertices at least two edges from the slit's ends move less than 5 %, because the surface
+    path round the end of the slit is long. (Without corner FPs, a slit barely longer than the
+    FP spacing leaks up to ~10 % round its ends in faithful mode: found by this test.)"""
     w = compute_weights(grid.vertices, grid.triangles, grid.fps, params=WeightParams(mode))
     d = np.zeros((len(grid.fps), 3))
     d[grid.lip_fp_lower, 1] = -1.0

@@ -20,7 +20,9 @@ class SlitGrid:
 
     The middle row has a slit for |column| < slit: its vertices are duplicated, the copies
     (``lower``) belong to the triangles below, the originals (``upper``) to those above, so the
-    two lips share no edge. Triangulation and FPs are mirror-symmetric about x = 0.
+    two lips share no edge. FPs sit on a regular lattice off the slit row, at the slit's two
+    ends (the "lip corners") and at both lips' middles. Triangulation and FPs are
+    mirror-symmetric about x = 0.
 
     Attributes:
         vertices (V, 3) float64, triangles (F, 3) int64, fps (K,) int64 FP vertices,
@@ -85,7 +87,8 @@ def slit_grid(
         for i in range(-(half // step) * step, half + 1, step):
             if j != mid:
                 fp_list.append(vid(j, i))
-    fp_list += [vid(mid, 0), dup[vid(mid, 0)]]
+    # Lip corners (like MPEG-4 2.4/2.5) at the slit's ends, then the two lip middles.
+    fp_list += [vid(mid, -slit), vid(mid, slit), vid(mid, 0), dup[vid(mid, 0)]]
     fps = np.asarray(fp_list, dtype=np.int64)
     pos = {int(v): k for k, v in enumerate(fps)}
     fp_mirror = np.asarray([pos[int(mirror[v])] for v in fps], dtype=np.int64)

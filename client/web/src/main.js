@@ -153,7 +153,7 @@ class App {
       },
     );
     this.stream.start();
-    if (this.source) this.restartSource();
+    if (this.source) this.restartSource(this.sourceKind);
   }
 
   async loadMesh(id) {
@@ -231,6 +231,7 @@ class App {
   }
 
   async onMeshInfo(msg) {
+    this.decoder = null; // frames for the previous face must not reach the new one
     if (msg.mesh !== this.meshId) {
       await this.loadMesh(msg.mesh);
       if ($('mesh').value !== msg.mesh) $('mesh').value = msg.mesh;

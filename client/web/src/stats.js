@@ -62,14 +62,15 @@ export class FrameStats {
     this.framesIn += 1;
     this.lastBytes = bytes;
     this.bytesTotal += bytes;
-    if (this.lastNumber !== null) {
-      if (number > this.lastNumber + 1) {
-        this.drops += number - this.lastNumber - 1;
-      }
-      // number <= last: the stream restarted (server restart or source change); not a drop.
+    const first = this.lastNumber === null;
+    if (!first && number > this.lastNumber + 1) {
+      this.drops += number - this.lastNumber - 1;
     }
+    // number <= last: the stream restarted (server restart or source change); not a drop.
     this.lastNumber = number;
-    if (latencyMs !== null && Number.isFinite(latencyMs)) {
+    // The first frame after joining is the session's held pose, deformed whenever the source
+    // last sent: its age is not a latency.
+    if (!first && latencyMs !== null && Number.isFinite(latencyMs)) {
       // Exponential smoothing so the HUD is readable at 30 fps.
       this.latencyMs = this.latencyMs === null ? latencyMs : 0.9 * this.latencyMs + 0.1 * latencyMs;
     }

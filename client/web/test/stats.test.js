@@ -30,11 +30,12 @@ test('rates count the last second only', () => {
 
 test('bytes per frame and smoothed latency', () => {
   const s = new FrameStats();
-  s.frame(0, 0, 1000, 10);
-  s.frame(1, 1, 3000, 20);
-  const snap = s.snapshot(2);
+  s.frame(0, 0, 1000, 5000); // the held pose a joining viewer gets first: not a latency
+  s.frame(1, 1, 1000, 10);
+  s.frame(2, 2, 3000, 20);
+  const snap = s.snapshot(3);
   assert.equal(snap.bytesPerFrame, 3000);
-  assert.equal(snap.meanBytesPerFrame, 2000);
+  assert.equal(snap.meanBytesPerFrame, 5000 / 3);
   assert.ok(snap.latencyMs > 10 && snap.latencyMs < 20);
 });
 

@@ -75,10 +75,12 @@ export class Capture {
       if (!this.faceMesh) {
         // eslint-disable-next-line no-undef
         this.faceMesh = new globalThis.FaceMesh({ locateFile: (file) => `${MEDIAPIPE_DIR}${file}` });
+        // minDetectionConfidence is left at its default on purpose: with this build, setting it
+        // rewrites the face detector's options without num_classes and the graph aborts
+        // ("RET_CHECK failure ... options_.has_num_classes()").
         this.faceMesh.setOptions({
           maxNumFaces: 1,
           refineLandmarks: true, // 478 landmarks: the pupils 468/473 are FPs 3.6/3.5
-          minDetectionConfidence: 0.5,
           minTrackingConfidence: 0.5,
         });
         this.faceMesh.onResults((results) => this.onResults(results));
@@ -114,8 +116,7 @@ export class Capture {
         try {
           await this.faceMesh.send({ image: video });
         } catch (err) {
-          this.setStatus(`tracker error: ${err.message}`, 'failed');
-          this.stop();
+          this.stop(`tracker error: ${err.message ?? err}`);
           return;
         }
       }
@@ -176,14 +177,16 @@ export class Capture {
     this.dom.video.hidden = true;
   }
 
-  stop() {
+  /** Stop the camera and give up the source; `failure` (a message) keeps state "failed". */
+  stop(failure = null) {
     this.running = false;
     this.stopStream();
     if (this.app.source && this.app.sourceKind === 'capture') this.app.toggleSource();
     this.dom.start.disabled = false;
     this.dom.stop.disabled = true;
     this.dom.neutral.disabled = true;
-    this.setStatus('camera off', 'off');
+    if (failure) this.setStatus(failure, 'failed');
+    else this.setStatus('camera off', 'off');
   }
 
   snapshot() {

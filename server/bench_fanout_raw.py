@@ -1,0 +1,117 @@
+"""The reference server of ``facecast bench fanout``: a minimal ``websockets`` ``broadcast()``.
+
+What the fastest plain Python fan-out costs on this machine, to set facecast's figures beside:
+``websockets.asyncio.server.serve`` with ``compression=None`` (per-message deflate off, as
+facecast runs), the ``facecast.v1`` subprotocol so the same viewers connect, and a 30 fps loop
+that wraps the next recorded payload in a ``delta`` message (the same msgpack map facecast
+sends: frame number, timestamps, codec, payload) and hands it to ``broadcast()``, which writes
+the one bytes object to every connection without awaiting any of them. A viewer's first message
+(its ``hello``) is read and ignored; the reference does no deformation, no encoding beyond the
+one ``packb`` per frame, no per-viewer bookkeeping.
+
+It runs as its own ``spawn`` process (:func:`raw_server_main`) so its CPU can be read from its
+pid, and reports its port on a queue.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from typing import Any, Protocol
+
+import msgpack
+from websockets.asyncio.server import ServerConnection, broadcast, serve
+from websockets.exceptions import ConnectionClosed
+from websockets.typing import Subprotocol
+
+from .bench_fanout_worker import SUBPROTOCOL
+
+MAX_SECONDS = 1800.0
+
+
+class QueueLike(Protocol):
+    def put(self, obj: Any, block: bool = ..., timeout: float | None = ...) -> None: ...
+
+
+class EventLike(Protocol):
+    def is_set(self) -> bool: ...
+
+
+async def _serve(
+    payloads: list[bytes],
+    codec: str,
+    fps: float,
+    out: QueueLike,
+    stop: EventLike,
+    max_seconds: float,
+) -> None:
+    clients: set[ServerConnection] = set()
+
+    async def handler(ws: ServerConnection) -> None:
+        try:
+            await ws.recv()  # the viewer's hello
+        except ConnectionClosed:
+            return
+        clients.add(ws)
+        try:
+            await ws.wait_closed()
+        finally:
+            clients.discard(ws)
+
+    async with serve(
+        handler,
+        "127.0.0.1",
+        0,
+        compression=None,
+        subprotocols=[Subprotocol(SUBPROTOCOL)],
+        max_size=64 * 1024,
+        backlog=4096,
+    ) as server:
+        port = next(iter(server.sockets)).getsockname()[1]
+        out.put({"kind": "port", "port": int(port)})
+        loop = asyncio.get_running_loop()
+        period = 1.0 / fps
+        start = loop.time()
+        deadline = start + min(max_seconds, MAX_SECONDS)
+        number = 0
+        while not stop.is_set() and loop.time() < deadline:
+            number += 1
+            await asyncio.sleep(max(0.0, start + number * period - loop.time()))
+            now = time.time()
+            message = msgpack.packb(
+                {
+                    "type": "delta",
+                    "n": number,
+                    "t_srv": now,
+                    "codec": codec,
+                    "t_src": now,
+                    "d": payloads[number % len(payloads)],
+                },
+                use_bin_type=True,
+            )
+            broadcast(clients, message)
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(3.0):
+                await asyncio.gather(
+                    *(ws.close(1001, "benchmark over") for ws in list(clients)),
+                    return_exceptions=True,
+                )
+
+
+def raw_server_main(
+    payloads: list[bytes],
+    codec: str,
+    fps: float,
+    out: QueueLike,
+    stop: EventLike,
+    max_seconds: float = 600.0,
+) -> None:
+    """Process entry point (importable for ``spawn``): serve until ``stop`` or the deadline."""
+    if not payloads:
+        out.put({"kind": "error", "error": "no payloads to broadcast"})
+        return
+    try:
+        asyncio.run(_serve(payloads, codec, fps, out, stop, max_seconds))
+    except Exception as exc:  # the parent waits for the port: tell it what went wrong
+        out.put({"kind": "error", "error": f"{type(exc).__name__}: {exc}"})

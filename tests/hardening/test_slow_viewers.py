@@ -1,0 +1,129 @@
+"""Slow and stuck viewers (issue #8, item 3).
+
+Among N well-behaved viewers (an out-of-process probe, 30 fps source) sit one viewer that reads
+one message per second and stuck viewers that never read at all (a raw TCP socket with a tiny
+receive buffer, after a proper handshake and hello). The others must keep >= 29.5 fps, the
+server must stop writing to the stuck ones once their socket is full (frames are replaced in
+their one-frame mailbox and counted as drops, never queued), and its RSS must stay flat.
+
+CI form: N = 20, 10 s. Long form (FACECAST_SLOW=1): N = 100, 60 s, 5 stuck viewers.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import time
+from contextlib import ExitStack
+from typing import Any
+
+import pytest
+from websockets.exceptions import ConnectionClosed
+
+from protocol.messages import Codec, ViewerHello, encode
+from tests.integration.conftest import ServerProcess, ws_connect
+
+from .support import (
+    Probe,
+    alive,
+    assert_fps,
+    long_form,
+    raw_ws,
+    rss_mb,
+    session_detail,
+    ws_frame,
+)
+
+RSS_GROWTH_MB = 20.0
+
+
+async def _slow_reader(server: ServerProcess, session: str, seconds: float) -> dict[str, int]:
+    """A viewer that reads one message per second (its client queue holds one message)."""
+    got = {"messages": 0}
+    async with ws_connect(f"{server.ws}/ws/viewer", max_queue=1) as ws:
+        await ws.send(encode(ViewerHello(session, None, Codec.F32)))
+        deadline = time.monotonic() + seconds
+        try:
+            while time.monotonic() < deadline:
+                await asyncio.wait_for(ws.recv(), 5)
+                got["messages"] += 1
+                await asyncio.sleep(1.0)
+        except (ConnectionClosed, TimeoutError):
+            pass
+    return got
+
+
+def _stuck(stack: ExitStack, server: ServerProcess, session: str) -> socket.socket:
+    """A viewer that completes its handshake and hello, then never reads another byte."""
+    sock, head = stack.enter_context(raw_ws(server.port, "/ws/viewer", rcvbuf=4096))
+    assert b" 101 " in head.split(b"\r\n", 1)[0], head[:80]
+    # f32 frames (12 bytes/vertex) fill the socket fastest: the worst case for server memory
+    sock.sendall(ws_frame(encode(ViewerHello(session, None, Codec.F32))))
+    return sock
+
+
+async def _run(
+    server: ServerProcess, session: str, *, viewers: int, seconds: float, stuck: int
+) -> dict[str, Any]:
+    probe = Probe(server, session, viewers=viewers, seconds=seconds).start()
+    try:
+        with ExitStack() as stack:
+            await asyncio.sleep(1.0)
+            rss_before = rss_mb(server)
+            for _ in range(stuck):
+                _stuck(stack, server, session)
+            slow_task = asyncio.create_task(_slow_reader(server, session, seconds - 1.0))
+            await asyncio.sleep(seconds - 3.0)
+            snapshot = await asyncio.to_thread(session_detail, server, session)
+            rss_after = rss_mb(server)
+            slow = await slow_task
+            result = await asyncio.to_thread(probe.result)
+    finally:
+        probe.kill()
+    return {
+        "probe": result,
+        "slow": slow,
+        "snapshot": snapshot,
+        "rss_before": rss_before,
+        "rss_after": rss_after,
+    }
+
+
+def _check(out: dict[str, Any], *, seconds: float, stuck: int) -> None:
+    result, snap = out["probe"], out["snapshot"]
+    print(
+        f"\nslow viewers: probe min fps {result['min_fps']} median {result['median_fps']}, "
+        f"slow viewer read {out['slow']['messages']}, RSS {out['rss_before']:.1f} -> "
+        f"{out['rss_after']:.1f} MB"
+    )
+    assert_fps(result)
+    frames = snap["frames_in"]  # frames the session had when the snapshot was taken
+    f32 = [v for v in snap["viewers"] if v["codec"] == "f32"]
+    assert len(f32) == stuck + 1, snap["viewers"]  # the stuck ones and the slow one
+    for v in f32:
+        # the server wrote what the socket buffers took, then dropped: never everything
+        assert v["sent"] < 0.6 * frames, f"a stuck/slow viewer was sent {v['sent']} of {frames}"
+        assert v["drops"] > 0.3 * frames, f"only {v['drops']} drops for a stuck/slow viewer"
+    assert out["slow"]["messages"] <= seconds + 20
+    growth = out["rss_after"] - out["rss_before"]
+    assert growth <= RSS_GROWTH_MB, f"server RSS grew {growth:.1f} MB with stalled viewers"
+
+
+@pytest.mark.timeout(90)
+async def test_slow_and_stuck_viewers_do_not_slow_the_others(hard_server: ServerProcess) -> None:
+    """CI form: 20 viewers keep 30 fps next to a 1-fps reader and a never-reading socket."""
+    seconds = 10.0
+    out = await _run(hard_server, "slowci", viewers=20, seconds=seconds, stuck=1)
+    assert alive(hard_server)
+    _check(out, seconds=seconds, stuck=1)
+
+
+@long_form
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+async def test_slow_and_stuck_viewers_long_form(hard_server: ServerProcess) -> None:
+    """Long form: 100 viewers, 5 stuck sockets and a 1-fps reader for a minute."""
+    seconds = 60.0
+    out = await _run(hard_server, "slowlong", viewers=100, seconds=seconds, stuck=5)
+    assert alive(hard_server)
+    _check(out, seconds=seconds, stuck=5)

@@ -1,0 +1,102 @@
+"""Configuration: file < environment < command line, clear errors, and timeouts it controls."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+from server.config import FaceSpec, SessionConfig, load_config
+from server.errors import ConfigError
+
+from .conftest import ROOT, close_code, source
+
+
+def test_file_then_environment_then_command_line(tmp_path: Path) -> None:
+    toml = tmp_path / "facecast.toml"
+    toml.write_text(
+        'port = 9000\nhost = "127.0.0.1"\nhello_timeout = 2.5\nadmin_token = "file-admin-token"\n'
+        '[sessions.alpha]\nsource_token = "alpha-file-token"\n'
+        '[[faces]]\nmesh = "a/head.obj"\nfdp = "a/head.fdp"\n',
+        encoding="utf-8",
+    )
+    env = {
+        "FACECAST_PORT": "9100",
+        "FACECAST_HELLO_TIMEOUT": "3",
+        "FACECAST_SESSION_BETA_TOKEN": "beta-env-token-1",
+        "FACECAST_SHARED": "/elsewhere",  # another tool's variable: ignored
+    }
+    cfg = load_config(
+        toml,
+        env=env,
+        overrides={"port": 9200, "faces": [FaceSpec(Path("b.obj"), Path("b.fdp"))], "host": None},
+    )
+    assert cfg.port == 9200
+    assert cfg.hello_timeout == 3.0
+    assert cfg.host == "127.0.0.1"
+    assert cfg.admin_token == "file-admin-token"
+    assert cfg.sessions == {
+        "alpha": SessionConfig("alpha", "alpha-file-token"),
+        "beta": SessionConfig("beta", "beta-env-token-1"),
+    }
+    assert [f.face_id() for f in cfg.faces] == ["head", "b"]
+    assert cfg.any_token  # tokens are configured: no dev mode
+
+
+@pytest.mark.parametrize(
+    ("toml", "env", "overrides", "match"),
+    [
+        ("port = 70000\n", {}, {}, "port"),
+        ("", {"FACECAST_PORT": "eighty"}, {}, "FACECAST_PORT"),
+        ("prot = 1\n", {}, {}, "unknown setting 'prot'"),
+        ("port = \n", {}, {}, "not valid TOML"),
+        ("", {}, {"default_codec": "png"}, "default_codec"),
+        ("", {}, {"rate_slack": 0.5}, "rate_slack"),
+        ('[sessions."../x"]\nsource_token = "long-enough-token"\n', {}, {}, "session name"),
+        ('admin_token = "short"\n', {}, {}, "admin_token is too short"),
+        ("", {"FACECAST_DEMO": "maybe"}, {}, "FACECAST_DEMO"),
+    ],
+)
+def test_bad_values_are_config_errors_naming_the_setting(
+    tmp_path: Path, toml: str, env: dict[str, str], overrides: dict[str, Any], match: str
+) -> None:
+    path = tmp_path / "facecast.toml"
+    path.write_text(toml, encoding="utf-8")
+    with pytest.raises(ConfigError, match=match):
+        load_config(path, env=env, overrides=overrides)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--port", "99999"], "port"),
+        (["--mesh", "a.obj"], "--fdp"),
+        (["--config", "missing.toml"], "cannot read config file"),
+    ],
+)
+def test_serve_reports_bad_settings_in_one_line(args: list[str], message: str) -> None:
+    result = subprocess.run(
+        [sys.executable, "-m", "server.cli_serve", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert result.returncode == 1
+    assert message in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+async def test_an_idle_source_is_closed(spawn: Any) -> None:
+    server = spawn("--no-demo", env={"FACECAST_SOURCE_IDLE_TIMEOUT": "0.5"})
+    async with source(server, "idle") as src:
+        assert await close_code(src, seconds=5) == 1001
+    async with httpx.AsyncClient(base_url=server.base, trust_env=False) as http:
+        snap = (await http.get("/api/sessions/idle")).json()
+        health = (await http.get("/healthz")).json()
+    assert snap["source_present"] is False
+    assert health["faces"] == 0  # --no-demo

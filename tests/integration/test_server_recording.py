@@ -1,0 +1,64 @@
+"""``--record DIR`` under load, and a graceful shutdown that closes viewers with 1001."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+
+from protocol.fapfile import read_fap
+from protocol.messages import Codec
+
+from .conftest import close_code, collect_deltas, frame, send_frames, source, viewer
+
+
+async def test_recording_holds_every_accepted_frame_and_shutdown_closes_1001(
+    spawn: Any, tmp_path: Path
+) -> None:
+    record = tmp_path / "rec"
+    server = spawn("--record", str(record))
+    session = "rec"
+    count = 150
+    async with (
+        viewer(server, session, Codec.F32) as (v1, _),
+        viewer(server, session, Codec.Q16Z) as (v2, _),
+        viewer(server, session, compact=True) as (v3, _),
+    ):
+        async with source(server, session, fps=100) as src:
+            await asyncio.gather(
+                send_frames(src, range(1, count + 1), fps=100),
+                collect_deltas(v1, count),
+                collect_deltas(v2, count),
+            )
+        async with httpx.AsyncClient(base_url=server.base, trust_env=False) as http:
+            snap = (await http.get(f"/api/sessions/{session}")).json()
+        accepted = snap["frames_in"]
+        assert accepted == count
+        assert snap["frames_rate_dropped"] == 0
+        # Normal shutdown while viewers and a source are connected: each is closed with 1001.
+        async with source(server, "still-live") as live:
+            codes = asyncio.gather(
+                close_code(v1, 15), close_code(v2, 15), close_code(v3, 15), close_code(live, 15)
+            )
+            exit_code = await asyncio.to_thread(server.stop)
+            assert list(await codes) == [1001, 1001, 1001, 1001]
+    assert exit_code == 0, "\n".join(server.log[-20:])
+
+    (fap_path,) = record.glob("rec-*.fap")
+    fap = read_fap(fap_path.read_bytes(), str(fap_path))
+    assert len(fap.frames) == accepted
+    assert fap.header.declared_frames == accepted
+    assert fap.header.fps == 100
+    for i, got in enumerate(fap.frames):
+        sent = frame(i + 1)
+        assert got.as_mapping() == {k: float(round(v)) for k, v in sent.as_mapping().items()}
+    sidecar = [json.loads(line) for line in fap_path.with_suffix(".jsonl").read_text().splitlines()]
+    assert [row["i"] for row in sidecar] == list(range(accepted))
+    assert [row["n"] for row in sidecar] == list(range(1, count + 1))
+    arrivals = np.array([row["t_arr"] for row in sidecar])
+    assert np.all(np.diff(arrivals) >= 0)
+    assert all(row["t_src"] is not None for row in sidecar)
