@@ -31,7 +31,7 @@ from protocol.errors import TableError
 from protocol.feature_points import FeaturePoint
 
 from .auth import Authenticator, bearer
-from .config import SESSION_NAME, ServerConfig
+from .config import SESSION_NAME, FaceSpec, ServerConfig
 from .errors import AuthError, ServerError
 from .hub import Hub
 from .metrics import Metrics
@@ -41,6 +41,7 @@ from .uploads import (
     MESH_SUFFIXES,
     FaceEntry,
     FaceRegistry,
+    Loader,
     ServedFace,
     UploadError,
     call_with_progress,
@@ -101,6 +102,23 @@ FaceFactory = Callable[[ServerConfig, FaceRegistry], None]
 """Loads the start-up faces into the registry (blocking; runs in a worker thread)."""
 
 
+Progress = Callable[[str, int, int], None]
+
+
+def _with_log(entry: FaceEntry, loader: Loader) -> Loader:
+    """``loader`` whose progress also goes to the log (stderr), at most once a second."""
+    last = [0.0]
+
+    def progress(stage: str, done: int, total: int) -> None:
+        entry.progress(stage, done, total)
+        now = time.monotonic()
+        if now - last[0] >= 1.0 or done >= total:
+            last[0] = now
+            log.info("weights face=%s stage=%s done=%d total=%d", entry.id, stage, done, total)
+
+    return lambda _progress: loader(progress)
+
+
 def load_startup_faces(config: ServerConfig, registry: FaceRegistry) -> None:
     """The demo face (unless disabled) and every configured ``--mesh/--fdp`` pair."""
     from .face import Face
@@ -113,17 +131,20 @@ def load_startup_faces(config: ServerConfig, registry: FaceRegistry) -> None:
         )
     for spec in config.faces:
         entry = registry.reserve(spec.face_id(), "config")
-        registry.load_now(
-            entry,
-            lambda progress, spec=spec: call_with_progress(  # type: ignore[misc]
+        log.info("loading face id=%s mesh=%s fdp=%s", entry.id, spec.mesh, spec.fdp)
+
+        def load(progress: Progress, spec: FaceSpec = spec) -> ServedFace:
+            face: ServedFace = call_with_progress(
                 Face.load,
                 progress,
                 spec.mesh,
                 spec.fdp,
                 mode=config.weights_mode,
                 cache_dir=config.cache_dir,
-            ),
-        )
+            )
+            return face
+
+        registry.load_now(entry, _with_log(entry, load))
 
 
 def _state(request: Request | WebSocket) -> AppState:
@@ -202,6 +223,7 @@ async def _start(
         metrics,
         offload_vertices=config.offload_vertices,
         threads=config.deform_threads,
+        max_sessions=config.max_sessions,
     )
     recorder = Recorder(config.record_dir) if config.record_dir is not None else None
     if config.cache_dir is not None:
@@ -377,21 +399,29 @@ async def _upload(st: AppState, request: Request) -> JSONResponse:
         existing = st.faces.get(face_id)
         if existing is not None and existing.state != "failed":
             raise UploadError(f"a face with id {face_id!r} already exists", 409)
+        if existing is not None:
+            st.faces.forget(face_id)  # a failed upload may be retried under its id
+        # Reserved before the first await, so two uploads of one id cannot share its folder.
+        entry = st.faces.reserve(face_id, "upload")
         folder = st.upload_dir / face_id
         mesh_path = folder / f"mesh{mesh_suffix}"
         fdp_path = folder / f"fdp{fdp_suffix}"
 
-        def save() -> None:
+        def save() -> int:
             folder.mkdir(parents=True, exist_ok=True)
+            size = 0
             for upload, path in ((mesh, mesh_path), (fdp, fdp_path)):
                 upload.file.seek(0)
                 with path.open("wb") as out:
                     shutil.copyfileobj(upload.file, out)
+                    size += out.tell()
+            return size
 
-        await asyncio.to_thread(save)
-    if existing is not None:
-        st.faces.forget(face_id)
-    entry = st.faces.reserve(face_id, "upload")
+        try:
+            size = await asyncio.to_thread(save)
+        except OSError as exc:
+            entry.state, entry.error = "failed", f"cannot store the upload: {exc.strerror}"
+            raise UploadError(entry.error, 507) from None
     config = st.config
 
     def loader(progress: Callable[[str, int, int], None]) -> ServedFace:
@@ -408,12 +438,7 @@ async def _upload(st: AppState, request: Request) -> JSONResponse:
         return face
 
     st.faces.load_in_background(entry, loader)
-    log.info(
-        "upload accepted id=%s mesh_bytes=%d fdp_bytes=%d",
-        face_id,
-        mesh_path.stat().st_size,
-        fdp_path.stat().st_size,
-    )
+    log.info("upload accepted id=%s bytes=%d", face_id, size)
     return JSONResponse(
         {"id": face_id, "state": entry.state, "status": f"/api/meshes/{face_id}"},
         status_code=202,

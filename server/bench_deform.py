@@ -5,7 +5,8 @@ the FDP's vertex indices stay valid) to about 10k, 100k and 1M vertices (``--qui
 
 Per mesh:
 
-* ``init_ms``: weights from scratch + operator build (``Face.from_parts`` without cache);
+* ``init_ms``: weights from scratch + operator build (``Face.from_parts`` without cache), after
+  one warm-up face (``first_face_in_process_ms`` includes loading the compiled kernels);
 * ``cached_load_ms``: the same face with its weights read from the on-disk cache;
 * ``frame_us_median``: one ``Face.deform_into`` of a typical speech + expression frame (no head
   rotation), median over samples; ``frame_rot_us_median``: the same with head rotation;
@@ -178,6 +179,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     _log(f"copy bandwidth {bandwidth / 1e9:.1f} GB/s")
     base = demo_mesh()
     fdp = demo_fdp(base)
+    from .face import Face
+
+    # The first face of a process also pays numba loading its compiled kernels from the
+    # on-disk cache (or compiling them once); report it apart from the steady-state init.
+    t = time.perf_counter()
+    Face.from_parts(base, fdp, mode=mode)
+    first_face_ms = (time.perf_counter() - t) * 1e3
+    _log(f"first face in this process: {first_face_ms:.1f} ms (kernel loading included)")
     meshes = [("demo", base)]
     for target in TARGETS:
         if quick and target >= 1_000_000:
@@ -193,6 +202,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "mode": mode,
         "quick": quick,
         "copy_bandwidth_gb_s": round(bandwidth / 1e9, 2),
+        "first_face_in_process_ms": round(first_face_ms, 1),
         "frame": {str(k): v for k, v in FRAME.items()},
         "results": results,
     }

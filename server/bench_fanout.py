@@ -95,7 +95,9 @@ def register_bench(subparsers: argparse._SubParsersAction[argparse.ArgumentParse
     parser.add_argument("--quick", action="store_true", help="CI-sized run (< ~90 s)")
     parser.add_argument("--json", metavar="OUT", help="also write the report to OUT")
     parser.add_argument(
-        "--steps", type=_counts, help="viewer counts of the ramp (default 250,...,2000; quick 100,300)"
+        "--steps",
+        type=_counts,
+        help="viewer counts of the ramp (default 250,...,2000; quick 100,300)",
     )
     parser.add_argument(
         "--sessions", type=_counts, help="10k-vertex session counts tried (ascending)"
@@ -105,9 +107,17 @@ def register_bench(subparsers: argparse._SubParsersAction[argparse.ArgumentParse
     parser.add_argument(
         "--processes", type=int, help="load-generator processes (default: by viewer count)"
     )
+    parser.add_argument(
+        "--latency-viewers",
+        type=int,
+        default=100,
+        help="viewer count of the latency figure (added to the ramp if absent)",
+    )
     parser.add_argument("--codec", default="q16z", choices=("f32", "q16", "q16z"))
     parser.add_argument(
-        "--sessions-codec", default="q16z", choices=("f32", "q16", "q16z"),
+        "--sessions-codec",
+        default="q16z",
+        choices=("f32", "q16", "q16z"),
         help="codec of the 10k-vertex sessions' viewers",
     )
     parser.add_argument("--skip-raw", action="store_true", help="no raw broadcast() reference")
@@ -277,11 +287,12 @@ def ten_k_face(directory: Path, vertices: int = TEN_K) -> tuple[Path, Path, int]
     from .demo import demo_fdp, demo_mesh
     from .fdp import save_fdp
 
+    subdivide: Callable[..., tuple[Any, Any]] = trimesh.remesh.subdivide
     mesh = demo_mesh()
     fdp = demo_fdp(mesh)
     v, f = mesh.vertices, mesh.faces
     while True:
-        nv, nf = trimesh.remesh.subdivide(v, f)
+        nv, nf = subdivide(v, f)
         if len(nv) > vertices:
             break
         v, f = nv, nf
@@ -290,11 +301,11 @@ def ten_k_face(directory: Path, vertices: int = TEN_K) -> tuple[Path, Path, int]
     lo, hi = 0, len(f)
     while lo < hi:  # the fewest faces whose subdivision reaches the target
         k = (lo + hi) // 2
-        if len(trimesh.remesh.subdivide(v, f, face_index=order[:k])[0]) < vertices:
+        if len(subdivide(v, f, face_index=order[:k])[0]) < vertices:
             lo = k + 1
         else:
             hi = k
-    v, f = trimesh.remesh.subdivide(v, f, face_index=order[:lo])
+    v, f = subdivide(v, f, face_index=order[:lo])
     directory.mkdir(parents=True, exist_ok=True)
     mesh_path = directory / "face10k.ply"
     fdp_path = directory / "face10k.fdp.json"
@@ -463,6 +474,7 @@ async def run_step(step: Step, progress: Progress) -> dict[str, Any]:
         window[0], window[1] = t0, t1
         await asyncio.sleep(max(0.0, t0 - time.time()))
         c0 = server.cpu_times()
+        m0 = psutil.cpu_times()
         w0 = time.time()
         next_sample, last_cpu, last_t = w0 + 1.0, c0.user + c0.system, w0
         while time.time() < t1:
@@ -474,6 +486,7 @@ async def run_step(step: Step, progress: Progress) -> dict[str, Any]:
                 server_cpu.append(100.0 * (total - last_cpu) / (now - last_t))
                 last_cpu, last_t, next_sample = total, now, next_sample + 1.0
         c1 = server.cpu_times()
+        m1 = psutil.cpu_times()
         w1 = time.time()
         stop.set()
         deadline = loop.time() + 30.0
@@ -492,6 +505,20 @@ async def run_step(step: Step, progress: Progress) -> dict[str, Any]:
     cpu_s = (c1.user + c1.system) - (c0.user + c0.system)
     summary = _summary(step, [results[i] for i in sorted(results)], errors)
     frames = summary["frames"]
+    wall = w1 - w0
+    busy = (sum(m1) - m1.idle - m1.iowait) - (sum(m0) - m0.idle - m0.iowait)
+    clients = sum(c["cpu_pct"] for c in summary["clients"]) / 100.0
+    others = busy / wall - cpu_s / wall - clients
+    summary["machine"] = {
+        "busy_cores": round(busy / wall, 2),
+        "other_processes_cores": round(max(0.0, others), 2),
+        "load_average_1m": round(os.getloadavg()[0], 2),
+    }
+    if others > 0.25:
+        summary["warnings"].append(
+            f"other processes used {others:.2f} cores of {os.cpu_count()} during the window: "
+            "latency and fps of this step are pessimistic"
+        )
     summary["server"] = {
         "cpu_s": round(cpu_s, 4),
         "cores": round(cpu_s / (w1 - w0), 3),
@@ -531,9 +558,7 @@ def _summary(step: Step, results: list[dict[str, Any]], errors: list[str]) -> di
     for r in results:
         for session, f in zip(r["sessions"], r["fps"], strict=True):
             per_session[session] = min(f, per_session.get(session, math.inf))
-    held = bool(
-        median >= HELD_FPS and connected >= HELD_FRACTION * n and no_gap >= HELD_FRACTION
-    )
+    held = bool(median >= HELD_FPS and connected >= HELD_FRACTION * n and no_gap >= HELD_FRACTION)
     return {
         "label": step.label,
         "viewers": n,
@@ -559,8 +584,13 @@ def _summary(step: Step, results: list[dict[str, Any]], errors: list[str]) -> di
         "source_frames": int(sum(r["source_frames"] for r in results)),
         "source_late_ticks": int(sum(r["source_late"] for r in results)),
         "clients": [
-            {"worker": r["worker"], "viewers": r["viewers"], "sources": r["sources"],
-             "cpu_pct": round(r["cpu_pct"], 1), "cpu_max_pct": round(r["cpu_max_pct"], 1)}
+            {
+                "worker": r["worker"],
+                "viewers": r["viewers"],
+                "sources": r["sources"],
+                "cpu_pct": round(r["cpu_pct"], 1),
+                "cpu_max_pct": round(r["cpu_max_pct"], 1),
+            }
             for r in results
         ],
         "held": held,
@@ -591,6 +621,8 @@ async def _run(args: argparse.Namespace, progress: Progress) -> dict[str, Any]:
         raise ValueError(f"at most {MAX_VIEWERS} viewers per step")
     if any(s > MAX_SESSIONS for s in sessions_steps):
         raise ValueError(f"at most {MAX_SESSIONS} sessions (the hub's limit is 256)")
+    if not 1 <= args.latency_viewers <= MAX_VIEWERS:
+        raise ValueError(f"--latency-viewers must be in 1..{MAX_VIEWERS}")
     if not 0.5 <= seconds <= 120.0:
         raise ValueError("--seconds must be in 0.5..120")
     notes: list[str] = [
@@ -604,9 +636,15 @@ async def _run(args: argparse.Namespace, progress: Progress) -> dict[str, Any]:
     tmp = Path(tempfile.mkdtemp(prefix="facecast-bench-fanout-"))
     report: dict[str, Any] = {
         "config": {
-            "quick": quick, "steps": list(steps), "sessions": list(sessions_steps),
-            "seconds": seconds, "warmup": args.warmup, "codec": args.codec, "fps": FPS,
-            "sessions_codec": args.sessions_codec, "cpus": os.cpu_count(),
+            "quick": quick,
+            "steps": list(steps),
+            "sessions": list(sessions_steps),
+            "seconds": seconds,
+            "warmup": args.warmup,
+            "codec": args.codec,
+            "fps": FPS,
+            "sessions_codec": args.sessions_codec,
+            "cpus": os.cpu_count(),
         },
         "goals": GOALS,
         "anchors": ANCHORS,
@@ -633,14 +671,22 @@ async def _run(args: argparse.Namespace, progress: Progress) -> dict[str, Any]:
             await asyncio.to_thread(raw.start, 3600.0)
         fc_steps: list[dict[str, Any]] = []
         raw_steps: list[dict[str, Any]] = []
-        plan = steps if 100 in steps else (100, *steps)
+        at = int(args.latency_viewers)
+        plan = steps if at in steps else (at, *steps)
         for count in plan:
             session = f"bench{count}"
             fc = await run_step(
                 Step(
-                    f"facecast {count}", facecast.port, facecast.pid, (session,) * count,
-                    (session,), frames, codec=args.codec, seconds=seconds,
-                    warmup=args.warmup, processes=args.processes,
+                    f"facecast {count}",
+                    facecast.port,
+                    facecast.pid,
+                    (session,) * count,
+                    (session,),
+                    frames,
+                    codec=args.codec,
+                    seconds=seconds,
+                    warmup=args.warmup,
+                    processes=args.processes,
                 ),
                 progress,
             )
@@ -649,8 +695,14 @@ async def _run(args: argparse.Namespace, progress: Progress) -> dict[str, Any]:
             if raw is not None:
                 rs = await run_step(
                     Step(
-                        f"raw {count}", raw.port, raw.pid, ("raw",) * count, codec=args.codec,
-                        seconds=seconds, warmup=args.warmup, processes=args.processes,
+                        f"raw {count}",
+                        raw.port,
+                        raw.pid,
+                        ("raw",) * count,
+                        codec=args.codec,
+                        seconds=seconds,
+                        warmup=args.warmup,
+                        processes=args.processes,
                     ),
                     progress,
                 )
@@ -669,11 +721,12 @@ async def _run(args: argparse.Namespace, progress: Progress) -> dict[str, Any]:
             "steps": [_brief(s) for s in held_steps],
             "raw_steps": [_brief(s) for s in raw_steps if s["viewers"] in steps],
         }
-        at100 = next(s for s in fc_steps if s["viewers"] == 100)
-        raw100 = next((s for s in raw_steps if s["viewers"] == 100), None)
+        at100 = next(s for s in fc_steps if s["viewers"] == at)
+        raw100 = next((s for s in raw_steps if s["viewers"] == at), None)
         p99 = at100["latency_ms"]["p99"]
         report["latency_100"] = {
             **{k: at100["latency_ms"][k] for k in ("p50", "p95", "p99", "max", "samples")},
+            "viewers": at,
             "unit": "ms",
             "basis": "source time.time() stamp -> viewer time.time() at receipt",
             "raw": None if raw100 is None else raw100["latency_ms"],
@@ -699,8 +752,19 @@ async def _run(args: argparse.Namespace, progress: Progress) -> dict[str, Any]:
 
 def _brief(s: dict[str, Any]) -> dict[str, Any]:
     keep = (
-        "viewers", "connected", "fps_median", "fps_p5", "fps_min", "viewers_without_gap",
-        "gaps_total", "latency_ms", "bytes_per_frame", "held", "server", "clients", "errors",
+        "viewers",
+        "connected",
+        "fps_median",
+        "fps_p5",
+        "fps_min",
+        "viewers_without_gap",
+        "gaps_total",
+        "latency_ms",
+        "bytes_per_frame",
+        "held",
+        "server",
+        "clients",
+        "errors",
     )
     return {k: s[k] for k in keep}
 
@@ -723,7 +787,9 @@ def _cpu_table(fc: list[dict[str, Any]], raw: list[dict[str, Any]]) -> dict[str,
                 "raw_cores": None if r is None else r["server"]["cores"],
             }
         )
-    both = [row for row in rows if row["ratio"] is not None and row["facecast_held"] and row["raw_held"]]
+    both = [
+        row for row in rows if row["ratio"] is not None and row["facecast_held"] and row["raw_held"]
+    ]
     pick = max(both, key=lambda row: row["viewers"]) if both else (rows[-1] if rows else None)
     ratio = None if pick is None else pick["ratio"]
     return {
@@ -762,15 +828,21 @@ async def _sessions(
             names = tuple(f"s{count}-{k}" for k in range(count))
             step = await run_step(
                 Step(
-                    f"10k x {count} sessions", server.port, server.pid, names, names, frames,
-                    mesh=mesh_path.stem, codec=args.sessions_codec, seconds=seconds,
-                    warmup=args.warmup, processes=2,
+                    f"10k x {count} sessions",
+                    server.port,
+                    server.pid,
+                    names,
+                    names,
+                    frames,
+                    mesh=mesh_path.stem,
+                    codec=args.sessions_codec,
+                    seconds=seconds,
+                    warmup=args.warmup,
+                    processes=2,
                 ),
                 progress,
             )
-            step["held"] = bool(
-                step["connected"] >= count and step["sessions_below_held"] == 0
-            )
+            step["held"] = bool(step["connected"] >= count and step["sessions_below_held"] == 0)
             progress(_line(step) + f"; slowest session {step['sessions_min_fps']} fps")
             results.append(step)
             notes.extend(f"{step['label']}: {w}" for w in step["warnings"])

@@ -138,10 +138,15 @@ class _Conn(asyncio.Protocol):
         self.done: asyncio.Future[None] = asyncio.get_running_loop().create_future()
         self._key = base64.b64encode(os.urandom(16))
         self._request = (
-            f"GET {path} HTTP/1.1\r\nHost: {host}:{port}\r\nUpgrade: websocket\r\n"
-            "Connection: Upgrade\r\nSec-WebSocket-Version: 13\r\n"
-            f"Sec-WebSocket-Protocol: {SUBPROTOCOL}\r\n"
-        ).encode() + b"Sec-WebSocket-Key: " + self._key + b"\r\n\r\n"
+            (
+                f"GET {path} HTTP/1.1\r\nHost: {host}:{port}\r\nUpgrade: websocket\r\n"
+                "Connection: Upgrade\r\nSec-WebSocket-Version: 13\r\n"
+                f"Sec-WebSocket-Protocol: {SUBPROTOCOL}\r\n"
+            ).encode()
+            + b"Sec-WebSocket-Key: "
+            + self._key
+            + b"\r\n\r\n"
+        )
 
     # -- asyncio.Protocol ----------------------------------------------------------------------
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
@@ -224,7 +229,9 @@ class _Conn(asyncio.Protocol):
                 self.closed = True
                 code = struct.unpack("!H", payload[:2])[0] if len(payload) >= 2 else 1005
                 if code not in (1000, 1001):
-                    self.shared.error(f"closed by server: {code} {payload[2:].decode(errors='replace')}")
+                    self.shared.error(
+                        f"closed by server: {code} {payload[2:].decode(errors='replace')}"
+                    )
                 assert self.transport is not None
                 self.transport.close()
         elif opcode in (_OP_BINARY, _OP_CONT):  # a fragmented message
@@ -417,9 +424,9 @@ async def _main(
 
     sources: list[Source] = []
     pacers: list[asyncio.Task[None]] = []
-    for k, session in enumerate(cfg.sources):
+    for session in cfg.sources:
         src = Source(shared, cfg.host, cfg.port, session, cfg.fps)
-        if await _connect(lambda src=src: src, cfg.host, cfg.port, shared):  # type: ignore[misc]
+        if await _connect(lambda src=src: src, cfg.host, cfg.port, shared):
             sources.append(src)
     if sources:
         with contextlib.suppress(ConnectionError, TimeoutError):
@@ -442,7 +449,7 @@ async def _main(
             break
         viewer = Viewer(shared, cfg.host, cfg.port, session, cfg.mesh, cfg.codec)
         viewers.append(viewer)
-        task = asyncio.create_task(_connect(lambda v=viewer: v, cfg.host, cfg.port, shared))  # type: ignore[misc]
+        task = asyncio.create_task(_connect(lambda v=viewer: v, cfg.host, cfg.port, shared))
         connecting.add(task)
         task.add_done_callback(connecting.discard)
         next_at += 1.0 / cfg.connect_rate
@@ -484,10 +491,10 @@ async def _main(
         await asyncio.sleep(PROGRESS_PERIOD)
     if cpu_t0 is not None and cpu_t1 is None:
         cpu_t1, wall_t1 = time.process_time(), time.time()
-    for task in pacers:
-        task.cancel()
-    for task in list(connecting):
-        task.cancel()
+    for pacer in pacers:
+        pacer.cancel()
+    for pending in list(connecting):
+        pending.cancel()
     await asyncio.gather(*pacers, *connecting, return_exceptions=True)
     for conn in [*viewers, *sources]:
         conn.close()

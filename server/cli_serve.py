@@ -53,7 +53,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--source-token", help="source token for sessions without their own")
     p.add_argument("--viewer-token", help="require this token from viewers")
     p.add_argument("--admin-token", help="token for uploads and issuing session tokens")
-    p.add_argument("--weights-mode", choices=("robust", "paper"))
+    p.add_argument("--weights-mode", choices=("faithful", "robust", "continuous"))
     p.add_argument("--log-level", choices=("debug", "info", "warning", "error"))
     p.set_defaults(func=serve)
 

@@ -65,17 +65,24 @@ def _load(mesh_spec: str, fdp_path: str | None) -> tuple[Any, Any]:
 
 
 class _Progress:
-    """One self-overwriting stderr line per stage, at most ~10 updates a second."""
+    """Progress on stderr: one self-overwriting line on a terminal, else a line per quarter."""
 
     def __init__(self) -> None:
         self._last = 0.0
-        self._stage = ""
+        self._quarter = -1
+        self._tty = sys.stderr.isatty()
 
     def __call__(self, stage: str, done: int, total: int) -> None:
-        now = time.perf_counter()
-        if done < total and stage == self._stage and now - self._last < 0.1:
+        if not self._tty:
+            quarter = 4 * done // max(total, 1)
+            if quarter != self._quarter:
+                self._quarter = quarter
+                print(f"{stage}: {done}/{total} feature points", file=sys.stderr, flush=True)
             return
-        self._stage, self._last = stage, now
+        now = time.perf_counter()
+        if done < total and now - self._last < 0.1:
+            return
+        self._last = now
         end = "\n" if done >= total else ""
         print(f"\r{stage}: {done}/{total} feature points", end=end, file=sys.stderr, flush=True)
 
@@ -126,6 +133,7 @@ def _weights(args: argparse.Namespace) -> int:
         "uncovered_vertices": int((tables[0].row_lengths() == 0).sum()) if tables else 0,
         "load_ms": round(1000 * (loaded - started), 2),
         "timings_ms": {k: round(1000 * v, 2) for k, v in weights.timings.items()},
+        "timings_note": "the first run in a process includes loading the compiled kernels",
         "written": written,
         "key": key,
     }

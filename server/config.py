@@ -24,6 +24,8 @@ SESSION_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 """Session and face ids: URL- and file-name-safe, no path separators, no leading dot."""
 
 CODECS = ("f32", "q16", "q16z")
+WEIGHT_MODES = ("faithful", "robust", "continuous")
+"""The modes of ``server.weights.Mode`` (kept here so that reading a config stays light)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -76,6 +78,8 @@ class ServerConfig:
     """Faces with more vertices are deformed in a worker thread, off the event loop."""
     deform_threads: int = 2
     shutdown_drain: float = 2.0
+    max_sessions: int = 256
+    """Sessions kept at once; idle ones (no source, no viewer) are evicted to make room."""
     send_buffer_bytes: int = 256 * 1024
     """Kernel send buffer per connection: bounds what a stalled viewer can have in flight
     (memory and latency); above it the viewer's mailbox starts replacing frames."""
@@ -136,6 +140,7 @@ _INTS = {
     "offload_vertices",
     "deform_threads",
     "send_buffer_bytes",
+    "max_sessions",
 }
 _BOOLS = {"demo"}
 
@@ -150,9 +155,15 @@ def _check(cfg: ServerConfig) -> None:
         raise bad("host", "must be an address or host name")
     if cfg.default_codec not in CODECS:
         raise bad("default_codec", f"must be one of {', '.join(CODECS)}")
-    if cfg.weights_mode not in ("robust", "paper"):
-        raise bad("weights_mode", "must be 'robust' or 'paper'")
-    for name in ("max_message_bytes", "max_upload_bytes", "deform_threads", "send_buffer_bytes"):
+    if cfg.weights_mode not in WEIGHT_MODES:
+        raise bad("weights_mode", f"must be one of {', '.join(WEIGHT_MODES)}")
+    for name in (
+        "max_message_bytes",
+        "max_upload_bytes",
+        "deform_threads",
+        "send_buffer_bytes",
+        "max_sessions",
+    ):
         if getattr(cfg, name) < 1:
             raise bad(name, "must be a positive integer")
     if cfg.offload_vertices < 0:

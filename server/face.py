@@ -38,7 +38,7 @@ from .fdp import Fdp
 from .highlevel import HighLevel
 from .mesh import MESH_SUFFIXES, Mesh
 from .operator import DeformOperator
-from .rigid import EYE_FAPS, HEAD_FAPS, EyePart, RigidMotion
+from .rigid import EYE_FAPS, HEAD_FAPS, EyePart, RigidMotion, head_rotation
 from .weights import Mode, ProgressFn, WeightParams, Weights, compute_weights
 
 log = logging.getLogger(__name__)
@@ -195,6 +195,7 @@ class Face:
         cache_dir: str | os.PathLike[str] | None = None,
         *,
         use_cache: bool | None = None,
+        progress: ProgressFn | None = None,
     ) -> Face:
         """The embedded demo face (MediaPipe canonical mesh, mouth and eyes open).
 
@@ -207,7 +208,13 @@ class Face:
         fdp = demo_fdp(mesh)
         cached = use_cache if use_cache is not None else cache_dir is not None
         return cls.from_parts(
-            mesh, fdp, mode=mode, face_id="demo", cache_dir=cache_dir, use_cache=cached
+            mesh,
+            fdp,
+            mode=mode,
+            face_id="demo",
+            cache_dir=cache_dir,
+            use_cache=cached,
+            progress=progress,
         )
 
     # -- sizes and lookups -------------------------------------------------------------------
@@ -281,9 +288,19 @@ class Face:
                 f"{out.shape} {out.dtype}"
             )
         values = self.fap_values(frame)
-        self.operator.apply(values, out)
-        if self.rigid.active(values):
+        if not self.rigid.active(values):
+            self.operator.apply(values, out)
+        elif self.rigid.eyes_active(values):
+            self.operator.apply(values, out)
             self.rigid.apply(values, out)
+        else:  # head rotation only: fused into the kernel's single pass
+            self.operator.apply_fp_rotated(
+                self.operator.fp_displacements(values),
+                out,
+                self.neutral,
+                head_rotation(values),
+                self.head_pivot,
+            )
 
     # -- the client-side operator ------------------------------------------------------------
 

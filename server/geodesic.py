@@ -116,7 +116,9 @@ def distances_from(
     if src.size == 0:
         n = int(graph.matrix.shape[0])  # type: ignore[attr-defined]
         return np.empty((0, n))
-    out = dijkstra(graph.matrix, directed=False, indices=src, limit=float(limit))
+    # The matrix is symmetric: directed=True gives the same distances without the transpose
+    # scipy builds on every undirected call (~0.1 s per call at 1M vertices).
+    out = dijkstra(graph.matrix, directed=True, indices=src, limit=float(limit))
     return np.atleast_2d(np.asarray(out, dtype=np.float64))
 
 
@@ -155,7 +157,7 @@ def voronoi(graph: EdgeGraph, sources: NDArray[np.integer]) -> Voronoi:
         return Voronoi(
             np.full(n, np.inf), np.full(n, -1, dtype=np.int64), np.zeros((n, 1), np.uint64)
         )
-    dist = np.asarray(dijkstra(graph.matrix, directed=False, indices=src, min_only=True))
+    dist = np.asarray(dijkstra(graph.matrix, directed=True, indices=src, min_only=True))
     order = np.argsort(dist, kind="stable")
     region = np.full(n, -1, dtype=np.int64)
     owners = np.zeros((n, words), dtype=np.uint64)

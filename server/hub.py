@@ -32,6 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from protocol.codecs import DeltaEncoder, step_for
+from protocol.faps import FAPS
 from protocol.frame import FapFrame
 from protocol.messages import Codec, DeltaFrame, FapMessage, Status, encode
 
@@ -40,6 +41,9 @@ from .metrics import Metrics
 
 log = logging.getLogger(__name__)
 
+UNIDIRECTIONAL = np.array([f.unidirectional for f in FAPS], dtype=np.bool_)
+"""(68,) bool: FAPs that only move in their positive direction."""
+
 INBOX_FRAMES = 8
 """Accepted frames a session holds while its processor is busy; older ones are skipped."""
 
@@ -47,7 +51,7 @@ FAP_KEY = "fap"
 """Output key of compact viewers: they receive FAP frames, not deltas."""
 
 OutputKey = tuple[str, str]
-"""(face id, codec value) or (``""``, ``FAP_KEY``)."""
+"""(face id, codec value), or (face id, ``FAP_KEY``) for compact viewers."""
 
 
 class DeformableFace(Protocol):
@@ -72,6 +76,25 @@ class HubFullError(ServerError):
 
 class FaceLookup(Protocol):
     def ready_face(self, face_id: str) -> DeformableFace | None: ...
+
+
+def compact_frame(faces: FaceLookup, face_id: str, frame: FapFrame) -> FapFrame:
+    """The FAP frame a compact viewer of ``face_id`` deforms with.
+
+    The ``operator`` message carries the FAP matrix, weights and rigid parts but not the face's
+    viseme/expression profiles nor the unidirectional clamp, so the server folds FAP 1/2 into
+    the low-level values (with this face's profiles) and clamps unidirectional FAPs at 0: the
+    viewer's ``A @ f`` then matches the server's own deformation.
+    """
+    face = faces.ready_face(face_id)
+    fold = getattr(face, "fap_values", None)
+    if fold is None:
+        return frame
+    values = np.array(fold(frame), dtype=np.float32)
+    np.maximum(values, 0.0, out=values, where=UNIDIRECTIONAL)
+    mask = frame.mask | (values != 0.0)
+    mask[:2] = False
+    return FapFrame(values, mask, None, None, frame.number, frame.timestamp)
 
 
 # --- rates -----------------------------------------------------------------------------------
@@ -194,7 +217,7 @@ class Viewer:
 
     @property
     def key(self) -> OutputKey:
-        return ("", FAP_KEY) if self.compact else (self.face_id, self.codec.value)
+        return (self.face_id, FAP_KEY if self.compact else self.codec.value)
 
 
 @dataclass(eq=False, slots=True)
@@ -289,9 +312,7 @@ class Session:
         self.rate_dropped = 0
         self.skipped = 0
         self.drops = 0
-        self.had_source = False
-        self.created = time.monotonic()
-        self.last_activity = self.created
+        self.last_activity = time.monotonic()
         m = hub.metrics
         self._m_in = m.frames_in.labels(name)
         self._m_out = m.frames_out.labels(name)
@@ -415,7 +436,9 @@ class Session:
             if (face_id, codec) in outputs:
                 continue
             if codec == FAP_KEY:
-                outputs[(face_id, codec)] = encode(FapMessage(item.frame))
+                outputs[(face_id, codec)] = encode(
+                    FapMessage(compact_frame(hub.faces, face_id, item.frame))
+                )
             else:
                 wanted.setdefault(face_id, []).append(codec)
         for face_id, codecs in wanted.items():
@@ -450,8 +473,12 @@ class Session:
                 drops += viewer.mailbox.put_frame(packet)
         if drops:
             self._m_drops.inc(drops)
-        # Viewers who joined while a render ran off the loop lack this pose; render it for them.
-        if not self._inbox and any(key not in outputs for key in self.groups):
+        # Viewers who joined while a render ran off the loop lack this pose; render it for them
+        # (only for faces that can be rendered, or this would spin).
+        faces = self._hub.faces
+        if not self._inbox and any(
+            key not in outputs and faces.ready_face(key[0]) is not None for key in self.groups
+        ):
             self._rerender = True
             self._wake.set()
 
@@ -487,6 +514,25 @@ class Session:
                 for v in self.viewers.values()
             ],
         }
+
+    def discard(self) -> None:
+        """Stop processing and drop this session's metric series (evicted when idle)."""
+        self._task.cancel()
+        m = self._hub.metrics
+        for metric in (
+            m.frames_in,
+            m.frames_out,
+            m.viewer_drops,
+            m.frames_skipped,
+            m.latency_seconds,
+            m.viewers,
+            m.sources,
+            m.frames_rate_dropped,
+            m.fps_in,
+            m.fps_out,
+        ):
+            with contextlib.suppress(KeyError):
+                metric.remove(self.name)
 
     async def close(self) -> None:
         self._task.cancel()
@@ -530,7 +576,7 @@ class Hub:
             raise HubFullError(f"the server already runs {len(self.sessions)} sessions")
         victim = min(idle, key=lambda s: s.last_activity)
         del self.sessions[victim.name]
-        asyncio.get_running_loop().create_task(victim.close())
+        victim.discard()
 
     def attach_source(
         self, name: str, fps: float, *, peer: str = "", preemptible: bool = False
@@ -545,7 +591,6 @@ class Hub:
             current.end(1000, "preempted by a live source")
         lease = SourceLease(session, fps, peer, preemptible)
         session.source = lease
-        session.had_source = True
         session._m_sources.set(1)
         if current is None or not preemptible:
             session.broadcast_status("source connected")

@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 from protocol.feature_points import FeaturePoint
 
 from .errors import FdpError
+from .face import skin_triangles
 from .fdp import Fdp
 from .mesh import Mesh
 from .weights import Mode, WeightParams, compute_weights
@@ -110,10 +111,7 @@ def morph(
 
     has_target = np.array([fp in targets for fp in fps])
     masks = np.repeat(has_target[:, None], 3, axis=1)
-    rigid = np.zeros(generic.vertex_count, dtype=np.bool_)
-    for part in fdp.rigid_parts:
-        rigid[part.vertices] = True
-    skin = generic.faces[~rigid[generic.faces].any(axis=1)]
+    skin = skin_triangles(generic, fdp)
     weights = compute_weights(
         generic.vertices, skin, fp_vertices, masks, WeightParams(Mode.parse(mode))
     )
@@ -122,7 +120,7 @@ def morph(
     for i, fp in enumerate(matched):
         disp[pos[fp]] = aligned[i] - generic_pos[i]
     moved = generic.vertices + weights.apply(disp)
-    _carry_rigid_parts(generic, fdp, moved, rigid)
+    _carry_rigid_parts(generic, fdp, moved)
     back = to_generic.inverse().apply(moved)
 
     residual = np.linalg.norm(back[[fdp.points[fp].vertex for fp in matched]] - target, axis=1)
@@ -137,12 +135,14 @@ def morph(
     return MorphResult(mesh, to_generic, matched, residual, fit_rms)
 
 
-def _carry_rigid_parts(
-    generic: Mesh, fdp: Fdp, moved: NDArray[np.float64], rigid: NDArray[np.bool_]
-) -> None:
+def _carry_rigid_parts(generic: Mesh, fdp: Fdp, moved: NDArray[np.float64]) -> None:
     """Rigid parts (eyes, teeth) translate with the skin nearest to their pivot."""
-    skin_idx = np.flatnonzero(~rigid & np.isin(np.arange(generic.vertex_count), generic.faces))
-    if not fdp.rigid_parts or skin_idx.size == 0:
+    if not fdp.rigid_parts:
+        return
+    skin = np.zeros(generic.vertex_count, dtype=np.bool_)
+    skin[skin_triangles(generic, fdp).reshape(-1)] = True
+    skin_idx = np.flatnonzero(skin)
+    if skin_idx.size == 0:
         return
     from scipy.spatial import cKDTree
 

@@ -102,6 +102,36 @@ def _ell_axes_py(
         out[v, 2] = z
 
 
+def _ell_shared_rot_py(
+    idx: NDArray[np.uint8],
+    w: NDArray[np.float32],
+    disp: NDArray[np.float32],
+    neutral: NDArray[np.float32],
+    rot: NDArray[np.float32],
+    pivot: NDArray[np.float32],
+    out: NDArray[np.float32],
+) -> None:
+    # The shared kernel with the head rotation fused in: one pass instead of two.
+    n, p = idx.shape
+    for v in range(n):
+        x = np.float32(0.0)
+        y = np.float32(0.0)
+        z = np.float32(0.0)
+        for j in range(p):
+            k = idx[v, j]
+            c = w[v, j]
+            x += c * disp[k, 0]
+            y += c * disp[k, 1]
+            z += c * disp[k, 2]
+        qx = neutral[v, 0] - pivot[0]
+        qy = neutral[v, 1] - pivot[1]
+        qz = neutral[v, 2] - pivot[2]
+        px, py, pz = qx + x, qy + y, qz + z
+        out[v, 0] = rot[0, 0] * px + rot[0, 1] * py + rot[0, 2] * pz - qx
+        out[v, 1] = rot[1, 0] * px + rot[1, 1] * py + rot[1, 2] * pz - qy
+        out[v, 2] = rot[2, 0] * px + rot[2, 1] * py + rot[2, 2] * pz - qz
+
+
 def _rotate_py(
     neutral: NDArray[np.float32],
     out: NDArray[np.float32],
@@ -142,7 +172,8 @@ def _fp_disp_py(
 
 
 def _any_nonzero_py(values: NDArray[np.float32], indices: NDArray[np.int64]) -> bool:
-    for i in indices:
+    # An explicit loop: numba compiles no generator expressions.
+    for i in indices:  # noqa: SIM110
         if values[i] != 0:
             return True
     return False
@@ -153,6 +184,9 @@ def _any_nonzero_py(values: NDArray[np.float32], indices: NDArray[np.int64]) -> 
 _ell_shared = numba.njit(cache=True, fastmath=True, nogil=True, boundscheck=False)(_ell_shared_py)
 _ell_axes = numba.njit(cache=True, fastmath=True, nogil=True, boundscheck=False)(_ell_axes_py)
 _rotate = numba.njit(cache=True, fastmath=True, nogil=True, boundscheck=False)(_rotate_py)
+_ell_shared_rot = numba.njit(cache=True, fastmath=True, nogil=True, boundscheck=False)(
+    _ell_shared_rot_py
+)
 _fp_disp = numba.njit(cache=True, nogil=True)(_fp_disp_py)
 _any_nonzero_jit = numba.njit(cache=True, nogil=True)(_any_nonzero_py)
 
@@ -329,6 +363,25 @@ class DeformOperator:
             _ell_shared(self.ell.indices, self.ell.weights, disp, out)
         else:
             _ell_axes(self.ell.indices, self.ell.weights, disp, out)
+
+    def apply_fp_rotated(
+        self,
+        fp_disp: NDArray[np.float32],
+        out: NDArray[np.float32],
+        neutral: NDArray[np.float32],
+        rotation: NDArray[np.floating],
+        pivot: NDArray[np.floating],
+    ) -> None:
+        """Like :meth:`apply_fp`, then rotate every vertex about ``pivot`` (one fused pass
+        when the axes share weights): ``out = R (neutral + delta - pivot) + pivot - neutral``."""
+        disp = np.ascontiguousarray(fp_disp, dtype=np.float32)
+        rot = np.ascontiguousarray(rotation, dtype=np.float32)
+        piv = np.ascontiguousarray(pivot, dtype=np.float32)
+        if self.ell.shared:
+            _ell_shared_rot(self.ell.indices, self.ell.weights, disp, neutral, rot, piv, out)
+        else:
+            _ell_axes(self.ell.indices, self.ell.weights, disp, out)
+            _rotate(neutral, out, rot, piv)
 
     def apply(self, fap_values: NDArray[np.float32], out: NDArray[np.float32]) -> None:
         """``out`` (V, 3) float32 <- deltas for a (68,) float32 FAP vector."""

@@ -111,6 +111,14 @@ class RigidMotion:
         """True if the frame has any non-zero rigid FAP."""
         return any_nonzero(values, _RIGID_FAP_INDICES)
 
+    def eyes_active(self, values: NDArray[np.floating]) -> bool:
+        """True if the frame turns or thrusts an eyeball."""
+        return any_nonzero(values, _EYE_FAP_INDICES)
+
+    def head_active(self, values: NDArray[np.floating]) -> bool:
+        """True if the frame turns the head."""
+        return any_nonzero(values, _HEAD_FAP_INDICES)
+
     def apply(self, values: NDArray[np.floating], out: NDArray[np.float32]) -> None:
         """Turn ``out`` (V, 3) float32 local deltas into final deltas for FAP vector ``values``."""
         if any_nonzero(values, _EYE_FAP_INDICES):

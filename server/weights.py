@@ -10,6 +10,18 @@ so that a frame is ``delta_P = sum_i c_iP D_i``. One table per distinct per-axis
 Modes (§5): ``faithful`` = fixes 1, 3, 8, 9, 10; ``robust`` (default) = + 2, 4, 5;
 ``continuous`` = robust + 6. All arithmetic is float64.
 
+Choices where the paper is silent ([impl] in deformation.md), all deterministic:
+
+* neighbours (§2.1): a vertex equally near several FPs counts for all of them, so a tie on a
+  mirror plane cannot make an FP a neighbour while its mirror image is not;
+* angles (eq. 1) are between 3-D vectors; equal angles go to the nearer neighbour (d_ij),
+  then the lower FP index (fix 10) — a rule that commutes with mirroring;
+* influence sets (§2.5): d_iP is the plain surface distance; the set is the connected piece,
+  through passing vertices, of the passing vertices around FP_i;
+* search radius: each FP's Dijkstra stops at an upper bound of its farthest neighbour
+  (>= d_cap, the largest d the robust modes allow); faithful mode, whose one-neighbour
+  d = d_12 / cos is unbounded, doubles the radius while passing vertices touch its edge.
+
 Shapes: vertices (V, 3) float64 mesh units; triangles (F, 3) int; fp_vertices (K,) int64;
 masks (K, 3) bool (True = the FP is a control point along that axis).
 """
@@ -22,20 +34,18 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
 from .errors import WeightsError
 from .geodesic import EdgeGraph, distances_from, edge_graph, region_adjacency, voronoi
 
-ALGORITHM_VERSION = 1
+ALGORITHM_VERSION = 2
 """Bumped whenever the weights a given input produces change (invalidates caches)."""
 
 ProgressFn = Callable[[str, int, int], None]
 """progress(stage, done, total): called during long computations."""
-
-# Dense per-batch distance rows are (batch, V) float64; keep a batch under this many bytes.
-_BATCH_BYTES = 64 * 2**20
 
 
 class Mode(StrEnum):
@@ -303,24 +313,6 @@ def compute_weights(
     return Weights(verts.shape[0], fps, m, params, tables, axis_table, timings)
 
 
-def _batches(limits: NDArray[np.float64], n_vertices: int) -> list[NDArray[np.int64]]:
-    """Group sources with similar Dijkstra limits into batches of bounded memory.
-
-    A batch searches every source up to the batch's largest limit, so a batch only takes
-    sources whose limit is within 25 % of its smallest: lip FPs must not search as far as the
-    forehead's.
-    """
-    size = max(1, _BATCH_BYTES // (8 * max(n_vertices, 1)))
-    order = np.argsort(limits, kind="stable")
-    out: list[NDArray[np.int64]] = []
-    start = 0
-    for i in range(1, order.size + 1):
-        if i == order.size or i - start >= size or limits[order[i]] > 1.25 * limits[order[start]]:
-            out.append(order[start:i])
-            start = i
-    return out
-
-
 def _table(
     verts: NDArray[np.float64],
     graph: EdgeGraph,
@@ -352,42 +344,45 @@ def _table(
     rows_k: list[NDArray[np.int64]] = []
     rows_w: list[NDArray[np.float64]] = []
     rows_d: list[NDArray[np.float64]] = []
-    done = 0
     t_dij = 0.0
-    for batch in _batches(limit, n):
+    # One bounded Dijkstra per FP, each to its own radius: measured faster than batching
+    # sources under a shared limit (1.8 s vs 2.3-3.0 s for 60 FPs at 1M vertices).
+    for s in range(s_count):
         t1 = time.perf_counter()
         # Slight slack so a path of exactly `limit` (a neighbour FP) is not cut off.
-        lim = float(limit[batch].max()) * (1.0 + 1e-9)
-        dist = distances_from(graph, src[batch], lim)
+        lim = float(limit[s]) * (1.0 + 1e-9)
+        d_s = distances_from(graph, src[s : s + 1], lim)[0]
         t_dij += time.perf_counter() - t1
-        for row, s in enumerate(batch.tolist()):
-            nb = np.asarray(sorted(neighbours[s]), dtype=np.int64)
-            d_s = dist[row]
-            d_nb = d_s[src[nb]] if nb.size else np.empty(0)
-            if nb.size and not np.all(np.isfinite(d_nb)):  # cannot happen: limit >= bound
-                raise WeightsError(f"internal: neighbour distance beyond the limit for FP #{s}")
-            lim_s = lim
-            while True:
-                picked = _influence(verts, graph, src, s, nb, d_s, d_nb, params)
-                if picked is None or params.mode is not Mode.FAITHFUL or not np.isfinite(lim_s):
-                    break
-                # Faithful 1-neighbour d = d12/cos is unbounded: widen until nothing passes at
-                # the edge of the searched disc.
-                if not _touches_frontier(graph, picked[0], d_s):
-                    break
-                lim_s = lim_s * 2.0 if lim_s * 2.0 < _graph_diameter_bound(graph) else np.inf
-                t1 = time.perf_counter()
-                d_s = distances_from(graph, src[s : s + 1], lim_s)[0]
-                t_dij += time.perf_counter() - t1
-            if picked is not None:
-                v, w, dp = picked
-                rows_v.append(v)
-                rows_k.append(np.full(v.size, control[s], dtype=np.int64))
-                rows_w.append(w)
-                rows_d.append(dp)
-            done += 1
-            if progress is not None:
-                progress("weights", done, s_count)
+        nb = np.asarray(sorted(neighbours[s]), dtype=np.int64)
+        d_nb = d_s[src[nb]] if nb.size else np.empty(0)
+        if nb.size and not np.all(np.isfinite(d_nb)):  # cannot happen: limit >= bound
+            raise WeightsError(f"internal: neighbour distance beyond the limit for FP #{s}")
+        # Order neighbours by (d_ij, FP index): with the stable angle sort below, equal
+        # angles go to the nearer neighbour, a rule that commutes with mirroring (the
+        # index alone would not: mirror images swap index order).
+        by_distance = np.lexsort((nb, d_nb))
+        nb, d_nb = nb[by_distance], d_nb[by_distance]
+        lim_s = lim
+        while True:
+            picked = _influence(verts, graph, src, s, nb, d_s, d_nb, params)
+            if picked is None or params.mode is not Mode.FAITHFUL or not np.isfinite(lim_s):
+                break
+            # Faithful 1-neighbour d = d12/cos is unbounded: widen until nothing passes at
+            # the edge of the searched disc.
+            if not _touches_frontier(graph, picked[0], d_s):
+                break
+            lim_s = lim_s * 2.0 if lim_s * 2.0 < _graph_diameter_bound(graph) else np.inf
+            t1 = time.perf_counter()
+            d_s = distances_from(graph, src[s : s + 1], lim_s)[0]
+            t_dij += time.perf_counter() - t1
+        if picked is not None:
+            v, w, dp = picked
+            rows_v.append(v)
+            rows_k.append(np.full(v.size, control[s], dtype=np.int64))
+            rows_w.append(w)
+            rows_d.append(dp)
+        if progress is not None:
+            progress("weights", s + 1, s_count)
     timings["dijkstra"] = timings.get("dijkstra", 0.0) + t_dij
     timings["weights"] = timings.get("weights", 0.0) + time.perf_counter() - t - t_dij
 
@@ -414,6 +409,9 @@ def _touches_frontier(
     return bool(np.any(~np.isfinite(d_s[idx[flat]])))
 
 
+_MODE_CODE = {Mode.FAITHFUL: 0, Mode.ROBUST: 1, Mode.CONTINUOUS: 2}
+
+
 def _influence(
     verts: NDArray[np.float64],
     graph: EdgeGraph,
@@ -428,54 +426,27 @@ def _influence(
 
     The FP's own vertex is not included (fix 1 sets its row separately).
     """
-    mode = params.mode
     origin = src[s]
     reached = np.flatnonzero(np.isfinite(d_s))
     reached = reached[reached != origin]
     if reached.size == 0 or nb.size == 0:
         return None
     d_cap = float(d_nb.max())
+    if params.mode is not Mode.FAITHFUL:
+        reached = reached[d_s[reached] < d_cap]  # d <= d_cap there: nothing farther can pass
     d_p = d_s[reached]
-
-    vec = verts[reached] - verts[origin]
-    nbv = verts[src[nb]] - verts[origin]
-    norm = np.linalg.norm(vec, axis=1)
-    nb_norm = np.linalg.norm(nbv, axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        cos = (vec @ nbv.T) / (norm[:, None] * nb_norm[None, :])
-    # Coincident positions have no direction; treat them as straight ahead of the neighbour.
-    cos = np.where(np.isfinite(cos), np.clip(cos, -1.0, 1.0), 1.0)
-    passes = cos > math.cos(params.angle_limit)
-    n_pass = passes.sum(axis=1)
-
-    if mode is Mode.CONTINUOUS:
-        c = np.where(passes, cos, 0.0)
-        with np.errstate(divide="ignore"):
-            e = np.minimum(d_nb[None, :] / np.where(passes, cos, 1.0), d_cap)
-        num = (c * e).sum(axis=1)
-        den = c.sum(axis=1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            d = np.where(n_pass > 0, num / den, d_cap)
-    else:
-        # The two passing neighbours with the smallest angle; ties go to the lower FP index
-        # because nb is sorted and the sort is stable (fix 10).
-        ranked = np.where(passes, cos, -np.inf)
-        order = np.argsort(-ranked, axis=1, kind="stable")
-        first = order[:, 0]
-        second = order[:, 1] if nb.size > 1 else first
-        rows = np.arange(reached.size)
-        c2, c3 = cos[rows, first], cos[rows, second]
-        d12, d13 = d_nb[first], d_nb[second]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            two = (d12 * c2 + d13 * c3) / (c2 + c3)
-            one = d12 / c2
-        if mode is Mode.FAITHFUL:
-            none = 0.0  # no influence (§2.3, faithful reading)
-        else:
-            one = np.minimum(one, d_cap)  # fix 4
-            none = d_cap  # fix 5
-        d = np.where(n_pass >= 2, two, np.where(n_pass == 1, one, none))
-
+    d = np.empty(reached.size)
+    _limit_distance_jit(
+        verts,
+        reached,
+        int(origin),
+        np.ascontiguousarray(verts[src[nb]]),
+        d_nb,
+        _MODE_CODE[params.mode],
+        math.cos(params.angle_limit),
+        d_cap,
+        d,
+    )
     inside = d_p < d  # strict (fix 8)
     if not np.any(inside):
         return None
@@ -489,14 +460,150 @@ def _influence(
     return v, w, d_p[sel]
 
 
+def _limit_distance_py(
+    verts: NDArray[np.float64],
+    reached: NDArray[np.int64],
+    origin: int,
+    nb_pos: NDArray[np.float64],
+    d_nb: NDArray[np.float64],
+    mode: int,
+    cos_limit: float,
+    d_cap: float,
+    out: NDArray[np.float64],
+) -> None:
+    """out[i] = d_origin(P) of eqs. (1)-(2) with the mode's fixes, P = reached[i]; 0 = none.
+
+    Neighbours arrive sorted by (d_ij, FP index), and a later neighbour displaces an earlier
+    one only with a strictly smaller angle: ties go to the nearer one (fix 10).
+    Compiled by numba; :func:`limit_distance_reference` is the NumPy statement of the same.
+    """
+    m = nb_pos.shape[0]
+    ox, oy, oz = verts[origin, 0], verts[origin, 1], verts[origin, 2]
+    nbx = np.empty(m)
+    nby = np.empty(m)
+    nbz = np.empty(m)
+    nbn = np.empty(m)
+    for j in range(m):
+        nbx[j] = nb_pos[j, 0] - ox
+        nby[j] = nb_pos[j, 1] - oy
+        nbz[j] = nb_pos[j, 2] - oz
+        nbn[j] = np.sqrt(nbx[j] ** 2 + nby[j] ** 2 + nbz[j] ** 2)
+    for i in range(reached.shape[0]):
+        p = reached[i]
+        vx, vy, vz = verts[p, 0] - ox, verts[p, 1] - oy, verts[p, 2] - oz
+        vn = np.sqrt(vx * vx + vy * vy + vz * vz)
+        best1, best2 = -1, -1
+        c1, c2 = -2.0, -2.0
+        num, den = 0.0, 0.0
+        for j in range(m):
+            denom = vn * nbn[j]
+            # Coincident positions have no direction: treat them as straight ahead.
+            c = 1.0 if denom == 0.0 else (vx * nbx[j] + vy * nby[j] + vz * nbz[j]) / denom
+            c = min(1.0, max(-1.0, c))
+            if not c > cos_limit:
+                continue
+            if mode == 2:
+                num += min(d_nb[j], d_cap * c)  # cos x min(d_ij / cos, d_cap)
+                den += c
+            elif c > c1:
+                best2, c2 = best1, c1
+                best1, c1 = j, c
+            elif c > c2:
+                best2, c2 = j, c
+        if mode == 2:
+            out[i] = num / den if den > 0.0 else d_cap
+        elif best2 >= 0:
+            out[i] = (d_nb[best1] * c1 + d_nb[best2] * c2) / (c1 + c2)
+        elif best1 >= 0:
+            one = d_nb[best1] / c1
+            out[i] = one if mode == 0 else min(one, d_cap)  # fix 4
+        else:
+            out[i] = 0.0 if mode == 0 else d_cap  # faithful: no influence; fix 5
+
+
+_limit_distance_jit = numba.njit(cache=True, nogil=True)(_limit_distance_py)
+
+
+def limit_distance_reference(
+    verts: NDArray[np.float64],
+    reached: NDArray[np.int64],
+    origin: int,
+    nb_pos: NDArray[np.float64],
+    d_nb: NDArray[np.float64],
+    mode: Mode,
+    angle_limit: float,
+) -> NDArray[np.float64]:
+    """The NumPy statement of eqs. (1)-(2) and fixes 4-6, for checking the compiled kernel."""
+    d_cap = float(d_nb.max())
+    vec = verts[reached] - verts[origin]
+    nbv = nb_pos - verts[origin]
+    norm = np.linalg.norm(vec, axis=1)
+    nb_norm = np.linalg.norm(nbv, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cos = (vec @ nbv.T) / (norm[:, None] * nb_norm[None, :])
+    cos = np.where(np.isfinite(cos), np.clip(cos, -1.0, 1.0), 1.0)
+    passes = cos > math.cos(angle_limit)
+    n_pass = passes.sum(axis=1)
+    if mode is Mode.CONTINUOUS:
+        c = np.where(passes, cos, 0.0)
+        e = np.minimum(d_nb[None, :] / np.where(passes, cos, 1.0), d_cap)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.asarray(np.where(n_pass > 0, (c * e).sum(1) / c.sum(1), d_cap))
+    order = np.argsort(-np.where(passes, cos, -np.inf), axis=1, kind="stable")
+    first = order[:, 0]
+    second = order[:, 1] if d_nb.size > 1 else first
+    rows = np.arange(reached.size)
+    c2, c3 = cos[rows, first], cos[rows, second]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        two = (d_nb[first] * c2 + d_nb[second] * c3) / (c2 + c3)
+        one = d_nb[first] / c2
+    if mode is Mode.FAITHFUL:
+        none = 0.0
+    else:
+        one, none = np.minimum(one, d_cap), d_cap
+    return np.asarray(np.where(n_pass >= 2, two, np.where(n_pass == 1, one, none)))
+
+
 def _component_with(graph: EdgeGraph, origin: int, cand: NDArray[np.int64]) -> NDArray[np.bool_]:
     """Mask over ``cand``: vertices connected to ``origin`` through ``cand`` vertices only."""
-    from scipy.sparse.csgraph import connected_components
+    mark = np.zeros(graph.matrix.shape[0], dtype=np.int8)  # type: ignore[attr-defined]
+    keep = np.empty(cand.size, dtype=np.bool_)
+    _grow_jit(graph.indptr, graph.indices, int(origin), cand, mark, keep)
+    return keep
 
-    nodes = np.concatenate([[origin], cand])
-    sub = graph.matrix[nodes][:, nodes]  # type: ignore[index]
-    _, labels = connected_components(sub, directed=False)
-    return np.asarray(labels[1:] == labels[0])
+
+def _grow_py(
+    indptr: NDArray[np.int32],
+    indices: NDArray[np.int32],
+    origin: int,
+    cand: NDArray[np.int64],
+    mark: NDArray[np.int8],
+    keep: NDArray[np.bool_],
+) -> None:
+    """Breadth-first search from ``origin`` through vertices in ``cand`` (compiled by numba).
+
+    ``mark`` is V zeros of scratch: 1 = candidate, 2 = reached.
+    """
+    for v in cand:
+        mark[v] = 1
+    queue = np.empty(cand.size + 1, dtype=np.int64)
+    queue[0] = origin
+    mark[origin] = 2
+    head, tail = 0, 1
+    while head < tail:
+        u = queue[head]
+        head += 1
+        for k in range(indptr[u], indptr[u + 1]):
+            w = indices[k]
+            if mark[w] == 1:
+                mark[w] = 2
+                queue[tail] = w
+                tail += 1
+    for i in range(cand.size):
+        keep[i] = mark[cand[i]] == 2
+
+
+_grow_jit = numba.njit(cache=True, nogil=True)(_grow_py)
 
 
 def _assemble(
@@ -539,7 +646,7 @@ def _assemble(
     dp = np.concatenate([dp, np.zeros(src.size)])
     coef = np.concatenate([coef, np.ones(src.size)])
 
-    order = np.lexsort((k, v))
+    order = np.argsort(v * (int(k.max(initial=0)) + 1) + k, kind="stable")  # by (vertex, FP)
     v, k, w, dp, coef = v[order], k[order], w[order], dp[order], coef[order]
     indptr = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(np.bincount(v, minlength=n), out=indptr[1:])

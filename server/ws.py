@@ -201,7 +201,8 @@ class Endpoints:
             await asyncio.wait({reader, ended}, return_when=asyncio.FIRST_COMPLETED)
             if not reader.done():  # shutdown or preemption
                 reader.cancel()
-                conn.send(Status(False, 0.0, message=lease.end_reason))
+                if conn.is_open:
+                    conn.send(Status(False, 0.0, message=lease.end_reason))
                 await self._close(ws, conn, "source", lease.end_code, lease.end_reason)
             else:
                 ended.cancel()

@@ -44,8 +44,6 @@ CHROMIUM_ARGS = [
 # notes and DevTools' form hints.
 BENIGN_CONSOLE = ("GPU stall due to ReadPixels", "GL Driver Message", "[DOM]")
 
-pytestmark = pytest.mark.browser
-
 
 @dataclass
 class Server:
@@ -60,7 +58,7 @@ class Server:
         return "\n".join(self.log[-n:])
 
 
-def _start_server(cache_dir: Path, *extra: str) -> Server:
+def start_server(cache_dir: Path, *extra: str) -> Server:
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     env.pop("FACECAST_CONFIG", None)
     proc = subprocess.Popen(
@@ -104,7 +102,7 @@ def _start_server(cache_dir: Path, *extra: str) -> Server:
     return server
 
 
-def _stop_server(server: Server) -> None:
+def stop_server(server: Server) -> None:
     if server.proc.poll() is None:
         server.proc.send_signal(signal.SIGINT)
         try:
@@ -124,11 +122,11 @@ def chromium() -> Path:
 @pytest.fixture(scope="session")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
     """``facecast serve`` with the demo face and the looping demo session."""
-    srv = _start_server(tmp_path_factory.mktemp("facecast-cache"))
+    srv = start_server(tmp_path_factory.mktemp("facecast-cache"))
     try:
         yield srv
     finally:
-        _stop_server(srv)
+        stop_server(srv)
 
 
 class Page:

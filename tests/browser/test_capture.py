@@ -150,8 +150,26 @@ def test_capture_opens_and_closes_the_mouth_with_the_video(
     high = [o > 300 for o in opening]
     flips = sum(1 for a, b in itertools.pairwise(high) if a != b)
     assert flips >= 2, opening
-    # the page is also a viewer of its own session: the server deformed the face with them
-    page.wait_for("s.stats.framesIn > 10")
+    # The page is also a viewer of its own session: the face the server deformed from the
+    # streamed FAPs opens and closes its lips (FP 2.2 / 2.3) with the video.
+    from protocol.faps import Fapu
+    from server.face import Face
+
+    face = Face.demo()
+    top, bottom = face.feature_point_vertex("2.2"), face.feature_point_vertex("2.3")
+    gaps = []
+    for _ in range(30):
+        p = page.page.evaluate(
+            "([a, b]) => { const p = window.__facecast.positions(); return [p[a], p[b]]; }",
+            [top * 3 + 1, bottom * 3 + 1],
+        )
+        gaps.append(p[0] - p[1])
+        page.page.wait_for_timeout(150)
+    neutral_gap = float(face.neutral[top, 1] - face.neutral[bottom, 1])
+    mns0 = face.fapu[Fapu.MNS] * 1024  # mouth-nose separation, mesh units
+    opening = [(g - neutral_gap) / mns0 for g in gaps]
+    print(f"served lips apart: {min(opening):.2f}..{max(opening):.2f} MNS0")
+    assert min(opening) < 0.1 < 0.3 < max(opening), opening
     page.page.locator("#capture-stop").click()
     page.wait_for("s.capture.state === 'off'")
     page.assert_clean()

@@ -21,6 +21,7 @@ from .conftest import Browser, FapSource, Page, Server
 pytestmark = pytest.mark.browser
 
 JAW = {3: 800.0}
+MIX = {3: 600.0, 6: 200.0, 12: 150.0, 19: 300.0, 31: 250.0, 49: 20000.0}
 
 
 @cache
@@ -83,6 +84,17 @@ def test_demo_session_streams_frames(server: Server, pages: Browser) -> None:
     # the demo animation moves the face: positions are not the neutral ones
     moved = np.abs(page_positions(page) - demo_face().neutral).max()
     assert moved > 0
+    # OrbitControls: dragging across the canvas turns the camera about the face
+    box = page.page.locator("#view canvas").bounding_box()
+    assert box is not None
+    before = page.state()["camera"]
+    x, y = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    page.page.mouse.move(x, y)
+    page.page.mouse.down()
+    page.page.mouse.move(x + 150, y, steps=5)
+    page.page.mouse.up()
+    after = page.state()["camera"]
+    assert np.linalg.norm(np.subtract(after, before)) > 1e-3, (before, after)
     page.assert_clean()
 
 
@@ -115,6 +127,11 @@ def test_page_deforms_like_the_server(
     opened = screenshot(page)
     changed = np.abs(opened.astype(int) - closed.astype(int)).sum(axis=2) > 30
     assert changed.mean() > 0.002, f"only {changed.mean():.4%} of the pixels changed"
+
+    # lips, eyelid, brow and a head turn (a rigid rotation in compact mode) together
+    source.set(MIX)
+    error = wait_positions(page, expected_positions(MIX), tolerance)
+    print(f"{codec}: mixed FAPs, max |page - server| = {error:.3g}")
     page.assert_clean()
 
 
@@ -175,11 +192,12 @@ def test_update_cost_of_a_10k_vertex_face(server: Server, pages: Browser) -> Non
     page = pages.open(f"{server.base}/?session=demo")
     page.wait_for("s.ready", timeout=30)
     result = page.page.evaluate("window.__facecast.bench({vertices: 10000, frames: 300})")
-    print(
+    template = (
         "\nper-frame update of a {vertices}-vertex face ({triangles} triangles): "
-        "mean {meanMs:.3f} ms, median {medianMs:.3f} ms, p90 {p90Ms:.3f} ms "
-        "(decode {decodeMs:.3f}, apply {applyMs:.3f}, normals {normalsMs:.3f})".format(**result)
+        "mean {meanMs:.3f} ms, median {medianMs:.3f} ms, p90 {p90Ms:.3f} ms; alone: decode "
+        "{decodeMeanMs:.3f}, apply {applyMeanMs:.3f}, normals {normalsMeanMs:.3f} ms"
     )
+    print(template.format(**result))
     out = os.environ.get("FACECAST_BENCH_JSON")
     if out:
         Path(out).write_text(json.dumps({"browser_update": result}, indent=1))
@@ -191,47 +209,47 @@ def test_update_cost_of_a_10k_vertex_face(server: Server, pages: Browser) -> Non
 def test_viewer_reconnects_after_a_server_restart(
     pages: Browser, tmp_path_factory: pytest.TempPathFactory
 ) -> None:
-    from .conftest import _start_server, _stop_server
+    from .conftest import start_server, stop_server
 
     cache = tmp_path_factory.mktemp("restart-cache")
-    first = _start_server(cache)
+    first = start_server(cache)
     second = None
     try:
         page = pages.open(f"{first.base}/?session=demo")
         page.wait_for("s.ready && s.stats.framesIn >= 5", timeout=30)
         port = first.base.rsplit(":", 1)[1]
-        _stop_server(first)
+        stop_server(first)
         page.wait_for("s.connection === 'retrying'", timeout=15)
         assert "retry" in page.page.locator("#banner").inner_text()
         frames_before = page.state()["stats"]["framesIn"]
-        second = _start_server(cache, "--port", port)
+        second = start_server(cache, "--port", port)
         page.wait_for(f"s.connection === 'live' && s.stats.framesIn > {frames_before + 5}", 30)
         assert page.page.locator("#banner").is_hidden()
         # Chromium itself logs each refused attempt while the server is down: expected here
         page.assert_clean(allow=("net::ERR_CONNECTION_REFUSED",))
     finally:
-        _stop_server(first)
+        stop_server(first)
         if second is not None:
-            _stop_server(second)
+            stop_server(second)
 
 
 def test_source_token_is_required_when_configured(
     pages: Browser, tmp_path_factory: pytest.TempPathFactory
 ) -> None:
     """With a source token configured (no dev mode), the panel is a source only with it."""
-    from .conftest import _start_server, _stop_server
+    from .conftest import start_server, stop_server
 
-    srv = _start_server(tmp_path_factory.mktemp("token-cache"), "--source-token", "s3cret")
+    cache = tmp_path_factory.mktemp("token-cache")
+    srv = start_server(cache, "--source-token", "browser-test-token")
     try:
         refused = pages.open(f"{srv.base}/?session=guarded&source=1")
         refused.wait_for("s.source && s.source.state === 'failed'", timeout=30)
-        assert "refused" in refused.page.locator("#control-status").inner_text() or (
-            "failed" in refused.page.locator("#control-status").inner_text()
-        )
+        assert refused.page.locator("#control-status").inner_text().startswith("refused")
         assert refused.page.locator("#fap-3").is_disabled()
-        allowed = pages.open(f"{srv.base}/?session=guarded&token=s3cret")
+        refused.assert_clean()
+        allowed = pages.open(f"{srv.base}/?session=guarded&token=browser-test-token")
         allowed.wait_for("s.ready && s.source && s.source.ready", timeout=30)
         assert allowed.page.locator("#fap-3").is_enabled()
         allowed.assert_clean()
     finally:
-        _stop_server(srv)
+        stop_server(srv)

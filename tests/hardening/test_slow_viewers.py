@@ -23,6 +23,7 @@ from websockets.exceptions import ConnectionClosed
 from protocol.messages import Codec, ViewerHello, encode
 from tests.integration.conftest import ServerProcess, ws_connect
 
+from .conftest import Spawn
 from .support import (
     Probe,
     alive,
@@ -40,7 +41,8 @@ RSS_GROWTH_MB = 20.0
 async def _slow_reader(server: ServerProcess, session: str, seconds: float) -> dict[str, int]:
     """A viewer that reads one message per second (its client queue holds one message)."""
     got = {"messages": 0}
-    async with ws_connect(f"{server.ws}/ws/viewer", max_queue=1) as ws:
+    # close_timeout: a client whose queue is full reads the close reply late; do not wait 10 s
+    async with ws_connect(f"{server.ws}/ws/viewer", max_queue=1, close_timeout=1) as ws:
         await ws.send(encode(ViewerHello(session, None, Codec.F32)))
         deadline = time.monotonic() + seconds
         try:
@@ -73,7 +75,11 @@ async def _run(
             for _ in range(stuck):
                 _stuck(stack, server, session)
             slow_task = asyncio.create_task(_slow_reader(server, session, seconds - 1.0))
-            await asyncio.sleep(seconds - 3.0)
+            # once the stalled sockets are full the server must stop writing to them: compare
+            # two snapshots taken after the buffers filled
+            await asyncio.sleep(seconds / 2 - 1.0)
+            early = await asyncio.to_thread(session_detail, server, session)
+            await asyncio.sleep(seconds / 2 - 2.0)
             snapshot = await asyncio.to_thread(session_detail, server, session)
             rss_after = rss_mb(server)
             slow = await slow_task
@@ -83,6 +89,7 @@ async def _run(
     return {
         "probe": result,
         "slow": slow,
+        "early": early,
         "snapshot": snapshot,
         "rss_before": rss_before,
         "rss_after": rss_after,
@@ -97,24 +104,33 @@ def _check(out: dict[str, Any], *, seconds: float, stuck: int) -> None:
         f"{out['rss_after']:.1f} MB"
     )
     assert_fps(result)
-    frames = snap["frames_in"]  # frames the session had when the snapshot was taken
-    f32 = [v for v in snap["viewers"] if v["codec"] == "f32"]
-    assert len(f32) == stuck + 1, snap["viewers"]  # the stuck ones and the slow one
-    for v in f32:
-        # the server wrote what the socket buffers took, then dropped: never everything
-        assert v["sent"] < 0.6 * frames, f"a stuck/slow viewer was sent {v['sent']} of {frames}"
-        assert v["drops"] > 0.3 * frames, f"only {v['drops']} drops for a stuck/slow viewer"
+    early = {v["id"]: v for v in out["early"]["viewers"]}
+    frames = snap["frames_in"] - out["early"]["frames_in"]  # frames between the snapshots
+    span = seconds / 2 - 2.0
+    stalled = [v for v in snap["viewers"] if v["codec"] == "f32" and v["id"] in early]
+    assert len(stalled) == stuck + 1, snap["viewers"]  # the stuck ones and the slow one
+    for v in stalled:
+        sent = v["sent"] - early[v["id"]]["sent"]
+        drops = v["drops"] - early[v["id"]]["drops"]
+        # full socket: at most what the 1-fps reader consumes is written, the rest replaced
+        assert sent <= span + 3, f"a stalled viewer was sent {sent} of {frames} frames"
+        assert drops >= frames - span - 4, f"only {drops} of {frames} frames dropped"
     assert out["slow"]["messages"] <= seconds + 20
     growth = out["rss_after"] - out["rss_before"]
     assert growth <= RSS_GROWTH_MB, f"server RSS grew {growth:.1f} MB with stalled viewers"
 
 
 @pytest.mark.timeout(90)
-async def test_slow_and_stuck_viewers_do_not_slow_the_others(hard_server: ServerProcess) -> None:
-    """CI form: 20 viewers keep 30 fps next to a 1-fps reader and a never-reading socket."""
+async def test_slow_and_stuck_viewers_do_not_slow_the_others(spawn: Spawn) -> None:
+    """CI form: 20 viewers keep 30 fps next to a 1-fps reader and a never-reading socket.
+
+    The server's per-connection send buffer is shrunk to 32 KiB (``send_buffer_bytes``) so
+    the stalled sockets fill within a second instead of ~5 s; the long form uses the default.
+    """
+    server = spawn(env={"FACECAST_SEND_BUFFER_BYTES": "32768"})
     seconds = 10.0
-    out = await _run(hard_server, "slowci", viewers=20, seconds=seconds, stuck=1)
-    assert alive(hard_server)
+    out = await _run(server, "slowci", viewers=20, seconds=seconds, stuck=1)
+    assert alive(server)
     _check(out, seconds=seconds, stuck=1)
 
 
@@ -123,7 +139,7 @@ async def test_slow_and_stuck_viewers_do_not_slow_the_others(hard_server: Server
 @pytest.mark.timeout(600)
 async def test_slow_and_stuck_viewers_long_form(hard_server: ServerProcess) -> None:
     """Long form: 100 viewers, 5 stuck sockets and a 1-fps reader for a minute."""
-    seconds = 60.0
+    seconds = 60.0  # the default 256 KiB send buffer fills in ~5 s at 30 f32 frames/s
     out = await _run(hard_server, "slowlong", viewers=100, seconds=seconds, stuck=5)
     assert alive(hard_server)
     _check(out, seconds=seconds, stuck=5)

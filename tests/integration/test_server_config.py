@@ -10,10 +10,11 @@ from typing import Any
 import httpx
 import pytest
 
+from protocol.messages import SourceHello, encode
 from server.config import FaceSpec, SessionConfig, load_config
 from server.errors import ConfigError
 
-from .conftest import ROOT, close_code, source
+from .conftest import ROOT, close_code, source, ws_connect
 
 
 def test_file_then_environment_then_command_line(tmp_path: Path) -> None:
@@ -91,12 +92,38 @@ def test_serve_reports_bad_settings_in_one_line(args: list[str], message: str) -
     assert "Traceback" not in result.stderr
 
 
-async def test_an_idle_source_is_closed(spawn: Any) -> None:
-    server = spawn("--no-demo", env={"FACECAST_SOURCE_IDLE_TIMEOUT": "0.5"})
+async def test_idle_sources_are_closed_and_sessions_are_bounded(spawn: Any) -> None:
+    server = spawn(
+        "--no-demo", env={"FACECAST_SOURCE_IDLE_TIMEOUT": "0.5", "FACECAST_MAX_SESSIONS": "3"}
+    )
     async with source(server, "idle") as src:
         assert await close_code(src, seconds=5) == 1001
     async with httpx.AsyncClient(base_url=server.base, trust_env=False) as http:
         snap = (await http.get("/api/sessions/idle")).json()
         health = (await http.get("/healthz")).json()
-    assert snap["source_present"] is False
-    assert health["faces"] == 0  # --no-demo
+        assert snap["source_present"] is False
+        assert health["faces"] == 0  # --no-demo
+        # Idle sessions make room for new ones; live ones are never evicted.
+        for name in ("s1", "s2", "s3", "s4"):
+            async with source(server, name):
+                pass
+        assert len((await http.get("/api/sessions")).json()) == 3
+        async with source(server, "a"), source(server, "b"), source(server, "c"):
+            async with ws_connect(f"{server.ws}/ws/source") as extra:
+                await extra.send(encode(SourceHello("d", 30.0)))
+                assert await close_code(extra) == 1013
+            names = {s["id"] for s in (await http.get("/api/sessions")).json()}
+            assert names == {"a", "b", "c"}
+
+
+async def test_serve_loads_mesh_and_fdp_pairs_at_start_up(spawn: Any, realdata: Path) -> None:
+    mesh = realdata / "meshes" / "greta_head" / "greta_head.obj"
+    fdp = realdata / "meshes" / "greta_head" / "greta_FDPs.txt"
+    server = spawn("--mesh", str(mesh), "--fdp", str(fdp))
+    async with httpx.AsyncClient(base_url=server.base, trust_env=False) as http:
+        meshes = {m["id"]: m for m in (await http.get("/api/meshes")).json()}
+    assert meshes["greta_head"]["state"] == "ready"
+    assert meshes["greta_head"]["origin"] == "config"
+    assert meshes["greta_head"]["vertex_count"] == 4631
+    assert meshes["demo"]["state"] == "ready"
+    assert server.logged("face ready id=greta_head")

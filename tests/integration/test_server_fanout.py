@@ -184,3 +184,34 @@ async def test_fap_frames_from_a_viewer_are_refused(dev_server: ServerProcess) -
     async with viewer(dev_server, "no-publish", Codec.F32) as (ws, _):
         await ws.send(encode(FapMessage(frame(1))))
         assert await close_code(ws) == 1002
+
+
+async def test_compact_viewers_get_frames_folded_for_their_face(dev_server: ServerProcess) -> None:
+    """FAP 1 (viseme) is folded into low-level values with the face's profiles and
+    unidirectional FAPs are clamped, so ``A @ f`` on the viewer equals the server's deformation.
+    """
+    from protocol.faps import fap
+    from protocol.frame import FapFrame, Viseme
+
+    session = "compact-fold"
+    sent = FapFrame.from_mapping({3: -200.0, 49: 3000.0}, viseme=Viseme(10, 0, 63), number=7)
+    async with (
+        viewer(dev_server, session, compact=True) as (ws, _),
+        source(dev_server, session) as src,
+    ):
+        operator = await recv_until(ws, CompactOperator)
+        await src.send(encode(FapMessage(sent)))
+        got = (await recv_until(ws, FapMessage)).frame
+    assert got.number == 7
+    assert got.viseme is None
+    face = demo_face()
+    expected = face.fap_values(sent)
+    expected[2] = max(expected[2], 0.0)  # open_jaw is unidirectional
+    assert fap(3).unidirectional
+    np.testing.assert_allclose(got.values, expected, atol=1e-3)
+    # The viewer-side operator reproduces the server's deltas for the translational part.
+    fp = (operator.fap_matrix @ got.values).reshape(-1, 3)
+    weights = operator.weights if operator.weights.ndim == 3 else operator.weights[..., None]
+    local = (weights * fp[operator.indices]).sum(axis=1)
+    no_rotation = FapFrame(got.values * (np.arange(68) != 48), got.mask)
+    np.testing.assert_allclose(local, face.deform(no_rotation), atol=1e-4)

@@ -204,10 +204,11 @@ async def test_uploaded_face_can_be_watched(dev_server: ServerProcess, realdata:
 
 async def test_the_event_loop_never_stalled(http: httpx.AsyncClient) -> None:
     """After the fan-out, upload and watch tests on this server (the file order runs it last):
-    weights, JIT compiles and large deformations stay off the loop. Any of them on the loop
-    shows up as a lag of hundreds of milliseconds to seconds; scheduling noise stays far below.
+    weights computations (~0.5 s for the uploaded head) and mesh parsing stay off the loop.
+    On the loop they would show as a lag of half a second or more; the bound leaves room for a
+    busy shared 2-core machine (measured alone: < 15 ms during an upload).
     """
     health = (await http.get("/healthz")).json()
-    assert health["loop_lag_max_ms"] < 250
+    assert health["loop_lag_max_ms"] < 400
     metrics = (await http.get("/metrics")).text
     assert "facecast_loop_lag_seconds_count" in metrics

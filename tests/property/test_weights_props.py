@@ -74,9 +74,8 @@ def test_weights_bounded_and_partition_of_unity(
     if params.mode is Mode.FAITHFUL:
         np.testing.assert_allclose(sums[covered], 1.0, atol=1e-12)
     else:
-        full = covered & (t.coverage() >= 1.0)
-        np.testing.assert_allclose(sums[full], 1.0, atol=1e-12)
-        assert np.all(sums <= 1.0 + 1e-12)
+        # fix 2: eq. (5) faded by min(1, coverage), so the rim of the FP cloud eases to 0
+        np.testing.assert_allclose(sums, np.minimum(1.0, t.coverage()), atol=1e-12)
     shift = np.array([1.0, -2.0, 0.5])
     moved = w.apply(np.tile(shift, (len(fps), 1)))
     np.testing.assert_allclose(moved, sums[:, None] * shift, atol=1e-10)

@@ -139,3 +139,35 @@ def test_cli_weights_writes_cache_and_out(
     assert "feature points" in captured.err
     assert (tmp_path / "w.npz").is_file()
     assert len(list((tmp_path / "c").glob("*.npz"))) == 1
+
+
+def test_rigid_parts_move_rigidly_with_the_skin() -> None:
+    from tests.unit.test_rigid import synthetic_face
+
+    face = synthetic_face()
+    targets = {
+        fp: face.mesh.vertices[p.vertex] + np.array([0.0, 0.0, 0.3 * (p.vertex % 3)])
+        for fp, p in face.fdp.points.items()
+    }
+    result = morph(face.mesh, face.fdp, targets)
+    assert result.residual.max() < 1e-9
+    for part in face.fdp.rigid_parts:
+        # Rigid up to the global alignment: every pairwise distance scales by 1 / scale.
+        before = face.mesh.vertices[part.vertices]
+        after = result.mesh.vertices[part.vertices]
+        d0 = np.linalg.norm(before[:, None] - before[None], axis=2)
+        d1 = np.linalg.norm(after[:, None] - after[None], axis=2)
+        np.testing.assert_allclose(d1, d0 / result.alignment.scale, atol=1e-9)
+        # ... and it follows the skin round its pivot (seen in the generic face's frame).
+        from scipy.spatial import cKDTree
+
+        moved = result.alignment.apply(result.mesh.vertices)
+        skin = np.setdiff1d(
+            np.unique(face.mesh.faces), np.concatenate([p.vertices for p in face.fdp.rigid_parts])
+        )
+        _, near = cKDTree(face.mesh.vertices[skin]).query(part.pivot, k=8)
+        follow = (moved[skin[near]] - face.mesh.vertices[skin[near]]).mean(axis=0)
+        assert np.linalg.norm(follow) > 1e-3
+        np.testing.assert_allclose(
+            moved[part.vertices] - before, np.tile(follow, (6, 1)), atol=1e-9
+        )

@@ -201,3 +201,73 @@ def test_disconnected_component_is_not_reached(grid: SlitGrid) -> None:
     assert w.tables[0].row_lengths()[n:].tolist() == [0, 0, 0]
     out = w.apply(np.ones((len(grid.fps), 3)))
     assert not np.any(out[n:])
+
+
+def _strip(width: int, length: int) -> tuple[np.ndarray, np.ndarray]:
+    """A planar strip of unit squares, x in 0..width, y in 0..length."""
+    xs, ys = np.meshgrid(np.arange(width + 1.0), np.arange(length + 1.0))
+    v = np.stack([xs.ravel(), ys.ravel(), np.zeros(xs.size)], axis=1)
+    tris = []
+    for j in range(length):
+        for i in range(width):
+            a, b = j * (width + 1) + i, j * (width + 1) + i + 1
+            c, d = a + width + 1, b + width + 1
+            tris += [[a, b, d], [a, d, c]]
+    return v, np.asarray(tris)
+
+
+def test_faithful_one_neighbour_reach_is_unbounded_robust_is_capped() -> None:
+    """Defect 4: with one neighbour, d = d12 / cos(theta) grows without bound, so the faithful
+    search must widen past its first Dijkstra limit; robust caps d at d_cap = max d_ij."""
+    v, t = _strip(2, 30)
+    fps = np.array([0, 2])  # (0, 0) and (2, 0): d_12 = 2, and the strip runs 30 up
+    faithful = compute_weights(v, t, fps, params=WeightParams(Mode.FAITHFUL))
+    robust = compute_weights(v, t, fps, params=WeightParams(Mode.ROBUST))
+    reach_f = faithful.tables[0].distance[faithful.tables[0].columns == 0].max()
+    reach_r = robust.tables[0].distance[robust.tables[0].columns == 0].max()
+    assert reach_r <= 2.0
+    assert reach_f > 8.0  # four times the first search radius
+
+
+def _weight_of(w: Weights, vertex: int, fp: int) -> float:
+    t = w.tables[0]
+    lo, hi = t.indptr[vertex], t.indptr[vertex + 1]
+    hit = np.flatnonzero(t.columns[lo:hi] == fp)
+    return float(t.weight[lo + hit[0]]) if hit.size else 0.0
+
+
+def test_equations_2_to_4_by_hand() -> None:
+    """FP A = (0,0), its one neighbour B = (2,0), d_AB = 2 (deformation.md §2.3-2.4).
+
+    At P = (1,1): theta = 45 deg, d_AP = sqrt(2) (diagonal edge). Faithful: d = d_AB / cos =
+    2 sqrt(2), W = sin(pi/2 (1 - 1/2)) = sin(pi/4). Robust caps d at d_cap = 2 (fix 4):
+    W = sin(pi/2 (1 - sqrt(2)/2)).
+    At Q = (0,1): theta = 90 deg, nothing passes eq. (1). Faithful: A has no influence;
+    robust uses d = d_cap (fix 5): W = sin(pi/2 (1 - 1/2)).
+    """
+    v, t = _strip(2, 4)
+    fps = np.array([0, 2])
+    p, q = 4, 3  # (1, 1) and (0, 1)
+    faithful = compute_weights(v, t, fps, params=WeightParams(Mode.FAITHFUL))
+    robust = compute_weights(v, t, fps, params=WeightParams(Mode.ROBUST))
+    assert _weight_of(faithful, p, 0) == pytest.approx(math.sin(math.pi / 4))
+    assert _weight_of(robust, p, 0) == pytest.approx(math.sin(math.pi / 2 * (1 - math.sqrt(2) / 2)))
+    assert _weight_of(faithful, q, 0) == 0.0
+    assert _weight_of(robust, q, 0) == pytest.approx(math.sin(math.pi / 4))
+
+
+def test_equation_2_two_neighbours_and_continuous_by_hand() -> None:
+    """A = (0,0) with neighbours B = (2,0) (d_AB = 2) and C = (0,3) (d_AC = 3); P = (1,1).
+
+    Both angles are 45 deg, so eq. (2) gives d = (2 cos + 3 cos) / (2 cos) = 2.5 and
+    W = sin(pi/2 (1 - sqrt(2)/2.5)) in faithful and robust. Continuous (fix 6) averages
+    e_j = min(d_Aj / cos, d_cap = 3): d = (2 sqrt(2) + 3) / 2.
+    """
+    v, t = _strip(2, 4)
+    fps = np.array([0, 2, 9])
+    p = 4
+    two = math.sin(math.pi / 2 * (1 - math.sqrt(2) / 2.5))
+    cont = math.sin(math.pi / 2 * (1 - math.sqrt(2) / ((2 * math.sqrt(2) + 3) / 2)))
+    for mode, expected in ((Mode.FAITHFUL, two), (Mode.ROBUST, two), (Mode.CONTINUOUS, cont)):
+        w = compute_weights(v, t, fps, params=WeightParams(mode))
+        assert _weight_of(w, p, 0) == pytest.approx(expected, rel=1e-12), mode

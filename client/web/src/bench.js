@@ -92,11 +92,28 @@ export async function benchUpdate({ vertices = 10000, frames = 200, warmup = 20 
     }
   }
   // performance.now() is coarsened (≈0.1 ms) without cross-origin isolation, so the mean over
-  // the whole loop is the sharper figure; the per-frame medians show where the time goes.
+  // the whole loop is the sharper figure; each part is also timed alone over `frames` calls.
   const meanMs = (performance.now() - loopStart) / frames;
+  const timeLoop = (fn) => {
+    const t0 = performance.now();
+    for (let f = 0; f < frames; f += 1) fn(f);
+    return (performance.now() - t0) / frames;
+  };
+  const decoded = payloads.map((p) => Float32Array.from(decoder.decode('q16', p)));
+  const parts = {
+    decodeMeanMs: timeLoop((f) => decoder.decode('q16', payloads[f % payloads.length])),
+    applyMeanMs: timeLoop((f) => face.applyDeltas(decoded[f % decoded.length])),
+    normalsMeanMs: timeLoop(() => {
+      face.dirtyStart = 0; // as if every vertex moved
+      face.dirtyEnd = face.position.array.length;
+      face.normalsStale = true;
+      face.flush();
+    }),
+  };
   face.dispose();
   return {
     meanMs,
+    ...parts,
     vertices: face.vertexCount,
     triangles: geometry.indices.length / 3,
     frames,

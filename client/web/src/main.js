@@ -14,6 +14,7 @@ import { FaceModel, Viewer } from './viewer.js';
 const SOURCE_FPS = 30;
 const SOURCE_HEARTBEAT_MS = 1000;
 const MAX_PENDING_DECODES = 3;
+const SESSION_REFRESH_MS = 5000;
 
 const $ = (id) => document.getElementById(id);
 
@@ -74,15 +75,18 @@ class App {
     );
     this.panel.setEnabled(false);
     $('become-source').addEventListener('click', () => this.toggleSource());
-    $('feature-point').addEventListener('change', (e) => this.showWeights(e.target.value || null));
+    $('feature-point').addEventListener('change', (e) => {
+      this.showWeights(e.target.value || null).catch((err) => this.reportError(err.message));
+    });
     for (const id of ['session', 'mesh', 'codec', 'compact']) {
-      $(id).addEventListener('change', () => this.watch());
+      $(id).addEventListener('change', () => this.watch().catch((err) => this.reportError(err.message)));
     }
     const token = this.params.get('token');
     if (token) $('token').value = token;
     $('codec').value = this.params.get('codec') ?? 'q16z';
     $('compact').checked = this.params.get('compact') === '1';
     setInterval(() => this.updateHud(), 250);
+    setInterval(() => this.refreshSessions(), SESSION_REFRESH_MS);
     await this.loadLists();
     await this.watch();
     if (token !== null || this.params.get('source') === '1') this.toggleSource();
@@ -96,38 +100,39 @@ class App {
     });
   }
 
+  /** Fill the session and face pickers (/api/sessions and /api/meshes return lists). */
   async loadLists() {
     const [sessions, meshes] = await Promise.all([api.sessions(), api.meshes()]);
-    const sessionList = sessions.sessions ?? sessions;
-    const meshList = meshes.meshes ?? meshes;
-    const sessionSelect = $('session');
-    sessionSelect.replaceChildren();
-    for (const s of sessionList) {
-      const id = typeof s === 'string' ? s : s.id;
-      const label = typeof s === 'string' ? s : `${s.id}${s.source_present ? ' ●' : ''}`;
-      sessionSelect.append(option(id, label));
-    }
+    this.fillSessions(sessions);
     const meshSelect = $('mesh');
     meshSelect.replaceChildren();
-    for (const m of meshList) {
-      const id = typeof m === 'string' ? m : m.id;
-      const label = typeof m === 'string'
-        ? m
-        : `${m.id} (${m.state === 'ready' || m.state === undefined ? `${m.vertex_count ?? '?'} vertices` : m.state})`;
-      meshSelect.append(option(id, label));
-    }
-    const wantSession = this.params.get('session');
-    if (wantSession) {
-      if (![...sessionSelect.options].some((o) => o.value === wantSession)) {
-        sessionSelect.append(option(wantSession, `${wantSession} (new)`));
-      }
-      sessionSelect.value = wantSession;
-    } else if ([...sessionSelect.options].some((o) => o.value === 'demo')) {
-      sessionSelect.value = 'demo';
+    for (const m of meshes) {
+      const size = m.state === 'ready' ? `${m.vertex_count} vertices` : m.state;
+      meshSelect.append(option(m.id, `${m.id} (${size})`));
     }
     const wantMesh = this.params.get('mesh');
     if (wantMesh) meshSelect.value = wantMesh;
-    if (!sessionSelect.value) sessionSelect.append(option('demo', 'demo'));
+  }
+
+  /** Session options, keeping the current choice (or the URL's, or "demo") selected. */
+  fillSessions(sessions) {
+    const select = $('session');
+    const want = select.value || this.params.get('session') || 'demo';
+    select.replaceChildren();
+    for (const s of sessions) {
+      select.append(option(s.id, `${s.id}${s.source_present ? ' ● live' : ''}`));
+    }
+    // A session that does not exist yet is created by the first viewer or source to join it.
+    if (![...select.options].some((o) => o.value === want)) select.append(option(want, `${want} (new)`));
+    select.value = want;
+  }
+
+  async refreshSessions() {
+    try {
+      this.fillSessions(await api.sessions());
+    } catch (err) {
+      console.warn(`facecast: ${err.message}`); // the viewer stream reports outages itself
+    }
   }
 
   /** (Re)start watching the selected session with the selected face. */
@@ -143,7 +148,7 @@ class App {
       wsUrl('/ws/viewer'),
       { session, mesh, codec: $('codec').value, compact: $('compact').checked, token: $('token').value || null },
       {
-        onMeshInfo: (msg) => this.onMeshInfo(msg),
+        onMeshInfo: (msg) => this.onMeshInfo(msg).catch((err) => this.reportError(`face ${msg.mesh}: ${err.message}`)),
         onOperator: (msg) => this.onOperator(msg),
         onDelta: (msg, bytes) => this.onDelta(msg, bytes),
         onFap: (msg, bytes) => this.onFap(msg, bytes),
@@ -258,8 +263,11 @@ class App {
     }
   }
 
+  /** Server-send → page latency (delta frames); compact fap frames only carry the source's
+   *  capture time, so theirs is source → page (meaningful when the clocks agree). */
   latencyOf(msg) {
-    return typeof msg.t_srv === 'number' ? (nowSeconds() - msg.t_srv) * 1000 : null;
+    const t = typeof msg.t_srv === 'number' ? msg.t_srv : msg.t;
+    return typeof t === 'number' ? (nowSeconds() - t) * 1000 : null;
   }
 
   onDelta(msg, bytes) {
@@ -297,11 +305,9 @@ class App {
     this.noteUpdate(performance.now() - t0, number);
   }
 
-  onFap(msg) {
+  onFap(msg, bytes) {
     if (!this.deformer) return; // fap frames before the operator mean nothing yet
-    const received = performance.now();
-    const bytes = 0;
-    this.stats.frame(received, msg.n, bytes, this.latencyOf(msg));
+    this.stats.frame(performance.now(), msg.n, bytes.byteLength, this.latencyOf(msg));
     const t0 = performance.now();
     this.deformer.deformInto(msg.f, this.scratch);
     this.face.applyDeltas(this.scratch);
@@ -380,10 +386,12 @@ class App {
           $('control-status').textContent = `refused: ${msg.message}`;
         },
         onState: (state, detail) => {
-          if (state !== 'live') {
-            this.panel.setEnabled(false);
-            if (state !== 'connecting') $('control-status').textContent = `source ${state} ${detail}`;
-          }
+          if (state === 'live') return;
+          this.panel.setEnabled(false);
+          const status = $('control-status');
+          // keep the server's reason ("refused: …") rather than the bare close code
+          if (state === 'failed' && status.textContent.startsWith('refused')) return;
+          if (state !== 'connecting') status.textContent = `source ${state} ${detail}`;
         },
       },
     );
@@ -436,6 +444,7 @@ class App {
       errors: this.errors.slice(),
       capture: this.capture ? this.capture.snapshot() : null,
       updateMs: this.updateMs,
+      camera: this.viewer.camera.position.toArray(),
     };
   }
 }

@@ -7,4 +7,5 @@ export {
   decodeMessage,
   decodeDeltasSync,
   inflate,
+  MAX_FAP_VALUE,
 } from './protocol.js';

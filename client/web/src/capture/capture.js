@@ -6,6 +6,7 @@
 // says so and sends nothing: the server's hold-and-decay policy decides what viewers see.
 
 import { loadFapTable } from '../faps.js';
+import { MAX_FAP_VALUE } from '../wire.js';
 import { FapTracker } from './fapmath.js';
 
 const MEDIAPIPE_DIR = '/node_modules/@mediapipe/face_mesh/';
@@ -156,6 +157,10 @@ export class Capture {
     } catch (err) {
       this.counts.poseErrors += 1; // e.g. a degenerate head fit: skip the frame
       return;
+    }
+    for (const [n, v] of faps) {
+      // a wild landmark frame must not become a protocol error (|value| ≤ 2^20, finite)
+      if (!Number.isFinite(v) || Math.abs(v) > MAX_FAP_VALUE) faps.delete(n);
     }
     this.lastFaps = faps;
     const opening = -((faps.get(4) ?? 0) + (faps.get(5) ?? 0));
