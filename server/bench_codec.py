@@ -4,11 +4,11 @@ The deltas are real animation: the demo face deformed by every frame of the ``.f
 ``--fap-dir`` (default ``../shared/realdata/fap``, relative to the working directory). Codecs
 measured side by side, on the same frames:
 
-* ``f32``, ``q16``, ``q16z`` (protocol v1: zlib-wrapped deflate of the q16 bytes, level 1);
-* for the choice of q16z's compressor: deflate at levels 1/6/9, zstd at levels 1/3 (zstandard,
-  server-side only — protocol/ may not import it and browsers have no native zstd), and
-  deflate over byte-planes (the q16 low bytes, then the high bytes) as a candidate for a later
-  codec.
+* ``f32``, ``q16``, ``q16z`` (protocol v1: zlib-wrapped deflate, level 1, of the q16 bytes
+  in byte planes — every low byte, then every high byte);
+* for the choice of q16z's layout and compressor: deflate of the plain q16 order at levels
+  1/6/9, and zstd at levels 1/3 with and without byte planes (zstandard, server-side only —
+  protocol/ may not import it and browsers have no native zstd).
 
 Reported per codec: payload bytes per frame (mean, p50, p95, max), the whole ``delta`` message
 size, encode and decode µs per frame (median over repeats), and for the quantised codecs the
@@ -168,9 +168,9 @@ def _candidates(vertices: int, step: float) -> dict[str, Candidate]:
             lambda p: decode_q16(zlib.decompress(p)),
             False,
         ),
-        "q16 byte-planes + deflate-1": (
-            q16_then(lambda b: zlib.compress(_planes(b), 1)),
-            lambda p: decode_q16(_unplanes(zlib.decompress(p))),
+        "q16 (no planes) + deflate-1": (
+            q16_then(lambda b: zlib.compress(b, 1)),
+            lambda p: decode_q16(zlib.decompress(p)),
             False,
         ),
     }

@@ -18,6 +18,7 @@ final position - neutral position.
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,27 +44,38 @@ _RIGID_FAP_INDICES = np.concatenate([_HEAD_FAP_INDICES, _EYE_FAP_INDICES]).astyp
 
 def axis_rotation(axis: int, angle: float) -> NDArray[np.float64]:
     """(3, 3) rotation by ``angle`` rad about axis 0/1/2 (x/y/z), right-hand rule."""
-    c, s = np.cos(angle), np.sin(angle)
-    r = np.eye(3)
-    i, j = [(1, 2), (2, 0), (0, 1)][axis]
-    r[i, i], r[i, j], r[j, i], r[j, j] = c, -s, s, c
-    return r
+    c, s = math.cos(angle), math.sin(angle)
+    if axis == 0:
+        rows = ((1.0, 0.0, 0.0), (0.0, c, -s), (0.0, s, c))
+    elif axis == 1:
+        rows = ((c, 0.0, s), (0.0, 1.0, 0.0), (-s, 0.0, c))
+    else:
+        rows = ((c, -s, 0.0), (s, c, 0.0), (0.0, 0.0, 1.0))
+    return np.array(rows)
+
+
+# (axis, sign, 0-based index) per FAP: looked up once, not per frame.
+_ROTATION_OF = {
+    f.number: (int(f.axis), f.sign, f.index)
+    for f in (fap(n) for n in (23, 24, 25, 26, 48, 49, 50))
+    if f.axis is not None
+}
 
 
 def compose(fap_numbers: tuple[int, ...], values: NDArray[np.floating]) -> NDArray[np.float64]:
     """(3, 3) product of the rotations of ``fap_numbers`` applied in that order.
 
     ``values`` is the (68,) FAP vector (AU). The first FAP's rotation acts first, so it is the
-    rightmost factor.
+    rightmost factor. Zero angles are skipped (a frame rarely turns about all three axes).
     """
-    r = np.eye(3)
+    r: NDArray[np.float64] | None = None
     for n in fap_numbers:
-        f = fap(n)
-        assert f.axis is not None
-        angle = f.sign * float(values[f.index]) * AU_RADIANS
+        axis, sign, index = _ROTATION_OF[n]
+        angle = sign * float(values[index]) * AU_RADIANS
         if angle:
-            r = axis_rotation(int(f.axis), angle) @ r
-    return r
+            step = axis_rotation(axis, angle)
+            r = step if r is None else step @ r
+    return np.eye(3) if r is None else r
 
 
 def head_rotation(values: NDArray[np.floating]) -> NDArray[np.float64]:
@@ -114,10 +126,6 @@ class RigidMotion:
     def eyes_active(self, values: NDArray[np.floating]) -> bool:
         """True if the frame turns or thrusts an eyeball."""
         return any_nonzero(values, _EYE_FAP_INDICES)
-
-    def head_active(self, values: NDArray[np.floating]) -> bool:
-        """True if the frame turns the head."""
-        return any_nonzero(values, _HEAD_FAP_INDICES)
 
     def apply(self, values: NDArray[np.floating], out: NDArray[np.float32]) -> None:
         """Turn ``out`` (V, 3) float32 local deltas into final deltas for FAP vector ``values``."""

@@ -36,6 +36,7 @@ from .support import (
     assert_fps,
     healthz,
     long_form,
+    process,
     raw_ws,
     read_close_code,
     ws_frame,
@@ -51,6 +52,9 @@ class Tally:
     connections: int = 0
     by_code: collections.Counter[str] = field(default_factory=collections.Counter)
     mismatches: list[str] = field(default_factory=list)
+    seconds: float = 0.0
+    server_cpu: float = 0.0
+    """Server CPU time over wall time while fuzzing (1.0 = one core busy)."""
 
 
 async def _close_of(ws: ClientConnection, timeout: float) -> tuple[int | None, list[int]]:
@@ -194,7 +198,10 @@ async def _fuzz_with_probe(
 ) -> tuple[Tally, dict[str, Any], list[str]]:
     probe = Probe(server, "fuzzwatch", viewers=1, seconds=budget + 4.0).start()
     try:
+        cpu0, t0 = sum(process(server).cpu_times()[:2]), time.monotonic()
         tally = await fuzz(server, target_messages=target, max_valid=max_valid, budget=budget)
+        tally.seconds = time.monotonic() - t0
+        tally.server_cpu = (sum(process(server).cpu_times()[:2]) - cpu0) / tally.seconds
         problems = await fixed_cases(server)
         problems += await asyncio.to_thread(raw_garbage_cases, server, 40)
         result = await asyncio.to_thread(probe.result)
@@ -212,8 +219,9 @@ async def test_fuzz_live_server_closes_each_bad_connection_correctly(
         hard_server, target=6000, max_valid=12, budget=10.0
     )
     print(
-        f"\nfuzz: {tally.messages} messages on {tally.connections} connections, "
-        f"close codes {dict(tally.by_code)}; probe min fps {result['min_fps']}"
+        f"\nfuzz: {tally.messages} messages on {tally.connections} connections in "
+        f"{tally.seconds:.1f} s (server CPU {tally.server_cpu:.0%}), close codes "
+        f"{dict(tally.by_code)}; probe min fps {result['min_fps']} series {result['series']}"
     )
     assert alive(hard_server), "the server died during fuzzing:\n" + "\n".join(hard_server.log[-30:])
     assert healthz(hard_server)["status"] == "ok"

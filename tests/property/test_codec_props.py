@@ -47,7 +47,7 @@ def test_q16z_decodes_to_exactly_q16(case: tuple[np.ndarray, float]) -> None:
     v = deltas.shape[0]
     q16 = DeltaEncoder("q16", v, step).encode(deltas)
     q16z = DeltaEncoder("q16z", v, step).encode(deltas)
-    assert zlib.decompress(q16z) == q16
+    assert zlib.decompress(q16z) == q16[0::2] + q16[1::2]  # low-byte plane | high-byte plane
     np.testing.assert_array_equal(
         decode_deltas("q16", q16, v, step), decode_deltas("q16z", q16z, v, step)
     )

@@ -39,11 +39,11 @@ def test_q16_is_planar_int16_codes_on_the_step() -> None:
     np.testing.assert_allclose(decode_deltas("q16", payload, 2, 0.001), DELTAS, atol=0.0005)
 
 
-def test_q16z_is_zlib_of_the_q16_bytes() -> None:
+def test_q16z_is_zlib_of_the_q16_byte_planes() -> None:
     q16 = DeltaEncoder("q16", 2, 0.001).encode(DELTAS)
     q16z = DeltaEncoder("q16z", 2, 0.001).encode(DELTAS)
     assert q16z[0] == 0x78  # zlib header (RFC 1950), deflate with a 32 KiB window
-    assert zlib.decompress(q16z) == q16
+    assert zlib.decompress(q16z) == _planes(q16)
     np.testing.assert_array_equal(
         decode_deltas("q16z", q16z, 2, 0.001), decode_deltas("q16", q16, 2, 0.001)
     )
@@ -178,3 +178,8 @@ def test_payload_sizes() -> None:
     assert payload_size("f32", 1257) == 12 * 1257 == BYTES_PER_VERTEX[Codec.F32] * 1257
     assert payload_size("q16", 1257) == 6 * 1257
     assert payload_size("q16z", 1257) is None
+
+
+def _planes(q16: bytes) -> bytes:
+    """q16z's inflated layout: every code's low byte, then every code's high byte."""
+    return q16[0::2] + q16[1::2]

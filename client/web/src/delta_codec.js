@@ -4,7 +4,7 @@
 // only owns the output buffer so that the per-frame path allocates nothing for f32 and q16.
 // q16z must be inflated first (asynchronous: the browser's DecompressionStream).
 
-import { decodeDeltasSync, inflate } from './wire.js';
+import { decodeDeltasSync, inflateQ16z } from './wire.js';
 
 export class DeltaDecoder {
   /**
@@ -27,6 +27,6 @@ export class DeltaDecoder {
 
   /** The q16 bytes inside a q16z payload. */
   inflate(bytes) {
-    return inflate(bytes, this.vertexCount * 6);
+    return inflateQ16z(bytes, this.vertexCount);
   }
 }

@@ -555,6 +555,24 @@ export function adler32(bytes) {
 export async function decodeDeltas(codecName, payload, vertexCount, step, out) {
   checkArgs(codecName, payload, vertexCount, step);
   if (codecName !== 'q16z') return decodeDeltasSync(codecName, payload, vertexCount, step, out);
-  const raw = await inflate(payload, vertexCount * 6);
+  const raw = await inflateQ16z(payload, vertexCount);
   return q16Into(raw, vertexCount, step, outBuffer(out, vertexCount));
+}
+
+/**
+ * The q16 bytes inside a q16z payload: inflate, then interleave the low-byte plane and the
+ * high-byte plane back into little-endian int16 codes.
+ * @param {Uint8Array} payload
+ * @param {number} vertexCount V
+ * @returns {Promise<Uint8Array>} 6*V bytes of q16 payload
+ */
+export async function inflateQ16z(payload, vertexCount) {
+  const planes = await inflate(payload, vertexCount * 6);
+  const n = vertexCount * 3;
+  const q16 = new Uint8Array(n * 2);
+  for (let i = 0; i < n; i++) {
+    q16[2 * i] = planes[i];
+    q16[2 * i + 1] = planes[n + i];
+  }
+  return q16;
 }

@@ -1,4 +1,4 @@
-// The page's view of the wire: re-exported from protocol.js (owned by the wire helper), so
+// The page's view of the wire: re-exported from protocol.js, so
 // everything in the page that speaks protocol v1 goes through one import.
 export {
   SUBPROTOCOL,
@@ -7,5 +7,6 @@ export {
   decodeMessage,
   decodeDeltasSync,
   inflate,
+  inflateQ16z,
   MAX_FAP_VALUE,
 } from './protocol.js';

@@ -35,7 +35,7 @@ test('geometry maps become typed arrays; bad indices and counts are refused', ()
   );
 });
 
-test('the delta decoder fills one buffer: q16 planar codes times the step, and q16z inflated', async () => {
+test('the delta decoder fills one buffer: q16 planar codes times the step, and q16z inflated from byte planes', async () => {
   const V = 2;
   const step = 0.5;
   const codes = Int16Array.from([1, 2, -3, -4, 5, 6]); // x0 x1 | y0 y1 | z0 z1
@@ -43,7 +43,14 @@ test('the delta decoder fills one buffer: q16 planar codes times the step, and q
   const out = d.decode('q16', bytes(codes));
   assert.deepEqual(Array.from(out), [0.5, -1.5, 2.5, 1, -2, 3]);
   assert.equal(d.decode('q16', bytes(codes)), out, 'the same buffer every frame');
-  const stream = new Blob([bytes(codes)]).stream().pipeThrough(new CompressionStream('deflate'));
+  // q16z deflates the low-byte plane followed by the high-byte plane of the codes
+  const raw = bytes(codes);
+  const planes = new Uint8Array(raw.length);
+  for (let i = 0; i < raw.length / 2; i++) {
+    planes[i] = raw[2 * i];
+    planes[raw.length / 2 + i] = raw[2 * i + 1];
+  }
+  const stream = new Blob([planes]).stream().pipeThrough(new CompressionStream('deflate'));
   const z = new Uint8Array(await new Response(stream).arrayBuffer());
   assert.deepEqual(Array.from(d.decode('q16', await d.inflate(z))), [0.5, -1.5, 2.5, 1, -2, 3]);
   assert.throws(() => d.decode('q16', new Uint8Array(10)));
