@@ -57,8 +57,8 @@ services:
       - "--session"
       - "live"
       - "--loop"
-    environment:
-      FACECAST_SOURCE_TOKEN: ${FACECAST_SOURCE_TOKEN:?set a source token}
+      - "--token"
+      - "${FACECAST_SOURCE_TOKEN:?set a source token}"
     volumes:
       - ./animation.fap:/app/docker/animation.fap:ro
     depends_on:

@@ -49,7 +49,7 @@ from .uploads import (
     safe_id,
     suffix_of,
 )
-from .ws import Endpoints
+from .ws import Endpoints, HostLimits
 
 log = logging.getLogger(__name__)
 
@@ -74,6 +74,7 @@ class AppState:
     hub: Hub
     recorder: Recorder | None
     upload_dir: Path
+    limits: HostLimits
     started: float = field(default_factory=time.time)
     tasks: list[asyncio.Task[None]] = field(default_factory=list)
     loop_lag_max: float = 0.0
@@ -232,7 +233,10 @@ async def _start(
     else:
         upload_dir, own = Path(tempfile.mkdtemp(prefix="facecast-uploads-")), True
     auth = Authenticator(config)
-    st = AppState(config, metrics, auth, registry, hub, recorder, upload_dir, _own_upload_dir=own)
+    limits = HostLimits(config.max_connections_per_host)
+    st = AppState(
+        config, metrics, auth, registry, hub, recorder, upload_dir, limits, _own_upload_dir=own
+    )
     if auth.dev_mode:
         log.warning(
             "dev mode: listening on loopback with no token configured; loopback peers may "

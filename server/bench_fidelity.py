@@ -5,9 +5,10 @@ the same vertex index space, so a tracked video gives ground-truth motion for ev
 
 1. each frame's landmarks are similarity-aligned (Umeyama) to the canonical face on points
    that barely move with expression (forehead, nose bridge, temples);
-2. the ground-truth displacement of vertex v in frame f is ``aligned_f[v] - aligned_0[v]``,
-   relative to the neutral frame (frame 0 unless ``--neutral``), so the person's own
-   shape is factored out;
+2. the ground-truth displacement of vertex v in frame f is ``aligned_f[v] - aligned_n[v]``,
+   relative to the neutral frame n, so the person's own shape is factored out. n is picked
+   by the tracker's own rule (:func:`choose_neutral`; ``--neutral N`` overrides): frame 0 of
+   the py-feat clip is mistracked (0.11 cm mean offset from the frames after it);
 3. every deformer is given only the feature-point vertices' displacements and predicts all
    vertices; errors are scored on the vertices that are not feature points.
 
@@ -15,12 +16,19 @@ Deformers: the paper's three modes, no deformation, a Euclidean raised-cosine de
 style, each FP's radius = distance to its nearest other FP) and thin-plate-spline RBF
 interpolation. As headroom, the best any FP-driven *linear* deformer can do: a least-squares
 map from FP to vertex displacements fitted on one track (``--fit-track``, default: the first
-half of the scored track) and scored on the other frames.
+half of the scored track) and scored on the other frames. With one track that bound is
+optimistic: both halves show the same expression. A second, tighter-knit bound keeps the
+paper's structure and fits only the weights: at each vertex, non-negative weights summing to
+one over the FPs that robust mode lets influence it (``fitted_local_convex``).
+
+The report also gives the tracking noise floor (frame-to-frame jitter of the aligned
+landmarks) and, with ``--variants``, the paper modes under other weight parameters.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -143,17 +151,119 @@ def similarity_transform(source: Array, target: Array) -> tuple[float, Array, Ar
 
 def aligned_displacements(track: Track, canonical: Array, neutral: int) -> tuple[Array, list[int]]:
     """Ground truth: (T', V, 3) displacements from the neutral frame, in canonical units."""
-    stable = list(STABLE_LANDMARKS)
-    aligned = np.empty_like(track.points)
-    for f in range(len(track.points)):
-        if not track.valid[f]:
-            continue
-        s, r, t = similarity_transform(track.points[f, stable], canonical[stable])
-        aligned[f] = s * track.points[f] @ r.T + t
+    aligned = aligned_track(track, canonical)
+    if not 0 <= neutral < len(track.points):
+        raise ValueError(f"neutral frame {neutral} is outside 0..{len(track.points) - 1}")
     if not track.valid[neutral]:
         raise ValueError(f"neutral frame {neutral} of {track.source} has no face")
     frames = [f for f in range(len(track.points)) if track.valid[f] and f != neutral]
     return aligned[frames] - aligned[neutral], frames
+
+
+# Landmarks of the tracker's neutral-frame rule (client/tracking: mouth 2.2-2.3, eyelids
+# 3.1-3.3 and 3.2-3.4 of the MediaPipe map).
+_MOUTH_PAIR = (13, 14)
+_EYELID_PAIRS = ((386, 374), (159, 145))
+NEUTRAL_MOUTH_TOLERANCE = 0.01
+NEUTRAL_SMOOTHING = 5
+
+
+def _running_median(x: Array, width: int) -> Array:
+    half = width // 2
+    padded = np.pad(x, half, constant_values=np.nan)
+    windows = np.lib.stride_tricks.sliding_window_view(padded, width)
+    out = np.full(x.shape, np.nan)
+    ok = np.isfinite(windows).any(axis=1)
+    out[ok] = np.nanmedian(windows[ok], axis=1)
+    return out
+
+
+def choose_neutral(track: Track) -> int:
+    """The neutral frame by the live tracker's rule (``client.tracking.pipeline``).
+
+    Mouth gap and eyelid gaps in the image plane (MediaPipe depth is a model guess), divided by
+    the RMS radius of the stable landmarks, median-filtered over 5 frames: among the frames
+    whose mouth is within 1 % of the most closed, the one with the most open eyes.
+    """
+    pts = track.points[..., :2]
+    stable = pts[:, list(STABLE_LANDMARKS)]
+    radius = np.sqrt(((stable - stable.mean(axis=1, keepdims=True)) ** 2).sum(-1).mean(-1))
+
+    def gap(pairs: tuple[tuple[int, int], ...]) -> Array:
+        g = np.mean([np.linalg.norm(pts[:, a] - pts[:, b], axis=-1) for a, b in pairs], axis=0)
+        raw = np.where(track.valid, g / radius, np.nan)
+        smooth = _running_median(raw, NEUTRAL_SMOOTHING)
+        smooth[~track.valid] = np.nan
+        return smooth
+
+    if not track.valid.any():
+        raise ValueError(f"{track.source}: no frame has a face")
+    mouth, eyes = gap((_MOUTH_PAIR,)), gap(_EYELID_PAIRS)
+    closed = mouth <= np.nanmin(mouth) + NEUTRAL_MOUTH_TOLERANCE
+    return int(np.nanargmax(np.where(closed, eyes, -np.inf)))
+
+
+def aligned_track(track: Track, canonical: Array) -> Array:
+    """(T, V, 3) every frame similarity-aligned to the canonical face on the stable points."""
+    stable = list(STABLE_LANDMARKS)
+    aligned = np.full_like(track.points, np.nan)
+    for f in np.flatnonzero(track.valid):
+        s, r, t = similarity_transform(track.points[f, stable], canonical[stable])
+        aligned[f] = s * track.points[f] @ r.T + t
+    return aligned
+
+
+def tracking_jitter(aligned: Array, width: int = 5) -> dict[str, float]:
+    """Noise floor: mean distance (mesh units) of the aligned landmarks from their centred
+    ``width``-frame running mean, over all vertices and over the stable ones.
+
+    Real motion within a few frames is included, so this overestimates the noise a little
+    while the face moves; a deformer cannot be expected to get below it.
+    """
+    valid = np.all(np.isfinite(aligned), axis=(1, 2))
+    seg = aligned[valid]
+    if len(seg) <= width:
+        return {"all": float("nan"), "stable": float("nan")}
+    kernel = np.ones(width) / width
+    smooth = np.apply_along_axis(lambda x: np.convolve(x, kernel, mode="valid"), 0, seg)
+    half = width // 2
+    dev = np.linalg.norm(seg[half : len(seg) - half] - smooth, axis=-1)
+    return {
+        "all": float(dev.mean()),
+        "stable": float(dev[:, list(STABLE_LANDMARKS)].mean()),
+    }
+
+
+def fitted_local_convex(
+    fit_fp: Array, fit_all: Array, support: NDArray[np.bool_], fp_vertices: NDArray[np.int64]
+) -> Deformer:
+    """Best per-vertex weights of the paper's form, fitted on frames: non-negative, summing to
+    one, over the FPs ``support[v]`` (V, K) that may influence vertex v; FPs move exactly.
+
+    The gap between this and a hand-built deformer with the same support is the cost of the
+    weight *shape* (eqs. 2-5), not of where the FPs are.
+    """
+    from scipy.optimize import nnls
+
+    v_count, k = support.shape
+    coef = np.zeros((v_count, k))
+    penalty = 10.0 * float(np.abs(fit_fp).max() or 1.0)  # enforces sum = 1 softly
+    for v in range(v_count):
+        cols = np.flatnonzero(support[v])
+        if cols.size == 0:
+            continue
+        a = fit_fp[:, cols, :].transpose(0, 2, 1).reshape(-1, cols.size)
+        b = fit_all[:, v, :].reshape(-1)
+        a = np.vstack([a, np.full((1, cols.size), penalty)])
+        b = np.concatenate([b, [penalty]])
+        coef[v, cols] = nnls(a, b)[0]
+    coef[fp_vertices] = 0.0
+    coef[fp_vertices, np.arange(len(fp_vertices))] = 1.0
+
+    def deform(d: Array) -> Array:
+        return np.asarray(coef @ d)
+
+    return deform
 
 
 def raised_cosine_deformer(neutral: Array, fp_vertices: NDArray[np.int64]) -> Deformer:
@@ -253,9 +363,31 @@ def _regions(
     return {r: np.flatnonzero(per_vertex == r) for r in REGIONS if np.any(per_vertex == r)}
 
 
+# Weight-parameter variants scored by ``--variants`` (name -> WeightParams keyword arguments).
+VARIANTS: tuple[tuple[str, dict[str, Any]], ...] = (
+    ("faithful", {"mode": "faithful"}),
+    ("robust, edge metric (v2 default)", {"mode": "robust", "metric": "edges"}),
+    ("robust (unfolded metric, default)", {"mode": "robust"}),
+    ("robust, angle limit 70 deg", {"mode": "robust", "angle_limit": math.radians(70)}),
+    ("robust, support x1.15", {"mode": "robust", "support_scale": 1.15}),
+    ("robust, edges, support x1.15", {"mode": "robust", "metric": "edges", "support_scale": 1.15}),
+    ("robust, support x1.3", {"mode": "robust", "support_scale": 1.3}),
+    ("continuous, edge metric", {"mode": "continuous", "metric": "edges"}),
+    ("continuous (unfolded metric, default)", {"mode": "continuous"}),
+    ("continuous, angle limit 70 deg", {"mode": "continuous", "angle_limit": math.radians(70)}),
+)
+
+
+def _neutral(track: Track, requested: int | None) -> tuple[int, str]:
+    if requested is not None:
+        return requested, "given (--neutral)"
+    return choose_neutral(track), "auto: the tracker's rule (mouth most closed, eyes most open)"
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """Score every deformer on the track; returns the JSON-ready report."""
-    from .face import Face
+    from .face import Face, skin_triangles
+    from .weights import WeightParams, compute_weights
 
     track_path = Path(args.track) if args.track else _default_track()
     if not track_path.is_file():
@@ -266,7 +398,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     face = faces["robust"]
     neutral = np.asarray(face.neutral, dtype=np.float64)
     fp_vertices = np.asarray(face.weights.fp_vertices, dtype=np.int64)
-    truth, _ = aligned_displacements(track, neutral, args.neutral)
+    neutral_frame, neutral_rule = _neutral(track, args.neutral)
+    truth, _ = aligned_displacements(track, neutral, neutral_frame)
     left_pupil = face.fdp.position("3.5", neutral)
     right_pupil = face.fdp.position("3.6", neutral)
     if left_pupil is None or right_pupil is None:
@@ -276,7 +409,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
     if args.fit_track:
         fit = load_mediapipe_track(Path(args.fit_track))
-        fit_truth, _ = aligned_displacements(fit, neutral, args.neutral)
+        fit_truth, _ = aligned_displacements(fit, neutral, _neutral(fit, None)[0])
         scored = truth
         fit_note = f"fitted on {Path(args.fit_track).name}, scored on {track_path.name}"
     else:
@@ -284,8 +417,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         fit_truth, scored = truth[:half], truth[half:]
         fit_note = (
             f"fitted on the first {half} frames of {track_path.name}, scored on the other "
-            f"{len(truth) - half}; every other deformer is scored on those same frames"
+            f"{len(truth) - half}; every other deformer is scored on those same frames. "
+            "Optimistic: one take, and the scored frames hold the same open-mouth expression "
+            "as the last fitted ones, so the fits nearly memorise them (pass --fit-track)"
         )
+    support = face.weights.tables[0].coef_matrix(face.weights.fp_count)
+    support_mask = np.asarray(support.toarray() > 0)  # type: ignore[attr-defined]
     deformers: dict[str, Deformer] = {
         "none": lambda d: np.zeros_like(neutral),
         "raised_cosine": raised_cosine_deformer(neutral, fp_vertices),
@@ -293,6 +430,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     }
     for mode, f in faces.items():
         deformers[f"paper_{mode}"] = f.weights.apply
+    deformers["fitted_local_convex"] = fitted_local_convex(
+        fit_truth[:, fp_vertices], fit_truth, support_mask, fp_vertices
+    )
     deformers["fitted_linear_bound"] = fitted_linear_bound(fit_truth[:, fp_vertices], fit_truth)
     results = []
     for name, deformer in deformers.items():
@@ -300,13 +440,25 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         results.append(score(name, deformer, scored, fp_vertices, neutral, regions, ipd))
     by_name = {r["deformer"]: r for r in results}
     robust = by_name["paper_robust"]["mean"]
+    jitter = tracking_jitter(aligned_track(track, neutral))
     report: dict[str, Any] = {
         "track": track_path.name,
         "frames_scored": len(scored),
-        "neutral_frame": args.neutral,
+        "neutral_frame": neutral_frame,
+        "neutral_rule": neutral_rule,
         "ipd_mesh_units": ipd,
         "units": "mesh units of the canonical face (cm)",
         "fit": fit_note,
+        "inputs": (
+            "every deformer gets the 3-D displacement of all on-mesh FPs of the demo FDP "
+            "(FPs that no FAP moves, e.g. 2.11-2.14, 9.x, 11.x, included): an interpolation "
+            "test; a FAP stream carries less"
+        ),
+        "noise_floor": {
+            "jitter_all": jitter["all"],
+            "jitter_stable": jitter["stable"],
+            "note": "mean distance of aligned landmarks from their 5-frame running mean",
+        },
         "results": results,
         "goals": {
             "robust_vs_tps": robust / by_name["thin_plate_spline"]["mean"],
@@ -315,6 +467,21 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "targets": "robust/tps <= 0.6, robust/raised_cosine <= 0.8, zero lip crossings",
         },
     }
+    if args.variants:
+        mesh, fdp = face.mesh, face.fdp
+        skin = skin_triangles(mesh, fdp)
+        masks = np.array([p.mask for p in fdp.points.values()], dtype=np.bool_).reshape(-1, 3)
+        variants = []
+        for name, kwargs in VARIANTS:
+            print(f"fidelity: variant {name}", file=sys.stderr)
+            w = compute_weights(mesh.vertices, skin, fp_vertices, masks, WeightParams(**kwargs))
+            row = score(name, w.apply, scored, fp_vertices, neutral, regions, ipd)
+            row["params"] = {
+                k: (float(v) if isinstance(v, float) else v) for k, v in kwargs.items()
+            }
+            row["init_ms"] = 1000.0 * w.timings["total"]
+            variants.append(row)
+        report["variants"] = variants
     if args.plot:
         _plot(results, Path(args.plot))
     return report
@@ -345,7 +512,15 @@ def register_bench(subparsers: argparse._SubParsersAction[argparse.ArgumentParse
     p = subparsers.add_parser("fidelity", help="deformer error against a tracked real face")
     p.add_argument("--track", metavar="FILE.npz", help="MediaPipe track (default: realdata)")
     p.add_argument("--fit-track", metavar="FILE.npz", help="track to fit the linear bound on")
-    p.add_argument("--neutral", type=int, default=0, help="neutral frame index (default 0)")
+    p.add_argument(
+        "--neutral",
+        type=int,
+        default=None,
+        help="neutral frame index (default: the tracker's auto rule)",
+    )
+    p.add_argument(
+        "--variants", action="store_true", help="also score the paper modes' parameter variants"
+    )
     p.add_argument("--json", metavar="OUT", help="also write the JSON report to OUT")
     p.add_argument("--plot", metavar="OUT.png", help="bar chart of the errors")
     p.add_argument("--quick", action="store_true", help="accepted for bench all; no effect")

@@ -3,13 +3,15 @@
 Every setting has one name used in all three places: ``port`` in the TOML file is
 ``FACECAST_PORT`` in the environment and ``--port`` on the command line. Per-session source
 tokens live in TOML tables (``[sessions.NAME] source_token = "..."``) or in
-``FACECAST_SESSION_<NAME>_TOKEN``. Values are checked when the configuration is built, and a
+``FACECAST_SESSION_<NAME>_TOKEN``; faces in ``[[faces]] mesh = ... fdp = ...`` tables, in
+``FACECAST_FACES=MESH=FDP:MESH=FDP`` or as ``--mesh M --fdp F`` pairs (all of them add up). Values are checked when the configuration is built, and a
 :class:`~server.errors.ConfigError` names the setting, where it came from and what is allowed.
 """
 
 from __future__ import annotations
 
 import ipaddress
+import os
 import re
 import tomllib
 from collections.abc import Mapping
@@ -78,6 +80,9 @@ class ServerConfig:
     """Faces with more vertices are deformed in a worker thread, off the event loop."""
     deform_threads: int = 2
     shutdown_drain: float = 2.0
+    max_connections_per_host: int = 256
+    """Open WebSocket connections one peer address may hold (0: no limit). A load generator
+    on this machine needs more: raise it (FACECAST_MAX_CONNECTIONS_PER_HOST)."""
     max_sessions: int = 256
     """Sessions kept at once; idle ones (no source, no viewer) are evicted to make room."""
     send_buffer_bytes: int = 256 * 1024
@@ -141,6 +146,7 @@ _INTS = {
     "deform_threads",
     "send_buffer_bytes",
     "max_sessions",
+    "max_connections_per_host",
 }
 _BOOLS = {"demo"}
 
@@ -166,8 +172,9 @@ def _check(cfg: ServerConfig) -> None:
     ):
         if getattr(cfg, name) < 1:
             raise bad(name, "must be a positive integer")
-    if cfg.offload_vertices < 0:
-        raise bad("offload_vertices", "must be >= 0")
+    for name in ("offload_vertices", "max_connections_per_host"):
+        if getattr(cfg, name) < 0:
+            raise bad(name, "must be >= 0")
     for name in ("hello_timeout", "source_idle_timeout", "max_source_fps", "shutdown_drain"):
         if not getattr(cfg, name) > 0:
             raise bad(name, "must be a positive number of seconds (or fps)")
@@ -273,7 +280,9 @@ def _from_env(env: Mapping[str, str]) -> dict[str, Any]:
         if not key.startswith("FACECAST_"):
             continue
         name = key[len("FACECAST_") :].lower()
-        if name.startswith("session_") and name.endswith("_token"):
+        if name == "faces":
+            out["faces"] = _faces_from_env(value)
+        elif name.startswith("session_") and name.endswith("_token"):
             sname = key[len("FACECAST_SESSION_") : -len("_TOKEN")]
             sessions[sname.lower()] = SessionConfig(sname.lower(), value)
         elif name in _SIMPLE:
@@ -282,6 +291,20 @@ def _from_env(env: Mapping[str, str]) -> dict[str, Any]:
     if sessions:
         out["sessions"] = sessions
     return out
+
+
+def _faces_from_env(value: str) -> tuple[FaceSpec, ...]:
+    """``FACECAST_FACES``: ``MESH=FDP`` pairs separated by the path separator (``:``)."""
+    specs = []
+    for item in filter(None, value.split(os.pathsep)):
+        mesh, sep, fdp = item.partition("=")
+        if not sep or not mesh or not fdp:
+            raise ConfigError(
+                f"FACECAST_FACES entry {item!r}: expected MESH=FDP (pairs separated by "
+                f"{os.pathsep!r})"
+            )
+        specs.append(FaceSpec(Path(mesh), Path(fdp)))
+    return tuple(specs)
 
 
 def load_config(
@@ -309,8 +332,8 @@ def load_config(
     env_values = _from_env(env or {})
     sessions = dict(merged.get("sessions", {}))
     sessions.update(env_values.pop("sessions", {}))
+    faces = tuple(merged.get("faces", ())) + tuple(env_values.pop("faces", ()))
     merged.update(env_values)
-    faces = tuple(merged.get("faces", ()))
     for key, value in (overrides or {}).items():
         if value is None:
             continue

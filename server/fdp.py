@@ -352,6 +352,10 @@ def compute_fapu0(
     * ENS0 = eye-line y - 9.15.y (same eye centres; both eyes averaged);
     * MNS0 = 9.15.y - 2.2.y;  MW0 = 8.3.x - 8.4.x.
 
+    Without 9.15 (old Greta heads write a placeholder there) the nose bottom is estimated from
+    the mesh, see :func:`estimate_nose_bottom`; the substitute is logged and recorded in
+    ``fdp.warnings`` (once).
+
     Values in ``fdp.fapu0`` win. Returns the five distance FAPUs (AU is a constant, 1e-5 rad).
     A FAPU that cannot be measured (missing points) or comes out non-positive raises
     :class:`FdpError` naming it and the points needed, unless ``partial`` (then it is left out).
@@ -385,6 +389,8 @@ def compute_fapu0(
     eyes = "3.5 and 3.6 (or eye corners 3.7, 3.11, 3.8, 3.12, or eyelids 3.1-3.4)"
     need(Fapu.ES, eyes, None if left is None or right is None else float(left[0] - right[0]))
     nose = _p(fdp, v, "9.15")
+    if nose is None and not {Fapu.ENS, Fapu.MNS} <= set(fdp.fapu0):
+        nose = _substitute_nose_bottom(fdp, v, left, right)
     ens = None
     if left is not None and right is not None and nose is not None:
         ens = float((left[1] + right[1]) / 2.0 - nose[1])
@@ -402,6 +408,73 @@ def compute_fapu0(
             + '. Add the points, or give the value in "fapu0" (mesh units)'
         )
     return {u: out[u] for u in DISTANCE_FAPUS if u in out}
+
+
+def estimate_nose_bottom(
+    fdp: Fdp,
+    vertices: NDArray[np.float64],
+    left: NDArray[np.float64] | None = None,
+    right: NDArray[np.float64] | None = None,
+) -> tuple[NDArray[np.float64], int] | None:
+    """A stand-in for FP 9.15 (subnasale), (3,) float64 position and its vertex, or None.
+
+    9.15 is where the nose's underside meets the upper lip: on the midline profile, the
+    concave corner between the nose tip 9.3 and the top of the upper lip 8.1 (else 2.2). We
+    take the midline vertex (|x - 9.3.x| within 1 % of the eye separation, else 0.5 % of the face
+    width) between the two heights that lies deepest behind the straight chord 9.3-8.1.
+    Vertices more than one chord length behind it (the back of the head) are not considered.
+    On the MediaPipe canonical face this finds the mapped 9.15 exactly; the nostril borders
+    9.1/9.2 would not do, they sit near the height of the nose tip.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    tip = _p(fdp, v, "9.3")
+    lip = _p(fdp, v, "8.1")
+    if lip is None:
+        lip = _p(fdp, v, "2.2")
+    if tip is None or lip is None or not tip[1] > lip[1]:
+        return None
+    if left is not None and right is not None and left[0] > right[0]:
+        band = 0.01 * float(left[0] - right[0])
+    else:
+        band = 0.005 * float(np.ptp(v[:, 0]))
+    # Depth behind the chord at each vertex's height (positive = deeper into the face).
+    slope = (lip[2] - tip[2]) / (lip[1] - tip[1])
+    depth = tip[2] + (v[:, 1] - tip[1]) * slope - v[:, 2]
+    length = float(np.hypot(lip[1] - tip[1], lip[2] - tip[2]))
+    ok = (
+        (np.abs(v[:, 0] - tip[0]) <= band)
+        & (v[:, 1] < tip[1])
+        & (v[:, 1] > lip[1])
+        & (depth < length)
+    )
+    idx = np.flatnonzero(ok)
+    if idx.size == 0:
+        return None
+    best = int(idx[np.argmax(depth[idx])])
+    if depth[best] <= 0:
+        return None  # a convex profile: no nose-lip corner to find
+    return v[best].copy(), best
+
+
+def _substitute_nose_bottom(
+    fdp: Fdp,
+    v: NDArray[np.float64],
+    left: NDArray[np.float64] | None,
+    right: NDArray[np.float64] | None,
+) -> NDArray[np.float64] | None:
+    found = estimate_nose_bottom(fdp, v, left, right)
+    if found is None:
+        return None
+    pos, vertex = found
+    note = (
+        f"{fdp.source}: no FP 9.15 (nose bottom); ENS0/MNS0 measured from a substitute, vertex "
+        f"{vertex} at {np.round(pos, 3).tolist()} (the nose-lip corner of the midline profile "
+        "between 9.3 and 8.1); give 9.15 or fapu0 ENS/MNS to override"
+    )
+    if note not in fdp.warnings:
+        fdp.warnings.append(note)
+        log.warning("%s", note)
+    return pos
 
 
 def estimate_head_pivot(fdp: Fdp, mesh: Mesh) -> NDArray[np.float64]:

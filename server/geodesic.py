@@ -78,8 +78,76 @@ def unique_int(keys: NDArray[np.int64]) -> NDArray[np.int64]:
     return k[keep]
 
 
-def edge_graph(vertices: NDArray[np.floating], triangles: NDArray[np.integer]) -> EdgeGraph:
+def unfolded_shortcuts(
+    vertices: NDArray[np.floating], triangles: NDArray[np.integer]
+) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """Straight surface paths across each interior edge: (S, 2) vertex pairs and lengths.
+
+    For two triangles (u, w, a) and (w, u, b) sharing the edge uw, unfold them into one plane;
+    when the straight segment a-b crosses the open edge uw it lies on the surface, and its
+    length is a shorter surface path than either a-u-b or a-w-b. Adding these pairs to the
+    edge graph makes Dijkstra's distances much closer to true geodesics (edge paths zigzag:
+    up to ~8 % too long on a regular triangulation, and direction-dependent), while every
+    distance stays the length of a real path on the surface, so holes still separate.
+    Edges with more or fewer than two triangles (borders, non-manifold) get no shortcut.
+    """
+    verts = np.asarray(vertices, dtype=np.float64)
+    tri = np.asarray(triangles, dtype=np.int64)
+    if tri.size == 0:
+        return np.empty((0, 2), dtype=np.int64), np.empty(0)
+    n = verts.shape[0]
+    # Half-edges (u -> w) with the opposite corner o, for every triangle side.
+    u = tri.reshape(-1)
+    w = tri[:, [1, 2, 0]].reshape(-1)
+    o = tri[:, [2, 0, 1]].reshape(-1)
+    lo, hi = np.minimum(u, w), np.maximum(u, w)
+    key = lo * n + hi
+    order = np.argsort(key, kind="stable")
+    k_sorted = key[order]
+    starts = np.flatnonzero(np.r_[True, k_sorted[1:] != k_sorted[:-1]])
+    counts = np.diff(np.r_[starts, k_sorted.size])
+    pair = starts[counts == 2]
+    first, second = order[pair], order[pair + 1]
+    a, b = o[first], o[second]
+    eu, ew = lo[first], hi[first]
+    ok = a != b
+    a, b, eu, ew = a[ok], b[ok], eu[ok], ew[ok]
+    origin = verts[eu]
+    axis = verts[ew] - origin
+    length = np.linalg.norm(axis, axis=1)
+    good = length > 0
+    a, b, origin, axis, length = a[good], b[good], origin[good], axis[good], length[good]
+    axis = axis / length[:, None]
+    pa, pb = verts[a] - origin, verts[b] - origin
+    xa, xb = np.einsum("ij,ij->i", pa, axis), np.einsum("ij,ij->i", pb, axis)
+    ya = np.linalg.norm(pa - xa[:, None] * axis, axis=1)
+    yb = np.linalg.norm(pb - xb[:, None] * axis, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cross = xa + (xb - xa) * ya / (ya + yb)  # where the unfolded a-b meets the edge line
+    inside = (ya > 0) & (yb > 0) & (cross > 0) & (cross < length)
+    dist = np.hypot(xa - xb, ya + yb)
+    pairs = np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1)[inside]
+    dist = dist[inside]
+    if pairs.size == 0:
+        return pairs.astype(np.int64), dist
+    # The same pair can arise twice (two quads share both corners): keep the shorter.
+    pkey = pairs[:, 0] * n + pairs[:, 1]
+    srt = np.lexsort((dist, pkey))
+    keep = np.r_[True, pkey[srt][1:] != pkey[srt][:-1]]
+    return pairs[srt][keep].astype(np.int64), dist[srt][keep]
+
+
+def edge_graph(
+    vertices: NDArray[np.floating],
+    triangles: NDArray[np.integer],
+    *,
+    unfolded: bool = False,
+) -> EdgeGraph:
     """Build the symmetric edge-length graph of a triangle mesh.
+
+    With ``unfolded`` the graph also holds the :func:`unfolded_shortcuts` (a finer surface
+    metric; they count as edges for region adjacency too). A shortcut that duplicates a mesh
+    edge keeps the shorter length.
 
     Zero-length edges (coincident vertices) get a tiny positive length: csgraph would otherwise
     treat an explicit 0 as "no edge" in some code paths, silently splitting the surface.
@@ -95,6 +163,15 @@ def edge_graph(vertices: NDArray[np.floating], triangles: NDArray[np.integer]) -
         )
     edges = unique_edges(tri, n)
     lengths = np.linalg.norm(verts[edges[:, 0]] - verts[edges[:, 1]], axis=1)
+    if unfolded:
+        extra, extra_len = unfolded_shortcuts(verts, tri)
+        if extra.size:
+            all_edges = np.concatenate([edges, extra])
+            all_len = np.concatenate([lengths, extra_len])
+            key = all_edges[:, 0] * n + all_edges[:, 1]
+            srt = np.lexsort((all_len, key))
+            keep = np.r_[True, key[srt][1:] != key[srt][:-1]]
+            edges, lengths = all_edges[srt][keep], all_len[srt][keep]
     if lengths.size:
         scale = float(lengths.max()) or 1.0
         np.maximum(lengths, scale * 1e-12, out=lengths)

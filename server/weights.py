@@ -41,7 +41,7 @@ from numpy.typing import NDArray
 from .errors import WeightsError
 from .geodesic import EdgeGraph, distances_from, edge_graph, region_adjacency, voronoi
 
-ALGORITHM_VERSION = 2
+ALGORITHM_VERSION = 3
 """Bumped whenever the weights a given input produces change (invalidates caches)."""
 
 ProgressFn = Callable[[str, int, int], None]
@@ -64,16 +64,39 @@ class Mode(StrEnum):
             raise WeightsError(f"unknown weights mode {value!r}: use one of {names}") from None
 
 
+class Metric(StrEnum):
+    """How surface distance is measured (deformation.md §1)."""
+
+    EDGES = "edges"
+    """Shortest path along mesh edges: the spec's [impl] reading of the paper (faithful)."""
+    UNFOLDED = "unfolded"
+    """Edges plus straight paths across each pair of adjacent triangles
+    (:func:`server.geodesic.unfolded_shortcuts`): still the length of a real surface path,
+    but without most of the edge-path zigzag (measured: -3.5 % mean error on the tracked
+    real face, ``facecast bench fidelity``)."""
+
+
 @dataclass(frozen=True, slots=True)
 class WeightParams:
     """Tunable parameters of the initialisation.
 
     ``angle_limit``: the eq. (1) limit in radians, in (0, pi/2]: a neighbour FP_j counts for the
     distance d of FP_i at P only if the angle (P - FP_i, FP_j - FP_i) is strictly below it.
+
+    ``metric``: surface distance; ``None`` picks the mode's default: edge paths for
+    ``faithful`` (the reference of §5), unfolded paths for ``robust`` and ``continuous``.
+
+    ``support_scale``: robust/continuous only: multiplies every FP's d_i(P) (and its cap), so
+    that neighbouring supports overlap instead of ending exactly at the neighbour FP. 1 is the
+    paper; > 1 softens the flat plateau of eq. (5) around each FP (measured on the tracked
+    face: 1.15 lowers the robust mean error a further ~4 %, see BENCHMARKS.md). Interpolation
+    at the FPs is kept by fix 1.
     """
 
     mode: Mode = Mode.ROBUST
     angle_limit: float = math.pi / 2
+    metric: Metric | None = None
+    support_scale: float = 1.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "mode", Mode.parse(self.mode))
@@ -82,6 +105,21 @@ class WeightParams:
                 f"angle_limit = {self.angle_limit!r} rad: must be in (0, pi/2] "
                 "(eq. 2 needs positive cosines)"
             )
+        if self.metric is None:
+            default = Metric.EDGES if self.mode is Mode.FAITHFUL else Metric.UNFOLDED
+            object.__setattr__(self, "metric", default)
+        else:
+            try:
+                object.__setattr__(self, "metric", Metric(self.metric))
+            except ValueError:
+                names = ", ".join(m.value for m in Metric)
+                raise WeightsError(f"unknown metric {self.metric!r}: use one of {names}") from None
+        if not (math.isfinite(self.support_scale) and 1.0 <= self.support_scale <= 4.0):
+            raise WeightsError(
+                f"support_scale = {self.support_scale!r}: must be in [1, 4] (1 = the paper)"
+            )
+        if self.mode is Mode.FAITHFUL and self.support_scale != 1.0:
+            raise WeightsError("support_scale != 1 is not the paper: use robust or continuous")
 
 
 @dataclass(slots=True)
@@ -285,7 +323,7 @@ def compute_weights(
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     verts, tri, fps, m = _validate(vertices, triangles, fp_vertices, masks)
-    graph = edge_graph(verts, tri)
+    graph = edge_graph(verts, tri, unfolded=params.metric is Metric.UNFOLDED)
     timings["graph"] = time.perf_counter() - t0
 
     tables: list[WeightTable] = []
@@ -350,7 +388,7 @@ def _table(
     for s in range(s_count):
         t1 = time.perf_counter()
         # Slight slack so a path of exactly `limit` (a neighbour FP) is not cut off.
-        lim = float(limit[s]) * (1.0 + 1e-9)
+        lim = float(limit[s]) * params.support_scale * (1.0 + 1e-9)
         d_s = distances_from(graph, src[s : s + 1], lim)[0]
         t_dij += time.perf_counter() - t1
         nb = np.asarray(sorted(neighbours[s]), dtype=np.int64)
@@ -433,7 +471,8 @@ def _influence(
         return None
     d_cap = float(d_nb.max())
     if params.mode is not Mode.FAITHFUL:
-        reached = reached[d_s[reached] < d_cap]  # d <= d_cap there: nothing farther can pass
+        # d <= d_cap there, so nothing farther can pass.
+        reached = reached[d_s[reached] < d_cap * params.support_scale]
     d_p = d_s[reached]
     d = np.empty(reached.size)
     _limit_distance_jit(
@@ -447,6 +486,8 @@ def _influence(
         d_cap,
         d,
     )
+    if params.support_scale != 1.0:
+        d *= params.support_scale
     inside = d_p < d  # strict (fix 8)
     if not np.any(inside):
         return None

@@ -7,7 +7,8 @@ bytes a viewer receives are the hub's shared, pre-encoded messages, sent as they
 
 Close codes: no ``facecast.v1`` subprotocol -> the handshake is refused (HTTP 403, the
 pre-accept form of 1002); protocol faults -> the code the connection records (1002/1003/1007/
-1009); bad credentials and rate abuse -> 1008; busy session or loading mesh -> 1013; server
+1009), a session id with a leading dot -> 1007; bad credentials and rate abuse -> 1008; busy
+session, loading mesh, full server or too many connections from one address -> 1013; server
 shutdown -> 1001 after the viewer's mailbox is drained.
 """
 
@@ -36,6 +37,7 @@ from protocol.messages import (
     Welcome,
 )
 
+from .config import SESSION_NAME
 from .errors import AuthError
 from .hub import HubFullError, Packet, SessionBusyError, SourceLease, Viewer
 from .uploads import operator_bytes
@@ -47,6 +49,31 @@ log = logging.getLogger(__name__)
 
 _GONE = (WebSocketDisconnect, RuntimeError, OSError)
 """What Starlette/uvicorn raise when the peer is already gone."""
+
+TRANSPORT_FAULTS = frozenset({1002, 1007, 1009})
+"""Close codes with which the WebSocket layer itself ends a connection for a peer fault."""
+
+
+class HostLimits:
+    """Open WebSocket connections per peer address, against ``max_connections_per_host``."""
+
+    def __init__(self, per_host: int) -> None:
+        self.per_host = per_host
+        self._open: dict[str, int] = {}
+
+    def acquire(self, host: str) -> bool:
+        count = self._open.get(host, 0)
+        if self.per_host and count >= self.per_host:
+            return False
+        self._open[host] = count + 1
+        return True
+
+    def release(self, host: str) -> None:
+        count = self._open.get(host, 0) - 1
+        if count > 0:
+            self._open[host] = count
+        else:
+            self._open.pop(host, None)
 
 
 class RateLimiter:
@@ -125,7 +152,9 @@ class Endpoints:
         conn.connection_lost()
         self.state.metrics.ws_closed.labels(role, str(code)).inc()
 
-    async def _receive(self, ws: WebSocket, conn: ServerConnection, limit: float | None) -> bool:
+    async def _receive(
+        self, ws: WebSocket, conn: ServerConnection, limit: float | None, role: str
+    ) -> bool:
         """Feed the next WebSocket message to ``conn``; False when the peer disconnected.
 
         Raises WireError (protocol fault) or TimeoutError.
@@ -134,6 +163,12 @@ class Endpoints:
             message = await ws.receive()
         if message["type"] == "websocket.disconnect":
             conn.connection_lost()
+            code = message.get("code")
+            if code in TRANSPORT_FAULTS:
+                # uvicorn/websockets closed it before the app saw the message (e.g. 1009 for a
+                # message over ws_max_size): count and log it like the faults found here.
+                log.info("protocol fault role=%s peer=%s code=%d", role, _peer(ws), code)
+                self.state.metrics.ws_closed.labels(role, str(code)).inc()
             return False
         data = message.get("bytes")
         if data is not None:
@@ -146,7 +181,7 @@ class Endpoints:
         self, ws: WebSocket, conn: ServerConnection, role: str
     ) -> SourceHello | ViewerHello | None:
         try:
-            if not await self._receive(ws, conn, self.state.config.hello_timeout):
+            if not await self._receive(ws, conn, self.state.config.hello_timeout, role):
                 return None
         except TimeoutError:
             conn.fail(CloseCode.POLICY_VIOLATION, "no hello within the hello timeout")
@@ -168,14 +203,56 @@ class Endpoints:
         await self._close(ws, conn, role)
         return None
 
-    # -- sources ------------------------------------------------------------------------------
+    async def _limited(self, ws: WebSocket, role: str) -> str | None:
+        """Accept within the per-address limit; the address to release, or None if refused."""
+        if not await self._accept(ws, role):
+            return None
+        host = _host(ws) or "?"
+        if not self.state.limits.acquire(host):
+            log.warning("refused role=%s peer=%s reason=too-many-connections", role, _peer(ws))
+            conn = ServerConnection(Role(role))
+            conn.fail(CloseCode.TRY_AGAIN_LATER, "too many connections from this address")
+            await self._close(ws, conn, role)
+            return None
+        return host
+
     async def source(self, ws: WebSocket) -> None:
-        if not await self._accept(ws, "source"):
+        host = await self._limited(ws, "source")
+        if host is None:
             return
+        try:
+            await self._source(ws)
+        finally:
+            self.state.limits.release(host)
+
+    async def viewer(self, ws: WebSocket) -> None:
+        host = await self._limited(ws, "viewer")
+        if host is None:
+            return
+        try:
+            await self._viewer(ws)
+        finally:
+            self.state.limits.release(host)
+
+    def _bad_id(self, conn: ServerConnection, session: str) -> bool:
+        """Session ids are protocol ids that are also safe file names (no leading dot)."""
+        if SESSION_NAME.match(session):
+            return False
+        conn.fail(
+            CloseCode.INVALID_PAYLOAD,
+            f"session: {session!r} may not start with '.' (it names files and URLs)",
+        )
+        return True
+
+    # -- sources ------------------------------------------------------------------------------
+    async def _source(self, ws: WebSocket) -> None:
         st = self.state
         conn = ServerConnection(Role.SOURCE, max_size=st.config.max_message_bytes)
         hello = await self._hello(ws, conn, "source")
         if not isinstance(hello, SourceHello):
+            return
+        if self._bad_id(conn, hello.session):
+            await self._close(ws, conn, "source")
             return
         peer = _peer(ws)
         try:
@@ -224,7 +301,7 @@ class Endpoints:
         idle = st.config.source_idle_timeout
         while True:
             try:
-                if not await self._receive(ws, conn, idle):
+                if not await self._receive(ws, conn, idle, "source"):
                     return "disconnected"
             except TimeoutError:
                 conn.fail(CloseCode.GOING_AWAY, f"no frame for {idle:g} s")
@@ -262,13 +339,14 @@ class Endpoints:
                     return "bye"
 
     # -- viewers ------------------------------------------------------------------------------
-    async def viewer(self, ws: WebSocket) -> None:
-        if not await self._accept(ws, "viewer"):
-            return
+    async def _viewer(self, ws: WebSocket) -> None:
         st = self.state
         conn = ServerConnection(Role.VIEWER, max_size=st.config.max_message_bytes)
         hello = await self._hello(ws, conn, "viewer")
         if not isinstance(hello, ViewerHello):
+            return
+        if self._bad_id(conn, hello.session):
+            await self._close(ws, conn, "viewer")
             return
         try:
             st.auth.check_viewer(hello.session, hello.token, _host(ws))
@@ -355,7 +433,7 @@ class Endpoints:
         """Read until the viewer leaves; True when the server should close (bye, fault)."""
         while True:
             try:
-                if not await self._receive(ws, conn, None):
+                if not await self._receive(ws, conn, None, "viewer"):
                     return False
             except WireError as exc:
                 log.info(

@@ -28,6 +28,7 @@ from protocol.messages import (
     ViewerHello,
     encode,
 )
+from server.config import SESSION_NAME
 
 ACCEPTED: Final = 0
 """Oracle verdict: the script is valid to the end (the fuzzer then says bye → 1000)."""
@@ -88,7 +89,11 @@ class Case:
 
 def valid_frame(rng: random.Random, number: int) -> FapFrame:
     faps = {n: float(rng.randint(-800, 800)) for n in rng.sample(range(3, 69), rng.randint(0, 12))}
-    viseme = Viseme(rng.randint(0, 14), rng.randint(0, 14), rng.randint(0, 63)) if rng.random() < 0.3 else None
+    viseme = (
+        Viseme(rng.randint(0, 14), rng.randint(0, 14), rng.randint(0, 63))
+        if rng.random() < 0.3
+        else None
+    )
     expression = (
         Expression(rng.randint(0, 6), rng.randint(0, 63), rng.randint(0, 6), rng.randint(0, 63))
         if rng.random() < 0.3
@@ -196,28 +201,31 @@ def make_case(rng: random.Random, index: int, *, max_valid: int) -> Case:
         first: tuple[bytes | str, ...] = ()
         if rng.random() < 0.5:
             first = (source_hello(session) if endpoint == "source" else viewer_hello(session, rng),)
-        return Case(endpoint, (*first, rng.choice(["hello", "{}", "\u2603" * 50, ""])), "text frame")
+        return Case(
+            endpoint, (*first, rng.choice(["hello", "{}", "\u2603" * 50, ""])), "text frame"
+        )
     if pick < 0.50:  # huge announced lengths
         prefix = rng.choice(HUGE_HEADERS)
         body = prefix + bytes(rng.randrange(256) for _ in range(rng.randrange(64)))
         return Case(rng.choice(["source", "viewer"]), (body,), "huge length header")
     # a valid source session with fuzzed frames
-    messages: list[bytes | str] = [source_hello(session)]
+    script: list[bytes | str] = [source_hello(session)]
     for n in range(rng.randint(0, max_valid)):
-        messages.append(encode(FapMessage(valid_frame(rng, n))))
-    last = encode(FapMessage(valid_frame(rng, len(messages))))
+        script.append(encode(FapMessage(valid_frame(rng, n))))
+    last = encode(FapMessage(valid_frame(rng, len(script))))
     if rng.random() < 0.5:
-        messages.append(mutate_bytes(rng, last))
+        script.append(mutate_bytes(rng, last))
     else:
-        messages.append(mutate_fields(rng, last))
-    return Case("source", tuple(messages), "mutated frame")
+        script.append(mutate_fields(rng, last))
+    return Case("source", tuple(script), "mutated frame")
 
 
 def oracle(case: Case) -> tuple[int, int]:
     """(expected close code or ACCEPTED, how many messages the server reads before deciding).
 
-    Application rules beyond the connection object: a viewer asking for a mesh other than the
-    demo face is refused with 1008; a source may find its session busy (1013, accepted too by
+    Application rules beyond the connection object: a session id must also be a safe file name
+    (``server.config.SESSION_NAME``, 1007); a viewer asking for a mesh other than the demo face
+    is refused with 1008; a source may find its session busy (1013, accepted too by
     the fuzzer as the one legitimate alternative to ``welcome``).
     """
     conn = ServerConnection(Role.SOURCE if case.endpoint == "source" else Role.VIEWER)
@@ -237,6 +245,10 @@ def oracle(case: Case) -> tuple[int, int]:
         except WireError as exc:
             return int(exc.close_code), i + 1
         for event in conn.events_received():
+            if isinstance(event, SourceHello | ViewerHello) and not SESSION_NAME.match(
+                event.session
+            ):
+                return 1007, i + 1  # a protocol id the server refuses: no leading '.', '-', '_'
             if isinstance(event, ViewerHello) and event.mesh not in (None, "demo"):
                 return 1008, i + 1
             if isinstance(event, Bye):

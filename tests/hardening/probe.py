@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import sys
 import time
@@ -32,6 +33,10 @@ from protocol.messages import SUBPROTOCOL, Codec, FapMessage, SourceHello, Viewe
 
 TAIL_SECONDS = 0.5
 """Frames sent this close to the end may still be in flight; they are not counted."""
+
+LATE_FRAMES = 3
+"""A frame the probe's own source sent more than this many frame periods behind schedule was
+delayed by CPU contention on the test machine; it is excluded from the delivery figures."""
 
 
 @dataclass
@@ -78,18 +83,27 @@ def _frame(number: int) -> FapFrame:
     )
 
 
-async def _source(url: str, session: str, fps: float, stop: float, out: dict[str, Any]) -> None:
+async def _source(
+    url: str, session: str, fps: float, stop: float, out: dict[str, Any], welcomed: asyncio.Event
+) -> None:
     async with _connect(f"{url}/ws/source") as ws:
         await ws.send(encode(SourceHello(session, fps)))
         while True:
             data = await asyncio.wait_for(ws.recv(), 20)
             if isinstance(data, bytes) and msgpack.unpackb(data).get("type") == "welcome":
                 break
-        out["welcomed"] = True
+        welcomed.set()
         out["start"] = start = time.monotonic()
         n = 0
+        late: list[int] = []
+        out["late"] = late
         try:
             while time.monotonic() < stop:
+                # A frame sent this late was starved by the test machine, not by the server:
+                # it leaves with the backlog in one burst, and the server rightly skips stale
+                # frames of a burst (its inbox keeps 4). Such frames are not held against it.
+                if time.monotonic() - (start + n / fps) > LATE_FRAMES / fps:
+                    late.append(n)
                 await ws.send(encode(FapMessage(_frame(n))))
                 n += 1
                 out["sent"] = n
@@ -108,14 +122,15 @@ def _summary(
     elapsed = float(source.get("elapsed", 0.0)) or 1e-9
     first = round(warmup * fps)
     last = sent - 1 - round(TAIL_SECONDS * fps)
-    window = max(0, last - first + 1)
-    per_viewer = []
+    late = {n for n in source.get("late", []) if first <= n <= last}
+    window = max(0, last - first + 1 - len(late))
+    per_viewer: list[dict[str, Any]] = []
     buckets = max(1, window // max(1, round(fps)))
     series_hits = [0] * buckets
     series_total = [0] * buckets
     size = max(1, window // buckets)
     for log in logs:
-        got = {n for n in log.numbers if first <= n <= last}
+        got = {n for n in log.numbers if first <= n <= last and n not in late}
         fraction = len(got) / window if window else 0.0
         per_viewer.append(
             {
@@ -129,19 +144,22 @@ def _summary(
         for b in range(buckets):
             lo = first + b * size
             hi = last if b == buckets - 1 else lo + size - 1
-            series_total[b] += hi - lo + 1
+            series_total[b] += hi - lo + 1 - sum(1 for n in late if lo <= n <= hi)
             series_hits[b] += sum(1 for n in got if lo <= n <= hi)
-    fps_list = sorted(v["fps"] for v in per_viewer)
+    fps_list = sorted(float(v["fps"]) for v in per_viewer)
     return {
         "sent": sent,
         "source_fps": round(sent / elapsed, 3),
         "source_close_code": source.get("close_code"),
         "window": [first, last],
+        "source_late": len(late),
         "viewers": per_viewer,
         "min_fps": fps_list[0] if fps_list else 0.0,
         "median_fps": fps_list[len(fps_list) // 2] if fps_list else 0.0,
         # delivered fraction per second of the window, all viewers pooled (decay check)
-        "series": [round(h / t, 5) if t else 0.0 for h, t in zip(series_hits, series_total)],
+        "series": [
+            round(h / t, 5) if t else 0.0 for h, t in zip(series_hits, series_total, strict=True)
+        ],
     }
 
 
@@ -160,9 +178,13 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
     stop = time.monotonic() + args.seconds
     stop_box[0] = stop
     source: dict[str, Any] = {}
-    source_task = asyncio.create_task(_source(args.ws, args.session, args.fps, stop, source))
-    while not source.get("welcomed") and not source_task.done():
-        await asyncio.sleep(0.01)
+    welcomed = asyncio.Event()
+    source_task = asyncio.create_task(
+        _source(args.ws, args.session, args.fps, stop, source, welcomed)
+    )
+    await asyncio.wait(
+        {source_task, asyncio.create_task(welcomed.wait())}, return_when=asyncio.FIRST_COMPLETED
+    )
     print("ready", flush=True)
     await source_task
     await asyncio.gather(*tasks)
@@ -183,10 +205,8 @@ async def _viewer(
             ready.set()
             while stop_box[0] > time.monotonic() + 1800:
                 # not started yet: keep reading (and discarding) so the socket never backs up
-                try:
+                with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(ws.recv(), 0.05)
-                except TimeoutError:
-                    pass
             await _count(ws, log, stop_box[0])
     except ConnectionClosed as exc:
         log.close_code = exc.rcvd.code if exc.rcvd is not None else None

@@ -168,7 +168,8 @@ class Probe:
         )
 
         def read() -> None:
-            assert self.proc is not None and self.proc.stdout is not None
+            assert self.proc is not None
+            assert self.proc.stdout is not None
             for line in self.proc.stdout:
                 self.lines.append(line.rstrip("\n"))
                 if line.strip() == "ready":
@@ -202,6 +203,11 @@ class Probe:
 def assert_fps(result: dict[str, Any], minimum: float = MIN_FPS) -> None:
     """Every probe viewer kept ``minimum`` fps (and the source really sent ~30 fps)."""
     assert result["source_fps"] >= minimum, f"the probe's source itself fell behind: {result}"
+    first, last = result["window"]
+    assert result["source_late"] <= 0.1 * (last - first + 1), (
+        f"the test machine starved the probe's source ({result['source_late']} late frames): "
+        "the figure would say nothing about the server"
+    )
     slow = [v for v in result["viewers"] if v["fps"] < minimum]
     assert not slow, (
         f"{len(slow)} of {len(result['viewers'])} well-behaved viewers fell below {minimum} fps "
@@ -268,7 +274,9 @@ def raw_ws(
         sock.close()
 
 
-def read_close_code(sock: socket.socket, head_rest: bytes = b"", timeout: float = 10.0) -> int | None:
+def read_close_code(
+    sock: socket.socket, head_rest: bytes = b"", timeout: float = 10.0
+) -> int | None:
     """Read server frames until a close frame (its code) or EOF (None)."""
     sock.settimeout(timeout)
     buf = bytearray(head_rest)

@@ -22,9 +22,8 @@ import pytest
 from websockets.exceptions import ConnectionClosed
 
 from protocol.frame import FapFrame
-from protocol.messages import Codec, FapMessage, SourceHello, ViewerHello, encode
+from protocol.messages import Codec, FapMessage, MeshInfo, SourceHello, ViewerHello, Welcome, encode
 from tests.integration.conftest import ServerProcess, recv_until, ws_connect
-from protocol.messages import MeshInfo, Welcome
 
 from .conftest import Spawn
 from .support import (
@@ -53,7 +52,9 @@ def _reset(sock: socket.socket) -> None:
 async def _viewer_bye(server: ServerProcess, rng: random.Random) -> None:
     async with ws_connect(f"{server.ws}/ws/viewer") as ws:
         codec = rng.choice(list(Codec))
-        await ws.send(encode(ViewerHello(rng.choice(SESSIONS), None, codec, None, rng.random() < 0.2)))
+        await ws.send(
+            encode(ViewerHello(rng.choice(SESSIONS), None, codec, None, rng.random() < 0.2))
+        )
         await recv_until(ws, MeshInfo, 10.0)
         if rng.random() < 0.5:
             await ws.send(b"\x81\xa4type\xa3bye")

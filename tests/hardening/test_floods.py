@@ -36,10 +36,10 @@ def _frame(n: int) -> bytes:
     return encode(FapMessage(FapFrame.from_mapping({3: float(n % 500), 19: 7.0}, number=n)))
 
 
-async def _close_code(ws: Any, timeout: float = 10.0) -> tuple[int | None, list[int]]:
+async def _close_code(ws: Any, seconds: float = 10.0) -> tuple[int | None, list[int]]:
     errors: list[int] = []
     try:
-        async with asyncio.timeout(timeout):
+        async with asyncio.timeout(seconds):
             while True:
                 data = await ws.recv()
                 if isinstance(data, bytes) and data[:1] == b"\x82" and b"error" in data[:16]:
@@ -50,7 +50,9 @@ async def _close_code(ws: Any, timeout: float = 10.0) -> tuple[int | None, list[
         return -1, errors
 
 
-async def _flood(server: ServerProcess, session: str, rate: float | None, seconds: float) -> dict[str, Any]:
+async def _flood(
+    server: ServerProcess, session: str, rate: float | None, seconds: float
+) -> dict[str, Any]:
     """A source declaring 30 fps that sends at ``rate`` (None: as fast as it can)."""
     sent = 0
     code: int | None = None
@@ -95,7 +97,9 @@ async def test_source_flood_is_cut_off_and_reported(hard_server: ServerProcess) 
     # accepted frames stay within the budget plus its burst, whatever was sent
     assert snap["frames_in"] <= BUDGET * flood["elapsed"] + BUDGET + 5, snap
     assert metric(server, "facecast_frames_rate_dropped_total", session="flood") > 0
-    assert metric(server, "facecast_ws_closed_total", role="source", code="1008") == closed_before + 1
+    assert (
+        metric(server, "facecast_ws_closed_total", role="source", code="1008") == closed_before + 1
+    )
     assert server.logged("source closed session=flood reason=rate")
     assert_fps(result)
 
@@ -125,20 +129,17 @@ async def test_oversized_messages_are_refused_with_1009(hard_server: ServerProce
             else:
                 await ws.send(encode(ViewerHello("bigframes", None, Codec.Q16)))
                 await recv_until(ws, MeshInfo)
-            await ws.send(b"\x82\xa4type\xa3fap\xa1p\xc6" + (1 << 20).to_bytes(4, "big") + bytes(1 << 20))
+            await ws.send(
+                b"\x82\xa4type\xa3fap\xa1p\xc6" + (1 << 20).to_bytes(4, "big") + bytes(1 << 20)
+            )
             code, _ = await _close_code(ws)
         assert code == 1009, f"{endpoint}: {code}"
     assert alive(hard_server)
 
 
 @pytest.mark.timeout(60)
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: a 1009 (message too big) is closed by uvicorn before the app sees it, and the "
-    "app then records nothing: no facecast_ws_closed{code=1009}, no log line (server/ws.py "
-    "_receive treats the websocket.disconnect as a normal disconnect; read its 'code')",
-)
 async def test_oversized_messages_are_reported(spawn: Spawn) -> None:
+    """uvicorn closes an over-size message with 1009 itself; the app still counts and logs it."""
     server = spawn()
     async with ws_connect(f"{server.ws}/ws/viewer") as ws:
         await ws.send(encode(ViewerHello("big", None, Codec.Q16)))
@@ -148,42 +149,45 @@ async def test_oversized_messages_are_reported(spawn: Spawn) -> None:
     assert code == 1009
     await asyncio.sleep(0.5)
     assert metric(server, "facecast_ws_closed_total", code="1009") >= 1
+    assert server.logged("code=1009")
 
 
 async def _hold(server: ServerProcess, session: str, count: int, hold: float) -> dict[str, int]:
     """``count`` viewers from 127.0.0.1 at once; how many were accepted and how many refused."""
     outcome = {"accepted": 0, "refused": 0}
+    codes: list[int | None] = []
 
     async def one() -> None:
         try:
             async with ws_connect(f"{server.ws}/ws/viewer", open_timeout=30) as ws:
                 await ws.send(encode(ViewerHello(session, None, Codec.Q16Z)))
-                try:
-                    await recv_until(ws, MeshInfo, 20.0)
-                except ConnectionClosed:
-                    outcome["refused"] += 1
-                    return
+                await recv_until(ws, MeshInfo, 20.0)
                 outcome["accepted"] += 1
                 await asyncio.sleep(hold)
+        except ConnectionClosed as exc:
+            # refused after the handshake (the limit is checked on accept): 1013
+            codes.append(exc.rcvd.code if exc.rcvd is not None else None)
+            outcome["refused"] += 1
         except InvalidStatus:
             outcome["refused"] += 1
 
     await asyncio.gather(*(one() for _ in range(count)))
+    assert set(codes) <= {1013}, codes
     return outcome
 
 
 @pytest.mark.timeout(120)
-@pytest.mark.xfail(
-    strict=True,
-    reason="MISSING: no per-address connection limit: one address may open any number of "
-    "WebSockets (server/ws.py _accept; suggested: max_connections_per_host, refuse with 1013 "
-    "and count in facecast_ws_closed)",
-)
 async def test_too_many_connections_from_one_address_are_limited(spawn: Spawn) -> None:
+    """300 viewers from 127.0.0.1 against max_connections_per_host = 256 (the default)."""
     server = spawn()
     outcome = await _hold(server, "crowd", 300, 2.0)
-    assert outcome["refused"] > 0, outcome
-    assert metric(server, "facecast_ws_closed_total", role="viewer", code="1013") > 0
+    print(f"\nper-host limit: {outcome}")
+    assert outcome["accepted"] == 256, outcome
+    assert outcome["refused"] == 300 - 256, outcome
+    assert metric(server, "facecast_ws_closed_total", role="viewer", code="1013") == 300 - 256
+    assert server.logged("reason=too-many-connections")
+    # the slots come back when the connections close
+    assert (await _hold(server, "crowd", 10, 0.1))["accepted"] == 10
 
 
 @pytest.mark.timeout(120)
@@ -204,10 +208,13 @@ async def test_thousands_of_session_names_do_not_grow_memory(spawn: Spawn) -> No
     for start in range(0, 1500, 10):
         await asyncio.gather(*(one(f"name{i}") for i in range(start, start + 10)))
     after = rss_mb(server)
-    with httpx.Client(base_url=server.base, trust_env=False) as client:
-        text = client.get("/metrics").text
-    labelled = {line.split('session="', 1)[1].split('"', 1)[0] for line in text.splitlines()
-                if 'session="' in line}
+    async with httpx.AsyncClient(base_url=server.base, trust_env=False) as client:
+        text = (await client.get("/metrics")).text
+    labelled = {
+        line.split('session="', 1)[1].split('"', 1)[0]
+        for line in text.splitlines()
+        if 'session="' in line
+    }
     print(f"\nsession names: RSS {before:.1f} -> {after:.1f} MB, {len(labelled)} label values")
     assert len(labelled) <= 256 + 8, f"{len(labelled)} session label values in /metrics"
     assert after - before <= 4.0, f"RSS grew {after - before:.1f} MB for 1,500 session names"

@@ -26,7 +26,6 @@ import pytest
 from websockets.asyncio.client import ClientConnection
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 
-from protocol.messages import SUBPROTOCOL
 from tests.integration.conftest import ServerProcess, ws_connect
 
 from .fuzzing import ACCEPTED, Case, make_case, oracle
@@ -57,11 +56,11 @@ class Tally:
     """Server CPU time over wall time while fuzzing (1.0 = one core busy)."""
 
 
-async def _close_of(ws: ClientConnection, timeout: float) -> tuple[int | None, list[int]]:
+async def _close_of(ws: ClientConnection, seconds: float) -> tuple[int | None, list[int]]:
     """Read until the server closes: (close code, codes of the error messages seen)."""
     errors: list[int] = []
     try:
-        async with asyncio.timeout(timeout):
+        async with asyncio.timeout(seconds):
             while True:
                 data = await ws.recv()
                 if isinstance(data, bytes):
@@ -108,8 +107,10 @@ async def run_case(server: ServerProcess, case: Case, tally: Tally) -> None:
         tally.mismatches.append(f"{case.kind} on /ws/{case.endpoint}: {problem}; sent {shown}")
 
 
-async def fuzz(server: ServerProcess, *, target_messages: int, max_valid: int, budget: float) -> Tally:
-    """Run random cases on WORKERS concurrent connections until ``target_messages`` or ``budget``."""
+async def fuzz(
+    server: ServerProcess, *, target_messages: int, max_valid: int, budget: float
+) -> Tally:
+    """Random cases on WORKERS concurrent connections until ``target_messages`` or ``budget``."""
     tally = Tally()
     rng = random.Random(SEED)
     deadline = time.monotonic() + budget
@@ -214,22 +215,27 @@ async def _fuzz_with_probe(
 async def test_fuzz_live_server_closes_each_bad_connection_correctly(
     hard_server: ServerProcess,
 ) -> None:
-    """CI form: ~6,000 fuzz messages; exact close codes, server alive, probe at full rate."""
+    """CI form: ~10,000 fuzz messages; exact close codes, server alive, probe at full rate."""
     tally, result, problems = await _fuzz_with_probe(
-        hard_server, target=6000, max_valid=12, budget=10.0
+        hard_server, target=10_000, max_valid=12, budget=8.0
     )
     print(
         f"\nfuzz: {tally.messages} messages on {tally.connections} connections in "
         f"{tally.seconds:.1f} s (server CPU {tally.server_cpu:.0%}), close codes "
-        f"{dict(tally.by_code)}; probe min fps {result['min_fps']} series {result['series']}"
+        f"{dict(tally.by_code)}; probe min fps {result['min_fps']} "
+        f"(source late {result['source_late']})"
     )
-    assert alive(hard_server), "the server died during fuzzing:\n" + "\n".join(hard_server.log[-30:])
+    assert alive(hard_server), "the server died during fuzzing:\n" + "\n".join(
+        hard_server.log[-30:]
+    )
     assert healthz(hard_server)["status"] == "ok"
     assert tally.messages >= 2000, f"only {tally.messages} messages in the time budget"
     assert not tally.mismatches, "\n".join(tally.mismatches)
     assert not problems, "\n".join(problems)
     assert_fps(result)
-    assert not any("Traceback" in line for line in hard_server.log), "\n".join(hard_server.log[-60:])
+    assert not any("Traceback" in line for line in hard_server.log), "\n".join(
+        hard_server.log[-60:]
+    )
 
 
 @long_form

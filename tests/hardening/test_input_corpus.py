@@ -119,11 +119,12 @@ def test_every_truncation_of_a_valid_fap_reads_or_fails_cleanly() -> None:
     ]
     text = write_fap(frames, 25.0, "trunc")
     outcomes = {"read": 0, "error": 0}
+    sources: set[str] = set()
     for cut in range(len(text)):
         try:
             fap = read_fap(text[:cut], "cut.fap")
         except FapFileError as exc:
-            assert exc.source == "cut.fap"
+            sources.add(exc.source)
             outcomes["error"] += 1
             continue
         outcomes["read"] += 1
@@ -131,7 +132,9 @@ def test_every_truncation_of_a_valid_fap_reads_or_fails_cleanly() -> None:
         for got, want in zip(fap.frames, frames, strict=False):
             # a value cut short ("10" of "100") is still a number: only complete lines are equal
             assert got.mask.tolist() == want.mask.tolist()
-    assert outcomes["error"] > 0 and outcomes["read"] > 0, outcomes
+    assert outcomes["error"] > 0, outcomes
+    assert outcomes["read"] > 0, outcomes
+    assert sources == {"cut.fap"}
 
 
 @pytest.mark.timeout(20)
@@ -202,12 +205,21 @@ FDP_CASES: dict[str, tuple[str, str | bytes, str]] = {
     "json vertex is a string": ("a.json", _json(points={"2.1": {"vertex": "5"}}), "points.2.1"),
     "json vertex is a float": ("a.json", _json(points={"2.1": {"vertex": 5.5}}), "points.2.1"),
     "json vertex is a bool": ("a.json", _json(points={"2.1": {"vertex": True}}), "points.2.1"),
-    "json NaN position": ("a.json", '{"format": "facecast-fdp/1", "points": '
-                          '{"2.1": {"position": [NaN, 0, 0]}}}', "points.2.1.position"),
-    "json Infinity fapu": ("a.json", '{"format": "facecast-fdp/1", "fapu0": {"MNS": Infinity}}',
-                           "fapu0.MNS"),
-    "json 1e999 fapu": ("a.json", '{"format": "facecast-fdp/1", "fapu0": {"MW": 1e999}}',
-                        "fapu0.MW"),
+    "json NaN position": (
+        "a.json",
+        '{"format": "facecast-fdp/1", "points": {"2.1": {"position": [NaN, 0, 0]}}}',
+        "points.2.1.position",
+    ),
+    "json Infinity fapu": (
+        "a.json",
+        '{"format": "facecast-fdp/1", "fapu0": {"MNS": Infinity}}',
+        "fapu0.MNS",
+    ),
+    "json 1e999 fapu": (
+        "a.json",
+        '{"format": "facecast-fdp/1", "fapu0": {"MW": 1e999}}',
+        "fapu0.MW",
+    ),
     "json unknown feature point": ("a.json", _json(points={"99.1": {"vertex": 1}}), "99.1"),
     "json bad mask": ("a.json", _json(points={"2.1": {"vertex": 1, "mask": 3}}), "mask"),
     "json pivot of 2 numbers": ("a.json", _json(head_pivot=[1, 2]), "head_pivot"),
@@ -227,7 +239,10 @@ FDP_CASES: dict[str, tuple[str, str | bytes, str]] = {
     "xml billion laughs": ("a.fdp", _laughs(), "a.fdp"),
     "xml quadratic blowup": ("a.fdp", _quadratic(), "a.fdp"),
     "xml index not an integer": (
-        "a.fdp", '<xfdp><fdp name="2.1" index="x" affects="face"/></xfdp>', "2.1"),
+        "a.fdp",
+        '<xfdp><fdp name="2.1" index="x" affects="face"/></xfdp>',
+        "2.1",
+    ),
     "xml influence fap out of range": (
         "a.fdp",
         '<xfdp><fdp name="2.1" index="1" affects="face"><influence fap="99"/></fdp></xfdp>',
@@ -243,20 +258,41 @@ FDP_CASES: dict[str, tuple[str, str | bytes, str]] = {
     "greta no START": ("a_FDPs.txt", "GROUP 2 3\nEND\n", "#START"),
     "greta bad GROUP line": ("a_FDPs.txt", "#START\nGROUP two 3\nEND\n", "a_FDPs.txt:2"),
     "greta missing END": ("a_FDPs.txt", "#START\nGROUP 2 3\n", "END"),
-    "greta two coordinates": ("a_FDPs.txt", "#START\nGROUP 2 3\nEND\n#GROUP 2\n1 2 #5\n",
-                              "a_FDPs.txt:5"),
-    "greta non-finite": ("a_FDPs.txt", "#START\nGROUP 2 3\nEND\n#GROUP 2\n1e999 2 3 #5\n",
-                         "a_FDPs.txt:5"),
-    "greta ref not a number": ("a_FDPs.txt", "#START\nGROUP 2 3\nEND\n#GROUP 2\n1 2 3 #x\n",
-                               "a_FDPs.txt:5"),
-    "greta undeclared group": ("a_FDPs.txt", "#START\nGROUP 2 3\nEND\n#GROUP 4\n1 2 3 #5\n",
-                               "a_FDPs.txt:4"),
-    "greta too many rows": ("a_FDPs.txt", "#START\nGROUP 2 1\nEND\n#GROUP 2\n1 2 3 #5\n"
-                            "1 2 3 #6\n", "a_FDPs.txt:6"),
-    "greta unknown point": ("a_FDPs.txt", "#START\nGROUP 99 1\nEND\n#GROUP 99\n1 2 3 #5\n",
-                            "a_FDPs.txt:5"),
-    "greta negative ref": ("a_FDPs.txt", "#START\nGROUP 2 1\nEND\n#GROUP 2\n1 2 3 #-7\n",
-                           "a_FDPs.txt:5"),
+    "greta two coordinates": (
+        "a_FDPs.txt",
+        "#START\nGROUP 2 3\nEND\n#GROUP 2\n1 2 #5\n",
+        "a_FDPs.txt:5",
+    ),
+    "greta non-finite": (
+        "a_FDPs.txt",
+        "#START\nGROUP 2 3\nEND\n#GROUP 2\n1e999 2 3 #5\n",
+        "a_FDPs.txt:5",
+    ),
+    "greta ref not a number": (
+        "a_FDPs.txt",
+        "#START\nGROUP 2 3\nEND\n#GROUP 2\n1 2 3 #x\n",
+        "a_FDPs.txt:5",
+    ),
+    "greta undeclared group": (
+        "a_FDPs.txt",
+        "#START\nGROUP 2 3\nEND\n#GROUP 4\n1 2 3 #5\n",
+        "a_FDPs.txt:4",
+    ),
+    "greta too many rows": (
+        "a_FDPs.txt",
+        "#START\nGROUP 2 1\nEND\n#GROUP 2\n1 2 3 #5\n1 2 3 #6\n",
+        "a_FDPs.txt:6",
+    ),
+    "greta unknown point": (
+        "a_FDPs.txt",
+        "#START\nGROUP 99 1\nEND\n#GROUP 99\n1 2 3 #5\n",
+        "a_FDPs.txt:5",
+    ),
+    "greta negative ref": (
+        "a_FDPs.txt",
+        "#START\nGROUP 2 1\nEND\n#GROUP 2\n1 2 3 #-7\n",
+        "a_FDPs.txt:5",
+    ),
 }
 
 
@@ -327,9 +363,10 @@ def test_xml_external_entity_is_not_resolved(tmp_path: Path) -> None:
     try:
         raw = parse_fdp_file(path)
     except ServerError as exc:
-        assert "hardening-secret-9f2c" not in str(exc)
-        return
-    assert all("hardening-secret" not in str(i.indices) for i in raw.influences)
+        outcome = str(exc)
+    else:
+        outcome = repr(raw)
+    assert "hardening-secret-9f2c" not in outcome
 
 
 @pytest.fixture

@@ -8,10 +8,10 @@ from __future__ import annotations
 import asyncio
 import re
 import socket
-from urllib.parse import quote
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote
 
 import httpx
 import msgpack
@@ -19,7 +19,7 @@ import pytest
 from websockets.exceptions import ConnectionClosed
 
 from protocol.messages import Codec, MeshInfo, SourceHello, ViewerHello, Welcome, encode
-from tests.integration.conftest import ServerProcess, recv_until, ws_connect
+from tests.integration.conftest import ServerProcess, ws_connect
 
 from .support import alive, http, start_server
 
@@ -123,8 +123,15 @@ async def test_authentication_matrix(secure: tuple[ServerProcess, Path]) -> None
         assert got == want, f"viewer {session} with {token!r}: {got}, expected {want}"
 
     with http(server) as client:
-        for header in (None, f"Bearer {WRONG}", f"Bearer {VIEWER}", f"Bearer {FALLBACK}",
-                       f"Basic {ADMIN}", "Bearer", f"bearer{ADMIN}"):
+        for header in (
+            None,
+            f"Bearer {WRONG}",
+            f"Bearer {VIEWER}",
+            f"Bearer {FALLBACK}",
+            f"Basic {ADMIN}",
+            "Bearer",
+            f"bearer{ADMIN}",
+        ):
             headers = {} if header is None else {"Authorization": header}
             response = client.post("/api/sessions/gamma/token", headers=headers)
             assert response.status_code == 401, (header, response.status_code)
@@ -135,14 +142,18 @@ async def test_authentication_matrix(secure: tuple[ServerProcess, Path]) -> None
                 files={"mesh": ("t.obj", TETRA_OBJ), "fdp": ("t.json", TETRA_FDP)},
             )
             assert upload.status_code == 401, (header, upload.status_code)
-        issued = client.post("/api/sessions/gamma/token", headers={"Authorization": f"Bearer {ADMIN}"})
+        issued = client.post(
+            "/api/sessions/gamma/token", headers={"Authorization": f"Bearer {ADMIN}"}
+        )
         assert issued.status_code == 200
         token = issued.json()["token"]
     assert await _source_outcome(server, "gamma", token) == "welcome"
     assert await _source_outcome(server, "beta", token) == 1008  # issued for gamma only
     assert await _source_outcome(server, "gamma", FALLBACK) == 1008  # gamma now has its own
     with http(server) as client:
-        again = client.post("/api/sessions/gamma/token", headers={"Authorization": f"Bearer {ADMIN}"})
+        again = client.post(
+            "/api/sessions/gamma/token", headers={"Authorization": f"Bearer {ADMIN}"}
+        )
         newer = again.json()["token"]
     assert await _source_outcome(server, "gamma", token) == 1008  # the old token is revoked
     assert await _source_outcome(server, "gamma", newer) == "welcome"
@@ -170,7 +181,7 @@ ODD_NAMES = [
     ".hidden",
 ]
 WIRE_INVALID = ODD_NAMES[:-2]
-"""Names the protocol's id rule refuses (1007); '..' and '.hidden' match it (see the xfail)."""
+"""Names the protocol's id rule refuses (1007); '..' and '.hidden' match it (tested apart)."""
 
 
 @pytest.mark.timeout(60)
@@ -194,7 +205,8 @@ def test_path_traversal_in_http_paths_is_refused(secure: tuple[ServerProcess, Pa
         for path in paths:
             response = client.get(path)
             assert response.status_code in (400, 404, 405), (path, response.status_code)
-            assert "[project]" not in response.text and "compare_digest" not in response.text
+            assert "[project]" not in response.text
+            assert "compare_digest" not in response.text
         for name in ODD_NAMES:
             response = client.post(
                 f"/api/sessions/{quote(name, safe='')}/token",
@@ -209,12 +221,40 @@ async def test_odd_names_in_websocket_ids_are_refused(secure: tuple[ServerProces
     server, _ = secure
     for name in WIRE_INVALID:
         for endpoint, hello in (
-            ("viewer", {"type": "hello", "role": "viewer", "v": 1, "session": "beta",
-                        "codec": "q16z", "mesh": name, "token": VIEWER}),
-            ("viewer", {"type": "hello", "role": "viewer", "v": 1, "session": name,
-                        "codec": "q16z", "token": VIEWER}),
-            ("source", {"type": "hello", "role": "source", "v": 1, "session": name, "fps": 30,
-                        "token": FALLBACK}),
+            (
+                "viewer",
+                {
+                    "type": "hello",
+                    "role": "viewer",
+                    "v": 1,
+                    "session": "beta",
+                    "codec": "q16z",
+                    "mesh": name,
+                    "token": VIEWER,
+                },
+            ),
+            (
+                "viewer",
+                {
+                    "type": "hello",
+                    "role": "viewer",
+                    "v": 1,
+                    "session": name,
+                    "codec": "q16z",
+                    "token": VIEWER,
+                },
+            ),
+            (
+                "source",
+                {
+                    "type": "hello",
+                    "role": "source",
+                    "v": 1,
+                    "session": name,
+                    "fps": 30,
+                    "token": FALLBACK,
+                },
+            ),
         ):
             async with ws_connect(f"{server.ws}/ws/{endpoint}") as ws:
                 await ws.send(msgpack.packb(hello))
@@ -223,18 +263,12 @@ async def test_odd_names_in_websocket_ids_are_refused(secure: tuple[ServerProces
 
 
 @pytest.mark.timeout(60)
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: protocol ids (protocol/messages.py SESSION_RE) accept '.', '..' and '.hidden' "
-    "although the server's own SESSION_NAME (server/config.py) forbids a leading dot: a source "
-    "can open session '..' (recorded as '<dir>/..-<time>.fap', unreachable as "
-    "/api/sessions/..); check SESSION_NAME in server/ws.py or tighten SESSION_RE",
-)
 async def test_dot_names_are_refused_as_session_ids(secure: tuple[ServerProcess, Path]) -> None:
+    """'.', '..', '.hidden' match the protocol's id rule but name files and URLs: refused."""
     server, _ = secure
-    for name in (".", "..", ".hidden"):
-        got = await _source_outcome(server, name, FALLBACK)
-        assert got in (1007, 1008), (name, got)
+    for name in (".", "..", ".hidden", "-x", "_x"):
+        assert await _source_outcome(server, name, FALLBACK) == 1007, name
+        assert await _viewer_outcome(server, name, VIEWER) == 1007, name
 
 
 def _tree(folder: Path) -> set[Path]:
@@ -250,7 +284,7 @@ def test_upload_names_cannot_escape_the_upload_folder(
     outcomes: dict[str, Any] = {}
     with http(server) as client:
         auth = {"Authorization": f"Bearer {ADMIN}"}
-        for i, name in enumerate(ODD_NAMES):
+        for name in ODD_NAMES:
             for field in ("filename", "id"):
                 files: dict[str, Any] = {
                     "mesh": ((name + ".obj") if field == "filename" else "m.obj", TETRA_OBJ),
@@ -298,12 +332,16 @@ def test_oversized_uploads_are_refused_before_the_body_is_read(
     status = _raw_post(server.port, [multipart, "Content-Length: 1000000000"])
     assert status.startswith("HTTP/1.1 401"), status[:60]
     # no Content-Length (chunked): refused, the size cannot be checked up front
-    status = _raw_post(server.port, [auth, multipart, "Transfer-Encoding: chunked"], b"5\r\nhello\r\n")
+    status = _raw_post(
+        server.port, [auth, multipart, "Transfer-Encoding: chunked"], b"5\r\nhello\r\n"
+    )
     assert status.startswith("HTTP/1.1 411"), status[:60]
     # a real multipart body just over the limit
     big = {"mesh": ("big.obj", b"v 0 0 0\n" * (LIMIT // 8 + 10)), "fdp": ("f.json", TETRA_FDP)}
     with http(server) as client:
-        response = client.post("/api/meshes", headers={"Authorization": f"Bearer {ADMIN}"}, files=big)
+        response = client.post(
+            "/api/meshes", headers={"Authorization": f"Bearer {ADMIN}"}, files=big
+        )
     assert response.status_code == 413
     assert not _tree(uploads) or not any(p.name == "big" for p in uploads.iterdir())
     assert alive(server)

@@ -82,9 +82,10 @@ async def _shutdown_under_load(server: ServerProcess, record: Path, seconds: flo
     finally:
         probe.kill()
 
+    sent = int(state["sent"] or 0)
     print(
-        f"\nshutdown: sent {state['sent']} ({sent_at_signal} at SIGTERM), accepted >= "
-        f"{accepted_before}; viewer codes {sorted(set(codes))}; probe viewer codes "
+        f"\nshutdown: sent {sent} ({sent_at_signal} at SIGTERM), accepted >= "
+        f"{accepted_before}; viewer codes {sorted({str(c) for c in codes})}; probe viewer codes "
         f"{sorted({str(v['close_code']) for v in result['viewers']})}"
     )
     # uvicorn re-raises the signal it handled once shutdown is complete, so a graceful stop
@@ -96,23 +97,32 @@ async def _shutdown_under_load(server: ServerProcess, record: Path, seconds: flo
     assert all(v["close_code"] == 1001 for v in result["viewers"]), result["viewers"]
     assert result["source_close_code"] == 1001, result
 
+    recorded = await asyncio.to_thread(_check_recordings, record, int(state["sent"] or 0))
+    assert accepted_before <= recorded, f"accepted {accepted_before}, recorded {recorded}"
+    print(f"recording: {recorded} frames; in flight at SIGTERM, not accepted: {sent - recorded}")
+
+
+def _check_recordings(record: Path, sent: int) -> int:
+    """Check both sessions' recordings; the number of frames recorded for SESSION."""
     faps = sorted(record.glob(f"{SESSION}-*.fap"))
     assert len(faps) == 1, sorted(p.name for p in record.iterdir())
     fap = read_fap(faps[0].read_text(encoding="utf-8"), str(faps[0]))
-    numbers = [json.loads(line)["n"] for line in faps[0].with_suffix(".jsonl").open()]
+    with faps[0].with_suffix(".jsonl").open(encoding="utf-8") as sidecar:
+        numbers = [json.loads(line)["n"] for line in sidecar]
     recorded = len(fap.frames)
     assert not fap.warnings, fap.warnings  # header count final, standard form
     assert fap.header.declared_frames == recorded
     assert numbers == list(range(recorded)), "recorded frames have gaps or are out of order"
-    assert accepted_before <= recorded <= int(state["sent"] or 0)
+    assert recorded <= sent
     for i, frame in enumerate(fap.frames):
         assert frame.get(3) == _value(i), f"frame {i} holds another frame's values"
-    print(f"recording: {recorded} frames; lost in flight at SIGTERM: {int(state['sent'] or 0) - recorded}")
     # the probe's session is recorded too, and complete
     loads = sorted(record.glob("load-*.fap"))
     assert len(loads) == 1
     load = read_fap(loads[0].read_text(encoding="utf-8"), str(loads[0]))
-    assert not load.warnings and load.header.declared_frames == len(load.frames) > 0
+    assert not load.warnings
+    assert load.header.declared_frames == len(load.frames) > 0
+    return recorded
 
 
 @pytest.mark.timeout(120)

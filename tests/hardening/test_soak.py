@@ -10,6 +10,7 @@ count (20 MB x 50/500 = 2 MB, floored at 5 MB for allocator noise).
 from __future__ import annotations
 
 import asyncio
+import os
 import statistics
 import time
 from typing import Any
@@ -76,8 +77,15 @@ async def test_soak_ci_form(spawn: Spawn) -> None:
 @pytest.mark.slow
 @pytest.mark.timeout(1200)
 async def test_soak_long_form(spawn: Spawn) -> None:
-    """500 viewers for 10 minutes."""
-    server = spawn()
-    out = await soak(server, probes=5, viewers=100, seconds=600.0, warmup=30.0)
+    """500 viewers for 10 minutes (from one address: lift the per-host connection limit).
+
+    ``FACECAST_SOAK_VIEWERS`` / ``FACECAST_SOAK_SECONDS`` run a medium form (the memory bound
+    scales with the viewer count, as in the CI form).
+    """
+    viewers = int(os.environ.get("FACECAST_SOAK_VIEWERS", "500"))
+    seconds = float(os.environ.get("FACECAST_SOAK_SECONDS", "600"))
+    probes = max(1, (viewers + 99) // 100)
+    server = spawn(env={"FACECAST_MAX_CONNECTIONS_PER_HOST": "0"})
+    out = await soak(server, probes=probes, viewers=viewers // probes, seconds=seconds, warmup=30.0)
     assert alive(server)
-    check(out, memory_mb=20.0)
+    check(out, memory_mb=max(5.0, 20.0 * viewers / 500))

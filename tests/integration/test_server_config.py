@@ -30,6 +30,7 @@ def test_file_then_environment_then_command_line(tmp_path: Path) -> None:
         "FACECAST_HELLO_TIMEOUT": "3",
         "FACECAST_SESSION_BETA_TOKEN": "beta-env-token-1",
         "FACECAST_SHARED": "/elsewhere",  # another tool's variable: ignored
+        "FACECAST_FACES": "c/env.obj=c/env.fdp",
     }
     cfg = load_config(
         toml,
@@ -44,7 +45,7 @@ def test_file_then_environment_then_command_line(tmp_path: Path) -> None:
         "alpha": SessionConfig("alpha", "alpha-file-token"),
         "beta": SessionConfig("beta", "beta-env-token-1"),
     }
-    assert [f.face_id() for f in cfg.faces] == ["head", "b"]
+    assert [f.face_id() for f in cfg.faces] == ["head", "env", "b"]
     assert cfg.any_token  # tokens are configured: no dev mode
 
 
@@ -60,6 +61,7 @@ def test_file_then_environment_then_command_line(tmp_path: Path) -> None:
         ('[sessions."../x"]\nsource_token = "long-enough-token"\n', {}, {}, "session name"),
         ('admin_token = "short"\n', {}, {}, "admin_token is too short"),
         ("", {"FACECAST_DEMO": "maybe"}, {}, "FACECAST_DEMO"),
+        ("", {"FACECAST_FACES": "only-a-mesh.obj"}, {}, "FACECAST_FACES"),
     ],
 )
 def test_bad_values_are_config_errors_naming_the_setting(
@@ -127,3 +129,20 @@ async def test_serve_loads_mesh_and_fdp_pairs_at_start_up(spawn: Any, realdata: 
     assert meshes["greta_head"]["vertex_count"] == 4631
     assert meshes["demo"]["state"] == "ready"
     assert server.logged("face ready id=greta_head")
+
+
+async def test_connections_per_address_are_limited(spawn: Any) -> None:
+    server = spawn("--no-demo", env={"FACECAST_MAX_CONNECTIONS_PER_HOST": "3"})
+    async with (
+        source(server, "a"),
+        source(server, "b"),
+        source(server, "c"),
+        ws_connect(f"{server.ws}/ws/source") as extra,
+    ):
+        assert await close_code(extra) == 1013
+    # Closed connections give their slot back.
+    async with source(server, "d"):
+        pass
+    async with httpx.AsyncClient(base_url=server.base, trust_env=False) as http:
+        text = (await http.get("/metrics")).text
+    assert 'facecast_ws_closed_total{code="1013",role="source"} 1.0' in text

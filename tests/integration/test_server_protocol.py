@@ -133,3 +133,37 @@ async def test_a_source_slightly_over_its_rate_is_trimmed_not_closed(
             snap = (await http.get(f"/api/sessions/{session}")).json()
         assert snap["source_present"] is True
         assert snap["frames_in"] + snap["frames_rate_dropped"] == 30
+
+
+@pytest.mark.parametrize("name", [".", "..", ".hidden"])
+async def test_session_ids_with_a_leading_dot_are_refused(
+    dev_server: ServerProcess, name: str
+) -> None:
+    for path, hello in (
+        ("/ws/source", {"type": "hello", "role": "source", "v": 1, "session": name, "fps": 30}),
+        (
+            "/ws/viewer",
+            {"type": "hello", "role": "viewer", "v": 1, "session": name, "codec": "f32"},
+        ),
+    ):
+        async with ws_connect(f"{dev_server.ws}{path}") as ws:
+            await ws.send(msgpack.packb(hello))
+            assert await close_code(ws) == 1007
+
+
+async def test_oversized_messages_are_counted_and_logged(dev_server: ServerProcess) -> None:
+    async with httpx.AsyncClient(base_url=dev_server.base, trust_env=False) as http:
+
+        async def closed_1009() -> float:
+            text = (await http.get("/metrics")).text
+            line = 'facecast_ws_closed_total{code="1009",role="viewer"} '
+            hits = [row for row in text.splitlines() if row.startswith(line)]
+            return float(hits[0].split()[-1]) if hits else 0.0
+
+        before = await closed_1009()
+        async with viewer(dev_server, "too-big-viewer", Codec.Q16) as (ws, _):
+            await ws.send(bytes(100_000))
+            assert await close_code(ws) == 1009
+        await asyncio.sleep(0.2)
+        assert await closed_1009() == before + 1
+    assert dev_server.logged("protocol fault role=viewer")

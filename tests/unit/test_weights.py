@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from server.errors import WeightsError
-from server.weights import Mode, WeightParams, Weights, compute_weights
+from server.weights import Metric, Mode, WeightParams, Weights, compute_weights
 from tests.unit.test_weights_meshes import SlitGrid, slit_grid
 
 MODES = [Mode.FAITHFUL, Mode.ROBUST, Mode.CONTINUOUS]
@@ -120,7 +120,9 @@ def test_robust_influence_is_bounded_by_d_cap(grid: SlitGrid) -> None:
 
     w = compute_weights(grid.vertices, grid.triangles, grid.fps)
     t = w.tables[0]
-    graph = edge_graph(grid.vertices, grid.triangles)
+    unfolded = w.params.metric is Metric.UNFOLDED  # robust's default
+    assert unfolded
+    graph = edge_graph(grid.vertices, grid.triangles, unfolded=unfolded)
     dist = distances_from(graph, grid.fps)
     rows = np.repeat(np.arange(w.vertex_count), t.row_lengths())
     for k in range(len(grid.fps)):
