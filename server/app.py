@@ -53,7 +53,7 @@ from .ws import Endpoints, HostLimits
 
 log = logging.getLogger(__name__)
 
-WEB_PACKAGES = ("three", "@msgpack/msgpack", "fzstd", "@mediapipe/face_mesh")
+WEB_PACKAGES = ("three", "@msgpack/msgpack", "@mediapipe/face_mesh")
 """The only node_modules packages the page may load from this server."""
 DEMO_SESSION = "demo"
 DEMO_FACE = "demo"
@@ -226,7 +226,7 @@ async def _start(
         threads=config.deform_threads,
         max_sessions=config.max_sessions,
     )
-    recorder = Recorder(config.record_dir) if config.record_dir is not None else None
+    recorder = Recorder(config.record_dir, metrics) if config.record_dir is not None else None
     if config.cache_dir is not None:
         upload_dir, own = config.cache_dir / "uploads", False
         upload_dir.mkdir(parents=True, exist_ok=True)

@@ -164,8 +164,11 @@ class FacecastProcess:
 
     def start(self, timeout: float = SERVER_START_TIMEOUT) -> None:
         cmd = [*facecast_command(), "serve", "--host", HOST, "--port", "0", *self.extra]
+        # Every load-generator connection comes from 127.0.0.1: lift the per-address cap.
+        env = {**os.environ, "FACECAST_MAX_CONNECTIONS_PER_HOST": "0"}
         self.proc = subprocess.Popen(
             cmd,
+            env=env,
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,

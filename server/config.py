@@ -4,8 +4,9 @@ Every setting has one name used in all three places: ``port`` in the TOML file i
 ``FACECAST_PORT`` in the environment and ``--port`` on the command line. Per-session source
 tokens live in TOML tables (``[sessions.NAME] source_token = "..."``) or in
 ``FACECAST_SESSION_<NAME>_TOKEN``; faces in ``[[faces]] mesh = ... fdp = ...`` tables, in
-``FACECAST_FACES=MESH=FDP:MESH=FDP`` or as ``--mesh M --fdp F`` pairs (all of them add up). Values are checked when the configuration is built, and a
-:class:`~server.errors.ConfigError` names the setting, where it came from and what is allowed.
+``FACECAST_FACES=MESH=FDP:MESH=FDP`` or as ``--mesh M --fdp F`` pairs (all of them add up).
+Values are checked when the configuration is built, and a :class:`~server.errors.ConfigError`
+names the setting, where it came from and what is allowed.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import os
 import re
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -351,8 +352,3 @@ def load_config(
         return ServerConfig(**merged)
     except TypeError as exc:  # a wrongly typed value that slipped through
         raise ConfigError(f"invalid configuration: {exc}") from None
-
-
-def with_port(cfg: ServerConfig, port: int) -> ServerConfig:
-    """The same configuration with the port actually bound (after ``--port 0``)."""
-    return replace(cfg, port=port)

@@ -273,6 +273,10 @@ async def drive(hub: Hub, session: str, animation: DemoAnimation) -> None:
             except SessionBusyError:
                 lease = None
         if lease is not None and lease.active:
-            hub.publish(lease, animation.frame(number), now)
+            frame = animation.frame(number)
+            # Stamp the capture time on the wall clock, as a live source does, so that viewers
+            # can measure source-to-viewer latency; frame() itself stays deterministic.
+            frame.timestamp = time.time()
+            hub.publish(lease, frame, now)
         deadline = start + (number + 1) * period
         await asyncio.sleep(max(0.0, deadline - time.monotonic()))

@@ -81,7 +81,7 @@ def unique_int(keys: NDArray[np.int64]) -> NDArray[np.int64]:
 def unfolded_shortcuts(
     vertices: NDArray[np.floating], triangles: NDArray[np.integer]
 ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
-    """Straight surface paths across each interior edge: (S, 2) vertex pairs and lengths.
+    """Straight surface paths across each interior edge: (S, 2) vertex pairs (a < b), lengths.
 
     For two triangles (u, w, a) and (w, u, b) sharing the edge uw, unfold them into one plane;
     when the straight segment a-b crosses the open edge uw it lies on the surface, and its
@@ -89,52 +89,83 @@ def unfolded_shortcuts(
     edge graph makes Dijkstra's distances much closer to true geodesics (edge paths zigzag:
     up to ~8 % too long on a regular triangulation, and direction-dependent), while every
     distance stays the length of a real path on the surface, so holes still separate.
-    Edges with more or fewer than two triangles (borders, non-manifold) get no shortcut.
+    Edges with more or fewer than two triangles (borders, non-manifold) get no shortcut; a
+    pair found across two edges keeps the shorter length; pairs that are already mesh edges
+    are left out (the edge is the straight chord, never longer).
     """
-    verts = np.asarray(vertices, dtype=np.float64)
+    verts = np.ascontiguousarray(vertices, dtype=np.float64)
     tri = np.asarray(triangles, dtype=np.int64)
     if tri.size == 0:
         return np.empty((0, 2), dtype=np.int64), np.empty(0)
     n = verts.shape[0]
-    # Half-edges (u -> w) with the opposite corner o, for every triangle side.
+    # Half-edges u -> w with the opposite corner o, for every triangle side.
     u = tri.reshape(-1)
     w = tri[:, [1, 2, 0]].reshape(-1)
     o = tri[:, [2, 0, 1]].reshape(-1)
     lo, hi = np.minimum(u, w), np.maximum(u, w)
     key = lo * n + hi
-    order = np.argsort(key, kind="stable")
+    order = np.argsort(key)  # pairs are symmetric in their two half-edges: any order will do
     k_sorted = key[order]
     starts = np.flatnonzero(np.r_[True, k_sorted[1:] != k_sorted[:-1]])
     counts = np.diff(np.r_[starts, k_sorted.size])
     pair = starts[counts == 2]
     first, second = order[pair], order[pair + 1]
     a, b = o[first], o[second]
-    eu, ew = lo[first], hi[first]
-    ok = a != b
-    a, b, eu, ew = a[ok], b[ok], eu[ok], ew[ok]
-    origin = verts[eu]
-    axis = verts[ew] - origin
-    length = np.linalg.norm(axis, axis=1)
-    good = length > 0
-    a, b, origin, axis, length = a[good], b[good], origin[good], axis[good], length[good]
-    axis = axis / length[:, None]
-    pa, pb = verts[a] - origin, verts[b] - origin
-    xa, xb = np.einsum("ij,ij->i", pa, axis), np.einsum("ij,ij->i", pb, axis)
-    ya = np.linalg.norm(pa - xa[:, None] * axis, axis=1)
-    yb = np.linalg.norm(pb - xb[:, None] * axis, axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
+    ends = np.stack([lo[first], hi[first]], axis=1)
+    dist = np.empty(a.size)
+    _unfold(verts, ends, a, b, dist)
+    ok = np.isfinite(dist)
+    pa, pb, dist = np.minimum(a, b)[ok], np.maximum(a, b)[ok], dist[ok]
+    pkey = pa * n + pb
+    mesh_keys = unique_int(k_sorted)
+    at = np.minimum(np.searchsorted(mesh_keys, pkey), max(mesh_keys.size - 1, 0))
+    fresh = mesh_keys[at] != pkey
+    pkey, dist = pkey[fresh], dist[fresh]
+    if pkey.size == 0:
+        return np.empty((0, 2), dtype=np.int64), np.empty(0)
+    srt = np.argsort(pkey, kind="stable")
+    pkey, dist = pkey[srt], dist[srt]
+    group = np.flatnonzero(np.r_[True, pkey[1:] != pkey[:-1]])
+    dist = np.minimum.reduceat(dist, group)
+    pkey = pkey[group]
+    return np.stack([pkey // n, pkey % n], axis=1), dist
+
+
+def _unfold_py(
+    verts: NDArray[np.float64],
+    ends: NDArray[np.int64],
+    a: NDArray[np.int64],
+    b: NDArray[np.int64],
+    out: NDArray[np.float64],
+) -> None:
+    """out[i] = unfolded |a_i b_i| across edge ends[i], or inf (compiled by numba)."""
+    for i in range(a.shape[0]):
+        u, w, p, q = ends[i, 0], ends[i, 1], a[i], b[i]
+        out[i] = np.inf
+        if p == q:
+            continue
+        ex = verts[w, 0] - verts[u, 0]
+        ey = verts[w, 1] - verts[u, 1]
+        ez = verts[w, 2] - verts[u, 2]
+        length = np.sqrt(ex * ex + ey * ey + ez * ez)
+        if length == 0.0:
+            continue
+        ex, ey, ez = ex / length, ey / length, ez / length
+        px, py, pz = verts[p, 0] - verts[u, 0], verts[p, 1] - verts[u, 1], verts[p, 2] - verts[u, 2]
+        qx, qy, qz = verts[q, 0] - verts[u, 0], verts[q, 1] - verts[u, 1], verts[q, 2] - verts[u, 2]
+        xa = px * ex + py * ey + pz * ez
+        xb = qx * ex + qy * ey + qz * ez
+        ya2 = px * px + py * py + pz * pz - xa * xa
+        yb2 = qx * qx + qy * qy + qz * qz - xb * xb
+        if ya2 <= 0.0 or yb2 <= 0.0:
+            continue
+        ya, yb = np.sqrt(ya2), np.sqrt(yb2)
         cross = xa + (xb - xa) * ya / (ya + yb)  # where the unfolded a-b meets the edge line
-    inside = (ya > 0) & (yb > 0) & (cross > 0) & (cross < length)
-    dist = np.hypot(xa - xb, ya + yb)
-    pairs = np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1)[inside]
-    dist = dist[inside]
-    if pairs.size == 0:
-        return pairs.astype(np.int64), dist
-    # The same pair can arise twice (two quads share both corners): keep the shorter.
-    pkey = pairs[:, 0] * n + pairs[:, 1]
-    srt = np.lexsort((dist, pkey))
-    keep = np.r_[True, pkey[srt][1:] != pkey[srt][:-1]]
-    return pairs[srt][keep].astype(np.int64), dist[srt][keep]
+        if 0.0 < cross < length:
+            out[i] = np.sqrt((xa - xb) ** 2 + (ya + yb) ** 2)
+
+
+_unfold = numba.njit(cache=True, nogil=True)(_unfold_py)
 
 
 def edge_graph(
@@ -146,8 +177,7 @@ def edge_graph(
     """Build the symmetric edge-length graph of a triangle mesh.
 
     With ``unfolded`` the graph also holds the :func:`unfolded_shortcuts` (a finer surface
-    metric; they count as edges for region adjacency too). A shortcut that duplicates a mesh
-    edge keeps the shorter length.
+    metric; they count as edges for region adjacency too), after the mesh edges in ``edges``.
 
     Zero-length edges (coincident vertices) get a tiny positive length: csgraph would otherwise
     treat an explicit 0 as "no edge" in some code paths, silently splitting the surface.
@@ -165,13 +195,8 @@ def edge_graph(
     lengths = np.linalg.norm(verts[edges[:, 0]] - verts[edges[:, 1]], axis=1)
     if unfolded:
         extra, extra_len = unfolded_shortcuts(verts, tri)
-        if extra.size:
-            all_edges = np.concatenate([edges, extra])
-            all_len = np.concatenate([lengths, extra_len])
-            key = all_edges[:, 0] * n + all_edges[:, 1]
-            srt = np.lexsort((all_len, key))
-            keep = np.r_[True, key[srt][1:] != key[srt][:-1]]
-            edges, lengths = all_edges[srt][keep], all_len[srt][keep]
+        edges = np.concatenate([edges, extra])
+        lengths = np.concatenate([lengths, extra_len])
     if lengths.size:
         scale = float(lengths.max()) or 1.0
         np.maximum(lengths, scale * 1e-12, out=lengths)

@@ -23,7 +23,7 @@ import itertools
 import logging
 import time
 from collections import deque
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -177,10 +177,6 @@ class Mailbox:
     @property
     def closed(self) -> bool:
         return self._closed
-
-    @property
-    def pending(self) -> int:
-        return (self._frame is not None) + (self._control is not None)
 
     async def get(self) -> Packet | bytes | None:
         """The next thing to send: a control message first, then the frame; None once closed."""
@@ -648,10 +644,6 @@ class Hub:
             viewer.mailbox.drops,
         )
         self._check_drained()
-
-    def all_viewers(self) -> Iterator[Viewer]:
-        for session in self.sessions.values():
-            yield from session.viewers.values()
 
     def begin_shutdown(self, code: int = 1001, reason: str = "server shutting down") -> None:
         """Ask every connection to finish: viewers drain their mailbox, then close with ``code``."""

@@ -27,6 +27,7 @@ from protocol.fapfile import FapWriter
 from protocol.frame import FapFrame
 
 from .errors import ConfigError
+from .metrics import Metrics
 
 log = logging.getLogger(__name__)
 
@@ -53,7 +54,7 @@ class _Track:
 class Recorder:
     """Owns the writer thread; :meth:`record` is safe to call from the event loop."""
 
-    def __init__(self, directory: Path) -> None:
+    def __init__(self, directory: Path, metrics: Metrics | None = None) -> None:
         try:
             directory.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
@@ -61,6 +62,7 @@ class Recorder:
                 f"record_dir {directory}: cannot create it ({exc.strerror})"
             ) from None
         self.directory = directory
+        self._metrics = metrics
         self._queue: queue.SimpleQueue[_Entry | None] = queue.SimpleQueue()
         self._tracks: dict[str, _Track] = {}
         self._written = 0
@@ -73,13 +75,6 @@ class Recorder:
     @property
     def written(self) -> int:
         return self._written
-
-    @property
-    def backlog(self) -> int:
-        return self._enqueued - self._written
-
-    def paths(self) -> dict[str, Path]:
-        return {name: track.path for name, track in self._tracks.items()}
 
     def record(self, session: str, fps: float, frame: FapFrame, arrival: float) -> None:
         """Queue one accepted frame (``arrival``: Unix seconds). Never blocks."""
@@ -120,6 +115,8 @@ class Recorder:
         }
         track.sidecar.write(json.dumps(line, separators=(",", ":")) + "\n")
         track.sidecar.flush()
+        if self._metrics is not None:
+            self._metrics.recorded.labels(entry.session).inc()
 
     def _run(self) -> None:
         while True:

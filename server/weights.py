@@ -10,16 +10,24 @@ so that a frame is ``delta_P = sum_i c_iP D_i``. One table per distinct per-axis
 Modes (§5): ``faithful`` = fixes 1, 3, 8, 9, 10; ``robust`` (default) = + 2, 4, 5;
 ``continuous`` = robust + 6. All arithmetic is float64.
 
+Surface distance (§1): ``faithful`` uses shortest edge paths, the spec's reading; ``robust``
+and ``continuous`` default to the finer *unfolded* metric (edge paths plus the straight path
+across each pair of adjacent triangles, :func:`server.geodesic.unfolded_shortcuts`), which
+removes most of the edge-path zigzag without ever crossing a hole. ``WeightParams.metric``
+chooses either for any mode; ``WeightParams.support_scale`` (robust/continuous, default 1)
+widens every support. Both were measured on a tracked real face (``facecast bench fidelity
+--variants``): unfolded -2 % mean / -10 % p95 error for robust; support x1.15 a further -2 %.
+
 Choices where the paper is silent ([impl] in deformation.md), all deterministic:
 
 * neighbours (§2.1): a vertex equally near several FPs counts for all of them, so a tie on a
   mirror plane cannot make an FP a neighbour while its mirror image is not;
 * angles (eq. 1) are between 3-D vectors; equal angles go to the nearer neighbour (d_ij),
   then the lower FP index (fix 10) — a rule that commutes with mirroring;
-* influence sets (§2.5): d_iP is the plain surface distance; the set is the connected piece,
-  through passing vertices, of the passing vertices around FP_i;
+* influence sets (§2.5): d_iP is the surface distance of the chosen metric; the set is the
+  connected piece, through passing vertices, of the passing vertices around FP_i;
 * search radius: each FP's Dijkstra stops at an upper bound of its farthest neighbour
-  (>= d_cap, the largest d the robust modes allow); faithful mode, whose one-neighbour
+  (>= d_cap, the largest d the robust modes allow; times ``support_scale``); faithful mode, whose one-neighbour
   d = d_12 / cos is unbounded, doubles the radius while passing vertices touch its edge.
 
 Shapes: vertices (V, 3) float64 mesh units; triangles (F, 3) int; fp_vertices (K,) int64;
@@ -72,8 +80,8 @@ class Metric(StrEnum):
     UNFOLDED = "unfolded"
     """Edges plus straight paths across each pair of adjacent triangles
     (:func:`server.geodesic.unfolded_shortcuts`): still the length of a real surface path,
-    but without most of the edge-path zigzag (measured: -3.5 % mean error on the tracked
-    real face, ``facecast bench fidelity``)."""
+    but without most of the edge-path zigzag (measured on the tracked real face: robust mean
+    error -2 %, p95 -10 %, ``facecast bench fidelity --variants``)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -89,8 +97,8 @@ class WeightParams:
     ``support_scale``: robust/continuous only: multiplies every FP's d_i(P) (and its cap), so
     that neighbouring supports overlap instead of ending exactly at the neighbour FP. 1 is the
     paper; > 1 softens the flat plateau of eq. (5) around each FP (measured on the tracked
-    face: 1.15 lowers the robust mean error a further ~4 %, see BENCHMARKS.md). Interpolation
-    at the FPs is kept by fix 1.
+    face: 1.15 lowers the robust mean error a further ~2 %, p95 ~10 %; not the default, one
+    take is too little evidence to tune on). Interpolation at the FPs is kept by fix 1.
     """
 
     mode: Mode = Mode.ROBUST

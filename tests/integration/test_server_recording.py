@@ -36,6 +36,14 @@ async def test_recording_holds_every_accepted_frame_and_shutdown_closes_1001(
             )
         async with httpx.AsyncClient(base_url=server.base, trust_env=False) as http:
             snap = (await http.get(f"/api/sessions/{session}")).json()
+            # The writer thread may still be a few frames behind the socket.
+            recorded = f'facecast_recorded_frames_total{{session="{session}"}} {count}.0'
+            for _ in range(50):
+                if recorded in (await http.get("/metrics")).text:
+                    break
+                await asyncio.sleep(0.05)
+            else:
+                raise AssertionError(f"recorder did not report {count} frames")
         accepted = snap["frames_in"]
         assert accepted == count
         assert snap["frames_rate_dropped"] == 0
