@@ -22,6 +22,11 @@ Sessions other than the built-in demo (which the server animates itself at 30 fp
 ``--sources`` synthetic sources paced at 30 fps by this process; with M > 1 sources the sessions
 are ``S``, ``S.2`` … ``S.M`` and viewers are spread over them round-robin.
 
+Several nodes (``url`` plus ``extra_urls``, e.g. two ``facecast serve --redis`` nodes): the
+viewers are spread over the nodes round-robin and measured at the same time; the synthetic
+sources connect to the first node only, so every other node's viewers get frames that crossed
+the shared backend. Server CPU/RSS are reported per node (``servers``; ``server`` is the first).
+
 Safety: only loopback URLs are accepted; viewers <= 5,000 in total and <= 2,500 per process,
 seconds <= 600, and every wait has a deadline.
 """
@@ -90,10 +95,16 @@ class LoadtestConfig:
     token: str | None = None
     warmup: float = 1.0
     serve_args: tuple[str, ...] = ()
+    extra_urls: tuple[str, ...] = ()
+    """More nodes of the same cluster, load-tested at the same time as ``url``."""
 
     def __post_init__(self) -> None:
         if self.url is not None:
             check_loopback(self.url)
+        for url in self.extra_urls:
+            check_loopback(url)
+        if self.extra_urls and self.url is None:
+            raise ClientError("several nodes need a --url for each (no self-hosted server)")
         if not self.steps or any(not 1 <= n <= MAX_VIEWERS for n in self.steps):
             raise ClientError(f"viewer counts must be in 1..{MAX_VIEWERS}, got {self.steps}")
         if not 0.5 <= self.seconds <= MAX_SECONDS:
@@ -110,6 +121,10 @@ class LoadtestConfig:
             raise ClientError(f"--sources must be in 0..64, got {self.sources}")
         if not self.max_p99_ms > 0:
             raise ClientError(f"--max-p99-ms must be positive, got {self.max_p99_ms}")
+
+    @property
+    def urls(self) -> tuple[str, ...]:
+        return (*((self.url,) if self.url is not None else ()), *self.extra_urls)
 
     @property
     def source_count(self) -> int:
@@ -372,9 +387,17 @@ async def run_step(
     viewers: int,
     probe: ServerProbe,
     progress: Callable[[str], None],
+    others: Sequence[tuple[ServerHandle, ServerProbe]] = (),
 ) -> dict[str, Any]:
-    """Run one step of ``viewers`` viewers; returns its summary (see :func:`_step_summary`)."""
+    """Run one step of ``viewers`` viewers; returns its summary (see :func:`_step_summary`).
+
+    ``others``: more nodes whose viewers are measured in the same window (sources stay on
+    ``server``).
+    """
     import psutil
+
+    probes = [probe, *(p for _, p in others)]
+    urls = (server.url, *(s.url for s, _ in others))
 
     sessions = cfg.sessions()
     # Sources first: they must be streaming before the viewers' warm-up starts, and connecting
@@ -405,6 +428,7 @@ async def run_step(
         wcfg = WorkerConfig(
             worker=i,
             url=server.url,
+            urls=urls if len(urls) > 1 else (),
             sessions=sessions,
             viewers=share,
             codec=cfg.codec,
@@ -472,7 +496,8 @@ async def run_step(
             elif phase == "warmup" and measure_at is not None and now >= measure_at:
                 phase = "measuring"
                 measure.set()
-                probe.reset()
+                for node_probe in probes:
+                    node_probe.reset()
                 me.cpu_percent(None)
                 stop_at = now + cfg.seconds
             elif phase == "measuring" and stop_at is not None and now >= stop_at:
@@ -487,6 +512,8 @@ async def run_step(
             if now >= next_sample:
                 next_sample += 1.0
                 cpu_server, rss = await asyncio.to_thread(probe.sample)
+                for node_probe in probes[1:]:
+                    await asyncio.to_thread(node_probe.sample)
                 mine = float(me.cpu_percent(None))
                 machine = float(psutil.cpu_percent(None))
                 if phase == "measuring":
@@ -529,7 +556,9 @@ async def run_step(
         if r["cpu_max"] > WORKER_CPU_WARN:
             text = f"worker {r['worker']} peaked at {r['cpu_max']:.0f}% CPU"
             warnings.append(text)
-    ours = (np.mean(probe.cpu) if probe.cpu else 0.0) + sum(r["cpu_mean"] for r in results.values())
+    ours = sum(float(np.mean(n.cpu)) for n in probes if n.cpu) + sum(
+        r["cpu_mean"] for r in results.values()
+    )
     cores = psutil.cpu_count() or 1
     busy = float(np.mean(machine_cpu)) if machine_cpu else None
     if busy is not None and busy > 85.0 and ours < 0.6 * busy * cores:
@@ -545,12 +574,8 @@ async def run_step(
             "workers_mean": [results[i]["cpu_mean"] for i in sorted(results)],
             "note": "percent of one core",
         },
-        "server": {
-            "cpu_mean": float(np.mean(probe.cpu)) if probe.cpu else None,
-            "cpu_max": float(np.max(probe.cpu)) if probe.cpu else None,
-            "rss_mib_max": float(np.max(probe.rss)) if probe.rss else None,
-            "source": probe.method,
-        },
+        "server": _probe_summary(probe),
+        "servers": [{"url": u, **_probe_summary(n)} for u, n in zip(urls, probes, strict=True)],
         "machine": {
             "cpu_percent_mean": busy,
             "cpu_percent_note": "all cores, 100 = every core busy",
@@ -560,6 +585,15 @@ async def run_step(
         "errors": errors,
     }
     return _step_summary(viewers, [results[i] for i in sorted(results)], cfg, extra)
+
+
+def _probe_summary(probe: ServerProbe) -> dict[str, Any]:
+    return {
+        "cpu_mean": float(np.mean(probe.cpu)) if probe.cpu else None,
+        "cpu_max": float(np.max(probe.cpu)) if probe.cpu else None,
+        "rss_mib_max": float(np.max(probe.rss)) if probe.rss else None,
+        "source": probe.method,
+    }
 
 
 def _empty_result(worker: int) -> dict[str, Any]:
@@ -597,8 +631,12 @@ async def run_loadtest(cfg: LoadtestConfig, progress: Callable[[str], None]) -> 
     misses = 0
     try:
         probe = await asyncio.to_thread(ServerProbe, server)
+        others = []
+        for url in cfg.extra_urls:
+            handle = ServerHandle(url)
+            others.append((handle, await asyncio.to_thread(ServerProbe, handle)))
         for viewers in cfg.steps:
-            step = await run_step(cfg, server, viewers, probe, progress)
+            step = await run_step(cfg, server, viewers, probe, progress, others)
             steps.append(step)
             lat = step["latency_ms"]
             progress(
@@ -621,7 +659,12 @@ async def run_loadtest(cfg: LoadtestConfig, progress: Callable[[str], None]) -> 
     return {
         "kind": "facecast-loadtest/1",
         "started": started,
-        "config": {**asdict(cfg), "url": server.url, "self_hosted": cfg.url is None},
+        "config": {
+            **asdict(cfg),
+            "url": server.url,
+            "urls": [server.url, *cfg.extra_urls],
+            "self_hosted": cfg.url is None,
+        },
         "criterion": {
             "fps_median_min": HELD_FPS,
             "latency_p99_max_ms": cfg.max_p99_ms,

@@ -63,6 +63,8 @@ class WorkerConfig:
     viewers: int
     codec: str = "q16z"
     token: str | None = None
+    urls: tuple[str, ...] = ()
+    """Several nodes: viewer ``i`` of worker ``w`` connects to ``urls[(i + w) % len]``."""
     connect_rate: float = 400.0
     connect_concurrency: int = 64
     max_seconds: float = 120.0
@@ -131,8 +133,9 @@ async def _run_viewer(
     gate: asyncio.Semaphore,
 ) -> None:
     session = cfg.sessions[index % len(cfg.sessions)]
+    url = cfg.urls[(index + cfg.worker) % len(cfg.urls)] if cfg.urls else cfg.url
     client = ViewerClient(
-        cfg.url,
+        url,
         session,
         codec=cfg.codec,
         token=cfg.token,

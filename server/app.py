@@ -31,6 +31,7 @@ from protocol.errors import TableError
 from protocol.feature_points import FeaturePoint
 
 from .auth import Authenticator, bearer
+from .backend import HubBackend, MemoryBackend, default_node_id
 from .config import SESSION_NAME, FaceSpec, ServerConfig
 from .errors import AuthError, ServerError
 from .hub import Hub
@@ -148,6 +149,55 @@ def load_startup_faces(config: ServerConfig, registry: FaceRegistry) -> None:
         registry.load_now(entry, _with_log(entry, load))
 
 
+def make_backend(config: ServerConfig, metrics: Metrics) -> HubBackend:
+    """In-memory (one node) unless ``redis`` is configured."""
+    node_id = config.node_id or default_node_id()
+    if config.redis is None:
+        return MemoryBackend(node_id)
+    from .backend_redis import RedisBackend, redacted
+
+    log.info("node id=%s sharing sessions through redis=%s", node_id, redacted(config.redis))
+    return RedisBackend(config.redis, node_id, metrics=metrics, heartbeat=config.redis_heartbeat)
+
+
+async def cluster_sessions(st: AppState) -> dict[str, dict[str, Any]]:
+    """Session id -> {"viewers": total, "source_present": any, "nodes": [...]} over every node.
+
+    Empty for a single node. Another node's entry comes from its last heartbeat.
+    """
+    backend = st.hub.backend
+    if not backend.shared:
+        return {}
+    summaries = {backend.node_id: st.hub.node_summary()}
+    summaries.update(await backend.cluster())
+    out: dict[str, dict[str, Any]] = {}
+    for node in sorted(summaries):
+        for session, summary in summaries[node].items():
+            entry = out.setdefault(session, {"viewers": 0, "source_present": False, "nodes": []})
+            entry["viewers"] += int(summary.get("viewers", 0))
+            entry["source_present"] |= bool(summary.get("source_present"))
+            entry["nodes"].append({"node": node, **summary})
+    return out
+
+
+def _cluster_view(session_id: str, entry: dict[str, Any]) -> dict[str, Any]:
+    """A session that only other nodes serve, in the shape of a local snapshot."""
+    nodes = entry["nodes"]
+    source = next((n for n in nodes if n.get("source_present")), None)
+    return {
+        "id": session_id,
+        "source_present": entry["source_present"],
+        "source": None
+        if source is None
+        else {"declared_fps": source.get("declared_fps"), "builtin": False, "node": source["node"]},
+        "fps_in": max((float(n.get("fps_in", 0.0)) for n in nodes), default=0.0),
+        "fps_out": sum(float(n.get("fps_out", 0.0)) for n in nodes),
+        "latest_frame": None if source is None else source.get("latest_frame"),
+        "viewers": entry["viewers"],
+        "nodes": nodes,
+    }
+
+
 def _state(request: Request | WebSocket) -> AppState:
     state: AppState = request.app.state.facecast
     return state
@@ -225,7 +275,9 @@ async def _start(
         offload_vertices=config.offload_vertices,
         threads=config.deform_threads,
         max_sessions=config.max_sessions,
+        backend=make_backend(config, metrics),
     )
+    await hub.start()
     recorder = Recorder(config.record_dir, metrics) if config.record_dir is not None else None
     if config.cache_dir is not None:
         upload_dir, own = config.cache_dir / "uploads", False
@@ -279,8 +331,11 @@ def _routes(app: FastAPI, config: ServerConfig) -> None:
     @app.get("/healthz", tags=["ops"])
     async def healthz(request: Request) -> dict[str, Any]:
         st = _state(request)
+        backend = st.hub.backend
         return {
-            "status": "ok",
+            # Still 200 and serving its own sessions when Redis is away: "degraded".
+            "status": "ok" if backend.up else "degraded",
+            **backend.health(),
             "uptime": round(time.time() - st.started, 3),
             "faces": len(st.faces),
             "sessions": len(st.hub.sessions),
@@ -351,19 +406,37 @@ def _routes(app: FastAPI, config: ServerConfig) -> None:
 
     @app.get("/api/sessions", tags=["sessions"])
     async def list_sessions(request: Request) -> list[dict[str, Any]]:
+        """Every session of this node; with ``--redis``, of every node (``nodes`` per node)."""
+        st = _state(request)
+        cluster = await cluster_sessions(st)
         out = []
-        for session in _state(request).hub.sessions.values():
+        for session in st.hub.sessions.values():
             snap = session.snapshot()
             snap["viewers"] = len(session.viewers)
+            entry = cluster.pop(session.name, None)
+            if entry is not None:
+                snap["viewers"] = entry["viewers"]
+                snap["source_present"] = snap["source_present"] or entry["source_present"]
+                snap["nodes"] = entry["nodes"]
             out.append(snap)
+        out.extend(_cluster_view(name, entry) for name, entry in sorted(cluster.items()))
         return out
 
     @app.get("/api/sessions/{session_id}", tags=["sessions"])
     async def session_details(request: Request, session_id: str) -> dict[str, Any]:
-        session = _state(request).hub.session(session_id, create=False)
+        st = _state(request)
+        session = st.hub.session(session_id, create=False)
+        cluster = await cluster_sessions(st)
+        entry = cluster.get(session_id)
         if session is None:
-            raise HTTPException(404, f"no session {session_id!r}")
-        return session.snapshot()
+            if entry is None:
+                raise HTTPException(404, f"no session {session_id!r}")
+            return _cluster_view(session_id, entry)
+        snap = session.snapshot()
+        if entry is not None:
+            snap["nodes"] = entry["nodes"]
+            snap["source_present"] = snap["source_present"] or entry["source_present"]
+        return snap
 
     @app.post("/api/sessions/{session_id}/token", tags=["sessions"])
     async def issue_token(request: Request, session_id: str) -> dict[str, str]:

@@ -117,8 +117,8 @@ def register_bench(subparsers: argparse._SubParsersAction[argparse.ArgumentParse
     parser.add_argument(
         "--sessions-codec",
         default="q16z",
-        choices=("f32", "q16", "q16z"),
-        help="codec of the 10k-vertex sessions' viewers",
+        choices=("f32", "q16", "q16z", "compact"),
+        help="codec of the 10k-vertex sessions' viewers (compact: FAP frames, viewer deforms)",
     )
     parser.add_argument("--skip-raw", action="store_true", help="no raw broadcast() reference")
     parser.add_argument("--skip-sessions", action="store_true", help="no 10k-vertex sessions")
@@ -395,6 +395,7 @@ class Step:
     frames: tuple[dict[str, Any], ...] = ()
     mesh: str | None = None
     codec: str = "q16z"
+    compact: bool = False
     seconds: float = 8.0
     warmup: float = 1.5
     processes: int | None = None
@@ -426,6 +427,7 @@ async def run_step(step: Step, progress: Progress) -> dict[str, Any]:
             frames=step.frames,
             mesh=step.mesh,
             codec=step.codec,
+            compact=step.compact,
             fps=FPS,
             phase=i / parts,
             max_seconds=max_seconds,
@@ -823,6 +825,7 @@ async def _sessions(
         (*common, "--no-demo", "--mesh", str(mesh_path), "--fdp", str(fdp_path))
     )
     results: list[dict[str, Any]] = []
+    compact = args.sessions_codec == "compact"
     try:
         progress(f"fanout: starting facecast serve with the {vertices}-vertex face")
         await asyncio.to_thread(server.start)
@@ -838,7 +841,8 @@ async def _sessions(
                     names,
                     frames,
                     mesh=mesh_path.stem,
-                    codec=args.sessions_codec,
+                    codec="q16z" if compact else args.sessions_codec,
+                    compact=compact,
                     seconds=seconds,
                     warmup=args.warmup,
                     processes=2,

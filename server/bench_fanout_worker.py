@@ -77,7 +77,8 @@ class WorkerConfig:
         sources: sessions this worker publishes into, one source each.
         frames: FAP wire maps (``type``/``f``/``vis``...) cycled by the sources; ``n`` and
             ``t`` are set per send.
-        mesh, codec: what the viewers ask for.
+        mesh, codec, compact: what the viewers ask for (compact: the operator once, then the
+            source's FAP frames; the viewer deforms).
         fps: source rate.
         phase: this worker's share of the source schedule offset, 0..1 of a period.
         connect_rate: viewer connections opened per second at most.
@@ -92,6 +93,7 @@ class WorkerConfig:
     frames: tuple[dict[str, Any], ...] = ()
     mesh: str | None = None
     codec: str = "q16z"
+    compact: bool = False
     fps: float = 30.0
     phase: float = 0.0
     connect_rate: float = 500.0
@@ -271,10 +273,17 @@ class _Conn(asyncio.Protocol):
 
 
 class Viewer(_Conn):
-    """A viewer: counts ``delta`` frames received inside the shared window."""
+    """A viewer: counts frames (``delta``, or ``fap`` when compact) inside the shared window."""
 
     def __init__(
-        self, shared: Shared, host: str, port: int, session: str, mesh: str | None, codec: str
+        self,
+        shared: Shared,
+        host: str,
+        port: int,
+        session: str,
+        mesh: str | None,
+        codec: str,
+        compact: bool = False,
     ) -> None:
         super().__init__(shared, host, port, "/ws/viewer")
         hello: dict[str, Any] = {
@@ -283,7 +292,7 @@ class Viewer(_Conn):
             "v": 1,
             "session": session,
             "codec": codec,
-            "compact": False,
+            "compact": compact,
         }
         if mesh is not None:
             hello["mesh"] = mesh
@@ -303,8 +312,13 @@ class Viewer(_Conn):
     def on_message(self, data: bytes) -> None:
         now = time.time()
         msg = msgpack.unpackb(data, raw=False, strict_map_key=False)
-        if msg.get("type") != "delta":
-            if msg.get("type") == "error":
+        kind = msg.get("type")
+        if kind == "delta":
+            t_src = msg.get("t_src")
+        elif kind == "fap":  # compact viewers: the source's frames, relayed
+            t_src = msg.get("t")
+        else:
+            if kind == "error":
                 self.shared.error(f"error message: {msg.get('message')}")
             return
         self.streaming = True
@@ -321,7 +335,6 @@ class Viewer(_Conn):
         self.last = now
         self.frames += 1
         self.bytes += len(data)
-        t_src = msg.get("t_src")
         if t_src is not None:
             if len(shared.latencies) < MAX_LATENCIES:
                 shared.latencies.append(now - t_src)
@@ -447,7 +460,7 @@ async def _main(
     for session in cfg.viewers:
         if stop.is_set() or loop.time() > deadline:
             break
-        viewer = Viewer(shared, cfg.host, cfg.port, session, cfg.mesh, cfg.codec)
+        viewer = Viewer(shared, cfg.host, cfg.port, session, cfg.mesh, cfg.codec, cfg.compact)
         viewers.append(viewer)
         task = asyncio.create_task(_connect(lambda v=viewer: v, cfg.host, cfg.port, shared))
         connecting.add(task)

@@ -22,7 +22,9 @@ paper's structure and fits only the weights: at each vertex, non-negative weight
 one over the FPs that robust mode lets influence it (``fitted_local_convex``).
 
 The report also gives the tracking noise floor (frame-to-frame jitter of the aligned
-landmarks) and, with ``--variants``, the paper modes under other weight parameters.
+landmarks), the same scores when the deformers get only what a FAP stream carries
+(``fap_driven``: FAP axes of FAP-moved FPs; the rest are static anchors) and, with
+``--variants``, the paper modes under other weight parameters.
 """
 
 from __future__ import annotations
@@ -266,6 +268,38 @@ def fitted_local_convex(
     return deform
 
 
+def fap_expressible(points: tuple[FeaturePoint, ...]) -> tuple[NDArray[np.bool_], Array]:
+    """What a FAP stream can say about each FP: (K, 3) axes some translational low-level FAP
+    moves it along, and (K, 3) the only allowed sign there (0 = both; unidirectional FAPs such
+    as open_jaw move one way only). FPs no FAP moves (2.11-2.14, most of 9.x, 11.x) are anchors.
+    """
+    from protocol.faps import FAPS, Motion
+
+    row = {p: k for k, p in enumerate(points)}
+    axes = np.zeros((len(points), 3), dtype=np.bool_)
+    sign = np.zeros((len(points), 3))
+    for f in FAPS:
+        if f.motion is not Motion.TRANSLATION or f.axis is None:
+            continue
+        for point in f.feature_points:
+            k = row.get(point)
+            if k is not None:
+                axes[k, int(f.axis)] = True
+                sign[k, int(f.axis)] = float(f.sign) if f.unidirectional else 0.0
+    return axes, sign
+
+
+def fap_filtered(deformer: Deformer, axes: NDArray[np.bool_], sign: Array) -> Deformer:
+    """``deformer`` fed only the FP motion a FAP stream carries (see :func:`fap_expressible`)."""
+
+    def deform(d: Array) -> Array:
+        kept = np.where(axes, d, 0.0)
+        kept = np.where((sign != 0) & (kept * sign < 0), 0.0, kept)
+        return deformer(kept)
+
+    return deform
+
+
 def raised_cosine_deformer(neutral: Array, fp_vertices: NDArray[np.int64]) -> Deformer:
     """Xface-style: each FP pushes vertices within its radius by (1 + cos(pi d / r)) / 2."""
     fp_pos = neutral[fp_vertices]
@@ -438,6 +472,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     for name, deformer in deformers.items():
         print(f"fidelity: scoring {name}", file=sys.stderr)
         results.append(score(name, deformer, scored, fp_vertices, neutral, regions, ipd))
+    axes, sign = fap_expressible(face.feature_points)
+    fap_driven = []
+    for name in ("none", "raised_cosine", "thin_plate_spline", *(f"paper_{m}" for m in faces)):
+        print(f"fidelity: scoring {name} on FAP-expressible input", file=sys.stderr)
+        filtered = fap_filtered(deformers[name], axes, sign)
+        fap_driven.append(score(name, filtered, scored, fp_vertices, neutral, regions, ipd))
     by_name = {r["deformer"]: r for r in results}
     robust = by_name["paper_robust"]["mean"]
     jitter = tracking_jitter(aligned_track(track, neutral))
@@ -460,6 +500,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "note": "mean distance of aligned landmarks from their 5-frame running mean",
         },
         "results": results,
+        "fap_driven": {
+            "inputs": (
+                "only the FP motion a FAP stream carries: the axes translational FAPs move each "
+                "FP along (one sign for unidirectional FAPs); every other FP and axis is an "
+                f"anchor (D = 0): {int(axes.sum())} of {axes.size} FP components"
+            ),
+            "results": fap_driven,
+        },
         "goals": {
             "robust_vs_tps": robust / by_name["thin_plate_spline"]["mean"],
             "robust_vs_raised_cosine": robust / by_name["raised_cosine"]["mean"],

@@ -1,6 +1,7 @@
 """On-disk cache of deformation weights, keyed by everything that determines them.
 
-The key is a SHA-256 over the algorithm version, the weights parameters (mode, angle limit) and
+The key is a SHA-256 over the algorithm version, every weights parameter (mode, angle limit,
+metric, support scale) and
 the exact bytes of the arrays the initialisation reads (vertices, triangles, FP vertices, masks).
 Entries are ``numpy.savez`` archives read with ``allow_pickle=False`` (never pickle), written to a
 temporary file and renamed into place so a crash or a concurrent writer never leaves a torn
@@ -23,6 +24,7 @@ from numpy.typing import NDArray
 
 from .weights import (
     ALGORITHM_VERSION,
+    Metric,
     Mode,
     ProgressFn,
     WeightParams,
@@ -56,8 +58,10 @@ def weights_key(
 ) -> str:
     """Hex SHA-256 identifying the weights these inputs produce."""
     h = hashlib.sha256()
-    h.update(f"facecast-weights/{ALGORITHM_VERSION}/{params.mode.value}/".encode())
+    metric = params.metric.value if params.metric is not None else "default"
+    h.update(f"facecast-weights/{ALGORITHM_VERSION}/{params.mode.value}/{metric}/".encode())
     h.update(np.float64(params.angle_limit).tobytes())
+    h.update(np.float64(params.support_scale).tobytes())
     for name, arr, dtype in (
         ("v", vertices, np.float64),
         ("t", triangles, np.int64),
@@ -81,6 +85,8 @@ def save_weights(path: Path, key: str, weights: Weights) -> None:
         "version": np.array(ALGORITHM_VERSION),
         "mode": np.array(weights.params.mode.value),
         "angle_limit": np.array(weights.params.angle_limit),
+        "metric": np.array(str(weights.params.metric)),
+        "support_scale": np.array(weights.params.support_scale),
         "vertex_count": np.array(weights.vertex_count),
         "fp_vertices": weights.fp_vertices,
         "masks": weights.masks,
@@ -110,7 +116,12 @@ def load_weights(path: Path, key: str) -> Weights | None:
             if str(z["key"]) != key or int(z["version"]) != ALGORITHM_VERSION:
                 log.warning("weights cache %s does not match its key; recomputing", path)
                 return None
-            params = WeightParams(Mode(str(z["mode"])), float(z["angle_limit"]))
+            params = WeightParams(
+                Mode(str(z["mode"])),
+                float(z["angle_limit"]),
+                Metric(str(z["metric"])),
+                float(z["support_scale"]),
+            )
             n = int(z["vertex_count"])
             tables = []
             for i in range(int(z["tables"])):

@@ -55,6 +55,12 @@ def register(subparsers: Any) -> None:
     p.add_argument("--admin-token", help="token for uploads and issuing session tokens")
     p.add_argument("--weights-mode", choices=("faithful", "robust", "continuous"))
     p.add_argument("--log-level", choices=("debug", "info", "warning", "error"))
+    p.add_argument(
+        "--redis",
+        metavar="URL",
+        help="redis://HOST:PORT/DB: run as one node of several sharing sessions (FACECAST_REDIS)",
+    )
+    p.add_argument("--node-id", help="this node's name (FACECAST_NODE_ID; default host-pid)")
     p.set_defaults(func=serve)
 
 
@@ -87,6 +93,8 @@ def build_config(args: argparse.Namespace, env: dict[str, str] | None = None) ->
             "admin_token",
             "weights_mode",
             "log_level",
+            "redis",
+            "node_id",
         )
     }
     overrides["faces"] = [FaceSpec(m, f) for m, f in zip(args.mesh, args.fdp, strict=True)]

@@ -27,6 +27,7 @@ SESSION_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 """Session and face ids: URL- and file-name-safe, no path separators, no leading dot."""
 
 CODECS = ("f32", "q16", "q16z")
+REDIS_SCHEMES = ("redis://", "rediss://", "unix://")
 WEIGHT_MODES = ("faithful", "robust", "continuous")
 """The modes of ``server.weights.Mode`` (kept here so that reading a config stays light)."""
 
@@ -90,6 +91,12 @@ class ServerConfig:
     """Kernel send buffer per connection: bounds what a stalled viewer can have in flight
     (memory and latency); above it the viewer's mailbox starts replacing frames."""
     log_level: str = "info"
+    redis: str | None = None
+    """``redis://HOST:PORT/DB``: share sessions with other nodes through this Redis server."""
+    node_id: str | None = None
+    """This node's name among the nodes sharing a Redis (default: host name and pid)."""
+    redis_heartbeat: float = 1.0
+    """Seconds between registry/claim refreshes; a dead node's claims lapse after ~3 of them."""
 
     def __post_init__(self) -> None:
         _check(self)
@@ -138,6 +145,7 @@ _FLOATS = {
     "max_source_fps",
     "rate_slack",
     "shutdown_drain",
+    "redis_heartbeat",
 }
 _INTS = {
     "port",
@@ -181,6 +189,12 @@ def _check(cfg: ServerConfig) -> None:
             raise bad(name, "must be a positive number of seconds (or fps)")
     if not cfg.rate_slack >= 1.0:
         raise bad("rate_slack", "must be >= 1.0")
+    if cfg.redis is not None and not cfg.redis.startswith(REDIS_SCHEMES):
+        raise bad("redis", "must be a redis://HOST:PORT/DB (or rediss://, unix://) URL")
+    if cfg.node_id is not None and not SESSION_NAME.match(cfg.node_id):
+        raise bad("node_id", "use 1..64 of [A-Za-z0-9_.-], starting with a letter or digit")
+    if not 0.05 <= cfg.redis_heartbeat <= 60.0:
+        raise bad("redis_heartbeat", "must be 0.05..60 seconds")
     if cfg.log_level.lower() not in ("debug", "info", "warning", "error"):
         raise bad("log_level", "must be debug, info, warning or error")
     for name, session in cfg.sessions.items():

@@ -390,7 +390,7 @@ def compute_fapu0(
     need(Fapu.ES, eyes, None if left is None or right is None else float(left[0] - right[0]))
     nose = _p(fdp, v, "9.15")
     if nose is None and not {Fapu.ENS, Fapu.MNS} <= set(fdp.fapu0):
-        nose = _substitute_nose_bottom(fdp, v, left, right)
+        nose = _substitute_nose_bottom(fdp, v)
     ens = None
     if left is not None and right is not None and nose is not None:
         ens = float((left[1] + right[1]) / 2.0 - nose[1])
@@ -411,20 +411,17 @@ def compute_fapu0(
 
 
 def estimate_nose_bottom(
-    fdp: Fdp,
-    vertices: NDArray[np.float64],
-    left: NDArray[np.float64] | None = None,
-    right: NDArray[np.float64] | None = None,
+    fdp: Fdp, vertices: NDArray[np.float64]
 ) -> tuple[NDArray[np.float64], int] | None:
-    """A stand-in for FP 9.15 (subnasale), (3,) float64 position and its vertex, or None.
+    """A stand-in for FP 9.15 (subnasale): (3,) float64 position and its vertex, or None.
 
     9.15 is where the nose's underside meets the upper lip: on the midline profile, the
     concave corner between the nose tip 9.3 and the top of the upper lip 8.1 (else 2.2). We
-    take the midline vertex (|x - 9.3.x| within 1 % of the eye separation, else 0.5 % of the face
-    width) between the two heights that lies deepest behind the straight chord 9.3-8.1.
-    Vertices more than one chord length behind it (the back of the head) are not considered.
-    On the MediaPipe canonical face this finds the mapped 9.15 exactly; the nostril borders
-    9.1/9.2 would not do, they sit near the height of the nose tip.
+    take the midline vertex (|x - 9.3.x| within 2 % of the tip-lip chord) between the two
+    heights that lies deepest (along -z) behind the straight chord from 9.3 to 8.1; vertices
+    more than one chord length behind it (the back of the head) are not considered. On the
+    MediaPipe canonical face this finds the mapped 9.15 exactly. The nostril borders 9.1/9.2
+    would not do: they sit near the height of the nose tip (Greta: 1.8 units above this).
     """
     v = np.asarray(vertices, dtype=np.float64)
     tip = _p(fdp, v, "9.3")
@@ -433,16 +430,12 @@ def estimate_nose_bottom(
         lip = _p(fdp, v, "2.2")
     if tip is None or lip is None or not tip[1] > lip[1]:
         return None
-    if left is not None and right is not None and left[0] > right[0]:
-        band = 0.01 * float(left[0] - right[0])
-    else:
-        band = 0.005 * float(np.ptp(v[:, 0]))
+    length = float(np.hypot(lip[1] - tip[1], lip[2] - tip[2]))
     # Depth behind the chord at each vertex's height (positive = deeper into the face).
     slope = (lip[2] - tip[2]) / (lip[1] - tip[1])
     depth = tip[2] + (v[:, 1] - tip[1]) * slope - v[:, 2]
-    length = float(np.hypot(lip[1] - tip[1], lip[2] - tip[2]))
     ok = (
-        (np.abs(v[:, 0] - tip[0]) <= band)
+        (np.abs(v[:, 0] - tip[0]) <= 0.02 * length)
         & (v[:, 1] < tip[1])
         & (v[:, 1] > lip[1])
         & (depth < length)
@@ -456,13 +449,8 @@ def estimate_nose_bottom(
     return v[best].copy(), best
 
 
-def _substitute_nose_bottom(
-    fdp: Fdp,
-    v: NDArray[np.float64],
-    left: NDArray[np.float64] | None,
-    right: NDArray[np.float64] | None,
-) -> NDArray[np.float64] | None:
-    found = estimate_nose_bottom(fdp, v, left, right)
+def _substitute_nose_bottom(fdp: Fdp, v: NDArray[np.float64]) -> NDArray[np.float64] | None:
+    found = estimate_nose_bottom(fdp, v)
     if found is None:
         return None
     pos, vertex = found

@@ -21,6 +21,7 @@ import asyncio
 import contextlib
 import itertools
 import logging
+import math
 import time
 from collections import deque
 from collections.abc import Iterable
@@ -36,6 +37,7 @@ from protocol.faps import FAPS
 from protocol.frame import FapFrame
 from protocol.messages import Codec, DeltaFrame, FapMessage, Status, encode
 
+from .backend import HubBackend, MemoryBackend, SessionSummary, SourceInfo
 from .errors import ServerError
 from .metrics import Metrics
 
@@ -46,6 +48,9 @@ UNIDIRECTIONAL = np.array([f.unidirectional for f in FAPS], dtype=np.bool_)
 
 INBOX_FRAMES = 8
 """Accepted frames a session holds while its processor is busy; older ones are skipped."""
+
+REMOTE_HOLD = 1.0
+"""Seconds after a frame from another node during which the local demo may not resume."""
 
 FAP_KEY = "fap"
 """Output key of compact viewers: they receive FAP frames, not deltas."""
@@ -291,6 +296,11 @@ class Session:
         self.name = name
         self._hub = hub
         self.source: SourceLease | None = None
+        self.remote_source: SourceInfo | None = None
+        """The live source of this session when it is on another node (watched sessions)."""
+        self.watching = False
+        """True while this node receives the session's frames from other nodes."""
+        self.remote_at = -math.inf
         self.latest: Accepted | None = None
         self._inbox: deque[Accepted] = deque()
         self._rerender = False
@@ -353,16 +363,20 @@ class Session:
 
     def status_bytes(self, message: str | None = None) -> bytes:
         now = time.monotonic()
-        source = self.source
         return encode(
             Status(
-                source_present=source is not None,
+                source_present=self.source_present,
                 fps=self.fps_in.rate(now),
                 fps_out=self.fps_out.rate(now),
                 viewers=len(self.viewers),
                 message=message,
             )
         )
+
+    @property
+    def source_present(self) -> bool:
+        """A source publishes into this session, here or (watched) on another node."""
+        return self.source is not None or self.remote_source is not None
 
     def broadcast_status(self, message: str | None = None) -> None:
         data = self.status_bytes(message)
@@ -484,12 +498,20 @@ class Session:
     def snapshot(self) -> dict[str, object]:
         now = time.monotonic()
         source = self.source
+        remote = self.remote_source
+        described: dict[str, object] | None = None
+        if source is not None:
+            described = {
+                "declared_fps": source.fps,
+                "builtin": source.preemptible,
+                "node": self._hub.node_id,
+            }
+        elif remote is not None:
+            described = {"declared_fps": remote.fps, "builtin": False, "node": remote.node}
         return {
             "id": self.name,
-            "source_present": source is not None,
-            "source": None
-            if source is None
-            else {"declared_fps": source.fps, "builtin": source.preemptible},
+            "source_present": described is not None,
+            "source": described,
             "fps_in": self.fps_in.rate(now),
             "fps_out": self.fps_out.rate(now),
             "frames_in": self.frames_in,
@@ -548,15 +570,23 @@ class Hub:
         offload_vertices: int = 5000,
         threads: int = 2,
         max_sessions: int = 256,
+        backend: HubBackend | None = None,
     ) -> None:
         self.faces = faces
         self.metrics = metrics
+        self.backend: HubBackend = backend if backend is not None else MemoryBackend()
+        self.node_id = self.backend.node_id
+        self._watch_tasks: set[asyncio.Task[None]] = set()
         self.offload_vertices = offload_vertices
         self.max_sessions = max_sessions
         self.executor = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="deform")
         self.sessions: dict[str, Session] = {}
         self.closing = False
         self._drained = asyncio.Event()
+
+    async def start(self) -> None:
+        """Connect the backend (other nodes); a single node needs nothing."""
+        await self.backend.start(self)
 
     def session(self, name: str, *, create: bool = True) -> Session | None:
         session = self.sessions.get(name)
@@ -581,6 +611,10 @@ class Hub:
         session = self.session(name)
         assert session is not None
         current = session.source
+        if preemptible and (
+            session.remote_source is not None or time.monotonic() - session.remote_at < REMOTE_HOLD
+        ):
+            raise SessionBusyError(f"session {name!r} has a source on another node")
         if current is not None:
             if not current.preemptible or preemptible:
                 raise SessionBusyError(f"session {name!r} already has a source")
@@ -595,10 +629,34 @@ class Hub:
         )
         return lease
 
+    async def claim_source(self, name: str, fps: float, *, peer: str = "") -> SourceLease:
+        """:meth:`attach_source` for a live source, made exclusive across nodes first.
+
+        Raises :class:`SessionBusyError` when this node or another one has a live source for
+        the session.
+        """
+        session = self.session(name)
+        assert session is not None
+        if session.source is not None and not session.source.preemptible:
+            raise SessionBusyError(f"session {name!r} already has a source")
+        if self.backend.shared:
+            holder = await self.backend.claim_source(name, SourceInfo(self.node_id, fps, peer))
+            if holder is not None:
+                raise SessionBusyError(
+                    f"session {name!r} already has a source (on node {holder.node})"
+                )
+        try:
+            return self.attach_source(name, fps, peer=peer)
+        except (SessionBusyError, HubFullError):
+            self.backend.release_source(name)
+            raise
+
     def detach_source(self, lease: SourceLease, reason: str = "source gone") -> None:
         session = lease.session
         if session.source is not lease:
             return
+        if not lease.preemptible:
+            self.backend.release_source(session.name)
         session.source = None
         session._m_sources.set(0)
         session.last_activity = time.monotonic()
@@ -613,6 +671,8 @@ class Hub:
         if session.source is not lease:
             return False
         session.submit(frame, arrival)
+        if not lease.preemptible and self.backend.shared:
+            self.backend.publish(session.name, encode(FapMessage(frame)))
         return True
 
     def add_viewer(
@@ -622,6 +682,13 @@ class Hub:
         assert session is not None
         viewer = Viewer(session, face_id, codec, compact, peer)
         session._add_viewer(viewer)
+        if self.backend.shared and not session.watching:
+            session.watching = True
+            task = asyncio.get_running_loop().create_task(
+                self._watch(session), name=f"watch-{name}"
+            )
+            self._watch_tasks.add(task)
+            task.add_done_callback(self._watch_tasks.discard)
         log.info(
             "viewer joined session=%s viewer=%d mesh=%s codec=%s compact=%s peer=%s",
             name,
@@ -634,8 +701,13 @@ class Hub:
         return viewer
 
     def remove_viewer(self, viewer: Viewer) -> None:
-        viewer.session._remove_viewer(viewer)
+        session = viewer.session
+        session._remove_viewer(viewer)
         viewer.mailbox.close()
+        if session.watching and not session.viewers:
+            session.watching = False
+            session.remote_source = None
+            self.backend.unwatch(session.name)
         log.info(
             "viewer left session=%s viewer=%d sent=%d drops=%d",
             viewer.session.name,
@@ -675,9 +747,93 @@ class Hub:
 
     async def close(self) -> None:
         self.begin_shutdown()
+        for task in list(self._watch_tasks):
+            task.cancel()
         for session in list(self.sessions.values()):
             await session.close()
+        await self.backend.close()
         self.executor.shutdown(wait=True, cancel_futures=True)
+
+    # -- other nodes (called by the backend) --------------------------------------------------
+    async def _watch(self, session: Session) -> None:
+        """Receive the session's frames from other nodes; late joiners get the current pose."""
+        try:
+            watch = await self.backend.watch(session.name)
+        except Exception:  # the backend logs and degrades; viewers still get local frames
+            log.exception("watch failed session=%s", session.name)
+            return
+        if not session.watching or self.sessions.get(session.name) is not session:
+            return
+        if watch.source is not None:
+            self.remote_source(session.name, watch.source)
+        if (
+            watch.latest is not None
+            and session.latest is None
+            and session.source is None
+            and not session._inbox
+        ):
+            session.submit(watch.latest, time.monotonic())
+
+    def _yield_to_remote(self, session: Session) -> None:
+        """The local demo steps aside for a live source on another node."""
+        lease = session.source
+        if lease is not None and lease.preemptible:
+            lease.end(1000, "preempted by a source on another node")
+            session.source = None
+            session._m_sources.set(0)
+
+    def remote_frame(self, session: str, frame: FapFrame) -> None:
+        s = self.sessions.get(session)
+        if s is None or not s.watching:
+            return
+        if s.source is not None:
+            if not s.source.preemptible:
+                return  # two live sources only while nodes were cut off: the local one wins
+            self._yield_to_remote(s)
+        now = time.monotonic()
+        s.remote_at = now
+        s.submit(frame, now)
+
+    def remote_source(self, session: str, source: SourceInfo | None) -> None:
+        s = self.sessions.get(session)
+        if s is None or not s.watching or (source is not None and source.node == self.node_id):
+            return
+        previous, s.remote_source = s.remote_source, source
+        if source is not None:
+            self._yield_to_remote(s)
+            if previous is None:
+                s.broadcast_status(f"source connected on node {source.node}")
+            log.info("remote source session=%s node=%s", session, source.node)
+        elif previous is not None:
+            s.last_activity = time.monotonic()
+            if s.source is None:
+                # As for a local source: the pose holds and viewers learn the source left.
+                s.broadcast_status("source gone")
+            log.info("remote source gone session=%s node=%s", session, previous.node)
+
+    def backend_changed(self, up: bool) -> None:
+        """Nothing to undo: sessions keep their pose and local sources while Redis is away."""
+
+    def node_summary(self) -> dict[str, SessionSummary]:
+        now = time.monotonic()
+        out: dict[str, SessionSummary] = {}
+        for s in self.sessions.values():
+            lease = s.source
+            live = lease is not None and not lease.preemptible
+            if not s.viewers and not live:
+                continue
+            out[s.name] = {
+                "viewers": len(s.viewers),
+                "source_present": live,
+                "builtin": lease is not None and lease.preemptible,
+                "declared_fps": lease.fps if lease is not None else None,
+                "fps_in": s.fps_in.rate(now),
+                "fps_out": s.fps_out.rate(now),
+                "frames_in": s.frames_in,
+                "frames_out": s.frames_out,
+                "latest_frame": None if s.latest is None else s.latest.frame.number,
+            }
+        return out
 
     def refresh_gauges(self) -> None:
         now = time.monotonic()

@@ -99,6 +99,19 @@ class Metrics:
             "facecast_recorded_frames", "frames written to recordings", ["session"], registry=r
         )
 
+        self.redis_up = Gauge(
+            "facecast_redis_up",
+            "1 while the Redis backend is reachable, 0 while it is not (always 0 without --redis)",
+            registry=r,
+        )
+        self.backend_frames = Counter(
+            "facecast_backend_frames",
+            "FAP frames exchanged with other nodes: published, received, or dropped because "
+            "Redis was unreachable or too slow",
+            ["direction"],
+            registry=r,
+        )
+
     def render(self) -> bytes:
         """The Prometheus text exposition of this registry."""
         return generate_latest(self.registry)

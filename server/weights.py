@@ -27,8 +27,9 @@ Choices where the paper is silent ([impl] in deformation.md), all deterministic:
 * influence sets (§2.5): d_iP is the surface distance of the chosen metric; the set is the
   connected piece, through passing vertices, of the passing vertices around FP_i;
 * search radius: each FP's Dijkstra stops at an upper bound of its farthest neighbour
-  (>= d_cap, the largest d the robust modes allow; times ``support_scale``); faithful mode, whose one-neighbour
-  d = d_12 / cos is unbounded, doubles the radius while passing vertices touch its edge.
+  (>= d_cap, the largest d the robust modes allow; times ``support_scale``); faithful mode,
+  whose one-neighbour d = d_12 / cos is unbounded, doubles the radius while passing vertices
+  touch its edge.
 
 Shapes: vertices (V, 3) float64 mesh units; triangles (F, 3) int; fp_vertices (K,) int64;
 masks (K, 3) bool (True = the FP is a control point along that axis).

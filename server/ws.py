@@ -265,7 +265,7 @@ class Endpoints:
         declared = min(hello.fps, st.config.max_source_fps)
         budget = min(declared * st.config.rate_slack, MAX_FPS)
         try:
-            lease = st.hub.attach_source(hello.session, declared, peer=peer)
+            lease = await st.hub.claim_source(hello.session, declared, peer=peer)
         except (SessionBusyError, HubFullError) as exc:
             conn.fail(CloseCode.TRY_AGAIN_LATER, str(exc))
             await self._close(ws, conn, "source")

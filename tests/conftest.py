@@ -27,3 +27,14 @@ def spec_dir() -> Path:
     if not SPEC.is_dir():
         pytest.skip(f"spec folder {SPEC} is absent (set FACECAST_SHARED)")
     return SPEC
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Run the browser tests last.
+
+    Playwright's sync API keeps an asyncio event loop running in the main thread for as long as
+    its session-scoped fixture lives; any pytest-asyncio test collected after it would then fail
+    with "Runner.run() cannot be called from a running event loop".
+    """
+    browser_dir = ROOT / "tests" / "browser"
+    items.sort(key=lambda item: Path(str(item.fspath)).is_relative_to(browser_dir))

@@ -20,6 +20,7 @@ import asyncio
 import contextlib
 import json
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -59,15 +60,16 @@ def _connect(url: str) -> Any:
     )
 
 
-async def _count(ws: ClientConnection, log: ViewerLog, stop: float) -> None:
+async def _count(ws: ClientConnection, log: ViewerLog, stop_box: list[float]) -> None:
     while True:
-        left = stop - time.monotonic()
+        left = stop_box[0] - time.monotonic()
         if left <= 0:
             return
         try:
-            data = await asyncio.wait_for(ws.recv(), left)
+            # wake at least every half second: a "stop" line may move the stop time earlier
+            data = await asyncio.wait_for(ws.recv(), min(left, 0.5))
         except TimeoutError:
-            return
+            continue
         if isinstance(data, bytes):
             msg = msgpack.unpackb(data, strict_map_key=False)
             if msg.get("type") == "delta":
@@ -84,7 +86,12 @@ def _frame(number: int) -> FapFrame:
 
 
 async def _source(
-    url: str, session: str, fps: float, stop: float, out: dict[str, Any], welcomed: asyncio.Event
+    url: str,
+    session: str,
+    fps: float,
+    stop_box: list[float],
+    out: dict[str, Any],
+    welcomed: asyncio.Event,
 ) -> None:
     async with _connect(f"{url}/ws/source") as ws:
         await ws.send(encode(SourceHello(session, fps)))
@@ -98,7 +105,7 @@ async def _source(
         late: list[int] = []
         out["late"] = late
         try:
-            while time.monotonic() < stop:
+            while time.monotonic() < stop_box[0]:
                 # A frame sent this late was starved by the test machine, not by the server:
                 # it leaves with the backlog in one burst, and the server rightly skips stale
                 # frames of a burst (its inbox keeps 4). Such frames are not held against it.
@@ -175,12 +182,22 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
         if i % 25 == 24:
             await asyncio.sleep(0.05)  # do not hit the server with hundreds of handshakes at once
     await asyncio.gather(*(r.wait() for r in readies))
-    stop = time.monotonic() + args.seconds
-    stop_box[0] = stop
+    stop_box[0] = time.monotonic() + args.seconds
+    loop = asyncio.get_running_loop()
+
+    def watch_stdin() -> None:
+        # "stop" on stdin ends the run early (the test is done); EOF alone does not, so that
+        # a probe started by hand with stdin from /dev/null still runs its --seconds.
+        for line in sys.stdin:
+            if line.strip() == "stop":
+                loop.call_soon_threadsafe(stop_box.__setitem__, 0, time.monotonic())
+                return
+
+    threading.Thread(target=watch_stdin, daemon=True).start()
     source: dict[str, Any] = {}
     welcomed = asyncio.Event()
     source_task = asyncio.create_task(
-        _source(args.ws, args.session, args.fps, stop, source, welcomed)
+        _source(args.ws, args.session, args.fps, stop_box, source, welcomed)
     )
     await asyncio.wait(
         {source_task, asyncio.create_task(welcomed.wait())}, return_when=asyncio.FIRST_COMPLETED
@@ -207,7 +224,7 @@ async def _viewer(
                 # not started yet: keep reading (and discarding) so the socket never backs up
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(ws.recv(), 0.05)
-            await _count(ws, log, stop_box[0])
+            await _count(ws, log, stop_box)
     except ConnectionClosed as exc:
         log.close_code = exc.rcvd.code if exc.rcvd is not None else None
     except (OSError, TimeoutError) as exc:

@@ -8,6 +8,7 @@ loops is bounded in count and time.
 from __future__ import annotations
 
 import base64
+import contextlib
 import json
 import os
 import re
@@ -161,6 +162,7 @@ class Probe:
                 str(self.warmup),
             ],
             cwd=ROOT,
+            stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             text=True,
@@ -182,6 +184,14 @@ class Probe:
             self.kill()
             raise RuntimeError("probe did not get ready:\n" + "\n".join(self.lines[-30:]))
         return self
+
+    def stop(self) -> None:
+        """End the run now (the figures cover what ran so far)."""
+        assert self.proc is not None
+        assert self.proc.stdin is not None
+        with contextlib.suppress(OSError):
+            self.proc.stdin.write("stop\n")
+            self.proc.stdin.flush()
 
     def result(self, timeout: float | None = None) -> dict[str, Any]:
         assert self.proc is not None

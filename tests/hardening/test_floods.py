@@ -83,9 +83,12 @@ async def test_source_flood_is_cut_off_and_reported(hard_server: ServerProcess) 
     """A source at full speed (thousands of fps against 30 declared) is closed with 1008."""
     server = hard_server
     closed_before = metric(server, "facecast_ws_closed_total", role="source", code="1008")
-    probe = Probe(server, "floodwatch", viewers=5, seconds=6.0).start()
+    probe = Probe(server, "floodwatch", viewers=5, seconds=30.0).start()
     try:
+        await asyncio.sleep(1.0)
         flood = await _flood(server, "flood", None, 4.0)
+        await asyncio.sleep(2.0)  # the probe keeps measuring a while after the cut-off
+        probe.stop()
         result = await asyncio.to_thread(probe.result)
     finally:
         probe.kill()

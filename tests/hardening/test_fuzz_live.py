@@ -197,7 +197,7 @@ def raw_garbage_cases(server: ServerProcess, count: int) -> list[str]:
 async def _fuzz_with_probe(
     server: ServerProcess, *, target: int, max_valid: int, budget: float
 ) -> tuple[Tally, dict[str, Any], list[str]]:
-    probe = Probe(server, "fuzzwatch", viewers=1, seconds=budget + 4.0).start()
+    probe = Probe(server, "fuzzwatch", viewers=1, seconds=budget + 30.0).start()
     try:
         cpu0, t0 = sum(process(server).cpu_times()[:2]), time.monotonic()
         tally = await fuzz(server, target_messages=target, max_valid=max_valid, budget=budget)
@@ -205,6 +205,7 @@ async def _fuzz_with_probe(
         tally.server_cpu = (sum(process(server).cpu_times()[:2]) - cpu0) / tally.seconds
         problems = await fixed_cases(server)
         problems += await asyncio.to_thread(raw_garbage_cases, server, 40)
+        probe.stop()
         result = await asyncio.to_thread(probe.result)
     finally:
         probe.kill()

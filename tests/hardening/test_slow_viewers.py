@@ -41,8 +41,14 @@ RSS_GROWTH_MB = 20.0
 async def _slow_reader(server: ServerProcess, session: str, seconds: float) -> dict[str, int]:
     """A viewer that reads one message per second (its client queue holds one message)."""
     got = {"messages": 0}
+    # A small, fixed receive buffer: with autotuning the kernel would absorb megabytes of frames
+    # for this reader, and the test would measure the client's buffers instead of the server.
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 16384)
+    sock.setblocking(False)
+    await asyncio.get_running_loop().sock_connect(sock, ("127.0.0.1", server.port))
     # close_timeout: a client whose queue is full reads the close reply late; do not wait 10 s
-    async with ws_connect(f"{server.ws}/ws/viewer", max_queue=1, close_timeout=1) as ws:
+    async with ws_connect(f"{server.ws}/ws/viewer", max_queue=1, close_timeout=1, sock=sock) as ws:
         await ws.send(encode(ViewerHello(session, None, Codec.F32)))
         deadline = time.monotonic() + seconds
         try:
@@ -104,15 +110,17 @@ def _check(out: dict[str, Any], *, seconds: float, stuck: int) -> None:
         f"{out['rss_after']:.1f} MB"
     )
     assert_fps(result)
-    early = {v["id"]: v for v in out["early"]["viewers"]}
+    early = {v["id"]: v for v in out["early"]["viewers"] if v["codec"] == "f32"}
+    assert len(early) == stuck + 1, out["early"]["viewers"]  # the stuck ones and the slow one
     frames = snap["frames_in"] - out["early"]["frames_in"]  # frames between the snapshots
     span = seconds / 2 - 2.0
-    stalled = [v for v in snap["viewers"] if v["codec"] == "f32" and v["id"] in early]
-    assert len(stalled) == stuck + 1, snap["viewers"]  # the stuck ones and the slow one
-    for v in stalled:
+    # A stalled viewer may also have been cut off between the snapshots (keepalive); one that is
+    # still there must have been sent at most what a 1-fps reader consumes, the rest replaced.
+    for v in snap["viewers"]:
+        if v["id"] not in early:
+            continue
         sent = v["sent"] - early[v["id"]]["sent"]
         drops = v["drops"] - early[v["id"]]["drops"]
-        # full socket: at most what the 1-fps reader consumes is written, the rest replaced
         assert sent <= span + 3, f"a stalled viewer was sent {sent} of {frames} frames"
         assert drops >= frames - span - 4, f"only {drops} of {frames} frames dropped"
     assert out["slow"]["messages"] <= seconds + 20
@@ -143,3 +151,31 @@ async def test_slow_and_stuck_viewers_long_form(hard_server: ServerProcess) -> N
     out = await _run(hard_server, "slowlong", viewers=100, seconds=seconds, stuck=5)
     assert alive(hard_server)
     _check(out, seconds=seconds, stuck=5)
+
+
+@long_form
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+@pytest.mark.xfail(
+    strict=True,
+    reason="BUG: a viewer that never reads is never disconnected: once its socket is full the "
+    "keepalive ping cannot be sent, uvicorn's 20 s ping timeout never fires, and the connection "
+    "(one of the host's 256 slots, plus ~1 MB of kernel buffers) is held for ever "
+    "(server/ws.py _viewer_sender: bound each send with a stall timeout and abort the transport)",
+)
+async def test_stuck_viewer_is_eventually_disconnected(hard_server: ServerProcess) -> None:
+    session = "stuckforever"
+    probe = Probe(hard_server, session, viewers=1, seconds=200.0).start()
+    try:
+        with ExitStack() as stack:
+            _stuck(stack, hard_server, session)
+            deadline = time.monotonic() + 120.0
+            while time.monotonic() < deadline:
+                await asyncio.sleep(5.0)
+                detail = await asyncio.to_thread(session_detail, hard_server, session)
+                if not any(v["codec"] == "f32" for v in detail["viewers"]):
+                    break
+            else:
+                pytest.fail("the stuck viewer was still connected after 120 s")
+    finally:
+        probe.kill()

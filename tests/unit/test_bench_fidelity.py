@@ -132,3 +132,39 @@ def test_real_track_robust_beats_the_baselines(report: dict[str, Any]) -> None:
     assert set(robust["regions"]) >= {"lips", "eyes", "brows", "cheeks", "jaw"}
     for r in results.values():
         assert r["mean_ipd"] == pytest.approx(r["mean"] / report["ipd_mesh_units"])
+
+
+def test_fap_expressible_inputs() -> None:
+    from protocol.feature_points import fp
+
+    points = (fp("2.1"), fp("2.11"), fp("8.3"), fp("11.1"))
+    axes, sign = bf.fap_expressible(points)
+    # 2.1: shift_jaw x, open_jaw y (down only), thrust_jaw z (forward only).
+    assert axes[0].tolist() == [True, True, True]
+    assert sign[0].tolist() == [0.0, -1.0, 1.0]
+    assert not axes[1].any()  # chin corner: no FAP moves it, an anchor
+    assert axes[2].tolist() == [True, True, False]  # outer lip corner: stretch and raise
+    assert not axes[3].any()
+    seen: list[np.ndarray] = []
+
+    def spy(d: np.ndarray) -> np.ndarray:
+        seen.append(d)
+        return d
+
+    d = np.array([[0.1, 0.5, -0.2], [1.0, 1.0, 1.0], [0.3, -0.4, 0.9], [1.0, 1.0, 1.0]])
+    bf.fap_filtered(spy, axes, sign)(d)
+    # open_jaw cannot raise the jaw, thrust_jaw cannot pull it back: those parts are lost.
+    expected = np.zeros((4, 3))
+    expected[0, 0] = 0.1
+    expected[2, :2] = [0.3, -0.4]
+    np.testing.assert_allclose(seen[0], expected)
+
+
+def test_real_track_fap_driven_scores(report: dict[str, Any]) -> None:
+    fap = {r["deformer"]: r for r in report["fap_driven"]["results"]}
+    full = {r["deformer"]: r for r in report["results"]}
+    # A FAP stream carries less than the tracked FPs: every deformer does worse with it.
+    for name in ("paper_robust", "thin_plate_spline"):
+        assert fap[name]["mean"] > full[name]["mean"]
+    assert fap["paper_robust"]["mean"] < fap["none"]["mean"]
+    assert fap["none"]["mean"] == pytest.approx(full["none"]["mean"])

@@ -205,7 +205,8 @@ def test_compute_fapu0_pupils_and_overrides() -> None:
 
 def test_compute_fapu0_missing_points_named() -> None:
     mesh = toy_mesh()
-    points = {k: {"vertex": i} for i, k in enumerate(LABELS) if k not in ("9.15", "8.4")}
+    # without 9.15 *and* the nose tip 9.3 no subnasale substitute can be estimated
+    points = {k: {"vertex": i} for i, k in enumerate(LABELS) if k not in ("9.15", "9.3", "8.4")}
     fdp = resolve_fdp(parse_json(json.dumps(doc(points)), "t.json"), mesh)
     with pytest.raises(FdpError, match=r"t\.json: cannot measure FAPU: ENS0 needs .*9\.15") as e:
         compute_fapu0(fdp, mesh.vertices)

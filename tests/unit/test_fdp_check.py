@@ -63,10 +63,8 @@ def test_opened_demo_face_is_clean(package: Path, demo_raw: RawFdp) -> None:
 def test_greta_head(realdata: Path) -> None:
     mesh = load_mesh(realdata / "meshes/greta_head/greta_head.obj")
     findings = check_fdp(mesh, realdata / "meshes/greta_head/greta_FDPs.txt")
-    errors = codes(findings, Severity.ERROR)
-    assert list(errors) == ["fapu"]  # 9.15 is a placeholder: ENS0 and MNS0 cannot be measured
-    fapu = next(f for f in findings if f.code == "fapu" and f.severity is Severity.ERROR)
-    assert "MNS0 needs feature points 9.15 and 2.2" in fapu.message
+    # 9.15 is a placeholder there: ENS0 and MNS0 come from the estimated subnasale instead
+    assert not codes(findings, Severity.ERROR)
     warnings = codes(findings, Severity.WARNING)
     assert set(warnings["far"]) == {"6.1", "6.2", "6.3", "6.4"}  # tongue points, no tongue
     assert "closed" not in codes(findings)  # the head's mouth and eyes are open

@@ -1,0 +1,332 @@
+"""Two (or three) real ``facecast serve --redis`` nodes sharing sessions through a real Redis.
+
+Redis is Debian's ``redis-server`` on 127.0.0.1 at a free port, without persistence, in a tmp
+dir; the tests skip when it is not installed. Shown here: a source on node A reaches viewers on
+node B with every frame in order; a viewer joining B late gets the current pose; a stopped node's
+source reconnects to another node and the session goes on; a Redis restart is survived by both
+nodes within 5 s without restarting them; a two-node load test (smoke size).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import shutil
+import socket
+import subprocess
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import httpx
+import pytest
+
+from protocol.messages import Codec, DeltaFrame, FapMessage, SourceHello, Status, Welcome, encode
+
+from .conftest import (
+    ServerProcess,
+    collect_deltas,
+    frame,
+    recv_message,
+    recv_until,
+    send_frames,
+    source,
+    viewer,
+    ws_connect,
+)
+
+REDIS_SERVER = shutil.which("redis-server") or "/usr/bin/redis-server"
+pytestmark = pytest.mark.skipif(
+    not Path(REDIS_SERVER).is_file(),
+    reason="redis-server is not installed (Debian package redis-server; make system-packages)",
+)
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+@dataclass
+class RedisProcess:
+    """``redis-server`` on 127.0.0.1:``port``, no persistence, working dir ``folder``."""
+
+    port: int
+    folder: Path
+    proc: subprocess.Popen[bytes] | None = None
+
+    @property
+    def url(self) -> str:
+        return f"redis://127.0.0.1:{self.port}/0"
+
+    def start(self) -> RedisProcess:
+        self.proc = subprocess.Popen(
+            [
+                REDIS_SERVER,
+                "--bind",
+                "127.0.0.1",
+                "--port",
+                str(self.port),
+                "--save",
+                "",
+                "--appendonly",
+                "no",
+                "--dir",
+                str(self.folder),
+                "--protected-mode",
+                "yes",
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            with (
+                contextlib.suppress(OSError),
+                socket.create_connection(("127.0.0.1", self.port), timeout=0.2) as sock,
+            ):
+                sock.sendall(b"PING\r\n")
+                if sock.recv(16).startswith(b"+PONG"):
+                    return self
+            time.sleep(0.05)
+        self.kill()
+        raise RuntimeError(f"redis-server did not answer on port {self.port}")
+
+    def kill(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(5)
+
+
+@pytest.fixture(scope="module")
+def redis(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RedisProcess]:
+    server = RedisProcess(free_port(), tmp_path_factory.mktemp("redis")).start()
+    yield server
+    server.kill()
+
+
+def node(weights_cache: Path, redis: RedisProcess, name: str) -> ServerProcess:
+    return ServerProcess(
+        ["--cache-dir", str(weights_cache), "--redis", redis.url, "--node-id", name],
+        env={
+            "FACECAST_REDIS_HEARTBEAT": "0.5",
+            "FACECAST_SOURCE_IDLE_TIMEOUT": "20",
+            "FACECAST_MAX_CONNECTIONS_PER_HOST": "0",
+        },
+    ).start()
+
+
+@pytest.fixture(scope="module")
+def cluster(weights_cache: Path, redis: RedisProcess) -> Iterator[tuple[ServerProcess, ...]]:
+    a = node(weights_cache, redis, "node-a")
+    b = node(weights_cache, redis, "node-b")
+    yield a, b
+    a.stop()
+    b.stop()
+
+
+async def health(server: ServerProcess) -> dict[str, object]:
+    async with httpx.AsyncClient(base_url=server.base, timeout=3.0) as http:
+        data: dict[str, object] = (await http.get("/healthz")).json()
+        return data
+
+
+async def wait_for(predicate: object, seconds: float) -> float:
+    """Poll the async ``predicate`` until it is true; returns the seconds it took."""
+    start = time.monotonic()
+    while True:
+        if await predicate():  # type: ignore[operator]
+            return time.monotonic() - start
+        if time.monotonic() - start > seconds:
+            raise AssertionError(f"condition not met within {seconds} s")
+        await asyncio.sleep(0.05)
+
+
+async def test_source_on_a_reaches_viewers_on_b_every_frame_in_order(
+    cluster: tuple[ServerProcess, ...],
+) -> None:
+    a, b = cluster
+    session = "redis-order"
+    async with (
+        viewer(b, session, Codec.F32) as (v1, info),
+        viewer(b, session, Codec.Q16Z) as (v2, _),
+    ):
+        await asyncio.sleep(0.3)  # B subscribes to the session's channel
+        async with source(a, session) as src:
+            status = await recv_until(v1, Status)  # the source on A is announced on B
+            assert status.source_present
+            numbers = range(1, 61)
+            sender = asyncio.create_task(send_frames(src, numbers, fps=30.0))
+            got1, _ = await collect_deltas(v1, numbers[-1])
+            got2, _ = await collect_deltas(v2, numbers[-1])
+            await sender
+            # Every frame, in order, to each viewer of the other node.
+            assert [d.number for d in got1] == list(numbers)
+            assert [d.number for d in got2] == list(numbers)
+            assert info.vertices > 0
+            async with httpx.AsyncClient(base_url=b.base, timeout=3.0) as http:
+                snap = (await http.get(f"/api/sessions/{session}")).json()
+                listed = {s["id"]: s for s in (await http.get("/api/sessions")).json()}
+            # B answers for the cluster: the source is on A, the viewers on B.
+            assert snap["source_present"]
+            nodes = {n["node"]: n for n in snap["nodes"]}
+            assert nodes["node-a"]["source_present"]
+            assert nodes["node-b"]["viewers"] == 2
+            assert listed[session]["viewers"] == 2
+            # Each frame was deformed on B, once, from the FAP frame that came through Redis.
+            metrics = httpx.get(f"{b.base}/metrics", timeout=3.0).text
+            assert "facecast_redis_up 1.0" in metrics
+            received = [line for line in metrics.splitlines() if 'direction="received"' in line]
+            assert received
+            assert float(received[0].split()[-1]) >= 60
+
+
+async def test_late_viewer_on_b_gets_the_current_pose(cluster: tuple[ServerProcess, ...]) -> None:
+    a, b = cluster
+    session = "redis-late"
+    async with source(a, session) as src:
+        await send_frames(src, range(1, 11), fps=30.0)
+        await asyncio.sleep(0.3)
+        # Nobody on B watched this session before: the pose comes from the latest-frame key.
+        async with viewer(b, session, Codec.F32) as (v, _):
+            delta = await recv_until(v, DeltaFrame, seconds=5.0)
+            assert delta.number == 10
+            # And the live stream follows.
+            await send_frames(src, range(11, 14), fps=30.0)
+            got, _ = await collect_deltas(v, 13)
+            assert [d.number for d in got] == [11, 12, 13]
+
+
+async def test_second_source_on_another_node_is_refused(
+    cluster: tuple[ServerProcess, ...],
+) -> None:
+    a, b = cluster
+    session = "redis-exclusive"
+    async with source(a, session):
+        async with ws_connect(f"{b.ws}/ws/source") as ws:
+            await ws.send(encode(SourceHello(session, 30.0, None)))
+            with pytest.raises(Exception, match="1013"):
+                while True:
+                    await recv_message(ws)
+
+
+async def test_redis_restart_both_nodes_recover_within_5_s(
+    cluster: tuple[ServerProcess, ...], redis: RedisProcess
+) -> None:
+    a, b = cluster
+    session = "redis-restart"
+    async with viewer(b, session, Codec.F32) as (v, _), source(a, session) as src:
+        await asyncio.sleep(0.3)
+        await send_frames(src, range(1, 6), fps=30.0)
+        got, _ = await collect_deltas(v, 5)
+        assert got[-1].number == 5
+
+        redis.kill()
+
+        async def both_down() -> bool:
+            return all((await health(n)).get("redis") == "down" for n in (a, b))
+
+        await wait_for(both_down, 5.0)
+        assert (await health(a))["status"] == "degraded"
+        # A keeps serving its own viewers while Redis is away.
+        async with viewer(a, session, Codec.F32) as (local, _):
+            await send_frames(src, range(6, 9), fps=30.0)
+            delta = await recv_until(local, DeltaFrame)
+            assert delta.number >= 6
+
+        redis.start()  # same port, empty: no keys survive
+        restarted = time.monotonic()
+
+        async def both_up() -> bool:
+            return all((await health(n)).get("redis") == "up" for n in (a, b))
+
+        await wait_for(both_up, 5.0)
+        # Frames flow A -> B again, with no restart of either node.
+        number = 100
+        deadline = restarted + 5.0
+        while True:
+            await src.send(encode(FapMessage(frame(number))))
+            number += 1
+            with contextlib.suppress(TimeoutError):
+                msg = await recv_message(v, 0.1)
+                if isinstance(msg, DeltaFrame) and msg.number >= 100:
+                    break
+            assert time.monotonic() < deadline, "no frame from A on B within 5 s of the restart"
+        recovered = time.monotonic() - restarted
+        assert recovered < 5.0
+        for n in (a, b):
+            assert n.proc is not None and n.proc.poll() is None
+            assert n.logged("redis down") and n.logged("redis up")
+
+
+async def test_node_stopped_source_reconnects_to_b_and_session_goes_on(
+    cluster: tuple[ServerProcess, ...], redis: RedisProcess, weights_cache: Path
+) -> None:
+    _, b = cluster
+    c = node(weights_cache, redis, "node-c")
+    session = "redis-failover"
+    try:
+        async with viewer(b, session, Codec.F32) as (v, _):
+            await asyncio.sleep(0.3)
+            async with ws_connect(f"{c.ws}/ws/source") as src:
+                await src.send(encode(SourceHello(session, 30.0, None)))
+                await recv_until(src, Welcome)
+                await send_frames(src, range(1, 11), fps=30.0)
+                got, _ = await collect_deltas(v, 10)
+                assert [d.number for d in got] == list(range(1, 11))
+                stopping = asyncio.create_task(asyncio.to_thread(c.stop))
+                with contextlib.suppress(Exception):
+                    while True:  # until node C closes the source (1001)
+                        await recv_message(src, 10.0)
+                await stopping
+            statuses: list[Status] = []
+            with contextlib.suppress(TimeoutError):
+                while True:
+                    msg = await recv_message(v, 1.0)
+                    if isinstance(msg, Status):
+                        statuses.append(msg)
+                        if not msg.source_present:
+                            break
+            assert statuses and not statuses[-1].source_present  # viewers learn of the loss
+            # The source reconnects to B (its claim was released when C stopped).
+            for _attempt in range(20):
+                async with ws_connect(f"{b.ws}/ws/source") as src:
+                    await src.send(encode(SourceHello(session, 30.0, None)))
+                    reply = await recv_message(src)
+                    if not isinstance(reply, Welcome):
+                        await asyncio.sleep(0.25)
+                        continue
+                    await send_frames(src, range(11, 21), fps=30.0)
+                    got, _ = await collect_deltas(v, 20)
+                    assert [d.number for d in got] == list(range(11, 21))
+                    break
+            else:
+                raise AssertionError("node B never accepted the source after node C stopped")
+    finally:
+        c.stop()
+
+
+def test_two_node_loadtest_smoke(cluster: tuple[ServerProcess, ...]) -> None:
+    """Viewers on both nodes at once, the source on the first: frames cross through Redis."""
+    from client.loadtest import LoadtestConfig, run_loadtest
+
+    a, b = cluster
+    cfg = LoadtestConfig(
+        url=a.ws,
+        extra_urls=(b.ws,),
+        session="redis-load",
+        steps=(20,),
+        seconds=2.0,
+        processes=2,
+        warmup=0.5,
+    )
+    lines: list[str] = []
+    report = asyncio.run(run_loadtest(cfg, lines.append))
+    (step,) = report["steps"]
+    assert report["config"]["urls"] == [a.ws, b.ws]
+    assert step["connected"] == 20, step["errors"]
+    assert 20.0 < step["fps_median"] < 32.0
+    assert [s["url"] for s in step["servers"]] == [a.ws, b.ws]
+    assert lines
