@@ -1,11 +1,18 @@
 # Two facecast nodes behind nginx, sharing sessions through Redis, with a replayer as source.
-# Start: docker compose -f docker/compose.yaml up --build ; open http://localhost:8080/
-# Tokens come from the environment (FACECAST_SOURCE_TOKEN, FACECAST_ADMIN_TOKEN), never the file.
+#   export FACECAST_SOURCE_TOKEN=... FACECAST_ADMIN_TOKEN=...   (8+ characters each)
+#   docker compose -f docker/compose.yaml up --build
+#   open http://localhost:8080/?session=live   (the replayer's session; any node serves it)
+# Tokens come from the environment, never from this file.
 name: facecast
+
+x-build: &build
+  context: ..
+  dockerfile: docker/Dockerfile
 
 services:
   redis:
     image: redis:7-alpine
+    # Sessions are live state: nothing to persist.
     command: ["redis-server", "--save", "", "--appendonly", "no"]
     healthcheck:
       test: ["CMD", "redis-cli", "ping"]
@@ -14,14 +21,15 @@ services:
       retries: 5
 
   node-a: &node
-    build:
-      context: ..
-      dockerfile: docker/Dockerfile
+    build: *build
+    image: facecast:local
     command: ["serve", "--host", "0.0.0.0", "--port", "8765", "--redis", "redis://redis:6379/0"]
     environment:
       FACECAST_SOURCE_TOKEN: ${FACECAST_SOURCE_TOKEN:?set a source token}
       FACECAST_ADMIN_TOKEN: ${FACECAST_ADMIN_TOKEN:?set an admin token}
       FACECAST_NODE_ID: node-a
+      # Every connection reaches a node from the proxy's one address: no per-address cap.
+      FACECAST_MAX_CONNECTIONS_PER_HOST: "0"
     depends_on:
       redis:
         condition: service_healthy
@@ -34,6 +42,7 @@ services:
       FACECAST_SOURCE_TOKEN: ${FACECAST_SOURCE_TOKEN:?set a source token}
       FACECAST_ADMIN_TOKEN: ${FACECAST_ADMIN_TOKEN:?set an admin token}
       FACECAST_NODE_ID: node-b
+      FACECAST_MAX_CONNECTIONS_PER_HOST: "0"
 
   proxy:
     image: nginx:1.27-alpine
@@ -42,13 +51,15 @@ services:
     ports:
       - "8080:8080"
     depends_on:
-      - node-a
-      - node-b
+      node-a:
+        condition: service_healthy
+      node-b:
+        condition: service_healthy
 
   replayer:
-    build:
-      context: ..
-      dockerfile: docker/Dockerfile
+    build: *build
+    image: facecast:local
+    # Through the proxy like any client: if its node goes away it reconnects to the other.
     command:
       - "replay"
       - "/app/docker/animation.fap"
@@ -59,7 +70,6 @@ services:
       - "--loop"
       - "--token"
       - "${FACECAST_SOURCE_TOKEN:?set a source token}"
-    volumes:
-      - ./animation.fap:/app/docker/animation.fap:ro
     depends_on:
       - proxy
+    restart: on-failure

@@ -60,6 +60,7 @@ BATCH_FRAMES = 64
 LATEST_TTL = 3600
 """Seconds the latest pose of a session outlives its last frame."""
 CLOSE_SECONDS = 2.0
+RECONCILE_SECONDS = 0.5
 
 _FAILURES = (RedisError, OSError)
 
@@ -251,21 +252,23 @@ class RedisBackend(HubBackend):
             pubsub = self._redis.pubsub(ignore_subscribe_messages=True)
             try:
                 # A channel of its own keeps the connection subscribed with no session watched.
-                await pubsub.subscribe(
-                    f"{self.prefix}node-channel:{self.node_id}",
-                    *(self.channel(s) for s in sorted(self._watched)),
-                )
+                await pubsub.subscribe(self._node_channel)
                 self._pubsub = pubsub
+                await self._reconcile(pubsub)
                 await self._beat()
                 if not first:
                     self.reconnects += 1
                 first = False
                 self._set_up(True)
                 delay = BACKOFF_FIRST
+                checked = time.monotonic()
                 while True:
-                    message = await pubsub.get_message(timeout=1.0)
+                    message = await pubsub.get_message(timeout=RECONCILE_SECONDS)
                     if message is not None and message.get("type") == "message":
                         self._on_message(message["channel"], message["data"])
+                    if time.monotonic() - checked >= RECONCILE_SECONDS:
+                        checked = time.monotonic()
+                        await self._reconcile(pubsub)
             except asyncio.CancelledError:
                 raise
             except _FAILURES as exc:
@@ -276,6 +279,21 @@ class RedisBackend(HubBackend):
                     await pubsub.aclose()
             await asyncio.sleep(delay)
             delay = min(2 * delay, BACKOFF_MAX)
+
+    async def _reconcile(self, pubsub: PubSub) -> None:
+        """Subscribe to every watched session's channel and only those (a safety net: watch
+        and unwatch do it at once, but may race with a reconnect)."""
+        wanted = {self.channel(s).encode() for s in self._watched}
+        have = {_bytes(c) for c in pubsub.channels}
+        have.discard(self._node_channel.encode())
+        if wanted - have:
+            await pubsub.subscribe(*sorted(wanted - have))
+        if have - wanted:
+            await pubsub.unsubscribe(*sorted(have - wanted))
+
+    @property
+    def _node_channel(self) -> str:
+        return f"{self.prefix}node-channel:{self.node_id}"
 
     def _on_message(self, channel: bytes, data: bytes) -> None:
         name = channel.decode("utf-8", "replace")
@@ -395,8 +413,8 @@ class RedisBackend(HubBackend):
     async def watch(self, session: str) -> Watch:
         self._watched.add(session)
         pubsub = self._pubsub
-        if pubsub is None or not self._up:
-            return Watch(None, None)  # resubscribed (and resynced) when Redis is back
+        if pubsub is None:
+            return Watch(None, None)  # the reader subscribes (and resyncs) once connected
         try:
             await pubsub.subscribe(self.channel(session))
             raw_source, raw_latest = await self._redis.mget(

@@ -92,7 +92,9 @@ class Face:
         self.feature_points: tuple[FeaturePoint, ...] = tuple(fdp.points)
         self._fp_pos = {fp: k for k, fp in enumerate(self.feature_points)}
         self.weights = _attach_rigid_rows(weights, fdp, self._fp_pos)
-        self.operator = DeformOperator(self.weights, self.feature_points, self.fapu)
+        self.operator = DeformOperator(
+            self.weights, self.feature_points, self.fapu, links=fdp.links
+        )
         self.highlevel = HighLevel(fdp.viseme_profiles, fdp.expression_profiles, fdp.source)
         pivot = fdp.head_pivot
         if pivot is None:
@@ -457,6 +459,7 @@ def _check_fdp(fdp: Fdp, mesh: Mesh) -> None:
                 f"{p.vertex}; give each its own vertex"
             )
         owner[p.vertex] = fp
+    fdp.check_links()  # links may have been edited after loading (detach_far_points drops them)
     if fdp.head_pivot is not None and not np.all(np.isfinite(fdp.head_pivot)):
         raise FdpError(f"{fdp.source}: head pivot {fdp.head_pivot.tolist()} is not finite")
     for part in fdp.rigid_parts:

@@ -27,9 +27,11 @@ from .fdp_formats import (
     RawFdp,
     RawPoint,
     RawRigidPart,
+    check_links,
     dump_json,
     parse_fdp_file,
 )
+from .fdp_formats import FdpLink as FdpLink  # re-exported: Fdp.links holds them
 from .mesh import Mesh
 
 log = logging.getLogger(__name__)
@@ -81,6 +83,9 @@ class Fdp:
     centres of a face without eyeballs; (3,) float64 positions. Used for FAPU, never deformed.
     ``head_pivot_estimated``: the pivot was estimated (no 7.1 / head_pivot in the file).
     ``warnings``: what was skipped or guessed while loading (also logged).
+    ``links``: follower -> :class:`FdpLink`: the follower also moves with its leader's
+    FAP-driven displacement, scaled per axis (a rigid jaw: the chin points follow 2.1). Both
+    points are in ``points``; no leader is itself a follower (checked here, FdpError).
     """
 
     points: dict[FeaturePoint, FdpPoint]
@@ -94,9 +99,26 @@ class Fdp:
     head_pivot_estimated: bool = False
     warnings: list[str] = field(default_factory=list)
     mesh_name: str | None = None
+    links: dict[FeaturePoint, FdpLink] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.points = dict(sorted(self.points.items()))
+        self.links = dict(sorted(self.links.items()))
+        self.check_links()
+
+    def check_links(self) -> None:
+        """FdpError naming the source and the point for a link that cannot be applied: a
+        follower or leader that is not a feature point on the mesh, a self-link or a chain."""
+        check_links(self.links, self.source)
+        for follower, link in self.links.items():
+            for role, key in (("following point", follower), ("leader", link.leader)):
+                if key in self.points:
+                    continue
+                where = "is kept off the mesh" if key in self.reference_points else "is not defined"
+                raise FdpError(
+                    f"{self.source}: links.{follower}: the {role} {key} {where}, so nothing "
+                    f"can move it; link two feature points that are on the mesh"
+                )
 
     def vertex(self, label: str | FeaturePoint) -> int:
         """The vertex of a feature point; FdpError naming the point when it is not defined."""
@@ -182,6 +204,7 @@ def resolve_fdp(raw: RawFdp, mesh: Mesh, *, strict: bool = True) -> Fdp:
         )
 
     parts = [_resolve_part(rr, mesh, src) for rr in raw.rigid_parts]
+    links = _resolve_links(raw, points, references, strict, warnings)
 
     head_pivot: NDArray[np.float64] | None = None
     estimated = False
@@ -202,6 +225,7 @@ def resolve_fdp(raw: RawFdp, mesh: Mesh, *, strict: bool = True) -> Fdp:
         reference_points=references,
         warnings=warnings,
         mesh_name=raw.mesh,
+        links=links,
     )
     if fdp.head_pivot is None:
         fdp.head_pivot = estimate_head_pivot(fdp, mesh)
@@ -215,6 +239,30 @@ def resolve_fdp(raw: RawFdp, mesh: Mesh, *, strict: bool = True) -> Fdp:
     for w in warnings:
         log.info("%s", w)
     return fdp
+
+
+def _resolve_links(
+    raw: RawFdp,
+    points: dict[FeaturePoint, FdpPoint],
+    references: dict[FeaturePoint, NDArray[np.float64]],
+    strict: bool,
+    warnings: list[str],
+) -> dict[FeaturePoint, FdpLink]:
+    """The links whose two points are on the mesh; the others are errors (``strict``) or are
+    dropped with a warning (the lint and the importers, which go on to report the rest)."""
+    out: dict[FeaturePoint, FdpLink] = {}
+    for follower, link in raw.links.items():
+        bad = next((k for k in (follower, link.leader) if k not in points), None)
+        if bad is None:
+            out[follower] = link
+            continue
+        role = "following point" if bad == follower else "leader"
+        where = "is kept off the mesh" if bad in references else "is not defined in points"
+        problem = f"{raw.source}: links.{follower}: the {role} {bad} {where}"
+        if strict:
+            raise FdpError(f"{problem}; link two feature points that are on the mesh")
+        warnings.append(f"{problem}; the link is dropped")
+    return out
 
 
 def _vertex_of(rp: RawPoint, mesh: Mesh, src: str, warnings: list[str]) -> tuple[int, float | None]:
@@ -304,6 +352,7 @@ def fdp_to_raw(fdp: Fdp) -> RawFdp:
         raw.head_pivot = (float(hp[0]), float(hp[1]), float(hp[2]))
     raw.visemes = {k: dict(v) for k, v in fdp.viseme_profiles.items()}
     raw.expressions = {k: dict(v) for k, v in fdp.expression_profiles.items()}
+    raw.links = dict(fdp.links)
     return raw
 
 
@@ -524,5 +573,12 @@ def detach_far_points(fdp: Fdp, mesh: Mesh, tolerance: float | None = None) -> l
             del fdp.points[key]
             if point.given_position is not None:
                 fdp.reference_points[key] = point.given_position.copy()
+            for follower, link in list(fdp.links.items()):
+                if key in (follower, link.leader):
+                    del fdp.links[follower]
+                    notes.append(
+                        f"{fdp.source}: the link {follower} -> {link.leader} is dropped: FP "
+                        f"{key} is off the mesh"
+                    )
     fdp.reference_points = dict(sorted(fdp.reference_points.items()))
     return notes

@@ -87,6 +87,24 @@ class RawRigidPart:
     item: str = ""
 
 
+LINK_FACTOR_LIMIT = 2.0
+"""Link factors must lie in [-2, 2]: a follower moving more than twice its leader is a typo."""
+
+
+@dataclass(frozen=True)
+class FdpLink:
+    """A feature point that follows another FP's FAP-driven displacement (a rigid jaw).
+
+    ``leader``: the FP whose FAP rows are copied. ``factor``: (fx, fy, fz) per axis, each finite
+    and in [-2, 2]: along axis a the follower moves ``factor[a]`` x the leader's displacement
+    on that axis, on top of whatever its own FAPs do. Links are one level deep: a leader is
+    never itself a follower.
+    """
+
+    leader: FeaturePoint
+    factor: tuple[float, float, float] = (1.0, 1.0, 1.0)
+
+
 @dataclass
 class XfaceInfluence:
     """One Xface ``<fdp>`` item's area of influence (kept for reference; not used to deform).
@@ -117,6 +135,8 @@ class RawFdp:
     influences: list[XfaceInfluence] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     comment: str | None = None
+    links: dict[FeaturePoint, FdpLink] = field(default_factory=dict)
+    """follower -> link; only ``facecast-fdp/1`` JSON has links (Xface/Greta files have none)."""
 
 
 # -- helpers --------------------------------------------------------------------------------------
@@ -213,7 +233,7 @@ def parse_json(text: str, source: str) -> RawFdp:
         raise _fail(src, "format", f"is {doc.get('format')!r}", f'set "format": "{FORMAT_ID}"')
     known = {
         "format", "comment", "mesh", "points", "fapu0", "rigid_parts", "head_pivot",
-        "visemes", "expressions",
+        "visemes", "expressions", "links",
     }  # fmt: skip
     unknown = sorted(set(doc) - known)
     if unknown:
@@ -318,7 +338,82 @@ def parse_json(text: str, source: str) -> RawFdp:
         raw.head_pivot = _finite_triplet(src, "head_pivot", doc["head_pivot"])
     raw.visemes = _parse_profiles(src, "visemes", doc.get("visemes"), 14)
     raw.expressions = _parse_profiles(src, "expressions", doc.get("expressions"), 6)
+    raw.links = _parse_links(src, doc.get("links"))
     return raw
+
+
+def _parse_factor(src: str, item: str, value: Any) -> tuple[float, float, float]:
+    fix = f"give a number or [fx, fy, fz], each in [-{LINK_FACTOR_LIMIT:g}, {LINK_FACTOR_LIMIT:g}]"
+    if isinstance(value, list):
+        if len(value) != 3:
+            raise _fail(src, item, f"expected [fx, fy, fz], got {value!r}", fix)
+        factor = tuple(_finite_number(src, item, c) for c in value)
+    else:
+        v = _finite_number(src, item, value)
+        factor = (v, v, v)
+    fx, fy, fz = factor
+    if not all(abs(c) <= LINK_FACTOR_LIMIT for c in factor):
+        raise _fail(src, item, f"factor {value!r} is outside [-2, 2]", fix)
+    return (fx, fy, fz)
+
+
+def _parse_links(src: str, value: Any) -> dict[FeaturePoint, FdpLink]:
+    """``{"2.10": {"follow": "2.1", "factor": 1.0}, ...}`` -> follower -> :class:`FdpLink`.
+
+    Checks what needs no mesh: labels, factors, no self-links and no chains (see
+    :func:`check_links`); whether the points are on the mesh is checked on resolution.
+    """
+    if value is None:
+        return {}
+    example = '{"2.10": {"follow": "2.1", "factor": 1.0}}'
+    if not isinstance(value, dict):
+        raise _fail(src, "links", "expected an object keyed by the following point", example)
+    links: dict[FeaturePoint, FdpLink] = {}
+    for label, spec in value.items():
+        item = f"links.{label}"
+        follower = _parse_fp(src, item, label)
+        if not isinstance(spec, dict):
+            raise _fail(src, item, f"expected an object, got {spec!r}", example)
+        extra = set(spec) - {"follow", "factor", "comment"}
+        if extra:
+            raise _fail(src, f"{item}.{sorted(extra)[0]}", "unknown field", "remove it")
+        if not isinstance(spec.get("follow"), str):
+            raise _fail(src, f"{item}.follow", "missing or not a label", '"follow": "2.1"')
+        leader = _parse_fp(src, f"{item}.follow", spec["follow"])
+        factor = _parse_factor(src, f"{item}.factor", spec.get("factor", 1.0))
+        if follower in links:
+            raise _fail(src, item, f"feature point {follower} is linked twice", "keep one link")
+        links[follower] = FdpLink(leader=leader, factor=factor)
+    check_links(links, src)
+    return dict(sorted(links.items()))
+
+
+def check_links(links: dict[FeaturePoint, FdpLink], source: str) -> None:
+    """FdpError for a point that follows itself or a leader that is itself a follower.
+
+    Links are applied once, to the FAP rows of the leader (its own FAPs only), so a chain
+    2.13 -> 2.11 -> 2.1 would silently not propagate; it is rejected instead.
+    """
+    for follower, link in links.items():
+        item = f"links.{follower}"
+        if link.leader == follower:
+            raise _fail(source, item, f"feature point {follower} follows itself", "remove the link")
+        if link.leader in links:
+            upstream = links[link.leader].leader
+            raise _fail(
+                source,
+                item,
+                f"{follower} follows {link.leader}, which itself follows {upstream}; links are "
+                "one level deep",
+                f'make {follower} follow {upstream} directly ("follow": "{upstream}")',
+            )
+
+
+def link_factor_json(factor: tuple[float, float, float]) -> float | list[float]:
+    """A factor as written in JSON: one number when the three axes agree."""
+    if factor[0] == factor[1] == factor[2]:
+        return round(float(factor[0]), 6)
+    return [round(float(c), 6) for c in factor]
 
 
 def dump_json(raw: RawFdp) -> str:
@@ -365,6 +460,11 @@ def dump_json(raw: RawFdp) -> str:
     if raw.expressions:
         doc["expressions"] = {
             str(k): {str(f): v for f, v in p.items()} for k, p in raw.expressions.items()
+        }
+    if raw.links:
+        doc["links"] = {
+            fp.label: {"follow": link.leader.label, "factor": link_factor_json(link.factor)}
+            for fp, link in sorted(raw.links.items())
         }
     return _render(doc)
 

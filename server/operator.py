@@ -13,7 +13,7 @@ and writes 12 bytes of output. scipy's CSR product on the same weights is the fl
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numba
@@ -23,7 +23,8 @@ from numpy.typing import NDArray
 from protocol.faps import FAPS, NUM_FAPS, Fapu, Motion
 from protocol.feature_points import FeaturePoint
 
-from .errors import WeightsError
+from .errors import FdpError, WeightsError
+from .fdp_formats import FdpLink
 from .geodesic import unique_int
 from .weights import Weights
 
@@ -32,13 +33,23 @@ MAX_FEATURE_POINTS = 255
 
 
 def fap_matrix(
-    feature_points: Sequence[FeaturePoint], fapu: dict[Fapu, float]
+    feature_points: Sequence[FeaturePoint],
+    fapu: dict[Fapu, float],
+    *,
+    links: Mapping[FeaturePoint, FdpLink] | None = None,
+    masks: NDArray[np.bool_] | None = None,
 ) -> NDArray[np.float64]:
     """A (3K, 68) float64: FAP values (FAP units) -> FP displacements (mesh units).
 
     Row ``3 k + axis`` is FP ``feature_points[k]`` along x/y/z. Translation FAP n moves its FP
     along ``sign x axis`` by ``value x fapu[unit]`` (``fapu`` holds FAPU0/1024 per unit).
     FAPs whose FP is not on this face, rotations, and pupil scaling get zero columns.
+
+    ``masks`` (K, 3) bool: an FP is a control point only along its masked axes (§4), so its
+    rows on the other axes are zero. ``links`` (follower -> :class:`FdpLink`): then
+    ``row(follower, a) += factor[a] x row(leader, a)``, with the leader's rows as its own FAPs
+    and mask make them (one level: links never feed each other). Both points must be in
+    ``feature_points`` (FdpError otherwise; :class:`~server.fdp.Fdp` guarantees it).
     """
     pos = {fp: k for k, fp in enumerate(feature_points)}
     a = np.zeros((3 * len(feature_points), NUM_FAPS))
@@ -52,6 +63,31 @@ def fap_matrix(
         if unit is None:
             continue
         a[3 * pos[fp] + int(f.axis), f.index] += f.sign * unit
+    keep: NDArray[np.float64] | None = None
+    if masks is not None:
+        m = np.asarray(masks, dtype=np.bool_)
+        if m.shape != (len(feature_points), 3):
+            raise WeightsError(f"masks must be ({len(feature_points)}, 3) bool, got {m.shape}")
+        keep = m.reshape(-1, 1).astype(np.float64)
+        a *= keep
+    if links:
+        own = a.copy()  # leaders contribute their own FAPs only, whatever the link order
+        for follower, link in links.items():
+            missing = [k for k in (follower, link.leader) if k not in pos]
+            if missing:
+                raise FdpError(
+                    f"link {follower} -> {link.leader}: feature point {missing[0]} is not on "
+                    "this face; link two feature points that are on the mesh"
+                )
+            if link.leader in links:
+                raise FdpError(
+                    f"link {follower} -> {link.leader}: {link.leader} itself follows "
+                    f"{links[link.leader].leader}; links are one level deep"
+                )
+            f3, l3 = 3 * pos[follower], 3 * pos[link.leader]
+            a[f3 : f3 + 3] += np.asarray(link.factor, dtype=np.float64)[:, None] * own[l3 : l3 + 3]
+        if keep is not None:
+            a *= keep  # a follower does not move along an axis it is not a control point on
     return a
 
 
@@ -311,6 +347,8 @@ class DeformOperator:
         weights: the face's :class:`~server.weights.Weights`.
         feature_points: the K FP labels, in the same order as ``weights.fp_vertices``.
         fapu: unit per FAPU (FAPU0 / 1024; AU = 1e-5). FAPs whose unit is missing are ignored.
+        links: the FDP's FP links (follower -> :class:`~server.fdp_formats.FdpLink`), folded
+            into the FAP matrix; the weights do not depend on them.
     """
 
     def __init__(
@@ -318,6 +356,8 @@ class DeformOperator:
         weights: Weights,
         feature_points: Sequence[FeaturePoint],
         fapu: dict[Fapu, float],
+        *,
+        links: Mapping[FeaturePoint, FdpLink] | None = None,
     ) -> None:
         if len(feature_points) != weights.fp_count:
             raise WeightsError(
@@ -326,10 +366,9 @@ class DeformOperator:
         self.weights = weights
         self.feature_points = tuple(feature_points)
         self.vertex_count = weights.vertex_count
-        a = fap_matrix(self.feature_points, fapu)
         # An FP that is not a control point on an axis is an ordinary vertex there (§4):
-        # FAPs cannot move it along that axis.
-        a *= weights.masks.reshape(-1)[:, None]
+        # FAPs cannot move it along that axis, neither directly nor through a link.
+        a = fap_matrix(self.feature_points, fapu, links=links, masks=weights.masks)
         self.fap_matrix: NDArray[np.float32] = np.ascontiguousarray(a, dtype=np.float32)
         self._fap_matrix64 = a
         self.ell = build_ell(weights)

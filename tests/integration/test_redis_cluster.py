@@ -14,6 +14,7 @@ import contextlib
 import shutil
 import socket
 import subprocess
+import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -26,6 +27,7 @@ from protocol.messages import Codec, DeltaFrame, FapMessage, SourceHello, Status
 
 from .conftest import (
     ServerProcess,
+    close_code,
     collect_deltas,
     frame,
     recv_message,
@@ -90,7 +92,7 @@ class RedisProcess:
                 sock.sendall(b"PING\r\n")
                 if sock.recv(16).startswith(b"+PONG"):
                     return self
-            time.sleep(0.05)
+            threading.Event().wait(0.05)
         self.kill()
         raise RuntimeError(f"redis-server did not answer on port {self.port}")
 
@@ -155,8 +157,12 @@ async def test_source_on_a_reaches_viewers_on_b_every_frame_in_order(
     ):
         await asyncio.sleep(0.3)  # B subscribes to the session's channel
         async with source(a, session) as src:
-            status = await recv_until(v1, Status)  # the source on A is announced on B
-            assert status.source_present
+            # The source on A is announced to the viewers on B.
+            status = await recv_until(v1, Status)
+            while not status.source_present:
+                status = await recv_until(v1, Status)
+            assert status.message is not None
+            assert "node-a" in status.message
             numbers = range(1, 61)
             sender = asyncio.create_task(send_frames(src, numbers, fps=30.0))
             got1, _ = await collect_deltas(v1, numbers[-1])
@@ -169,6 +175,7 @@ async def test_source_on_a_reaches_viewers_on_b_every_frame_in_order(
             async with httpx.AsyncClient(base_url=b.base, timeout=3.0) as http:
                 snap = (await http.get(f"/api/sessions/{session}")).json()
                 listed = {s["id"]: s for s in (await http.get("/api/sessions")).json()}
+                metrics = (await http.get("/metrics")).text
             # B answers for the cluster: the source is on A, the viewers on B.
             assert snap["source_present"]
             nodes = {n["node"]: n for n in snap["nodes"]}
@@ -176,7 +183,6 @@ async def test_source_on_a_reaches_viewers_on_b_every_frame_in_order(
             assert nodes["node-b"]["viewers"] == 2
             assert listed[session]["viewers"] == 2
             # Each frame was deformed on B, once, from the FAP frame that came through Redis.
-            metrics = httpx.get(f"{b.base}/metrics", timeout=3.0).text
             assert "facecast_redis_up 1.0" in metrics
             received = [line for line in metrics.splitlines() if 'direction="received"' in line]
             assert received
@@ -204,12 +210,9 @@ async def test_second_source_on_another_node_is_refused(
 ) -> None:
     a, b = cluster
     session = "redis-exclusive"
-    async with source(a, session):
-        async with ws_connect(f"{b.ws}/ws/source") as ws:
-            await ws.send(encode(SourceHello(session, 30.0, None)))
-            with pytest.raises(Exception, match="1013"):
-                while True:
-                    await recv_message(ws)
+    async with source(a, session), ws_connect(f"{b.ws}/ws/source") as ws:
+        await ws.send(encode(SourceHello(session, 30.0, None)))
+        assert await close_code(ws) == 1013
 
 
 async def test_redis_restart_both_nodes_recover_within_5_s(
@@ -226,21 +229,23 @@ async def test_redis_restart_both_nodes_recover_within_5_s(
         redis.kill()
 
         async def both_down() -> bool:
-            return all((await health(n)).get("redis") == "down" for n in (a, b))
+            states = [(await health(n)).get("redis") for n in (a, b)]
+            return states == ["down", "down"]
 
         await wait_for(both_down, 5.0)
         assert (await health(a))["status"] == "degraded"
         # A keeps serving its own viewers while Redis is away.
         async with viewer(a, session, Codec.F32) as (local, _):
             await send_frames(src, range(6, 9), fps=30.0)
-            delta = await recv_until(local, DeltaFrame)
-            assert delta.number >= 6
+            got, _ = await collect_deltas(local, 8)
+            assert got[-1].number == 8
 
         redis.start()  # same port, empty: no keys survive
         restarted = time.monotonic()
 
         async def both_up() -> bool:
-            return all((await health(n)).get("redis") == "up" for n in (a, b))
+            states = [(await health(n)).get("redis") for n in (a, b)]
+            return states == ["up", "up"]
 
         await wait_for(both_up, 5.0)
         # Frames flow A -> B again, with no restart of either node.
@@ -257,8 +262,10 @@ async def test_redis_restart_both_nodes_recover_within_5_s(
         recovered = time.monotonic() - restarted
         assert recovered < 5.0
         for n in (a, b):
-            assert n.proc is not None and n.proc.poll() is None
-            assert n.logged("redis down") and n.logged("redis up")
+            assert n.proc is not None
+            assert n.proc.poll() is None  # neither node restarted
+            assert n.logged("redis down")
+            assert n.logged("redis up")
 
 
 async def test_node_stopped_source_reconnects_to_b_and_session_goes_on(
@@ -289,7 +296,8 @@ async def test_node_stopped_source_reconnects_to_b_and_session_goes_on(
                         statuses.append(msg)
                         if not msg.source_present:
                             break
-            assert statuses and not statuses[-1].source_present  # viewers learn of the loss
+            assert statuses  # viewers learn of the loss
+            assert not statuses[-1].source_present
             # The source reconnects to B (its claim was released when C stopped).
             for _attempt in range(20):
                 async with ws_connect(f"{b.ws}/ws/source") as src:

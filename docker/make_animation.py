@@ -1,0 +1,33 @@
+"""Write ``docker/animation.fap``: one 12-second loop of the built-in demo animation at 30 fps.
+
+The compose file's replayer streams it (``facecast replay --loop``) into the ``live`` session.
+Regenerate after changing :mod:`server.demo_animation`::
+
+    .venv/bin/python docker/make_animation.py
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from protocol.fapfile import write_fap  # noqa: E402
+from server.demo_animation import PERIOD, DemoAnimation  # noqa: E402
+
+FPS = 30.0
+
+
+def main() -> int:
+    animation = DemoAnimation(FPS)
+    frames = [animation.frame(n) for n in range(round(PERIOD * FPS))]
+    out = Path(__file__).resolve().parent / "animation.fap"
+    out.write_text(write_fap(frames, FPS, name="facecast_demo"), encoding="utf-8", newline="\n")
+    sys.stderr.write(f"{out}: {len(frames)} frames at {FPS:g} fps\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

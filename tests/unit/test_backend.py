@@ -1,0 +1,215 @@
+"""The hub backend semantics, with two hubs sharing one in-memory broker (no network).
+
+The same rules hold over Redis (tests/integration/test_redis_cluster.py): frames of a source on
+one node reach the viewers of another in order, a late joiner elsewhere gets the current pose, a
+session's source is exclusive across nodes, viewers learn when a remote source comes and goes,
+and a node's built-in demo steps aside for a live source on another node.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import AsyncIterator
+
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+
+from protocol.frame import FapFrame
+from protocol.messages import Codec, DeltaFrame, Status, decode
+from server.backend import MemoryBackend, MemoryBroker
+from server.config import load_config
+from server.errors import ConfigError
+from server.hub import Hub, Packet, SessionBusyError, Viewer
+from server.metrics import Metrics
+
+
+class TinyFace:
+    """Three vertices that all move by open_jaw (FAP 3) along x: the pose is readable."""
+
+    vertex_count = 3
+    bbox_diagonal = 1.0
+
+    def __init__(self) -> None:
+        self.deforms = 0
+
+    def deform_into(self, frame: FapFrame, out: NDArray[np.float32]) -> object:
+        self.deforms += 1
+        out[:] = 0.0
+        out[:, 0] = frame.values[2] * 1e-3
+        return out
+
+
+class Faces:
+    def __init__(self) -> None:
+        self.face = TinyFace()
+
+    def ready_face(self, face_id: str) -> TinyFace | None:
+        return self.face if face_id == "tiny" else None
+
+
+def fap(number: int) -> FapFrame:
+    return FapFrame.from_mapping({3: float(number)}, number=number, timestamp=time.time())
+
+
+@pytest.fixture
+async def pair() -> AsyncIterator[tuple[Hub, Hub, Faces, Faces]]:
+    broker = MemoryBroker()
+    faces_a, faces_b = Faces(), Faces()
+    a = Hub(faces_a, Metrics(), backend=MemoryBackend("a", broker))
+    b = Hub(faces_b, Metrics(), backend=MemoryBackend("b", broker))
+    await a.start()
+    await b.start()
+    yield a, b, faces_a, faces_b
+    await a.close()
+    await b.close()
+
+
+async def next_message(viewer: Viewer, seconds: float = 2.0) -> DeltaFrame | Status:
+    async with asyncio.timeout(seconds):
+        item = await viewer.mailbox.get()
+    assert item is not None
+    data = item.data if isinstance(item, Packet) else item
+    message = decode(data)
+    assert isinstance(message, DeltaFrame | Status)
+    return message
+
+
+async def next_delta(viewer: Viewer) -> DeltaFrame:
+    while True:
+        message = await next_message(viewer)
+        if isinstance(message, DeltaFrame):
+            return message
+
+
+async def next_status(viewer: Viewer, present: bool) -> Status:
+    while True:
+        message = await next_message(viewer)
+        if isinstance(message, Status) and message.source_present == present:
+            return message
+
+
+async def test_frames_of_a_source_on_a_reach_viewers_on_b_in_order(
+    pair: tuple[Hub, Hub, Faces, Faces],
+) -> None:
+    a, b, faces_a, faces_b = pair
+    watcher = b.add_viewer("s", "tiny", Codec.F32, False)
+    await asyncio.sleep(0)
+    lease = await a.claim_source("s", 30.0, peer="test")
+    status = await next_status(watcher, True)
+    assert status.message == "source connected on node a"
+    for n in range(1, 21):
+        assert a.publish(lease, fap(n), time.monotonic())
+        delta = await next_delta(watcher)
+        assert delta.number == n
+        assert np.frombuffer(delta.payload, "<f4")[0] == pytest.approx(n * 1e-3)
+    # Node A has no viewers: it deformed nothing; B deformed each frame once.
+    assert faces_a.face.deforms == 0
+    assert faces_b.face.deforms == 20
+    snap = b.sessions["s"].snapshot()
+    assert snap["source_present"]
+    assert snap["source"] == {"declared_fps": 30.0, "builtin": False, "node": "a"}
+
+
+async def test_a_late_viewer_on_b_gets_the_current_pose(
+    pair: tuple[Hub, Hub, Faces, Faces],
+) -> None:
+    a, b, _, _ = pair
+    lease = await a.claim_source("late", 30.0)
+    for n in range(1, 6):
+        a.publish(lease, fap(n), time.monotonic())
+    late = b.add_viewer("late", "tiny", Codec.F32, False)
+    assert (await next_status(late, True)).message == "source connected on node a"
+    assert (await next_delta(late)).number == 5
+
+
+async def test_the_source_is_exclusive_across_nodes_and_its_loss_is_announced(
+    pair: tuple[Hub, Hub, Faces, Faces],
+) -> None:
+    a, b, _, _ = pair
+    watcher = b.add_viewer("x", "tiny", Codec.F32, False)
+    await asyncio.sleep(0)
+    lease = await a.claim_source("x", 30.0)
+    await next_status(watcher, True)
+    with pytest.raises(SessionBusyError, match="on node a"):
+        await b.claim_source("x", 30.0)
+    a.detach_source(lease)
+    gone = await next_status(watcher, False)
+    assert gone.message == "source gone"
+    # Now B may take the session's source.
+    lease_b = await b.claim_source("x", 30.0)
+    assert lease_b.active
+    with pytest.raises(SessionBusyError):
+        await a.claim_source("x", 30.0)
+
+
+async def test_the_local_demo_steps_aside_for_a_remote_source(
+    pair: tuple[Hub, Hub, Faces, Faces],
+) -> None:
+    a, b, _, _ = pair
+    demo = b.attach_source("demo", 30.0, peer="builtin", preemptible=True)
+    watcher = b.add_viewer("demo", "tiny", Codec.F32, False)
+    await asyncio.sleep(0)
+    b.publish(demo, fap(900), time.monotonic())
+    assert (await next_delta(watcher)).number == 900
+    live = await a.claim_source("demo", 30.0)  # the demo is not claimed cluster-wide
+    await asyncio.sleep(0)
+    assert not demo.active
+    assert demo.ended.is_set()
+    with pytest.raises(SessionBusyError, match="another node"):
+        b.attach_source("demo", 30.0, peer="builtin", preemptible=True)
+    a.publish(live, fap(1), time.monotonic())
+    assert (await next_delta(watcher)).number == 1
+
+
+async def test_registry_lists_every_nodes_sessions(pair: tuple[Hub, Hub, Faces, Faces]) -> None:
+    a, b, _, _ = pair
+    await a.claim_source("reg", 30.0)
+    b.add_viewer("reg", "tiny", Codec.Q16, False)
+    b.add_viewer("reg", "tiny", Codec.F32, False)
+    cluster = await b.backend.cluster()
+    assert set(cluster) == {"a"}
+    assert cluster["a"]["reg"]["source_present"]
+    assert b.node_summary()["reg"]["viewers"] == 2
+
+
+async def test_watching_stops_with_the_last_viewer(pair: tuple[Hub, Hub, Faces, Faces]) -> None:
+    a, b, _, faces_b = pair
+    watcher = b.add_viewer("w", "tiny", Codec.F32, False)
+    await asyncio.sleep(0)
+    lease = await a.claim_source("w", 30.0)
+    a.publish(lease, fap(1), time.monotonic())
+    await next_delta(watcher)
+    b.remove_viewer(watcher)
+    assert not b.sessions["w"].watching
+    before = faces_b.face.deforms
+    a.publish(lease, fap(2), time.monotonic())
+    await asyncio.sleep(0.01)
+    assert faces_b.face.deforms == before
+
+
+async def test_a_lone_hub_shares_nothing() -> None:
+    hub = Hub(Faces(), Metrics())
+    await hub.start()
+    try:
+        assert not hub.backend.shared
+        viewer = hub.add_viewer("solo", "tiny", Codec.F32, False)
+        assert not hub.sessions["solo"].watching
+        lease = await hub.claim_source("solo", 30.0)
+        hub.publish(lease, fap(1), time.monotonic())
+        assert (await next_delta(viewer)).number == 1
+        assert await hub.backend.cluster() == {}
+    finally:
+        await hub.close()
+
+
+def test_redis_settings_from_the_environment() -> None:
+    cfg = load_config(env={"FACECAST_REDIS": "redis://10.0.0.5:6379/2", "FACECAST_NODE_ID": "n1"})
+    assert cfg.redis == "redis://10.0.0.5:6379/2"
+    assert cfg.node_id == "n1"
+    assert load_config(env={}).redis is None
+    with pytest.raises(ConfigError, match="redis"):
+        load_config(env={"FACECAST_REDIS": "http://localhost:6379"})
+    with pytest.raises(ConfigError, match="node_id"):
+        load_config(env={"FACECAST_NODE_ID": "../x"})
