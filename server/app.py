@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import logging
 import shutil
 import socket
@@ -258,6 +259,25 @@ def create_app(
     return app
 
 
+GC_THRESHOLDS = (10_000, 50, 1_000)
+"""Young-generation collections every 10k allocations instead of 700, old ones far rarer."""
+
+
+def _settle_garbage_collector() -> None:
+    """Keep CPython's cyclic collector off the fan-out path.
+
+    Measured by ``facecast bench fanout``: with the default thresholds a full collection walks
+    every object the imports and the faces created and pauses the event loop 120-756 ms every
+    few seconds under 1,000 viewers (every viewer then sees a frame gap). Freezing what exists
+    after start-up removes it from every later collection, and the higher thresholds leave
+    only collections of the per-connection objects, short and rare (no pause seen at 1,000
+    viewers). Memory is watched by the soak test.
+    """
+    gc.collect()
+    gc.freeze()
+    gc.set_threshold(*GC_THRESHOLDS)
+
+
 async def _start(
     config: ServerConfig, face_factory: FaceFactory, faces: Mapping[str, ServedFace] | None
 ) -> AppState:
@@ -278,6 +298,7 @@ async def _start(
         backend=make_backend(config, metrics),
     )
     await hub.start()
+    _settle_garbage_collector()
     recorder = Recorder(config.record_dir, metrics) if config.record_dir is not None else None
     if config.cache_dir is not None:
         upload_dir, own = config.cache_dir / "uploads", False
