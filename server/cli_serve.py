@@ -3,6 +3,11 @@
 Settings come from ``--config facecast.toml``, then ``FACECAST_*`` environment variables, then
 the command line (each later source wins). The viewer URL is printed on stdout once the server
 listens (with the real port when ``--port 0``).
+
+With ``--redis redis://HOST:PORT/DB`` (``FACECAST_REDIS``) the server is one node of several:
+sources and viewers may connect to any node, frames travel between nodes through Redis, and
+``/api/sessions`` lists the sessions of every node (see ``server.backend``). ``--node-id``
+(``FACECAST_NODE_ID``) names the node; the default is the host name and process id.
 """
 
 from __future__ import annotations

@@ -7,8 +7,8 @@ nothing of size V is allocated). Each face uses its own FAPU, so one FAP stream 
 any face.
 
 Per frame: low-level FAPs + FAP 1/2 profiles (:mod:`server.highlevel`) -> unidirectional
-clamp -> FP displacements (FAPU folded in) -> ELL kernel (:mod:`server.operator`) ->
-eyeball and head rotations (:mod:`server.rigid`).
+clamp -> FP displacements (FAPU and the FDP's FP links folded in) -> ELL kernel
+(:mod:`server.operator`) -> eyeball and head rotations (:mod:`server.rigid`).
 
 Rigid parts from the FDP are kept out of the skin's edge graph (a lid must not drag the
 eyeball): eyes turn about their pivots; lower teeth and tongue follow the jaw (FP 2.1) as a

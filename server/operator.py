@@ -47,8 +47,8 @@ def fap_matrix(
 
     ``masks`` (K, 3) bool: an FP is a control point only along its masked axes (§4), so its
     rows on the other axes are zero. ``links`` (follower -> :class:`FdpLink`): then
-    ``row(follower, a) += factor[a] x row(leader, a)``, with the leader's rows as its own FAPs
-    and mask make them (one level: links never feed each other). Both points must be in
+    ``row(follower, a) += factor[a] x row(leader, a)``, where the leader's rows are what its
+    own FAPs and mask give it (one level: links never feed each other). Both points must be in
     ``feature_points`` (FdpError otherwise; :class:`~server.fdp.Fdp` guarantees it).
     """
     pos = {fp: k for k, fp in enumerate(feature_points)}

@@ -19,6 +19,7 @@ import argparse
 import asyncio
 import contextlib
 import json
+import math
 import sys
 import threading
 import time
@@ -173,8 +174,7 @@ def _summary(
 async def run(args: argparse.Namespace) -> dict[str, Any]:
     logs = [ViewerLog() for _ in range(args.viewers)]
     readies = [asyncio.Event() for _ in logs]
-    far = time.monotonic() + 3600.0
-    stop_box = [far]
+    stop_box = [math.inf]  # the run has not started until this is a real time
     # Viewers first (their stop time is set once everyone is in), then the source.
     tasks = []
     for i, log in enumerate(logs):
@@ -220,7 +220,7 @@ async def _viewer(
                 if isinstance(data, bytes) and msgpack.unpackb(data).get("type") == "mesh_info":
                     break
             ready.set()
-            while stop_box[0] > time.monotonic() + 1800:
+            while stop_box[0] == math.inf:
                 # not started yet: keep reading (and discarding) so the socket never backs up
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(ws.recv(), 0.05)

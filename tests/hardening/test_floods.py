@@ -22,6 +22,7 @@ from .support import (
     Probe,
     alive,
     assert_fps,
+    long_form,
     metric,
     rss_mb,
     session_detail,
@@ -221,3 +222,28 @@ async def test_thousands_of_session_names_do_not_grow_memory(spawn: Spawn) -> No
     print(f"\nsession names: RSS {before:.1f} -> {after:.1f} MB, {len(labelled)} label values")
     assert len(labelled) <= 256 + 8, f"{len(labelled)} session label values in /metrics"
     assert after - before <= 4.0, f"RSS grew {after - before:.1f} MB for 1,500 session names"
+
+
+@long_form
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+async def test_source_floods_long_form(hard_server: ServerProcess) -> None:
+    """Two minutes of a flooder that reconnects as soon as it is cut off, next to a probe."""
+    server = hard_server
+    probe = Probe(server, "floodwatch-long", viewers=20, seconds=300.0).start()
+    try:
+        rss_before = rss_mb(server)
+        deadline = time.monotonic() + 120.0
+        rounds = 0
+        while time.monotonic() < deadline:
+            flood = await _flood(server, f"flood-long-{rounds % 4}", None, 4.0)
+            assert flood["code"] == 1008, flood
+            rounds += 1
+        rss_after = rss_mb(server)
+        probe.stop()
+        result = await asyncio.to_thread(probe.result)
+    finally:
+        probe.kill()
+    print(f"\nflood long: {rounds} floods, RSS {rss_before:.1f} -> {rss_after:.1f} MB")
+    assert_fps(result)
+    assert rss_after - rss_before <= 20.0

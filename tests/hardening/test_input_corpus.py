@@ -27,6 +27,8 @@ from protocol.fapfile import FapReader, read_fap, write_fap
 from protocol.frame import FapFrame
 from server.errors import ServerError
 
+from .support import long_form
+
 MB = 2**20
 MASK3 = " ".join(["0", "0", "1", *["0"] * 65])
 GOOD_FAP = f"2.1 hardening 25 2\n{MASK3}\n0 100\n{MASK3}\n1 200\n"
@@ -541,3 +543,86 @@ def test_obj_truncated_inside_the_last_face_line_is_refused(tmp_path: Path) -> N
     path.write_text(OBJ[:-3], encoding="utf-8")  # "... f 1 3 4\n" cut to "f 1 3"
     with pytest.raises(ServerError, match="line 6"):
         load_mesh(path)
+
+
+# --- mutation fuzzing of valid files -------------------------------------------------------------
+def _valid_files() -> dict[str, bytes]:
+    from server.fdp_formats import FORMAT_ID
+
+    frames = [
+        FapFrame.from_mapping({3: float(10 * i), 19: float(-i), 48: 2000.0}, number=i)
+        for i in range(4)
+    ]
+    points = {
+        "2.1": {"vertex": 0},
+        "2.2": {"vertex": 1, "mask": "y"},
+        "8.1": {"position": [0, 1, 0]},
+    }
+    return {
+        "a.fap": write_fap(frames, 25.0, "mut").encode(),
+        "a.json": json.dumps({"format": FORMAT_ID, "points": points}).encode(),
+        "a.fdp": b'<xfdp><head><fapu ES0="1.5" MNS0="0.7"/></head><fdp name="2.1" index="1" '
+        b'affects="face"><indices>1 2 3</indices><influence fap="2" weight="0.5"/></fdp></xfdp>',
+        "a_FDPs.txt": b"#START\nGROUP 2 2\nEND\n#GROUP 2\n0.1 0.2 0.3 #1\n0.4 0.5 0.6 #2\n",
+        "a.obj": OBJ.encode(),
+    }
+
+
+def _load(path: Path) -> None:
+    from server.fdp_formats import parse_fdp_file
+    from server.mesh import load_mesh
+
+    if path.suffix == ".fap":
+        read_fap(path.read_bytes(), str(path))
+    elif path.suffix == ".obj":
+        load_mesh(path)
+    else:
+        parse_fdp_file(path)
+
+
+def _mutation_run(tmp_path: Path, iterations: int) -> dict[str, int]:
+    from .fuzzing import mutate_bytes
+
+    rng = random.Random(20261213)
+    outcomes = {"read": 0, "refused": 0}
+    escaped: list[str] = []
+    for name, data in _valid_files().items():
+        path = tmp_path / name
+        for _ in range(iterations):
+            mutated = data
+            for _ in range(rng.randint(1, 4)):
+                mutated = mutate_bytes(rng, mutated)
+            path.write_bytes(mutated)
+            try:
+                _load(path)
+            except (ProtocolError, ServerError) as exc:
+                outcomes["refused"] += 1
+                if str(path) not in str(exc) and len(escaped) < 10:
+                    escaped.append(f"{name}: error does not name the file: {exc}")
+                continue
+            except Exception as exc:  # anything else escaping is the bug this test looks for
+                if len(escaped) < 10:
+                    escaped.append(f"{name}: {type(exc).__name__}: {exc} for {mutated[:120]!r}")
+                continue
+            outcomes["read"] += 1
+    assert not escaped, "\n".join(escaped)
+    return outcomes
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.filterwarnings("ignore")
+def test_mutated_valid_files_read_or_fail_cleanly(tmp_path: Path) -> None:
+    """200 random byte mutations of each valid file kind: read, or the root error naming it."""
+    with peak_memory(64 * MB):
+        outcomes = _mutation_run(tmp_path, 200)
+    print(f"\nfile mutations: {outcomes}")
+    assert outcomes["refused"] > 0
+
+
+@long_form
+@pytest.mark.slow
+@pytest.mark.timeout(1800)
+@pytest.mark.filterwarnings("ignore")
+def test_mutated_valid_files_long_form(tmp_path: Path) -> None:
+    outcomes = _mutation_run(tmp_path, 20_000)
+    print(f"\nfile mutations (long): {outcomes}")

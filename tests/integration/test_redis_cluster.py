@@ -338,3 +338,52 @@ def test_two_node_loadtest_smoke(cluster: tuple[ServerProcess, ...]) -> None:
     assert 20.0 < step["fps_median"] < 32.0
     assert [s["url"] for s in step["servers"]] == [a.ws, b.ws]
     assert lines
+
+
+async def test_crashed_node_claim_expires_and_viewers_learn_the_source_left(
+    cluster: tuple[ServerProcess, ...], redis: RedisProcess, weights_cache: Path
+) -> None:
+    _, b = cluster
+    d = node(weights_cache, redis, "node-d")
+    session = "redis-crash"
+    try:
+        async with viewer(b, session, Codec.F32) as (v, _):
+            await asyncio.sleep(0.3)
+            async with ws_connect(f"{d.ws}/ws/source") as src:
+                await src.send(encode(SourceHello(session, 30.0, None)))
+                await recv_until(src, Welcome)
+                await send_frames(src, range(1, 4), fps=30.0)
+                await collect_deltas(v, 3)
+                assert d.proc is not None
+                d.proc.kill()  # no goodbye: its claim must lapse by itself
+                killed = time.monotonic()
+                status = await recv_until(v, Status, seconds=10.0)
+                while status.source_present:
+                    status = await recv_until(v, Status, seconds=10.0)
+                # Within the claim's expiry (3 heartbeats of 0.5 s, at least 3 s) plus one beat.
+                assert time.monotonic() - killed < 5.0
+                assert status.message == "source gone"
+            async with source(b, session) as src_b:  # the session is free again
+                await send_frames(src_b, range(4, 6), fps=30.0)
+                got, _ = await collect_deltas(v, 5)
+                assert got[-1].number == 5
+    finally:
+        d.stop()
+
+
+async def test_node_starts_and_serves_alone_when_redis_is_unreachable(
+    weights_cache: Path, tmp_path: Path
+) -> None:
+    nowhere = RedisProcess(free_port(), tmp_path)  # never started
+    lone = node(weights_cache, nowhere, "node-lone")
+    try:
+        state = await health(lone)
+        assert state["redis"] == "down"
+        assert state["status"] == "degraded"
+        async with viewer(lone, "demo", Codec.Q16Z) as (v, _):
+            assert isinstance(await recv_until(v, DeltaFrame), DeltaFrame)
+        async with httpx.AsyncClient(base_url=lone.base, timeout=3.0) as http:
+            metrics = (await http.get("/metrics")).text
+        assert "facecast_redis_up 0.0" in metrics
+    finally:
+        lone.stop()
