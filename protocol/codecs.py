@@ -129,7 +129,7 @@ class DeltaEncoder:
                 raise CodecError("deltas contain NaN or infinity", field="deltas")
             return self._f32.tobytes()
         scaled = self._scaled
-        np.multiply(deltas.T, self._inv_step, out=scaled)
+        np.multiply(deltas.T, self._inv_step, out=scaled, dtype=np.float64)
         np.rint(scaled, out=scaled)
         # Two reductions settle the common case; NaN fails both comparisons, so NaN, inf and
         # saturation all take the slow branch, which allocates only when something is wrong.

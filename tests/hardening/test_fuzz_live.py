@@ -247,7 +247,12 @@ async def test_fuzz_live_long_form(hard_server: ServerProcess) -> None:
     tally, result, problems = await _fuzz_with_probe(
         hard_server, target=1_000_000, max_valid=150, budget=3000.0
     )
-    print(f"\nfuzz long: {tally.messages} messages on {tally.connections} connections")
+    print(
+        f"\nfuzz long: {tally.messages} messages on {tally.connections} connections in "
+        f"{tally.seconds:.1f} s (server CPU {tally.server_cpu:.0%}), close codes "
+        f"{dict(tally.by_code)}; probe min fps {result['min_fps']} "
+        f"(source late {result['source_late']}); {len(tally.mismatches)} mismatches"
+    )
     assert alive(hard_server)
     assert tally.messages >= 1_000_000
     assert not tally.mismatches, "\n".join(tally.mismatches)

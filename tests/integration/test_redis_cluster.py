@@ -260,6 +260,7 @@ async def test_redis_restart_both_nodes_recover_within_5_s(
                     break
             assert time.monotonic() < deadline, "no frame from A on B within 5 s of the restart"
         recovered = time.monotonic() - restarted
+        print(f"redis restarted: frames A -> B again after {recovered:.2f} s")
         assert recovered < 5.0
         for n in (a, b):
             assert n.proc is not None
