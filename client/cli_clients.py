@@ -73,7 +73,10 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "delivered fps >= 29.5, p99 latency <= --max-p99-ms and >= 99% of viewers connected.",
     )
     load.add_argument(
-        "--url", action="append", default=None, help="server URL (loopback; repeatable)"
+        "--url",
+        action="append",
+        default=None,
+        help="server URL (loopback); repeat for the nodes of one cluster, tested at once",
     )
     load.add_argument("--session", default="demo", help="session id (default %(default)s)")
     load.add_argument("--viewers", type=int, default=100, help="viewers (without --ramp)")
@@ -222,32 +225,30 @@ def _loadtest(args: argparse.Namespace) -> int:
     else:
         steps = (args.viewers,)
     processes = args.processes or max(2, os.cpu_count() or 2)
-    reports = []
     progress = stderr_progress()
-    for url in urls:
-        cfg = LoadtestConfig(
-            url=url,
-            session=args.session,
-            steps=steps,
-            sources=args.sources,
-            seconds=args.seconds,
-            codec=args.codec,
-            processes=processes,
-            max_p99_ms=args.max_p99_ms,
-            token=args.token,
-        )
-        reports.append(asyncio.run(run_loadtest(cfg, progress)))
-    report = (
-        reports[0] if len(reports) == 1 else {"kind": "facecast-loadtest/multi", "runs": reports}
+    # Several --url: nodes of one cluster (facecast serve --redis), measured at the same time;
+    # the synthetic sources connect to the first, so the others' viewers get frames via Redis.
+    cfg = LoadtestConfig(
+        url=urls[0],
+        extra_urls=tuple(urls[1:]),
+        session=args.session,
+        steps=steps,
+        sources=args.sources,
+        seconds=args.seconds,
+        codec=args.codec,
+        processes=processes,
+        max_p99_ms=args.max_p99_ms,
+        token=args.token,
     )
-    for r in reports:
-        held = r["max_viewers_held"]
-        print(
-            f"{r['config']['url']}: most viewers held at 30 fps: {held if held else 'none'}",
-            file=sys.stderr,
-        )
+    report = asyncio.run(run_loadtest(cfg, progress))
+    held = report["max_viewers_held"]
+    print(
+        f"{', '.join(report['config']['urls'])}: most viewers held at 30 fps: "
+        f"{held if held else 'none'}",
+        file=sys.stderr,
+    )
     if args.json is not None:
         write_json(report, args.json)
     if args.plot is not None:
-        write_plot(reports[0], args.plot)
+        write_plot(report, args.plot)
     return 0

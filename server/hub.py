@@ -24,7 +24,7 @@ import logging
 import math
 import time
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Awaitable, Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -146,18 +146,61 @@ class Mailbox:
 
     ``put_frame`` never blocks and never queues: an unsent frame is replaced (a drop).
     ``close`` lets the sender drain what is in the slots, then ``get`` returns None.
+
+    Direct writes (the fan-out's fast path): while the viewer's sender task waits on an empty
+    mailbox, :meth:`write_now` hands a frame to the connection's ``writer`` at once instead of
+    storing it and waking the sender (a wake-up and a task switch per viewer and frame is what
+    most of the fan-out's own cost was). ``writer`` is set by the connection adapter: it writes
+    the bytes synchronously and returns None, or, when the transport cannot take them without
+    waiting (back-pressure), returns an awaitable that finishes the write; the sender awaits it
+    before anything else, so order is kept and the viewer is busy (mailbox path) meanwhile.
     """
 
-    __slots__ = ("_closed", "_control", "_event", "_frame", "close_code", "close_reason", "drops")
+    __slots__ = (
+        "_closed",
+        "_control",
+        "_event",
+        "_frame",
+        "_idle",
+        "_pending",
+        "close_code",
+        "close_reason",
+        "drops",
+        "writer",
+    )
 
     def __init__(self) -> None:
         self._frame: Packet | None = None
         self._control: bytes | None = None
+        self._pending: Awaitable[None] | None = None
         self._event = asyncio.Event()
         self._closed = False
+        self._idle = False
+        """The sender waits in :meth:`get` and nothing was given to it since it checked."""
+        self.writer: Callable[[bytes], Awaitable[None] | None] | None = None
         self.drops = 0
         self.close_code = 1000
         self.close_reason = ""
+
+    def write_now(self, data: bytes) -> bool:
+        """Write ``data`` through ``writer`` if the sender is idle; True when it was taken.
+
+        False (the caller stores the frame with :meth:`put_frame`) when the sender is busy,
+        anything is queued, the mailbox is closed, or the writer raised: a peer that is gone
+        fails the same way in the sender, which then ends as it would have without this path.
+        """
+        writer = self.writer
+        if not self._idle or writer is None:
+            return False
+        try:
+            rest = writer(data)
+        except Exception:
+            return False
+        if rest is not None:
+            self._pending = rest
+            self._idle = False
+            self._event.set()
+        return True
 
     def put_frame(self, packet: Packet) -> bool:
         """Store ``packet``; True when it replaced an unsent frame (counted in ``drops``)."""
@@ -165,11 +208,13 @@ class Mailbox:
         if replaced:
             self.drops += 1
         self._frame = packet
+        self._idle = False
         self._event.set()
         return replaced
 
     def put_control(self, data: bytes) -> None:
         self._control = data
+        self._idle = False
         self._event.set()
 
     def close(self, code: int = 1000, reason: str = "") -> None:
@@ -177,15 +222,20 @@ class Mailbox:
             self._closed = True
             self.close_code = code
             self.close_reason = reason
+        self._idle = False
         self._event.set()
 
     @property
     def closed(self) -> bool:
         return self._closed
 
-    async def get(self) -> Packet | bytes | None:
-        """The next thing to send: a control message first, then the frame; None once closed."""
+    async def get(self) -> Packet | bytes | Awaitable[None] | None:
+        """The next thing to send: the rest of a direct write that had to wait first, then a
+        control message, then the frame; None once closed and drained."""
         while True:
+            if self._pending is not None:
+                pending, self._pending = self._pending, None
+                return pending
             if self._control is not None:
                 data, self._control = self._control, None
                 return data
@@ -195,7 +245,12 @@ class Mailbox:
             if self._closed:
                 return None
             self._event.clear()
-            await self._event.wait()
+            self._idle = True
+            try:
+                await self._event.wait()
+            finally:
+                # Also when the sender is cancelled: a writer must not be used without it.
+                self._idle = False
 
 
 # --- viewers and sources ---------------------------------------------------------------------
@@ -353,13 +408,30 @@ class Session:
 
     # -- viewer side --------------------------------------------------------------------------
     def sent(self, viewer: Viewer, packet: Packet) -> None:
-        """Bookkeeping after a sender wrote ``packet`` to ``viewer`` (called by the adapter)."""
+        """Bookkeeping after a sender wrote ``packet`` to ``viewer`` (called by the adapter).
+
+        Only frames that waited in a mailbox come here; the fan-out counts the frames it wrote
+        directly in bulk (:meth:`_count_written`).
+        """
         now = time.monotonic()
         viewer.sent += 1
         self.frames_out += 1
         self._m_out.inc()
         self.fps_out.tick(now)
         self._m_latency.observe(now - packet.arrival)
+
+    def _count_written(self, n: int, arrival: float) -> None:
+        """Bookkeeping for ``n`` frames the fan-out wrote directly (per frame, not per viewer).
+
+        ``frames_out`` still counts every message; the latency histogram gets one observation
+        for the whole fan-out (arrival to its end, i.e. to the last of these writes), so its
+        count is fan-outs plus mailbox sends, not messages.
+        """
+        now = time.monotonic()
+        self.frames_out += n
+        self._m_out.inc(n)
+        self.fps_out.tick(now, n)
+        self._m_latency.observe(now - arrival)
 
     def status_bytes(self, message: str | None = None) -> bytes:
         now = time.monotonic()
@@ -470,17 +542,29 @@ class Session:
         self._fan_out(item, outputs)
 
     def _fan_out(self, item: Accepted, outputs: dict[OutputKey, bytes]) -> None:
+        # Like a broadcast: a viewer whose sender is idle is written to right here, in one
+        # tight loop; only a busy (slow) one gets the frame in its mailbox, replacing any
+        # unsent one. Neither path waits, so no viewer can slow the others or the source.
+        seq = item.seq
         drops = 0
+        written = 0
         for key, group in self.groups.items():
             data = outputs.get(key)
             if data is None:
                 continue  # joined during an off-loop render: served by the re-render below
-            packet = Packet(data, item.seq, item.arrival)
+            packet = Packet(data, seq, item.arrival)
             for viewer in group.values():
-                if viewer.last_seq >= item.seq:
+                if viewer.last_seq >= seq:
                     continue
-                viewer.last_seq = item.seq
-                drops += viewer.mailbox.put_frame(packet)
+                viewer.last_seq = seq
+                box = viewer.mailbox
+                if box.write_now(data):
+                    viewer.sent += 1
+                    written += 1
+                else:
+                    drops += box.put_frame(packet)
+        if written:
+            self._count_written(written, item.arrival)
         if drops:
             self._m_drops.inc(drops)
         # Viewers who joined while a render ran off the loop lack this pose; render it for them
@@ -722,6 +806,10 @@ class Hub:
         self.closing = True
         for session in self.sessions.values():
             if session.source is not None:
+                if not session.source.preemptible:
+                    # Free the claim before the source hears of the shutdown, so that it can
+                    # reconnect to another node at once.
+                    self.backend.release_source(session.name)
                 session.source.end(code, reason)
             for viewer in session.viewers.values():
                 viewer.mailbox.close(code, reason)

@@ -42,6 +42,8 @@ class Metrics:
             ["session"],
             registry=r,
         )
+        # Incremented in bulk, once per fan-out (server/hub.py Session._count_written), and
+        # once per send only for frames a slow viewer's sender took from its mailbox.
         self.frames_out = Counter(
             "facecast_frames_out", "frame messages sent to viewers", ["session"], registry=r
         )
@@ -78,7 +80,9 @@ class Metrics:
         )
         self.latency_seconds = Histogram(
             "facecast_latency_seconds",
-            "server-side latency: source frame arrival to the send of its message to a viewer",
+            "server-side latency: source frame arrival to the write of its messages, observed "
+            "once per frame at the end of its fan-out (the viewers written directly) and once "
+            "per frame a slow viewer's sender wrote from its mailbox",
             ["session"],
             buckets=_LATENCY_BUCKETS,
             registry=r,

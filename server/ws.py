@@ -15,10 +15,14 @@ shutdown -> 1001 after the viewer's mailbox is drained.
 from __future__ import annotations
 
 import asyncio
+import functools
 import logging
 import time
-from typing import TYPE_CHECKING
+from collections.abc import Awaitable, Coroutine, Generator
+from types import CoroutineType
+from typing import TYPE_CHECKING, Any
 
+from starlette.types import Send
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
 from protocol.codecs import step_for
@@ -399,35 +403,43 @@ class Endpoints:
             st.hub.remove_viewer(viewer)
 
     async def _serve_viewer(self, ws: WebSocket, conn: ServerConnection, viewer: Viewer) -> None:
-        sender = asyncio.create_task(self._viewer_sender(ws, viewer))
+        box = viewer.mailbox
+        # Frames skip Starlette's WebSocket.send (state checks and an exception wrapper per
+        # send) and go to the ASGI send it wraps; what that raises for a peer that is gone
+        # (OSError, RuntimeError) is in _GONE like Starlette's own WebSocketDisconnect.
+        send = ws._send
+        sender = asyncio.create_task(self._viewer_sender(send, viewer))
         reader = asyncio.create_task(self._viewer_reader(ws, conn))
+        box.writer = functools.partial(_write_now, send)
         try:
             await asyncio.wait({sender, reader}, return_when=asyncio.FIRST_COMPLETED)
         finally:
+            box.writer = None  # no direct writes once the sender is gone or the close begins
             if not sender.done():
                 sender.cancel()
             if not reader.done():
                 reader.cancel()
         if sender.done() and not sender.cancelled() and sender.exception() is None:
             # The mailbox was closed (shutdown) and drained: close with its code.
-            box = viewer.mailbox
             await self._close(ws, conn, "viewer", box.close_code, box.close_reason)
         elif reader.done() and not reader.cancelled() and reader.result():
             await self._close(ws, conn, "viewer")
 
-    async def _viewer_sender(self, ws: WebSocket, viewer: Viewer) -> None:
+    async def _viewer_sender(self, send: Send, viewer: Viewer) -> None:
+        """Send what the mailbox holds while the fan-out cannot write directly (see Mailbox)."""
         box = viewer.mailbox
         session = viewer.session
-        send = ws.send_bytes
         while True:
             item = await box.get()
             if item is None:
                 return
             if isinstance(item, Packet):
-                await send(item.data)
+                await send({"type": "websocket.send", "bytes": item.data})
                 session.sent(viewer, item)
+            elif isinstance(item, bytes):
+                await send({"type": "websocket.send", "bytes": item})
             else:
-                await send(item)
+                await item  # a direct write that met back-pressure: finish it first
 
     async def _viewer_reader(self, ws: WebSocket, conn: ServerConnection) -> bool:
         """Read until the viewer leaves; True when the server should close (bye, fault)."""
@@ -446,6 +458,62 @@ class Endpoints:
             for event in conn.events_received():
                 if isinstance(event, Bye):
                     return True
+
+
+def _write_now(send: Send, data: bytes) -> Awaitable[None] | None:
+    """Send ``data`` with the ASGI ``send`` right now, without a task switch.
+
+    Runs the ``send`` coroutine up to its first suspension in the caller (the session's fan-out).
+    With uvicorn's websockets-sansio protocol a ``websocket.send`` frames the bytes and writes
+    them to the transport without suspending, unless the transport is paused (its write buffer
+    over the high-water mark, a slow reader). Returns None when the coroutine ran to its end (the
+    frame is written); otherwise it is suspended on what it waits for, and the returned awaitable
+    finishes it in the task that awaits it (the viewer's sender), exactly as if that task had run
+    it from the start. Raises what ``send`` raises (the peer is gone).
+    """
+    coro = send({"type": "websocket.send", "bytes": data})
+    if not isinstance(coro, CoroutineType):  # exact type: no ABC check per send
+        return coro  # not steppable by hand: the sender awaits it
+    try:
+        waiting = coro.send(None)
+    except StopIteration:
+        return None
+    return _Resume(coro, waiting)
+
+
+class _Resume:
+    """The rest of a coroutine that was stepped by hand and suspended on ``waiting``.
+
+    Awaiting it hands ``waiting`` (a future, or None for a bare yield) to the awaiting task,
+    then drives the coroutine as that task would: values sent and exceptions thrown in
+    (cancellation) are passed on, so the coroutine's own clean-up runs as usual. Never awaited
+    (the sender was cancelled first), it is closed when collected, which runs that clean-up too.
+    """
+
+    __slots__ = ("_coro", "_waiting")
+
+    def __init__(self, coro: Coroutine[Any, Any, None], waiting: Any) -> None:
+        self._coro = coro
+        self._waiting = waiting
+
+    def __await__(self) -> Generator[Any, Any, None]:
+        coro, waiting = self._coro, self._waiting
+        while True:
+            try:
+                value = yield waiting
+            except GeneratorExit:
+                coro.close()
+                raise
+            except BaseException as exc:
+                try:
+                    waiting = coro.throw(exc)
+                except StopIteration:
+                    return
+                continue
+            try:
+                waiting = coro.send(value)
+            except StopIteration:
+                return
 
 
 def _host(ws: WebSocket) -> str | None:

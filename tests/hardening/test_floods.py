@@ -182,13 +182,17 @@ async def _hold(server: ServerProcess, session: str, count: int, hold: float) ->
 
 @pytest.mark.timeout(120)
 async def test_too_many_connections_from_one_address_are_limited(spawn: Spawn) -> None:
-    """300 viewers from 127.0.0.1 against max_connections_per_host = 256 (the default)."""
+    """300 viewers from 127.0.0.1 against max_connections_per_host (default 256)."""
+    from server.config import ServerConfig
+
+    limit = ServerConfig().max_connections_per_host
+    assert 0 < limit < 290, "the test assumes a default limit below its 300 connections"
     server = spawn()
     outcome = await _hold(server, "crowd", 300, 2.0)
     print(f"\nper-host limit: {outcome}")
-    assert outcome["accepted"] == 256, outcome
-    assert outcome["refused"] == 300 - 256, outcome
-    assert metric(server, "facecast_ws_closed_total", role="viewer", code="1013") == 300 - 256
+    assert outcome["accepted"] == limit, outcome
+    assert outcome["refused"] == 300 - limit, outcome
+    assert metric(server, "facecast_ws_closed_total", role="viewer", code="1013") == 300 - limit
     assert server.logged("reason=too-many-connections")
     # the slots come back when the connections close
     assert (await _hold(server, "crowd", 10, 0.1))["accepted"] == 10

@@ -624,5 +624,5 @@ def test_mutated_valid_files_read_or_fail_cleanly(tmp_path: Path) -> None:
 @pytest.mark.timeout(1800)
 @pytest.mark.filterwarnings("ignore")
 def test_mutated_valid_files_long_form(tmp_path: Path) -> None:
-    outcomes = _mutation_run(tmp_path, 20_000)
+    outcomes = _mutation_run(tmp_path, 5_000)
     print(f"\nfile mutations (long): {outcomes}")

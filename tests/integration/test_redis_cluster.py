@@ -194,7 +194,19 @@ async def test_late_viewer_on_b_gets_the_current_pose(cluster: tuple[ServerProce
     session = "redis-late"
     async with source(a, session) as src:
         await send_frames(src, range(1, 11), fps=30.0)
-        await asyncio.sleep(0.3)
+        # B has never seen the session, yet lists it (from A's registry entry).
+        async with httpx.AsyncClient(base_url=b.base, timeout=3.0) as http:
+
+            async def listed_on_b() -> bool:
+                reply = await http.get(f"/api/sessions/{session}")
+                # Entries are as fresh as A's last heartbeat (0.5 s here).
+                return reply.status_code == 200 and reply.json()["latest_frame"] == 10
+
+            await wait_for(listed_on_b, 3.0)
+            snap = (await http.get(f"/api/sessions/{session}")).json()
+            assert snap["source"]["node"] == "node-a"
+            assert snap["source_present"]
+            assert session in {s["id"] for s in (await http.get("/api/sessions")).json()}
         # Nobody on B watched this session before: the pose comes from the latest-frame key.
         async with viewer(b, session, Codec.F32) as (v, _):
             delta = await recv_until(v, DeltaFrame, seconds=5.0)
@@ -300,7 +312,9 @@ async def test_node_stopped_source_reconnects_to_b_and_session_goes_on(
             assert statuses  # viewers learn of the loss
             assert not statuses[-1].source_present
             # The source reconnects to B (its claim was released when C stopped).
+            attempts = 0
             for _attempt in range(20):
+                attempts += 1
                 async with ws_connect(f"{b.ws}/ws/source") as src:
                     await src.send(encode(SourceHello(session, 30.0, None)))
                     reply = await recv_message(src)
@@ -313,6 +327,7 @@ async def test_node_stopped_source_reconnects_to_b_and_session_goes_on(
                     break
             else:
                 raise AssertionError("node B never accepted the source after node C stopped")
+            print(f"failover: node B accepted the source at attempt {attempts}")
     finally:
         c.stop()
 
