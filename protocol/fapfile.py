@@ -299,7 +299,13 @@ class FapReader:
         number = 0
         terminated_any = False
         unterminated: int | None = None
-        for raw in self._raw:
+        while True:
+            try:
+                raw = next(self._raw)
+            except StopIteration:
+                break
+            except UnicodeDecodeError as exc:
+                raise self._undecodable(number, exc) from exc
             if not isinstance(raw, str):
                 raise self._error(number + 1, f"expected text lines, got {type(raw).__name__}")
             number += 1
@@ -335,6 +341,27 @@ class FapReader:
         # handing lines without any terminators (a list, splitlines()) gets no warning.
         if unterminated is not None and terminated_any:
             self._quirk(unterminated, Quirk.NO_FINAL_NEWLINE, "the last line has no newline")
+
+    def _undecodable(self, lines_read: int, exc: UnicodeDecodeError) -> FapFileError:
+        """The error for a stream whose decoder failed after ``lines_read`` complete lines.
+
+        A text stream decodes a chunk at a time, so the bad byte lies on the next line or
+        further into the failed chunk: the chunk's line breaks before it give its line.
+        """
+        line = lines_read + 1
+        chunk = exc.object
+        if isinstance(chunk, bytes | bytearray) and 0 <= exc.start <= len(chunk):
+            before = bytes(chunk[: exc.start])
+            line += before.count(b"\n") + before.replace(b"\r\n", b"").count(b"\r")
+            bad = f"byte 0x{chunk[exc.start]:02x}" if exc.start < len(chunk) else "a byte"
+        else:
+            bad = "a byte"
+        return self._error(
+            line,
+            f"the file is not {exc.encoding.upper()} text ({bad} cannot be decoded: "
+            f"{exc.reason}); convert it to UTF-8, or read its bytes with read_fap, which "
+            "replaces undecodable bytes",
+        )
 
     def _next_line(self) -> _Line | None:
         if self._pending is not None:
@@ -373,6 +400,15 @@ class FapReader:
             )
             return FapHeader("", "", self.default_fps, None, None)
         if len(tokens) < 4:
+            # Only numbers make a plausible truncated header (SEMAINE's lone "960"); anything
+            # else is a file that is not FAP text at all (a few bytes of binary garbage).
+            bad = next((t for t in tokens if _finite_float(t) is None), None)
+            if bad is not None:
+                raise self._error(
+                    first.number,
+                    f"header {' '.join(tokens)[:80]!r}: {bad[:40]!r} is not a number; expected "
+                    "'version name fps nframes' (is this a .fap file?)",
+                )
             self._quirk(
                 first.number,
                 Quirk.SHORT_HEADER,

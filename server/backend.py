@@ -154,6 +154,16 @@ class HubBackend(ABC):
         """Stop receiving the session's frames (its last viewer here left)."""
 
     @abstractmethod
+    def forget(self, session: str) -> None:
+        """This node dropped the session (evicted: no source and no viewer here); never blocks.
+
+        Frees what the backend keeps *for this node* about the session (watching it, a claim
+        it might still hold), so that any number of session names costs bounded memory. State
+        other nodes may still use is left alone: another node's source claim, and the latest
+        pose a viewer joining elsewhere is sent (shared state expires by itself).
+        """
+
+    @abstractmethod
     async def cluster(self) -> dict[str, dict[str, SessionSummary]]:
         """Every *other* node's sessions: node id -> session id -> summary."""
 
@@ -260,6 +270,20 @@ class MemoryBackend(HubBackend):
             watchers.discard(self.node_id)
             if not watchers:
                 del self.broker.watchers[session]
+
+    def forget(self, session: str) -> None:
+        """Unwatch and release; the latest pose goes when no node serves or watches the session.
+
+        The broker has no expiry (Redis keeps ``latest:`` for ``LATEST_TTL``), so without this
+        every session name a source ever published would stay in :attr:`MemoryBroker.latest`.
+        A pose that no node has a source or a viewer for is stale: a viewer who names the
+        session later starts from the neutral face, as after the Redis key expired.
+        """
+        self.unwatch(session)
+        self.release_source(session)
+        broker = self.broker
+        if session not in broker.sources and session not in broker.watchers:
+            broker.latest.pop(session, None)
 
     async def cluster(self) -> dict[str, dict[str, SessionSummary]]:
         out: dict[str, dict[str, SessionSummary]] = {}

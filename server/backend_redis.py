@@ -35,9 +35,9 @@ from urllib.parse import urlsplit, urlunsplit
 import msgpack
 from redis.asyncio import Redis
 from redis.asyncio.client import PubSub
+from redis.asyncio.retry import Retry
 from redis.backoff import NoBackoff
 from redis.exceptions import RedisError
-from redis.retry import Retry
 
 from .backend import (
     HubBackend,
@@ -442,6 +442,20 @@ class RedisBackend(HubBackend):
         pubsub = self._pubsub
         if pubsub is not None:
             self._spawn(self._unsubscribe(pubsub, session))
+
+    def forget(self, session: str) -> None:
+        """Stop watching the session and give up a claim this node may still hold.
+
+        ``latest:<session>`` and ``source:<session>`` are shared by the cluster and stay: the
+        source key belongs to whichever node holds it (ours is released, compare-and-delete),
+        and the latest pose is what a viewer joining on any node is sent; both expire by
+        themselves (the claim after ``ttl`` without a heartbeat, the pose after
+        ``LATEST_TTL``), so no node has to decide that the others are done with a session.
+        """
+        if session in self._watched:  # e.g. a watch that began after its viewer had left
+            self.unwatch(session)
+        self._remote.pop(session, None)
+        self.release_source(session)
 
     async def _unsubscribe(self, pubsub: PubSub, session: str) -> None:
         if session in self._watched:

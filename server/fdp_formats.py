@@ -195,6 +195,12 @@ def mask_text(mask: tuple[bool, bool, bool]) -> str:
     return "".join(c for c, on in zip("xyz", mask, strict=True) if on)
 
 
+def _is_small_decimal(text: Any) -> bool:
+    """A short ASCII digit string: ``str.isdigit`` alone admits "²", which int() refuses."""
+    t = str(text)
+    return 0 < len(t) <= 6 and t.isascii() and t.isdigit()
+
+
 def _parse_profiles(src: str, key: str, value: Any, max_id: int) -> dict[int, dict[int, float]]:
     if value is None:
         return {}
@@ -203,14 +209,14 @@ def _parse_profiles(src: str, key: str, value: Any, max_id: int) -> dict[int, di
     out: dict[int, dict[int, float]] = {}
     for ident, faps in value.items():
         item = f"{key}.{ident}"
-        if not str(ident).isdigit() or not 0 <= int(ident) <= max_id:
+        if not _is_small_decimal(ident) or not 0 <= int(ident) <= max_id:
             raise _fail(src, item, f"unknown id {ident!r}", f"use 0..{max_id}")
         if not isinstance(faps, dict):
             raise _fail(src, item, "expected {fap number: value}", "see docs/FDP.md")
         profile: dict[int, float] = {}
         for fap_key, v in faps.items():
             sub = f"{item}.{fap_key}"
-            if not str(fap_key).isdigit() or not 3 <= int(fap_key) <= NUM_FAPS:
+            if not _is_small_decimal(fap_key) or not 3 <= int(fap_key) <= NUM_FAPS:
                 raise _fail(src, sub, f"FAP {fap_key!r} is not a low-level FAP", "use 3..68")
             profile[int(fap_key)] = _finite_number(src, sub, v)
         out[int(ident)] = profile
@@ -227,6 +233,13 @@ def parse_json(text: str, source: str) -> RawFdp:
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
         raise FdpError(f"{src}:{exc.lineno}: not valid JSON ({exc.msg})") from exc
+    except ValueError as exc:  # an integer literal beyond Python's 4300-digit conversion limit
+        raise FdpError(f"{src}: not a usable JSON document ({exc})") from exc
+    except RecursionError as exc:
+        # The C decoder recurses once per nested array/object; an FDP is a few levels deep.
+        raise FdpError(
+            f"{src}: JSON nested too deeply to read; an FDP file is an object a few levels deep"
+        ) from exc
     if not isinstance(doc, dict):
         raise _fail(src, "top level", "expected a JSON object", "see docs/FDP.md")
     if doc.get("format") != FORMAT_ID:
@@ -569,9 +582,17 @@ def parse_xface(text: str, source: str) -> RawFdp:
         except ValueError as exc:
             raise _fail(src, item, "index is not an integer", "fix the index attribute") from exc
         indices_el = el.find("indices")
-        indices = (
-            [int(t) for t in (indices_el.text or "").split()] if indices_el is not None else []
-        )
+        try:
+            indices = (
+                [int(t) for t in (indices_el.text or "").split()] if indices_el is not None else []
+            )
+        except ValueError as exc:
+            raise _fail(
+                src,
+                f"{item} <indices>",
+                "indices are not integers",
+                "write 0-based vertex indices separated by spaces",
+            ) from exc
         faps: list[tuple[int, str, float]] = []
         for inf in el.iter("influence"):
             try:
@@ -596,8 +617,9 @@ def parse_xface(text: str, source: str) -> RawFdp:
 
 # -- old Greta *_FDPs.txt --------------------------------------------------------------------------
 
-_GROUP_LINE = re.compile(r"^GROUP\s+(\d+)\s+(\d+)\s*$")
-_SECTION_LINE = re.compile(r"^#GROUP\s+(\d+)\s*$")
+# ASCII digits, bounded: ``\d+`` admits any Unicode digit and numbers int() refuses to convert.
+_GROUP_LINE = re.compile(r"^GROUP\s+([0-9]{1,6})\s+([0-9]{1,6})\s*$")
+_SECTION_LINE = re.compile(r"^#GROUP\s+([0-9]{1,6})\s*$")
 
 
 def parse_greta(text: str, source: str) -> RawFdp:

@@ -6,7 +6,9 @@ Flow of one accepted source frame::
                                   the oldest is skipped, so the backlog never grows)
         --> Session processor task: per face that has viewers, deform once; per codec in use,
             encode once; per compact viewer group, one ``fap`` message
-        --> the SAME bytes object is put into every viewer's one-frame Mailbox
+        --> the SAME bytes object goes to every viewer: written at once, broadcast-style,
+            to each viewer whose sender is idle (``Mailbox.write_now``), else put into that
+            viewer's one-frame Mailbox
         --> one sender task per viewer (in server/ws.py) awaits its mailbox and sends.
 
 Nothing here awaits a viewer: a slow viewer's unsent frame is replaced by the newer one and
@@ -620,6 +622,11 @@ class Session:
     def discard(self) -> None:
         """Stop processing and drop this session's metric series (evicted when idle)."""
         self._task.cancel()
+        # Nobody awaits an evicted session's task (close() does): the CancelledError it keeps
+        # holds the processor's frame, hence this session, in a cycle that only a full GC
+        # collection frees, and the server's raised GC thresholds make those rare: ~13 KB a
+        # session name. Retrieving the error, as an await would, drops it and the cycle.
+        self._task.add_done_callback(Session._retrieve_cancellation)
         m = self._hub.metrics
         for metric in (
             m.frames_in,
@@ -635,6 +642,14 @@ class Session:
         ):
             with contextlib.suppress(KeyError):
                 metric.remove(self.name)
+
+    @staticmethod
+    def _retrieve_cancellation(task: asyncio.Task[None]) -> None:
+        if task.cancelled():
+            with contextlib.suppress(asyncio.CancelledError):
+                task.result()
+        elif task.exception() is not None:
+            log.error("session processor failed", exc_info=task.exception())
 
     async def close(self) -> None:
         self._task.cancel()
@@ -687,6 +702,7 @@ class Hub:
         victim = min(idle, key=lambda s: s.last_activity)
         del self.sessions[victim.name]
         victim.discard()
+        self.backend.forget(victim.name)
 
     def attach_source(
         self, name: str, fps: float, *, peer: str = "", preemptible: bool = False

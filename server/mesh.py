@@ -306,16 +306,28 @@ def load_mesh(path: str | Path) -> Mesh:
         raise MeshError(
             f"{src}: unsupported mesh format {p.suffix!r}; use one of {', '.join(MESH_SUFFIXES)}"
         )
+    suffix = p.suffix.lower()
+    # trimesh falls back to charset_normalizer (not a dependency) for text that is not UTF-8 and
+    # reads a malformed binary STL as ASCII: check what trimesh cannot report usefully first.
+    upfront = _stl_problem(p) if suffix == ".stl" else None
+    if upfront:
+        raise MeshError(f"{src}: {upfront}")
     try:
         loaded = trimesh.load(str(p), process=False, maintain_order=True)
     except Exception as exc:  # trimesh raises anything from ValueError to IndexError
-        detail = _obj_face_problem(p) if p.suffix.lower() == ".obj" else None
+        detail = _obj_face_problem(p) if suffix == ".obj" else None
+        if detail is None and isinstance(exc, ImportError):
+            detail = _utf8_problem(p)
         raise MeshError(
             f"{src}: {detail}"
             if detail
             else f"{src}: not a readable {p.suffix[1:].upper()} mesh ({type(exc).__name__}: {exc})"
         ) from exc
 
+    if suffix == ".obj":
+        short = _obj_short_face(p)
+        if short:  # trimesh drops such a face silently: one face fewer, no error
+            raise MeshError(f"{src}: {short}")
     if isinstance(loaded, trimesh.Scene):
         return _flatten_scene(loaded, src)
     if not isinstance(loaded, trimesh.Trimesh):
@@ -408,6 +420,96 @@ def _obj_face_problem(path: Path) -> str | None:
                                 "vertices are defined before it (OBJ counts from 1); the file is "
                                 "corrupt or truncated"
                             )
+    except OSError:
+        return None
+    return None
+
+
+_STL_HEADER_BYTES = 84
+"""80-byte free-form header plus the little-endian uint32 triangle count."""
+_STL_TRIANGLE_BYTES = 50
+"""Normal and three vertices (12 float32) plus a 2-byte attribute per triangle."""
+
+
+def _utf8_problem(path: Path, chunk_bytes: int = 1 << 20) -> str | None:
+    """Why ``path`` is not UTF-8 text (offset of the first bad byte), or None when it is.
+
+    Decodes in chunks so that a large file is never held twice in memory.
+    """
+    import codecs
+
+    decoder = codecs.getincrementaldecoder("utf-8")()
+    offset = 0
+    try:
+        with path.open("rb") as fh:
+            while chunk := fh.read(chunk_bytes):
+                try:
+                    decoder.decode(chunk)
+                except UnicodeDecodeError as exc:
+                    return (
+                        f"not UTF-8 text (byte 0x{chunk[exc.start]:02x} at offset "
+                        f"{offset + exc.start}); save the file as UTF-8"
+                    )
+                offset += len(chunk)
+            decoder.decode(b"", final=True)
+    except UnicodeDecodeError:
+        return f"not UTF-8 text (the file ends inside a multi-byte character at offset {offset})"
+    except OSError as exc:
+        return f"cannot be read ({exc.strerror})"
+    return None
+
+
+def _stl_problem(path: Path) -> str | None:
+    """What is wrong with an STL file trimesh would misreport, or None to let trimesh read it.
+
+    A binary STL is exactly 84 + 50·n bytes for the n triangles its header declares; trimesh
+    reads any other file as ASCII STL, which must start with ``solid`` and be text. A file that
+    is neither is refused here with the size mismatch, never allocated from the header's count.
+    """
+    try:
+        size = path.stat().st_size
+        with path.open("rb") as fh:
+            head = fh.read(_STL_HEADER_BYTES)
+    except OSError as exc:
+        return f"cannot be read ({exc.strerror})"
+    if len(head) == _STL_HEADER_BYTES:
+        declared = int.from_bytes(head[80:84], "little")
+        expected = _STL_HEADER_BYTES + _STL_TRIANGLE_BYTES * declared
+        if size == expected:
+            return None  # a well-formed binary STL
+        binary = (
+            f"as a binary STL its header declares {declared} triangles "
+            f"(84 + 50 x {declared} = {expected} bytes) but the file has {size} bytes"
+        )
+    else:
+        binary = f"{size} bytes is shorter than the 84-byte header of a binary STL"
+    if head.lstrip().lower().startswith(b"solid"):
+        text_problem = _utf8_problem(path)
+        if text_problem is None:
+            return None  # ASCII STL: trimesh parses it and reports its own errors
+        return (
+            f"starts with 'solid' like an ASCII STL but is {text_problem.split(';')[0]}, and "
+            f"{binary}; the file is truncated or corrupt, re-export it"
+        )
+    return (
+        f"not an ASCII STL (it does not start with 'solid') and {binary}; the file is truncated "
+        "or corrupt, re-export it"
+    )
+
+
+def _obj_short_face(path: Path) -> str | None:
+    """Name the first OBJ face line with fewer than 3 vertices (a line cut short), or None."""
+    try:
+        with path.open("rb") as fh:
+            for lineno, line in enumerate(fh, 1):
+                if line.startswith((b"f ", b"f\t")):
+                    count = len(line.split()) - 1
+                    if count < 3:
+                        return (
+                            f"line {lineno}: face has {count} vertex reference"
+                            f"{'' if count == 1 else 's'}, a face needs at least 3; the file "
+                            "is truncated or corrupt"
+                        )
     except OSError:
         return None
     return None

@@ -149,12 +149,6 @@ def test_fap_latin1_name_is_read_with_a_replacement_character() -> None:
 
 
 @pytest.mark.timeout(20)
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: FapReader lets UnicodeDecodeError from its text stream escape "
-    "(protocol/fapfile.py _significant_lines); the documented open(path, encoding='utf-8', "
-    "newline='') of a latin-1 file crashes instead of FapFileError(source, line)",
-)
 def test_fap_reader_over_a_strict_utf8_stream_of_latin1_bytes_raises_fap_file_error() -> None:
     data = GOOD_FAP.replace("0 100", "0 100").replace("hardening", "caf\u00e9").encode("latin-1")
     stream = io.TextIOWrapper(io.BytesIO(data), encoding="utf-8", newline="")
@@ -164,11 +158,6 @@ def test_fap_reader_over_a_strict_utf8_stream_of_latin1_bytes_raises_fap_file_er
 
 
 @pytest.mark.timeout(20)
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: a tiny binary file (1-3 garbage tokens on its only line) is accepted as an "
-    "empty animation with a SHORT_HEADER warning (protocol/fapfile.py _read_header)",
-)
 def test_small_binary_garbage_is_not_an_empty_fap_file() -> None:
     data = bytes([0x8F, 0x3C, 0xE1, 0x9A, 0x07, 0xFF, 0x6B, 0x30, 0xC4, 0x12])
     with pytest.raises(FapFileError):
@@ -333,10 +322,7 @@ FDP_BUGS: dict[str, tuple[str, str, str]] = {
 @pytest.mark.timeout(20)
 @pytest.mark.parametrize(
     "name",
-    [
-        pytest.param(name, marks=pytest.mark.xfail(strict=True, reason=reason))
-        for name, (_, _, reason) in sorted(FDP_BUGS.items())
-    ],
+    sorted(FDP_BUGS),
 )
 def test_malformed_fdp_known_bugs(tmp_path: Path, name: str) -> None:
     from server.fdp_formats import parse_fdp_file
@@ -498,13 +484,6 @@ def test_malformed_mesh_gets_a_mesh_error_naming_file_and_item(tmp_path: Path, n
     assert where in message, message
 
 
-STL_BUG = (
-    "BUG: a malformed binary STL is reported as \"No module named 'charset_normalizer'\": "
-    "trimesh falls back to its ASCII reader, which needs that undeclared package "
-    "(server/mesh.py load_mesh; declare charset-normalizer or pre-check the STL size)"
-)
-
-
 @pytest.mark.timeout(20)
 @pytest.mark.parametrize(
     "make",
@@ -517,7 +496,6 @@ STL_BUG = (
         pytest.param(lambda: _garbage(5, 3000), id="stl binary garbage"),
     ],
 )
-@pytest.mark.xfail(strict=True, reason=STL_BUG)
 def test_malformed_stl_error_says_what_is_wrong(tmp_path: Path, make: MeshMaker) -> None:
     from server.mesh import load_mesh
 
@@ -530,12 +508,6 @@ def test_malformed_stl_error_says_what_is_wrong(tmp_path: Path, make: MeshMaker)
 
 
 @pytest.mark.timeout(20)
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: an OBJ face line with fewer than 3 vertices (a truncated last line) is "
-    "dropped silently by trimesh and the mesh loads (server/mesh.py load_mesh: check face "
-    "lines like _obj_face_problem does for out-of-range references)",
-)
 def test_obj_truncated_inside_the_last_face_line_is_refused(tmp_path: Path) -> None:
     from server.mesh import load_mesh
 
