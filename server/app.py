@@ -84,11 +84,13 @@ class AppState:
     _own_upload_dir: bool = False
 
 
-LOOP_TICK = 0.01
+LOOP_TICK = 0.1
+"""Period of the lag probe. How late the timer fires measures a stall at any period; a 10 ms
+probe cost 0.009 of a core on an idle server (measured), a 100 ms one a tenth of that."""
 
 
 async def watch_loop(st: AppState) -> None:
-    """Measure event-loop lag: how late a 10 ms timer fires (CPU work on the loop shows here)."""
+    """Measure event-loop lag: how late a periodic timer fires (CPU work on the loop shows here)."""
     observe = st.metrics.loop_lag_seconds.observe
     while True:
         before = time.monotonic()
