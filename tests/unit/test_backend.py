@@ -71,6 +71,7 @@ async def next_message(viewer: Viewer, seconds: float = 2.0) -> DeltaFrame | Sta
         item = await viewer.mailbox.get()
     assert item is not None
     data = item.data if isinstance(item, Packet) else item
+    assert isinstance(data, bytes), "these tests have no paused transport: no half-run sends"
     message = decode(data)
     assert isinstance(message, DeltaFrame | Status)
     return message
