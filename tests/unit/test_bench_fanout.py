@@ -133,25 +133,26 @@ def test_tiny_run_reports_every_figure() -> None:
             "fanout",
             "--quick",
             "--steps",
-            "6",
+            "30",
             "--latency-viewers",
             "6",
             "--sessions",
             "2",
             "--seconds",
-            "1",
+            "2",
             "--warmup",
             "0.5",
         ]
     )
     report: dict[str, Any] = run(args)
     cpu = report["cpu_per_frame"]
+    # psutil counts CPU in clock ticks (10 ms): 30 viewers for 2 s keep both servers above one
     assert cpu["facecast_us"] > 0
     assert cpu["raw_us"] > 0
     assert cpu["ratio"] == pytest.approx(cpu["facecast_us"] / cpu["raw_us"], rel=1e-2)
     step = report["viewers_held_30fps"]["steps"][0]
-    assert step["viewers"] == 6
-    assert step["connected"] == 6
+    assert step["viewers"] == 30
+    assert step["connected"] == 30
     assert step["fps_median"] > 20.0  # 30 fps nominal; generous for a loaded CI box
     lat = report["latency_100"]
     assert lat["viewers"] == 6
