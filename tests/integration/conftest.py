@@ -183,7 +183,10 @@ async def recv_until(ws: ClientConnection, kind: type[Any], seconds: float = 5.0
     """The next message of type ``kind``, skipping others (status, ...)."""
     deadline = time.monotonic() + seconds
     while True:
-        msg = await recv_message(ws, max(0.01, deadline - time.monotonic()))
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            raise TimeoutError(f"no {kind.__name__} within {seconds} s")
+        msg = await recv_message(ws, remaining)
         if isinstance(msg, kind):
             return msg
 
@@ -234,10 +237,13 @@ async def viewer(
         yield ws, info
         # Read what is still queued: a client that stopped reading cannot see the server's
         # close frame, and would wait out its close timeout.
+        # A live session never goes quiet, so the loop ends on its own deadline. (Not an
+        # asyncio.timeout() around wait_for(): on Python 3.11 wait_for can swallow the outer
+        # cancellation when its message arrives at the same moment, and the loop never ends.)
+        deadline = time.monotonic() + 0.5
         with contextlib.suppress(Exception):
-            async with asyncio.timeout(0.5):  # a live session never goes quiet
-                while True:
-                    await asyncio.wait_for(ws.recv(), 0.05)
+            while time.monotonic() < deadline:
+                await asyncio.wait_for(ws.recv(), 0.05)
 
 
 async def send_frames(ws: ClientConnection, numbers: range, fps: float, jaw: float = 0.0) -> None:
@@ -258,7 +264,10 @@ async def collect_deltas(
     statuses: list[Status] = []
     deadline = time.monotonic() + seconds
     while True:
-        msg = await recv_message(ws, max(0.01, deadline - time.monotonic()))
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            raise TimeoutError(f"frame {last} did not arrive within {seconds} s")
+        msg = await recv_message(ws, remaining)
         if isinstance(msg, DeltaFrame):
             deltas.append(msg)
             if msg.number >= last:
