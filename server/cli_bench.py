@@ -25,17 +25,7 @@ BENCH_MODULES: tuple[tuple[str, str], ...] = (
 
 
 def _available() -> list[tuple[str, Any]]:
-    found: list[tuple[str, Any]] = []
-    for name, module_name in BENCH_MODULES:
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            if exc.name != module_name:
-                raise
-            continue
-        if hasattr(module, "register_bench"):
-            found.append((name, module))
-    return found
+    return [(name, importlib.import_module(module)) for name, module in BENCH_MODULES]
 
 
 def machine_info() -> dict[str, Any]:
