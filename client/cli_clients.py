@@ -51,6 +51,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     view.add_argument("--session", default="demo", help="session id (default %(default)s)")
     view.add_argument("--mesh", default=None, help="mesh id (default: the session's)")
     view.add_argument("--codec", default="q16z", choices=("f32", "q16", "q16z"))
+    view.add_argument(
+        "--compact",
+        action="store_true",
+        help="compact mode: receive the deformation operator once and FAP frames, and deform "
+        "them here (instead of receiving vertex deltas; --codec is then unused)",
+    )
     view.add_argument("--token", default=None, help="viewer token, if the server needs one")
     view.add_argument("--headless", action="store_true", help="no window: receive and render")
     view.add_argument(
@@ -89,6 +95,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     )
     load.add_argument("--seconds", type=float, default=10.0, help="measuring seconds per step")
     load.add_argument("--codec", default="q16z", choices=("f32", "q16", "q16z"))
+    load.add_argument(
+        "--compact",
+        action="store_true",
+        help="compact viewers (operator once, then relayed FAP frames; the load viewers count "
+        "frames without deforming them)",
+    )
     load.add_argument("--ramp", default=None, help="viewer counts, e.g. 100,500,1000,1500")
     load.add_argument("--processes", type=int, default=None, help="worker processes")
     load.add_argument("--max-p99-ms", type=float, default=100.0, help="p99 latency bound (ms)")
@@ -184,6 +196,7 @@ def _view(args: argparse.Namespace) -> int:
                 size=args.size,
                 wait=args.wait,
                 overlay=args.overlay,
+                compact=args.compact,
             )
         )
     else:
@@ -197,6 +210,7 @@ def _view(args: argparse.Namespace) -> int:
             frames=args.frames or 0,
             snapshot=args.snapshot,
             seconds=args.seconds,
+            compact=args.compact,
         )
     print(result.summary(), file=sys.stderr)
     if result.snapshot:
@@ -236,6 +250,7 @@ def _loadtest(args: argparse.Namespace) -> int:
         sources=args.sources,
         seconds=args.seconds,
         codec=args.codec,
+        compact=args.compact,
         processes=processes,
         max_p99_ms=args.max_p99_ms,
         token=args.token,

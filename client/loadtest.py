@@ -22,6 +22,12 @@ Sessions other than the built-in demo (which the server animates itself at 30 fp
 ``--sources`` synthetic sources paced at 30 fps by this process; with M > 1 sources the sessions
 are ``S``, ``S.2`` … ``S.M`` and viewers are spread over them round-robin.
 
+``--compact`` makes every viewer a compact one (PROTOCOL.md §7): the server sends the operator
+once and relays FAP frames instead of deforming and encoding. The load viewers only count the
+frames (a real compact viewer deforms on its own CPU, which is not what is measured here).
+Relayed FAP frames carry the source's stamp and no server stamp, so their latency is always
+source → viewer.
+
 Several nodes (``url`` plus ``extra_urls``, e.g. two ``facecast serve --redis`` nodes): the
 viewers are spread over the nodes round-robin and measured at the same time; the synthetic
 sources connect to the first node only, so every other node's viewers get frames that crossed
@@ -90,6 +96,7 @@ class LoadtestConfig:
     sources: int | None = None
     seconds: float = 10.0
     codec: str = "q16z"
+    compact: bool = False
     processes: int = 2
     max_p99_ms: float = 100.0
     token: str | None = None
@@ -432,6 +439,7 @@ async def run_step(
             sessions=sessions,
             viewers=share,
             codec=cfg.codec,
+            compact=cfg.compact,
             token=None,
             max_seconds=cfg.seconds + 120.0,
         )

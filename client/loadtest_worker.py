@@ -62,6 +62,7 @@ class WorkerConfig:
     sessions: tuple[str, ...]
     viewers: int
     codec: str = "q16z"
+    compact: bool = False
     token: str | None = None
     urls: tuple[str, ...] = ()
     """Several nodes: viewer ``i`` of worker ``w`` connects to ``urls[(i + w) % len]``."""
@@ -139,6 +140,7 @@ async def _run_viewer(
         session,
         codec=cfg.codec,
         token=cfg.token,
+        compact=cfg.compact,
         decode=False,
         reconnect=False,
         backoff=BackoffPolicy(max_attempts=0),
@@ -164,7 +166,8 @@ async def _run_viewer(
                 state.hist.add(update.latency)
             else:
                 state.no_source_time += 1
-                state.hist.add(update.server_latency)
+                if update.server_latency is not None:
+                    state.hist.add(update.server_latency)
     except asyncio.CancelledError:
         raise
     except (ClientError, OSError) as exc:

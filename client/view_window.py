@@ -218,7 +218,12 @@ def save_png(image: NDArray[np.uint8], path: Path) -> None:
 
 @dataclass(slots=True)
 class RateMeter:
-    """Frames per second and latency over a sliding window of recent receipts."""
+    """Frames per second and latency over a sliding window of recent receipts.
+
+    Latency is source → viewer when the frame carries a Unix source stamp, else server →
+    viewer; a compact frame from a source without a Unix stamp has neither and counts for the
+    rate only.
+    """
 
     window: float = 2.0
     _times: deque[float] = field(default_factory=lambda: deque(maxlen=4096))
@@ -227,7 +232,7 @@ class RateMeter:
     def add(self, update: ViewerUpdate) -> None:
         self._times.append(update.received_at)
         latency = update.latency if update.latency is not None else update.server_latency
-        self._latency.append(latency)
+        self._latency.append(math.nan if latency is None else latency)
         cutoff = update.received_at - self.window
         while self._times and self._times[0] < cutoff:
             self._times.popleft()
@@ -241,10 +246,12 @@ class RateMeter:
         return (len(self._times) - 1) / span if span > 0 else 0.0
 
     def latency_ms(self, q: float = 50.0) -> float:
-        """Latency percentile ``q`` over the window, milliseconds (NaN before any frame)."""
-        if not self._latency:
+        """Latency percentile ``q`` over the window, milliseconds (NaN without a measured one)."""
+        samples = np.fromiter(self._latency, dtype=np.float64)
+        samples = samples[np.isfinite(samples)]
+        if not samples.size:
             return math.nan
-        return float(np.percentile(np.fromiter(self._latency, dtype=np.float64), q)) * 1e3
+        return float(np.percentile(samples, q)) * 1e3
 
 
 @dataclass(frozen=True, slots=True)
@@ -260,10 +267,17 @@ class ViewResult:
     last_number: int | None
     snapshot: str | None
 
+    compact: bool = False
+
     def summary(self) -> str:
+        if math.isnan(self.latency_p50_ms):
+            latency = "latency n/a"
+        else:
+            latency = f"latency p50 {self.latency_p50_ms:.1f} ms p95 {self.latency_p95_ms:.1f} ms"
+        mode = " (compact)" if self.compact else ""
         return (
-            f"{self.frames} frames, {self.fps:.1f} fps, latency p50 {self.latency_p50_ms:.1f} ms "
-            f"p95 {self.latency_p95_ms:.1f} ms, {self.gaps} gaps, {self.reconnects} reconnects"
+            f"{self.frames} frames{mode}, {self.fps:.1f} fps, {latency}, {self.gaps} gaps, "
+            f"{self.reconnects} reconnects"
         )
 
 
@@ -285,11 +299,13 @@ async def run_headless(
     size: int = 512,
     wait: float = 30.0,
     overlay: bool = False,
+    compact: bool = False,
 ) -> ViewResult:
     """Receive ``frames`` frames (0 = none: the neutral face), then render the last one.
 
     The snapshot (if asked) is rendered without text unless ``overlay``, so two snapshots of the
-    same pose are byte-identical.
+    same pose are byte-identical. ``compact`` receives FAP frames and deforms them here
+    (PROTOCOL.md §7) instead of receiving vertex deltas.
 
     Raises:
         ClientError: fewer than ``frames`` frames arrived within ``wait`` seconds.
@@ -298,7 +314,7 @@ async def run_headless(
         raise ClientError(f"--frames must be in 0..{MAX_HEADLESS_FRAMES}, got {frames}")
     wait = min(max(wait, 0.1), MAX_WAIT_SECONDS)
     meter = RateMeter(window=MAX_WAIT_SECONDS)
-    async with ViewerClient(url, session, mesh, codec, token) as viewer:
+    async with ViewerClient(url, session, mesh, codec, token, compact=compact) as viewer:
         geometry = await viewer.geometry()
         last: ViewerUpdate | None = None
         count = 0
@@ -317,6 +333,7 @@ async def run_headless(
                     f"{wait:g} s (is a source streaming to it?)"
                 ) from None
         counters = viewer.counters
+        agreed = viewer.compact
     result = ViewResult(
         frames=count,
         gaps=counters.gaps,
@@ -326,6 +343,7 @@ async def run_headless(
         latency_p95_ms=meter.latency_ms(95),
         last_number=None if last is None else last.number,
         snapshot=None if snapshot is None else str(snapshot),
+        compact=agreed,
     )
     if snapshot is not None:
         pose = _pose(geometry, last)
@@ -371,6 +389,7 @@ class _Shared:
         self.meter = RateMeter()
         self.gaps = 0
         self.frames = 0
+        self.compact = False
         self.done = threading.Event()
 
 
@@ -382,12 +401,14 @@ async def _pump(
     mesh: str | None,
     codec: str,
     token: str | None,
+    compact: bool,
 ) -> None:
     try:
-        async with ViewerClient(url, session, mesh, codec, token) as viewer:
+        async with ViewerClient(url, session, mesh, codec, token, compact=compact) as viewer:
             geometry = await viewer.geometry()
             with shared.lock:
                 shared.geometry = geometry
+                shared.compact = viewer.compact
 
             async def receive() -> None:
                 async for update in viewer:
@@ -423,6 +444,7 @@ def run_window(
     frames: int = 0,
     snapshot: Path | None = None,
     seconds: float = 0.0,
+    compact: bool = False,
 ) -> ViewResult:
     """Open a pyglet window showing the live face with fps and latency; blocks until closed.
 
@@ -436,7 +458,7 @@ def run_window(
     stop = asyncio.Event()
     thread = threading.Thread(
         target=loop.run_until_complete,
-        args=(_pump(shared, stop, url, session, mesh, codec, token),),
+        args=(_pump(shared, stop, url, session, mesh, codec, token, compact),),
         name="facecast-view-net",
         daemon=True,
     )
@@ -481,11 +503,14 @@ def run_window(
             shared.fresh = False
             fps, p50 = shared.meter.fps, shared.meter.latency_ms(50)
             count, gaps, error = shared.frames, shared.gaps, shared.error
+            compact = shared.compact
         if fresh:
             state["image"] = renderer.render(_pose(geometry, update))
             state["texture"] = upload(state["image"])
         number = "—" if update is None else str(update.number)
-        label.text = f"{session}  frame {number}  {fps:.1f} fps  latency {p50:.1f} ms"
+        latency = "n/a" if math.isnan(p50) else f"{p50:.1f} ms"
+        mode = "  compact" if compact else ""
+        label.text = f"{session}{mode}  frame {number}  {fps:.1f} fps  latency {latency}"
         label2.text = f"{count} frames, {gaps} gaps" + (f"  error: {error}" if error else "")
         elapsed = time.monotonic() - state["started"]
         if (frames and count >= frames) or (seconds and elapsed >= seconds) or shared.done.is_set():
@@ -525,6 +550,7 @@ def run_window(
             latency_p95_ms=shared.meter.latency_ms(95),
             last_number=None if update is None else update.number,
             snapshot=None if snapshot is None else str(snapshot),
+            compact=shared.compact,
         )
         final_error = shared.error
     if final_error is not None and not isinstance(final_error, asyncio.CancelledError):

@@ -1,19 +1,30 @@
-"""Asyncio viewer: connects to ``/ws/viewer``, receives ``mesh_info`` then vertex-delta frames.
+"""Asyncio viewer: connects to ``/ws/viewer``, receives ``mesh_info`` then per-frame vertex deltas.
 
 Example::
 
-    async with ViewerClient("ws://127.0.0.1:8765", "demo") as viewer:
+    async with ViewerClient("ws://127.0.0.1:8765", "demo") as viewer:  # compact=True: §7
         geometry = await viewer.geometry()          # neutral (V, 3) + triangles, over HTTP
         async for update in viewer:
             posed = geometry.vertices + update.deltas
             print(update.number, update.latency)
 
 Each :class:`ViewerUpdate` carries the decoded (V, 3) float32 deltas (mesh units, from the
-neutral face). ``latency`` is ``time.time()`` at receipt minus the frame's source timestamp
+neutral face), whichever way they travelled:
+
+* delta mode (default): the server deforms and streams ``delta`` frames in ``codec``;
+* compact mode (``ViewerClient(..., compact=True)``, PROTOCOL.md §7): the server sends the sparse
+  deformation ``operator`` once, then relays the source's ``fap`` frames (a few hundred bytes at
+  any vertex count), and :class:`~client.compact.CompactDeformer` deforms each one here. The
+  client downloads the neutral geometry while connecting (the rigid head/eye rotations need
+  it), so :meth:`ViewerClient.geometry` then costs nothing. A server that answers a compact
+  hello with ``mesh_info.compact = false`` streams deltas, and the client takes those.
+
+``latency`` is ``time.time()`` at receipt minus the frame's source timestamp
 (Unix seconds stamped by the source), i.e. source → server → viewer; it is only meaningful when
 source and viewer share a clock (the same machine, or NTP-synced hosts), and is None when the
-source stamps frames with something other than Unix time (the built-in demo stamps animation
-time). ``server_latency`` uses the server's stamp taken when it deformed the frame instead.
+source stamps frames with something other than Unix time (a file's or an animation's own frame
+time). ``server_latency`` uses the server's stamp taken when it deformed the frame instead
+(None in compact mode: the server relays FAP frames without a stamp of its own).
 
 Counters: ``received`` frames, ``gaps`` (frame numbers skipped between consecutive frames: drops
 the viewer saw, by the server's latest-frame policy or the network), ``reconnects`` and bytes.
@@ -21,8 +32,9 @@ A frame number going backwards (the source restarted or looped) resets the gap b
 than counting a gap, and so does a reconnect (the outage shows in ``reconnects``).
 
 On a lost connection the client reconnects with back-off and continues the iteration (a fresh
-``mesh_info`` replaces :attr:`ViewerClient.mesh_info`); refused handshakes raise
-:class:`~client.source.ServerRefused` and are never retried.
+``mesh_info`` replaces :attr:`ViewerClient.mesh_info`; a compact client asks for, and waits for,
+a fresh ``operator``); refused handshakes raise :class:`~client.source.ServerRefused` and are
+never retried.
 """
 
 from __future__ import annotations
@@ -47,12 +59,14 @@ from websockets.asyncio.client import ClientConnection
 from websockets.exceptions import ConnectionClosed
 
 from protocol.codecs import decode_deltas
-from protocol.errors import WireError
+from protocol.errors import CloseCode, WireError
 from protocol.messages import (
     Bye,
     Codec,
+    CompactOperator,
     DeltaFrame,
     ErrorMessage,
+    FapMessage,
     MeshInfo,
     Status,
     ViewerHello,
@@ -62,6 +76,7 @@ from protocol.messages import (
 )
 
 from .backoff import Backoff, BackoffPolicy
+from .compact import CompactDeformer
 from .errors import ConnectError
 from .source import (
     FATAL_CLOSE_CODES,
@@ -80,6 +95,17 @@ GEOMETRY_TIMEOUT = 30.0
 
 MAX_GEOMETRY_BYTES = 512 * 1024 * 1024
 
+OPERATOR_TIMEOUT = 60.0
+"""Seconds a compact client waits for the ``operator`` after ``mesh_info`` (the server builds it
+once per face, in a worker thread)."""
+
+MAX_SERVER_MESSAGE_BYTES = 256 * 1024 * 1024
+"""Largest message a compact client accepts (PROTOCOL.md §1: the operator of a large mesh)."""
+
+OFFLOAD_VERTICES = 20_000
+"""Compact frames of meshes with at least this many vertices deform in a worker thread (about a
+millisecond and up per frame), keeping the event loop free."""
+
 PLAUSIBLE_CLOCK_SKEW = 86_400.0
 """A source timestamp further than this from ``time.time()`` is not a Unix time (a file's or an
 animation's own frame time): no source latency is computed from it."""
@@ -94,7 +120,8 @@ class ViewerUpdate:
         deltas: (V, 3) float32 displacements from the neutral face, mesh units; None only when
             the client was created with ``decode=False`` (load testing).
         latency: seconds from the source timestamp to receipt (None if the source sent none).
-        server_latency: seconds from the server's send stamp to receipt.
+        server_latency: seconds from the server's deform stamp to receipt (None for compact
+            frames, which carry the source's stamp only).
         received_at: ``time.time()`` at receipt.
         nbytes: size of the WebSocket message.
     """
@@ -102,7 +129,7 @@ class ViewerUpdate:
     number: int
     deltas: NDArray[np.float32] | None
     latency: float | None
-    server_latency: float
+    server_latency: float | None
     received_at: float
     nbytes: int
 
@@ -224,9 +251,11 @@ class ViewerClient:
         url: server base (``ws://127.0.0.1:8765``) or the ``/ws/viewer`` endpoint.
         session: session id to watch.
         mesh: mesh id among the session's faces (None = the session's default).
-        codec: requested delta codec (``f32``, ``q16``, ``q16z``).
+        codec: requested delta codec (``f32``, ``q16``, ``q16z``); unused in compact mode.
         token: viewer token, when required.
-        decode: decode payloads into (V, 3) arrays (False: only count them, for load tests).
+        compact: ask for compact mode (operator once, then FAP frames deformed locally).
+        decode: decode payloads into (V, 3) arrays (False: only count them, for load tests;
+            a compact client then neither downloads the geometry nor decodes the operator).
         reconnect: reconnect on loss with back-off (False: end the iteration on loss).
         backoff: the back-off policy.
     """
@@ -239,6 +268,7 @@ class ViewerClient:
         codec: str = "q16z",
         token: str | None = None,
         *,
+        compact: bool = False,
         decode: bool = True,
         reconnect: bool = True,
         backoff: BackoffPolicy | None = None,
@@ -251,7 +281,7 @@ class ViewerClient:
             codec_ = Codec(codec)
         except ValueError:
             raise ConnectError(f"{codec!r} is not a codec (f32, q16, q16z)") from None
-        self.hello = ViewerHello(session, mesh, codec_, token)
+        self.hello = ViewerHello(session, mesh, codec_, token, compact)
         self.decode = decode
         self.reconnect = reconnect
         self.counters = ViewerCounters()
@@ -262,6 +292,8 @@ class ViewerClient:
         self._ws: ClientConnection | None = None
         self._last_number: int | None = None
         self._closing = False
+        self._geometry: Geometry | None = None
+        self._deformer: CompactDeformer | None = None
 
     async def __aenter__(self) -> Self:
         await connect_with_retry(self.connect, self._backoff, INITIAL_ATTEMPTS)
@@ -275,29 +307,145 @@ class ViewerClient:
     ) -> None:
         await self.close()
 
+    @property
+    def compact(self) -> bool:
+        """True when the current connection is in compact mode (the server agreed to it)."""
+        return self.mesh_info is not None and self.mesh_info.compact
+
     async def connect(self) -> MeshInfo:
-        """Open the connection and wait for ``mesh_info`` (one attempt)."""
-        ws, reply = await open_websocket(self.url, self.hello)
+        """Open the connection and wait for ``mesh_info`` (one attempt).
+
+        In compact mode (with ``decode``) it also waits for the ``operator`` and has the
+        neutral geometry, so the first ``fap`` frame can be deformed.
+        """
+        max_size = MAX_SERVER_MESSAGE_BYTES if self.hello.compact else None
+        ws, reply = await open_websocket(self.url, self.hello, max_size=max_size)
         if not isinstance(reply, MeshInfo):
             await ws.close()
             raise ServerRefused(self.url, f"expected mesh_info, got {type(reply).__name__}")
+        self._deformer = None
+        if reply.compact and not self.hello.compact:
+            await ws.close(CloseCode.PROTOCOL_ERROR, "compact mode was not asked for")
+            raise ServerRefused(
+                self.url,
+                "server answered compact mode to a delta hello",
+                close_code=CloseCode.PROTOCOL_ERROR,
+            )
+        if self.hello.compact and not reply.compact:
+            log.warning(
+                "%s: the server declined compact mode; receiving %s deltas",
+                self.url,
+                reply.codec.value,
+            )
+        if reply.compact and self.decode:
+            try:
+                self._deformer = await self._compact_setup(ws, reply)
+            except BaseException:
+                await ws.close()
+                raise
         self.mesh_info = reply
         self._ws = ws
         self._last_number = None
         return reply
 
-    async def geometry(self) -> Geometry:
-        """The neutral mesh of the current ``mesh_info`` (HTTP, in a worker thread)."""
-        info = self.mesh_info
-        if info is None:
-            raise ConnectError(f"{self.url}: geometry() before connect()")
+    async def _compact_setup(self, ws: ClientConnection, info: MeshInfo) -> CompactDeformer:
+        """The deformer for this connection: its ``operator`` plus the neutral geometry."""
+        # The geometry download overlaps the operator transfer (both can be large).
+        download = asyncio.create_task(self._geometry_of(info))
+        try:
+            operator = await self._await_operator(ws, info)
+        except BaseException:
+            download.cancel()
+            with contextlib.suppress(BaseException):  # retrieved; the operator error wins
+                await download
+            raise
+        geometry = await download
+        try:
+            return CompactDeformer(operator, geometry.vertices)
+        except ConnectError as exc:
+            raise ServerRefused(self.url, str(exc)) from exc
+
+    async def _await_operator(self, ws: ClientConnection, info: MeshInfo) -> CompactOperator:
+        """Read until the ``operator`` (statuses on the way are kept)."""
+        try:
+            async with asyncio.timeout(OPERATOR_TIMEOUT):
+                while True:
+                    try:
+                        data = await ws.recv()
+                    except ConnectionClosed as exc:
+                        raise self._closed(exc, "before sending the compact operator") from exc
+                    if isinstance(data, str):
+                        raise ServerRefused(self.url, "server sent a text frame; v1 is binary")
+                    self.counters.bytes_received += len(data)
+                    try:
+                        msg = decode(data)
+                    except WireError as exc:
+                        await ws.close(exc.close_code, "unreadable compact operator")
+                        raise ServerRefused(
+                            self.url,
+                            f"unreadable compact operator: {exc}",
+                            close_code=exc.close_code,
+                        ) from exc
+                    if isinstance(msg, CompactOperator):
+                        if msg.vertices != info.vertices:
+                            raise ServerRefused(
+                                self.url,
+                                f"the operator is for {msg.vertices} vertices, mesh_info "
+                                f"announced {info.vertices}",
+                            )
+                        return msg
+                    if isinstance(msg, Status):
+                        self.status = msg
+                    elif isinstance(msg, ErrorMessage):
+                        self.last_error = msg
+                        raise ServerRefused(self.url, msg.message, close_code=msg.code)
+                    elif isinstance(msg, Bye):
+                        raise ConnectError(f"{self.url}: server said bye ({msg.reason})")
+                    else:
+                        await ws.close(CloseCode.PROTOCOL_ERROR, "expected the operator")
+                        raise ServerRefused(
+                            self.url,
+                            f"expected the compact operator after mesh_info, got "
+                            f"{type(msg).__name__}",
+                            close_code=CloseCode.PROTOCOL_ERROR,
+                        )
+        except TimeoutError:
+            raise ConnectError(
+                f"{self.url}: no compact operator within {OPERATOR_TIMEOUT:g} s of mesh_info"
+            ) from None
+
+    def _closed(self, exc: ConnectionClosed, when: str) -> ConnectError:
+        frame = exc.rcvd
+        if frame is not None and frame.code in FATAL_CLOSE_CODES:
+            return ServerRefused(self.url, frame.reason or "no reason", close_code=frame.code)
+        detail = f"{frame.code}: {frame.reason}" if frame is not None else "no close frame"
+        return ConnectError(f"{self.url}: connection closed {when} ({detail})")
+
+    async def _geometry_of(self, info: MeshInfo) -> Geometry:
+        cached = self._geometry
+        # The same mesh id and size on a reconnect: the neutral face is the one already held.
+        if (
+            cached is not None
+            and cached.mesh == info.mesh
+            and len(cached.vertices) == info.vertices
+        ):
+            return cached
         geometry = await asyncio.to_thread(fetch_geometry_sync, self.http, info.mesh, self.token)
         if len(geometry.vertices) != info.vertices:
             raise ConnectError(
                 f"geometry of {info.mesh!r} has {len(geometry.vertices)} vertices, "
                 f"mesh_info announced {info.vertices}"
             )
+        self._geometry = geometry
         return geometry
+
+    async def geometry(self) -> Geometry:
+        """The neutral mesh of the current ``mesh_info`` (HTTP in a worker thread, or the copy
+        a compact connection already downloaded)."""
+        info = self.mesh_info
+        if info is None:
+            raise ConnectError(f"{self.url}: geometry() before connect()")
+        return await self._geometry_of(info)
 
     def __aiter__(self) -> AsyncIterator[ViewerUpdate]:
         return self.updates()
@@ -324,11 +472,11 @@ class ViewerClient:
                 continue
             if isinstance(data, str):
                 continue
-            update = self._handle(data)
+            update = await self._handle(data)
             if update is not None:
                 yield update
 
-    def _handle(self, data: bytes) -> ViewerUpdate | None:
+    async def _handle(self, data: bytes) -> ViewerUpdate | None:
         now = time.time()
         self.counters.bytes_received += len(data)
         if self.decode:
@@ -339,8 +487,19 @@ class ViewerClient:
                 log.warning("%s: unreadable message: %s", self.url, exc)
                 return None
             if isinstance(msg, DeltaFrame):
-                return self._delta(msg.number, msg.source_time, msg.server_time, msg, now, data)
-            if isinstance(msg, MeshInfo):
+                deltas = self._decode_delta(msg)
+                if deltas is None:
+                    return None
+                return self._update(msg.number, msg.source_time, msg.server_time, deltas, now, data)
+            if isinstance(msg, FapMessage):
+                deltas = await self._deform(msg)
+                if deltas is None:
+                    return None
+                frame = msg.frame
+                return self._update(frame.number, frame.timestamp, None, deltas, now, data)
+            if isinstance(msg, CompactOperator):
+                self._replace_operator(msg)
+            elif isinstance(msg, MeshInfo):
                 self.mesh_info = msg
             elif isinstance(msg, Status):
                 self.status = msg
@@ -357,34 +516,62 @@ class ViewerClient:
         except WireError:
             self.counters.undecodable += 1
             return None
-        if obj.get("type") != "delta":
+        kind = obj.get("type")
+        if kind == "delta":
+            number, t_src, t_srv = obj.get("n"), obj.get("t_src"), obj.get("t_srv")
+            if not isinstance(t_srv, int | float):
+                self.counters.undecodable += 1
+                return None
+            server_time: float | None = float(t_srv)
+        elif kind == "fap":
+            number, t_src, server_time = obj.get("n"), obj.get("t"), None
+        else:
             return None
-        number, t_src, t_srv = obj.get("n"), obj.get("t_src"), obj.get("t_srv")
-        if not isinstance(number, int) or not isinstance(t_srv, int | float):
+        if not isinstance(number, int) or isinstance(number, bool):
             self.counters.undecodable += 1
             return None
         source_time = float(t_src) if isinstance(t_src, int | float) else None
-        return self._delta(number, source_time, float(t_srv), None, now, data)
+        return self._update(number, source_time, server_time, None, now, data)
 
-    def _delta(
+    def _decode_delta(self, msg: DeltaFrame) -> NDArray[np.float32] | None:
+        info = self.mesh_info
+        assert info is not None
+        try:
+            return decode_deltas(msg.codec, msg.payload, info.vertices, info.step)
+        except WireError as exc:
+            self.counters.undecodable += 1
+            log.warning("%s: frame %d does not decode: %s", self.url, msg.number, exc)
+            return None
+
+    async def _deform(self, msg: FapMessage) -> NDArray[np.float32] | None:
+        deformer = self._deformer
+        if deformer is None:
+            # Not a compact connection (or the operator never came): the frame means nothing.
+            self.counters.undecodable += 1
+            log.warning("%s: fap frame %d without a compact operator", self.url, msg.frame.number)
+            return None
+        if deformer.vertex_count >= OFFLOAD_VERTICES:
+            return await asyncio.to_thread(deformer.deform, msg.frame)
+        return deformer.deform(msg.frame)
+
+    def _replace_operator(self, operator: CompactOperator) -> None:
+        """A further ``operator`` on the same connection (v1 sends one): use it if it fits."""
+        geometry = self._geometry
+        if not self.compact or geometry is None or operator.vertices != len(geometry.vertices):
+            self.counters.undecodable += 1
+            log.warning("%s: unexpected compact operator ignored", self.url)
+            return
+        self._deformer = CompactDeformer(operator, geometry.vertices)
+
+    def _update(
         self,
         number: int,
         source_time: float | None,
-        server_time: float,
-        msg: DeltaFrame | None,
+        server_time: float | None,
+        deltas: NDArray[np.float32] | None,
         now: float,
         data: bytes,
-    ) -> ViewerUpdate | None:
-        deltas = None
-        if msg is not None:
-            info = self.mesh_info
-            assert info is not None
-            try:
-                deltas = decode_deltas(msg.codec, msg.payload, info.vertices, info.step)
-            except WireError as exc:
-                self.counters.undecodable += 1
-                log.warning("%s: frame %d does not decode: %s", self.url, number, exc)
-                return None
+    ) -> ViewerUpdate:
         last = self._last_number
         if last is not None and number > last + 1:
             self.counters.gaps += number - last - 1
@@ -398,7 +585,7 @@ class ViewerClient:
             number=number,
             deltas=deltas,
             latency=latency,
-            server_latency=now - server_time,
+            server_latency=None if server_time is None else now - server_time,
             received_at=now,
             nbytes=len(data),
         )

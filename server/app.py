@@ -51,6 +51,7 @@ from .uploads import (
     safe_id,
     suffix_of,
 )
+from .uvicorn_ws import FacecastWebSocketProtocol
 from .ws import Endpoints, HostLimits
 
 log = logging.getLogger(__name__)
@@ -626,7 +627,7 @@ def uvicorn_config(app: FastAPI, config: ServerConfig) -> uvicorn.Config:
         app,
         host=config.host,
         port=config.port,
-        ws="websockets-sansio",
+        ws=FacecastWebSocketProtocol,  # websockets-sansio + the fan-out's direct writer
         ws_per_message_deflate=False,  # compression is done once per frame by the codec
         ws_max_size=config.max_message_bytes,
         ws_ping_interval=20.0,

@@ -75,6 +75,8 @@ class ServerConfig:
     max_upload_bytes: int = 64 * 1024 * 1024
     hello_timeout: float = 5.0
     source_idle_timeout: float = 30.0
+    viewer_stall_timeout: float = 30.0
+    """A viewer whose socket accepts nothing for this long (it stopped reading) is dropped."""
     max_source_fps: float = 120.0
     rate_slack: float = 1.5
     """A source may exceed its declared fps by this factor before frames are dropped."""
@@ -142,6 +144,7 @@ _PATHS = {"record_dir", "cache_dir", "web_dir"}
 _FLOATS = {
     "hello_timeout",
     "source_idle_timeout",
+    "viewer_stall_timeout",
     "max_source_fps",
     "rate_slack",
     "shutdown_drain",
@@ -184,7 +187,13 @@ def _check(cfg: ServerConfig) -> None:
     for name in ("offload_vertices", "max_connections_per_host"):
         if getattr(cfg, name) < 0:
             raise bad(name, "must be >= 0")
-    for name in ("hello_timeout", "source_idle_timeout", "max_source_fps", "shutdown_drain"):
+    for name in (
+        "hello_timeout",
+        "source_idle_timeout",
+        "viewer_stall_timeout",
+        "max_source_fps",
+        "shutdown_drain",
+    ):
         if not getattr(cfg, name) > 0:
             raise bad(name, "must be a positive number of seconds (or fps)")
     if not cfg.rate_slack >= 1.0:

@@ -42,6 +42,7 @@ from protocol.messages import Codec, DeltaFrame, FapMessage, Status, encode
 from .backend import HubBackend, MemoryBackend, SessionSummary, SourceInfo
 from .errors import ServerError
 from .metrics import Metrics
+from .ws_frames import binary_frame
 
 log = logging.getLogger(__name__)
 
@@ -167,6 +168,7 @@ class Mailbox:
         "_pending",
         "close_code",
         "close_reason",
+        "direct",
         "drops",
         "writer",
     )
@@ -180,6 +182,9 @@ class Mailbox:
         self._idle = False
         """The sender waits in :meth:`get` and nothing was given to it since it checked."""
         self.writer: Callable[[bytes], Awaitable[None] | None] | None = None
+        self.direct: Callable[[bytes], bool] | None = None
+        """Writes a whole pre-framed WebSocket frame to the transport, or returns False
+        (transport paused or closing); set by the adapter when the server offers it."""
         self.drops = 0
         self.close_code = 1000
         self.close_reason = ""
@@ -203,6 +208,18 @@ class Mailbox:
             self._idle = False
             self._event.set()
         return True
+
+    def write_framed(self, framed: bytes) -> bool:
+        """Like :meth:`write_now` for bytes already framed as one WebSocket message (the same
+        for every viewer): True when ``direct`` took them; False when the sender is busy or
+        the transport cannot take them without waiting."""
+        direct = self.direct
+        if not self._idle or direct is None:
+            return False
+        try:
+            return direct(framed)
+        except Exception:
+            return False
 
     def put_frame(self, packet: Packet) -> bool:
         """Store ``packet``; True when it replaced an unsent frame (counted in ``drops``)."""
@@ -372,6 +389,8 @@ class Session:
         self.fps_out = RateMeter()
         self.frames_in = 0
         self.frames_out = 0
+        self.frames_direct = 0
+        """Of ``frames_out``, the messages written pre-framed straight to the transport."""
         self.rate_dropped = 0
         self.skipped = 0
         self.drops = 0
@@ -550,21 +569,29 @@ class Session:
         seq = item.seq
         drops = 0
         written = 0
+        direct = 0
         for key, group in self.groups.items():
             data = outputs.get(key)
             if data is None:
                 continue  # joined during an off-loop render: served by the re-render below
             packet = Packet(data, seq, item.arrival)
+            framed = binary_frame(data)  # once per output: every viewer gets the same frame
             for viewer in group.values():
                 if viewer.last_seq >= seq:
                     continue
                 viewer.last_seq = seq
                 box = viewer.mailbox
-                if box.write_now(data):
+                if box.write_framed(framed):
+                    viewer.sent += 1
+                    direct += 1
+                elif box.write_now(data):
                     viewer.sent += 1
                     written += 1
                 else:
                     drops += box.put_frame(packet)
+        if direct:
+            self.frames_direct += direct
+            written += direct
         if written:
             self._count_written(written, item.arrival)
         if drops:
@@ -602,6 +629,7 @@ class Session:
             "fps_out": self.fps_out.rate(now),
             "frames_in": self.frames_in,
             "frames_out": self.frames_out,
+            "frames_direct": self.frames_direct,
             "frames_rate_dropped": self.rate_dropped,
             "frames_skipped": self.skipped,
             "viewer_drops": self.viewer_drops(),

@@ -45,6 +45,7 @@ from .config import SESSION_NAME
 from .errors import AuthError
 from .hub import HubFullError, Packet, SessionBusyError, SourceLease, Viewer
 from .uploads import operator_bytes
+from .uvicorn_ws import DIRECT_WRITER, DirectWriter
 
 if TYPE_CHECKING:
     from .app import AppState
@@ -408,13 +409,17 @@ class Endpoints:
         # send) and go to the ASGI send it wraps; what that raises for a peer that is gone
         # (OSError, RuntimeError) is in _GONE like Starlette's own WebSocketDisconnect.
         send = ws._send
-        sender = asyncio.create_task(self._viewer_sender(send, viewer))
+        direct = _direct_writer(ws)
+        sender = asyncio.create_task(self._viewer_sender(send, viewer, direct))
         reader = asyncio.create_task(self._viewer_reader(ws, conn))
         box.writer = functools.partial(_write_now, send)
+        box.direct = None if direct is None else direct.write
         try:
             await asyncio.wait({sender, reader}, return_when=asyncio.FIRST_COMPLETED)
         finally:
-            box.writer = None  # no direct writes once the sender is gone or the close begins
+            # No direct writes once the sender is gone or the close begins.
+            box.writer = None
+            box.direct = None
             if not sender.done():
                 sender.cancel()
             if not reader.done():
@@ -425,21 +430,42 @@ class Endpoints:
         elif reader.done() and not reader.cancelled() and reader.result():
             await self._close(ws, conn, "viewer")
 
-    async def _viewer_sender(self, send: Send, viewer: Viewer) -> None:
-        """Send what the mailbox holds while the fan-out cannot write directly (see Mailbox)."""
+    async def _viewer_sender(self, send: Send, viewer: Viewer, direct: DirectWriter | None) -> None:
+        """Send what the mailbox holds while the fan-out cannot write directly (see Mailbox).
+
+        A send that waits longer than ``viewer_stall_timeout`` for the socket to take bytes
+        means the viewer stopped reading: with the direct writer the connection is aborted
+        (``close`` would wait for that same buffer), and :class:`ViewerStalled` ends the task.
+        Without it (another ASGI server) the send just waits, as ASGI allows nothing else.
+        """
         box = viewer.mailbox
         session = viewer.session
+        stall = self.state.config.viewer_stall_timeout if direct is not None else None
         while True:
             item = await box.get()
             if item is None:
                 return
-            if isinstance(item, Packet):
-                await send({"type": "websocket.send", "bytes": item.data})
-                session.sent(viewer, item)
-            elif isinstance(item, bytes):
-                await send({"type": "websocket.send", "bytes": item})
-            else:
-                await item  # a direct write that met back-pressure: finish it first
+            try:
+                async with asyncio.timeout(stall):
+                    if isinstance(item, Packet):
+                        await send({"type": "websocket.send", "bytes": item.data})
+                        session.sent(viewer, item)
+                    elif isinstance(item, bytes):
+                        await send({"type": "websocket.send", "bytes": item})
+                    else:
+                        await item  # a direct write that met back-pressure: finish it first
+            except TimeoutError:
+                assert direct is not None
+                log.warning(
+                    "viewer stalled session=%s peer=%s buffered=%d: aborting after %g s",
+                    session.name,
+                    viewer.peer,
+                    direct.buffered,
+                    stall,
+                )
+                self.state.metrics.ws_closed.labels("viewer", "stalled").inc()
+                direct.abort()
+                raise ViewerStalled(viewer.peer) from None
 
     async def _viewer_reader(self, ws: WebSocket, conn: ServerConnection) -> bool:
         """Read until the viewer leaves; True when the server should close (bye, fault)."""
@@ -514,6 +540,16 @@ class _Resume:
                 waiting = coro.send(value)
             except StopIteration:
                 return
+
+
+class ViewerStalled(Exception):
+    """The viewer's socket took nothing for ``viewer_stall_timeout``; it was aborted."""
+
+
+def _direct_writer(ws: WebSocket) -> DirectWriter | None:
+    extensions = ws.scope.get("extensions") or {}
+    writer = extensions.get(DIRECT_WRITER)
+    return writer if isinstance(writer, DirectWriter) else None
 
 
 def _host(ws: WebSocket) -> str | None:

@@ -153,29 +153,54 @@ async def test_slow_and_stuck_viewers_long_form(hard_server: ServerProcess) -> N
     _check(out, seconds=seconds, stuck=5)
 
 
+async def _wait_until_gone(server: ServerProcess, session: str, seconds: float) -> float:
+    """Seconds until the session lists no f32 viewer (the stuck one); fails after ``seconds``."""
+    start = time.monotonic()
+    while time.monotonic() - start < seconds:
+        await asyncio.sleep(0.5)
+        detail = await asyncio.to_thread(session_detail, server, session)
+        if not any(v["codec"] == "f32" for v in detail["viewers"]):
+            return time.monotonic() - start
+    pytest.fail(f"the stuck viewer was still connected after {seconds:g} s")
+
+
+@pytest.mark.timeout(90)
+async def test_stuck_viewer_is_aborted_after_the_stall_timeout(spawn: Spawn) -> None:
+    """A socket that never reads is cut off (its buffers freed), the others keep their rate.
+
+    ``close()`` cannot end it (it waits for the full buffer to drain, and so does uvicorn's
+    keepalive): the server aborts the transport once a send has waited ``viewer_stall_timeout``.
+    """
+    server = spawn(
+        env={"FACECAST_SEND_BUFFER_BYTES": "32768", "FACECAST_VIEWER_STALL_TIMEOUT": "2"}
+    )
+    session = "stuckci"
+    probe = Probe(server, session, viewers=5, seconds=12.0).start()
+    try:
+        with ExitStack() as stack:
+            await asyncio.sleep(1.0)
+            _stuck(stack, server, session)
+            took = await _wait_until_gone(server, session, 20.0)
+            result = await asyncio.to_thread(probe.result)
+    finally:
+        probe.kill()
+    # buffer fill (< 1 s at 32 KiB) + the 2 s stall timeout + polling
+    assert took < 10.0, f"aborted only after {took:.1f} s"
+    assert server.logged("viewer stalled")
+    assert_fps(result)
+    assert alive(server)
+
+
 @long_form
 @pytest.mark.slow
 @pytest.mark.timeout(300)
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: a viewer that never reads is never disconnected: once its socket is full the "
-    "keepalive ping cannot be sent, uvicorn's 20 s ping timeout never fires, and the connection "
-    "(one of the host's 256 slots, plus ~1 MB of kernel buffers) is held for ever "
-    "(server/ws.py _viewer_sender: bound each send with a stall timeout and abort the transport)",
-)
 async def test_stuck_viewer_is_eventually_disconnected(hard_server: ServerProcess) -> None:
+    """Long form: default buffers and the default 30 s stall timeout."""
     session = "stuckforever"
     probe = Probe(hard_server, session, viewers=1, seconds=200.0).start()
     try:
         with ExitStack() as stack:
             _stuck(stack, hard_server, session)
-            deadline = time.monotonic() + 120.0
-            while time.monotonic() < deadline:
-                await asyncio.sleep(5.0)
-                detail = await asyncio.to_thread(session_detail, hard_server, session)
-                if not any(v["codec"] == "f32" for v in detail["viewers"]):
-                    break
-            else:
-                pytest.fail("the stuck viewer was still connected after 120 s")
+            await _wait_until_gone(hard_server, session, 120.0)
     finally:
         probe.kill()

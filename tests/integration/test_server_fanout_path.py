@@ -52,6 +52,8 @@ async def test_counters_match_what_viewers_received(dev_server: ServerProcess) -
     sent = sum(v["sent"] for v in snap["viewers"])
     # Every message counted once, whichever path it took, and nothing counted that was not sent.
     assert sent == received == snap["frames_out"]
+    # uvicorn with facecast's protocol class: idle viewers get the pre-framed bytes directly.
+    assert 0 < snap["frames_direct"] <= snap["frames_out"]
     assert frames_out_metric(metrics, session) == float(snap["frames_out"])
     assert f'facecast_latency_seconds_count{{session="{session}"}}' in metrics
 

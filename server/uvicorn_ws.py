@@ -1,0 +1,81 @@
+"""uvicorn's websockets-sansio protocol plus a direct frame writer for the fan-out.
+
+Every viewer of one output receives the same message, and server-to-client WebSocket frames
+are not masked (RFC 6455 §5.1), so the *framed* bytes are the same for every viewer too. The
+fan-out therefore frames each message once (:mod:`server.ws_frames`) and writes the result to
+each viewer's transport, like ``websockets``' ``broadcast()`` but without framing per
+connection.
+ASGI has no way to reach the transport, so this module subclasses uvicorn's protocol and
+publishes a :class:`DirectWriter` in the connection's ASGI scope under
+``scope["extensions"][DIRECT_WRITER]`` (ASGI reserves ``extensions`` for exactly this kind of
+server-specific capability). The app uses it when present and falls back to the ASGI ``send``
+otherwise (another ASGI server, tests with Starlette's test client).
+
+The writer also gives the app what ASGI cannot: the transport's buffered byte count and
+``abort()``, which is how a viewer that never reads is disconnected — ``close()`` would wait for
+a write buffer that never drains.
+"""
+
+from __future__ import annotations
+
+from uvicorn.protocols.websockets.websockets_sansio_impl import WebSocketsSansIOProtocol
+from websockets.protocol import State
+
+DIRECT_WRITER = "facecast.direct_writer"
+"""Key of the :class:`DirectWriter` in ``scope["extensions"]``."""
+
+
+class DirectWriter:
+    """Writes pre-framed data frames straight to one connection's transport.
+
+    Only whole frames are ever written, and only while the connection is open and its
+    transport is not paused: a paused transport (the write buffer over its high-water mark: a
+    slow reader) makes :meth:`write` return False, and the caller then takes the ordinary,
+    awaiting ASGI path, which waits for the buffer to drain. Frames written here never
+    interleave with the protocol's own writes, since both happen on the event loop thread in
+    whole ``transport.write`` calls.
+    """
+
+    __slots__ = ("_protocol",)
+
+    def __init__(self, protocol: WebSocketsSansIOProtocol) -> None:
+        self._protocol = protocol
+
+    def write(self, frame: bytes) -> bool:
+        """Write one whole frame now; False when it cannot be written without waiting."""
+        p = self._protocol
+        if p.close_sent or p.disconnected or not p.writable.is_set():
+            return False
+        transport = p.transport
+        if transport.is_closing() or p.conn.state is not State.OPEN:
+            return False
+        transport.write(frame)
+        return True
+
+    @property
+    def buffered(self) -> int:
+        """Bytes waiting in the transport's write buffer (not yet taken by the kernel)."""
+        transport = self._protocol.transport
+        return 0 if transport is None else transport.get_write_buffer_size()
+
+    @property
+    def paused(self) -> bool:
+        """True while the transport's buffer is over the high-water mark."""
+        return not self._protocol.writable.is_set()
+
+    def abort(self) -> None:
+        """Drop the connection now, discarding buffered data (for a peer that stopped reading)."""
+        # Also after close(): a closing transport still waits for a buffer nobody drains.
+        transport = self._protocol.transport
+        if transport is not None:
+            transport.abort()
+
+
+class FacecastWebSocketProtocol(WebSocketsSansIOProtocol):
+    """uvicorn's websockets-sansio protocol with a :class:`DirectWriter` in the ASGI scope."""
+
+    def handle_connect(self, event: object) -> None:
+        super().handle_connect(event)  # type: ignore[arg-type]
+        scope = getattr(self, "scope", None)
+        if scope is not None:  # absent when the handshake was refused
+            scope["extensions"][DIRECT_WRITER] = DirectWriter(self)
