@@ -24,7 +24,8 @@ one over the FPs that robust mode lets influence it (``fitted_local_convex``).
 The report also gives the tracking noise floor (frame-to-frame jitter of the aligned
 landmarks), the same scores when the deformers get only what a FAP stream carries
 (``fap_driven``: FAP axes of FAP-moved FPs; the rest are static anchors) and, with
-``--variants``, the paper modes under other weight parameters.
+``--variants``, the paper modes under other weight parameters (metric, angle limit, support
+scale, two-scale interpolation), each also scored on FAP-driven input.
 """
 
 from __future__ import annotations
@@ -409,6 +410,9 @@ VARIANTS: tuple[tuple[str, dict[str, Any]], ...] = (
     ("continuous, edge metric", {"mode": "continuous", "metric": "edges"}),
     ("continuous (unfolded metric, default)", {"mode": "continuous"}),
     ("continuous, angle limit 70 deg", {"mode": "continuous", "angle_limit": math.radians(70)}),
+    ("robust, two-scale", {"mode": "robust", "two_scale": True}),
+    ("robust, two-scale, edge metric", {"mode": "robust", "metric": "edges", "two_scale": True}),
+    ("continuous, two-scale", {"mode": "continuous", "two_scale": True}),
 )
 
 
@@ -524,6 +528,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             print(f"fidelity: variant {name}", file=sys.stderr)
             w = compute_weights(mesh.vertices, skin, fp_vertices, masks, WeightParams(**kwargs))
             row = score(name, w.apply, scored, fp_vertices, neutral, regions, ipd)
+            fap_input = fap_filtered(w.apply, axes, sign)
+            fap_row = score(name, fap_input, scored, fp_vertices, neutral, regions, ipd)
+            row["fap_driven_mean"] = fap_row["mean"]
+            row["vs_tps"] = row["mean"] / by_name["thin_plate_spline"]["mean"]
             row["params"] = {
                 k: (float(v) if isinstance(v, float) else v) for k, v in kwargs.items()
             }

@@ -62,6 +62,8 @@ def weights_key(
     h.update(f"facecast-weights/{ALGORITHM_VERSION}/{params.mode.value}/{metric}/".encode())
     h.update(np.float64(params.angle_limit).tobytes())
     h.update(np.float64(params.support_scale).tobytes())
+    if params.two_scale:  # absent from the key when off: existing caches stay valid
+        h.update(b"two_scale/")
     for name, arr, dtype in (
         ("v", vertices, np.float64),
         ("t", triangles, np.int64),
@@ -87,6 +89,7 @@ def save_weights(path: Path, key: str, weights: Weights) -> None:
         "angle_limit": np.array(weights.params.angle_limit),
         "metric": np.array(str(weights.params.metric)),
         "support_scale": np.array(weights.params.support_scale),
+        "two_scale": np.array(weights.params.two_scale),
         "vertex_count": np.array(weights.vertex_count),
         "fp_vertices": weights.fp_vertices,
         "masks": weights.masks,
@@ -121,6 +124,7 @@ def load_weights(path: Path, key: str) -> Weights | None:
                 float(z["angle_limit"]),
                 Metric(str(z["metric"])),
                 float(z["support_scale"]),
+                bool(z["two_scale"]) if "two_scale" in z else False,
             )
             n = int(z["vertex_count"])
             tables = []

@@ -18,6 +18,11 @@ chooses either for any mode; ``WeightParams.support_scale`` (robust/continuous, 
 widens every support. Both were measured on a tracked real face (``facecast bench fidelity
 --variants``): unfolded -2 % mean / -10 % p95 error for robust; support x1.15 a further -2 %.
 
+``WeightParams.two_scale`` (robust/continuous, off by default) splits the FPs into isolated
+*coarse* FPs, which carry the broad skin field with the mode's own weights, and clustered
+*detail* FPs (lip contours, eyelids, nostrils), whose residual motion is spread over a short
+support set by their own spacing: see :func:`_two_scale_table`.
+
 Choices where the paper is silent ([impl] in deformation.md), all deterministic:
 
 * neighbours (§2.1): a vertex equally near several FPs counts for all of them, so a tie on a
@@ -55,6 +60,15 @@ ALGORITHM_VERSION = 3
 
 ProgressFn = Callable[[str, int, int], None]
 """progress(stage, done, total): called during long computations."""
+
+COARSE_SPACING_RATIO = 1.5
+"""two-scale: an FP is coarse when its nearest neighbour FP is at least this many times the
+median nearest-neighbour distance of the control set (surface distances; scale-free)."""
+
+DETAIL_SUPPORT_RATIO = 2.0
+"""two-scale: a detail FP's residual support radius, in units of the distance to its second
+nearest neighbour FP (the second, because FPs often come in close pairs: inner/outer lip
+corners, eyelid pairs; the nearest one would say nothing about the local spacing)."""
 
 
 class Mode(StrEnum):
@@ -100,12 +114,22 @@ class WeightParams:
     paper; > 1 softens the flat plateau of eq. (5) around each FP (measured on the tracked
     face: 1.15 lowers the robust mean error a further ~2 %, p95 ~10 %; not the default, one
     take is too little evidence to tune on). Interpolation at the FPs is kept by fix 1.
+
+    ``two_scale``: robust/continuous only: two-level interpolation (:func:`_two_scale_table`).
+    Isolated FPs interpolate the broad motion with the mode's weights; every other FP adds its
+    residual with a short isotropic support (``DETAIL_SUPPORT_RATIO`` x its second-nearest
+    neighbour distance), so a dense cluster's motion (the lip corners) no longer reaches across
+    an FP-free ring of skin at full strength. Still linear, interpolating, and a partition of
+    unity where the coarse coverage is >= 1, but coefficients may be negative or above 1 (the
+    residual correction). Measured on the tracked face: mean -8 %, p95 -32 %; not the default
+    (eyes and cheeks slightly worse, one take). Weights caches must key on it.
     """
 
     mode: Mode = Mode.ROBUST
     angle_limit: float = math.pi / 2
     metric: Metric | None = None
     support_scale: float = 1.0
+    two_scale: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "mode", Mode.parse(self.mode))
@@ -129,6 +153,11 @@ class WeightParams:
             )
         if self.mode is Mode.FAITHFUL and self.support_scale != 1.0:
             raise WeightsError("support_scale != 1 is not the paper: use robust or continuous")
+        object.__setattr__(self, "two_scale", bool(self.two_scale))
+        if self.mode is Mode.FAITHFUL and self.two_scale:
+            raise WeightsError(
+                "two_scale needs the coverage fade (fix 2): use robust or continuous"
+            )
 
 
 @dataclass(slots=True)
@@ -142,9 +171,12 @@ class WeightTable:
         control: (S,) int64 FP positions in this control set, ascending.
         indptr: (V + 1,) int64.
         columns: (nnz,) int64 FP positions.
-        coef: (nnz,) float64 normalised eq. (5) coefficients, in [0, 1].
-        weight: (nnz,) float64 raw W_iP (eq. 3), in (0, 1]; 1 at the FP itself.
-        distance: (nnz,) float64 d_iP, surface distance from the FP (0 at the FP).
+        coef: (nnz,) float64 normalised eq. (5) coefficients, in [0, 1] (two-scale: may be
+            negative or above 1; see :class:`WeightParams`).
+        weight: (nnz,) float64 raw W_iP (eq. 3), in (0, 1]; 1 at the FP itself (two-scale:
+            the larger of the two levels' W; 0 where only the residual correction reaches).
+        distance: (nnz,) float64 d_iP, surface distance from the FP (0 at the FP; two-scale:
+            ``inf`` where only the residual correction reaches).
     """
 
     control: NDArray[np.int64]
@@ -344,8 +376,9 @@ def compute_weights(
             continue
         if control not in keys:
             keys[control] = len(tables)
+            build = _two_scale_table if params.two_scale else _table
             tables.append(
-                _table(
+                build(
                     verts,
                     graph,
                     fps,
@@ -368,7 +401,10 @@ def _table(
     params: WeightParams,
     timings: dict[str, float],
     progress: ProgressFn | None,
+    support: NDArray[np.float64] | None = None,
 ) -> WeightTable:
+    """One control set's table. ``support`` (S,) replaces eqs. (1)-(2) by a fixed isotropic
+    d_i(P) per FP of the control set (the detail level of :func:`_two_scale_table`)."""
     n = verts.shape[0]
     src = fps[control]
     s_count = src.size
@@ -397,10 +433,12 @@ def _table(
     for s in range(s_count):
         t1 = time.perf_counter()
         # Slight slack so a path of exactly `limit` (a neighbour FP) is not cut off.
-        lim = float(limit[s]) * params.support_scale * (1.0 + 1e-9)
+        reach = float(limit[s]) * params.support_scale if support is None else float(support[s])
+        lim = reach * (1.0 + 1e-9)
         d_s = distances_from(graph, src[s : s + 1], lim)[0]
         t_dij += time.perf_counter() - t1
-        nb = np.asarray(sorted(neighbours[s]), dtype=np.int64)
+        # A fixed support needs no neighbours (and its search may stop short of them).
+        nb = np.asarray(sorted(neighbours[s]) if support is None else [], dtype=np.int64)
         d_nb = d_s[src[nb]] if nb.size else np.empty(0)
         if nb.size and not np.all(np.isfinite(d_nb)):  # cannot happen: limit >= bound
             raise WeightsError(f"internal: neighbour distance beyond the limit for FP #{s}")
@@ -411,7 +449,8 @@ def _table(
         nb, d_nb = nb[by_distance], d_nb[by_distance]
         lim_s = lim
         while True:
-            picked = _influence(verts, graph, src, s, nb, d_s, d_nb, params)
+            fixed = None if support is None else float(support[s])
+            picked = _influence(verts, graph, src, s, nb, d_s, d_nb, params, fixed)
             if picked is None or params.mode is not Mode.FAITHFUL or not np.isfinite(lim_s):
                 break
             # Faithful 1-neighbour d = d12/cos is unbounded: widen until nothing passes at
@@ -437,6 +476,130 @@ def _table(
     table = _assemble(n, src, control, params, rows_v, rows_k, rows_w, rows_d)
     timings["assemble"] = timings.get("assemble", 0.0) + time.perf_counter() - t
     return table
+
+
+def _neighbour_spacing(
+    graph: EdgeGraph, src: NDArray[np.int64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """(S,) surface distances from each source to its nearest, second-nearest (the nearest
+    again when it has one) and farthest §2.1 neighbour (d_cap of fix 4); ``inf`` for none."""
+    s_count = src.size
+    vor = voronoi(graph, src)
+    pairs, bound = region_adjacency(graph, vor, s_count)
+    bounds: list[list[float]] = [[] for _ in range(s_count)]
+    partners: list[list[int]] = [[] for _ in range(s_count)]
+    for (i, j), b in zip(pairs.tolist(), bound.tolist(), strict=True):
+        bounds[i].append(b)
+        bounds[j].append(b)
+        partners[i].append(j)
+        partners[j].append(i)
+    nn1 = np.full(s_count, np.inf)
+    nn2 = np.full(s_count, np.inf)
+    far = np.full(s_count, np.inf)
+    for s in range(s_count):
+        if not partners[s]:
+            continue
+        # Every neighbour is within its pair's upper bound.
+        d_s = distances_from(graph, src[s : s + 1], max(bounds[s]) * (1.0 + 1e-9))[0]
+        d_nb = np.sort(d_s[src[np.asarray(partners[s])]])
+        nn1[s], nn2[s], far[s] = d_nb[0], d_nb[min(1, d_nb.size - 1)], d_nb[-1]
+    return nn1, nn2, far
+
+
+def _two_scale_table(
+    verts: NDArray[np.float64],
+    graph: EdgeGraph,
+    fps: NDArray[np.int64],
+    control: NDArray[np.int64],
+    params: WeightParams,
+    timings: dict[str, float],
+    progress: ProgressFn | None,
+) -> WeightTable:
+    """Two-level interpolation of one control set ([impl], not in the paper).
+
+    Why: eq. (2) sizes an FP's support by the distance to the next FP in P's direction. At the
+    edge of a dense cluster (the lip corners, with no FP in the skin ring around the mouth)
+    that is the far cheek or chin FP, 4-7 cm away, and normalised eq. (5) then gives the ring
+    75-98 % of the corner's motion; the tracked face moves it ~60 %. Classical multilevel
+    scattered-data interpolation sizes each level's support by that level's own spacing:
+
+    1. coarse FPs: nearest neighbour >= ``COARSE_SPACING_RATIO`` x the median nearest-neighbour
+       distance. Their table C is the mode's own (eqs. 1-5 and fixes) over the coarse FPs only:
+       the broad field, C x D.
+    2. every FP's residual r_k = D_k - (C x D)(FP_k) (zero at the coarse FPs) is spread with a
+       table F of the mode's kernel and coverage fade but a fixed support of
+       ``DETAIL_SUPPORT_RATIO`` x the FP's second-nearest neighbour distance, capped at its
+       farthest neighbour (fix 4's d_cap).
+
+    delta = C D + F (D - C[fp rows] D): one linear map, interpolating at every FP (row k of
+    C + F (I - C[fp rows]) is e_k), rows summing to 1 where the coarse coverage is >= 1.
+    Falls back to the plain table when fewer than 2 FPs are coarse or none is detail.
+    """
+    t = time.perf_counter()
+    src = fps[control]
+    nn1, nn2, far = _neighbour_spacing(graph, src)
+    finite = nn1[np.isfinite(nn1)]
+    coarse = np.zeros(src.size, dtype=np.bool_)
+    if finite.size:
+        coarse = nn1 >= COARSE_SPACING_RATIO * float(np.median(finite))
+    timings["spacing"] = timings.get("spacing", 0.0) + time.perf_counter() - t
+    if coarse.sum() < 2 or coarse.all():
+        return _table(verts, graph, fps, control, params, timings, progress)
+    coarse_tab = _table(verts, graph, fps, control[coarse], params, timings, progress)
+    # Never beyond the farthest neighbour (robust's cap, fix 4): a bump, not a new reach.
+    support = np.minimum(DETAIL_SUPPORT_RATIO * nn2, far)
+    support = np.where(np.isfinite(support), support, 0.0)
+    detail_tab = _table(verts, graph, fps, control, params, timings, progress, support)
+    t = time.perf_counter()
+    table = _combine_levels(src, control, int(fps.size), coarse_tab, detail_tab)
+    timings["assemble"] = timings.get("assemble", 0.0) + time.perf_counter() - t
+    return table
+
+
+def _combine_levels(
+    src: NDArray[np.int64],
+    control: NDArray[np.int64],
+    k: int,
+    coarse: WeightTable,
+    detail: WeightTable,
+) -> WeightTable:
+    """The table of C + F (I - C[fp rows]) (see :func:`_two_scale_table`)."""
+    from scipy.sparse import csr_matrix
+
+    n = coarse.vertex_count
+
+    def mat(t: WeightTable, values: NDArray[np.float64]) -> csr_matrix:
+        return csr_matrix((values, t.columns, t.indptr), shape=(n, k))
+
+    c = mat(coarse, coarse.coef)
+    f = mat(detail, detail.coef)
+    # Column j of F belongs to FP position j, whose residual is D_j - row src[j] of C D.
+    lift = csr_matrix((np.ones(src.size), (control, src)), shape=(k, n))
+    total = (c + f - f @ (lift @ c)).tocsr()
+    # Fix 1 exactly, whatever the float noise of the product.
+    is_fp = np.zeros(n, dtype=np.bool_)
+    is_fp[src] = True
+    coo = total.tocoo()
+    keep = ~is_fp[coo.row] & (np.abs(coo.data) > 1e-12)
+    rows = np.concatenate([coo.row[keep], src]).astype(np.int64)
+    cols = np.concatenate([coo.col[keep], control]).astype(np.int64)
+    coef = np.concatenate([coo.data[keep], np.ones(src.size)])
+    order = np.lexsort((cols, rows))
+    rows, cols, coef = rows[order], cols[order], coef[order]
+    # Raw weights and distances of whichever level holds the entry (both levels measure the
+    # same surface distance, so they agree where both do).
+    key = rows * k + cols
+    weight = np.zeros(rows.size)
+    distance = np.full(rows.size, np.inf)
+    for t in (coarse, detail):
+        query = np.repeat(np.arange(n), t.row_lengths()) * k + t.columns
+        pos = np.minimum(np.searchsorted(key, query), key.size - 1)
+        hit = key[pos] == query  # entries that cancelled out of the sum are gone
+        np.maximum.at(weight, pos[hit], t.weight[hit])
+        np.minimum.at(distance, pos[hit], t.distance[hit])
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(rows, minlength=n), out=indptr[1:])
+    return WeightTable(control.copy(), indptr, cols, coef, weight, distance)
 
 
 def _graph_diameter_bound(graph: EdgeGraph) -> float:
@@ -468,14 +631,23 @@ def _influence(
     d_s: NDArray[np.float64],
     d_nb: NDArray[np.float64],
     params: WeightParams,
+    support: float | None = None,
 ) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]] | None:
     """FP ``s``'s influence set (§2.2-2.5): vertices, raw weights W and distances d_iP.
 
+    ``support``: a fixed d_i(P) for every P instead of eqs. (1)-(2) (two-scale detail level).
     The FP's own vertex is not included (fix 1 sets its row separately).
     """
     origin = src[s]
     reached = np.flatnonzero(np.isfinite(d_s))
     reached = reached[reached != origin]
+    if support is not None:
+        reached = reached[d_s[reached] < support]
+        if reached.size == 0:
+            return None
+        # Connected already: a shortest path's prefix is shorter than the path.
+        d_p = d_s[reached]
+        return reached, np.sin(0.5 * math.pi * (1.0 - d_p / support)), d_p
     if reached.size == 0 or nb.size == 0:
         return None
     d_cap = float(d_nb.max())

@@ -168,3 +168,25 @@ def test_real_track_fap_driven_scores(report: dict[str, Any]) -> None:
         assert fap[name]["mean"] > full[name]["mean"]
     assert fap["paper_robust"]["mean"] < fap["none"]["mean"]
     assert fap["none"]["mean"] == pytest.approx(full["none"]["mean"])
+
+
+def test_real_track_two_scale_variant(realdata: Path) -> None:
+    track = realdata / "tracks" / "single_face_mediapipe478.npz"
+    if not track.is_file():
+        pytest.skip(f"{track} is absent")
+    try:
+        report = bf.run(_args(track, variants=True))
+    except MeshError as exc:
+        pytest.skip(str(exc))
+    rows = {r["deformer"]: r for r in report["variants"]}
+    plain, two = rows["robust (unfolded metric, default)"], rows["robust, two-scale"]
+    assert two["params"] == {"mode": "robust", "two_scale": True}
+    # Measured: mean -8 %, p95 -32 %; asserted with margin (an interpolation, no fit).
+    assert two["mean"] < 0.97 * plain["mean"]
+    assert two["p95"] < 0.8 * plain["p95"]
+    assert two["regions"]["lips"] < plain["regions"]["lips"]
+    assert two["lip_crossing_frames"] == 0
+    assert two["fap_driven_mean"] < plain["fap_driven_mean"]
+    assert two["vs_tps"] == pytest.approx(
+        two["mean"] / {r["deformer"]: r for r in report["results"]}["thin_plate_spline"]["mean"]
+    )
