@@ -316,14 +316,21 @@ def raised_cosine_deformer(neutral: Array, fp_vertices: NDArray[np.int64]) -> De
     return deform
 
 
-def thin_plate_deformer(neutral: Array, fp_vertices: NDArray[np.int64]) -> Deformer:
-    """Thin-plate-spline RBF interpolation of the FP displacements over all vertices."""
+def thin_plate_deformer(
+    neutral: Array, fp_vertices: NDArray[np.int64], kernel: str = "thin_plate_spline"
+) -> Deformer:
+    """RBF interpolation of the FP displacements over all vertices (scipy, linear polynomial).
+
+    ``thin_plate_spline`` (r² log r) is the issue's baseline; it minimises bending energy in
+    2-D. ``linear`` (r) is the 3-D polyharmonic (biharmonic) spline, the stronger baseline for
+    points in space, reported beside it.
+    """
     from scipy.interpolate import RBFInterpolator
 
     fp_pos = neutral[fp_vertices]
 
     def deform(d: Array) -> Array:
-        return np.asarray(RBFInterpolator(fp_pos, d, kernel="thin_plate_spline")(neutral))
+        return np.asarray(RBFInterpolator(fp_pos, d, kernel=kernel)(neutral))
 
     return deform
 
@@ -465,6 +472,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "none": lambda d: np.zeros_like(neutral),
         "raised_cosine": raised_cosine_deformer(neutral, fp_vertices),
         "thin_plate_spline": thin_plate_deformer(neutral, fp_vertices),
+        "biharmonic_spline_3d": thin_plate_deformer(neutral, fp_vertices, kernel="linear"),
     }
     for mode, f in faces.items():
         deformers[f"paper_{mode}"] = f.weights.apply
@@ -478,7 +486,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         results.append(score(name, deformer, scored, fp_vertices, neutral, regions, ipd))
     axes, sign = fap_expressible(face.feature_points)
     fap_driven = []
-    for name in ("none", "raised_cosine", "thin_plate_spline", *(f"paper_{m}" for m in faces)):
+    baselines = ("none", "raised_cosine", "thin_plate_spline", "biharmonic_spline_3d")
+    for name in (*baselines, *(f"paper_{m}" for m in faces)):
         print(f"fidelity: scoring {name} on FAP-expressible input", file=sys.stderr)
         filtered = fap_filtered(deformers[name], axes, sign)
         fap_driven.append(score(name, filtered, scored, fp_vertices, neutral, regions, ipd))
@@ -514,6 +523,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         },
         "goals": {
             "robust_vs_tps": robust / by_name["thin_plate_spline"]["mean"],
+            "robust_vs_biharmonic_3d": robust / by_name["biharmonic_spline_3d"]["mean"],
             "robust_vs_raised_cosine": robust / by_name["raised_cosine"]["mean"],
             "robust_lip_crossings": by_name["paper_robust"]["lip_crossing_frames"],
             "targets": "robust/tps <= 0.6, robust/raised_cosine <= 0.8, zero lip crossings",

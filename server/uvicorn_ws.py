@@ -71,11 +71,35 @@ class DirectWriter:
             transport.abort()
 
 
+READ_BACKLOG = 4
+"""Messages a connection may have waiting for the app before its reading is paused."""
+
+
 class FacecastWebSocketProtocol(WebSocketsSansIOProtocol):
-    """uvicorn's websockets-sansio protocol with a :class:`DirectWriter` in the ASGI scope."""
+    """uvicorn's websockets-sansio protocol with a :class:`DirectWriter` in the ASGI scope.
+
+    Also, reading is paused only once :data:`READ_BACKLOG` messages wait for the app, not after
+    every message: uvicorn pauses after each one and resumes when the app takes it, which is
+    two ``epoll_ctl`` calls per message — for a 30 fps source that is most of what receiving a
+    frame costs besides parsing it. The backlog stays bounded (``ws_max_size`` per message),
+    and a peer that outpaces the app is still throttled by TCP once reading pauses.
+    """
 
     def handle_connect(self, event: object) -> None:
         super().handle_connect(event)  # type: ignore[arg-type]
         scope = getattr(self, "scope", None)
         if scope is not None:  # absent when the handshake was refused
             scope["extensions"][DIRECT_WRITER] = DirectWriter(self)
+
+    def send_receive_event_to_app(self) -> None:
+        if self.read_paused or self.queue.qsize() + 1 >= READ_BACKLOG:
+            super().send_receive_event_to_app()  # queues the message and pauses reading
+            return
+        # The base class pauses reading unless it believes it already has: let it believe so
+        # for this one message. ``receive`` resumes only when read_paused is set, so nothing
+        # else sees the difference.
+        self.read_paused = True
+        try:
+            super().send_receive_event_to_app()
+        finally:
+            self.read_paused = False

@@ -164,8 +164,11 @@ class Endpoints:
 
         Raises WireError (protocol fault) or TimeoutError.
         """
-        async with asyncio.timeout(limit):
+        if limit is None:  # the frame path: no timeout context (and no timer) per message
             message = await ws.receive()
+        else:
+            async with asyncio.timeout(limit):
+                message = await ws.receive()
         if message["type"] == "websocket.disconnect":
             conn.connection_lost()
             code = message.get("code")
@@ -299,18 +302,40 @@ class Endpoints:
     async def _source_reader(
         self, ws: WebSocket, conn: ServerConnection, lease: SourceLease, budget: float
     ) -> str:
+        idle = self.state.config.source_idle_timeout
+        loop = asyncio.get_running_loop()
+        # One deadline for the whole stream, pushed forward only when it comes within ``idle``
+        # of now: the source is cut off idle..1.25 x idle after its last message, without a
+        # timer armed and cancelled for every frame.
+        try:
+            async with asyncio.timeout_at(loop.time() + 1.25 * idle) as deadline:
+                return await self._source_frames(ws, conn, lease, budget, deadline, idle)
+        except TimeoutError:
+            conn.fail(CloseCode.GOING_AWAY, f"no frame for {idle:g} s")
+            return "idle"
+
+    async def _source_frames(
+        self,
+        ws: WebSocket,
+        conn: ServerConnection,
+        lease: SourceLease,
+        budget: float,
+        deadline: asyncio.Timeout,
+        idle: float,
+    ) -> str:
         st = self.state
         session = lease.session
         limiter = RateLimiter(budget, burst=max(5.0, budget))
         recorder = st.recorder
-        idle = st.config.source_idle_timeout
+        loop = asyncio.get_running_loop()
         while True:
+            when = deadline.when()
+            now = loop.time()
+            if when is not None and when - now < idle:
+                deadline.reschedule(now + 1.25 * idle)
             try:
-                if not await self._receive(ws, conn, idle, "source"):
+                if not await self._receive(ws, conn, None, "source"):
                     return "disconnected"
-            except TimeoutError:
-                conn.fail(CloseCode.GOING_AWAY, f"no frame for {idle:g} s")
-                return "idle"
             except WireError as exc:
                 log.info(
                     "protocol fault role=source session=%s code=%d error=%s",

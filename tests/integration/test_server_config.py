@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import subprocess
 import sys
 from pathlib import Path
@@ -10,11 +11,11 @@ from typing import Any
 import httpx
 import pytest
 
-from protocol.messages import SourceHello, encode
+from protocol.messages import FapMessage, SourceHello, encode
 from server.config import FaceSpec, SessionConfig, load_config
 from server.errors import ConfigError
 
-from .conftest import ROOT, close_code, source, ws_connect
+from .conftest import ROOT, close_code, frame, source, ws_connect
 
 
 def test_file_then_environment_then_command_line(tmp_path: Path) -> None:
@@ -116,6 +117,22 @@ async def test_idle_sources_are_closed_and_sessions_are_bounded(spawn: Any) -> N
                 assert await close_code(extra) == 1013
             names = {s["id"] for s in (await http.get("/api/sessions")).json()}
             assert names == {"a", "b", "c"}
+
+
+async def test_idle_deadline_moves_with_every_frame(spawn: Any) -> None:
+    """A source that keeps sending outlives the idle timeout many times over; once it stops,
+    it is closed after idle..1.25 x idle (the deadline is moved lazily, not per frame)."""
+    server = spawn("--no-demo", env={"FACECAST_SOURCE_IDLE_TIMEOUT": "0.5"})
+    loop = asyncio.get_running_loop()
+    async with source(server, "busy") as src:
+        for n in range(1, 16):  # 3 s of frames, 0.2 s apart
+            if n > 1:
+                await asyncio.sleep(0.2)
+            await src.send(encode(FapMessage(frame(n))))
+        stopped = loop.time()
+        assert await close_code(src, seconds=5) == 1001
+        waited = loop.time() - stopped
+    assert 0.45 <= waited <= 1.2, f"closed {waited:.2f} s after the last frame (idle 0.5 s)"
 
 
 async def test_serve_loads_mesh_and_fdp_pairs_at_start_up(spawn: Any, realdata: Path) -> None:
