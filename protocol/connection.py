@@ -186,9 +186,19 @@ class Connection:
             )
         try:
             msg = decode(data)
+            if type(msg) is FapMessage and self._takes_frames:
+                # A source's frame on an open server connection: TRANSITIONS keeps the state
+                # OPEN and no further rule applies (tested), so skip the general bookkeeping.
+                self._events.append(msg)
+                return
             self._receive(msg)
         except WireError as exc:
             self._peer_fault(exc)
+
+    @property
+    def _takes_frames(self) -> bool:
+        """Whether a ``fap`` from the peer is accepted as is: a source's, the server open."""
+        return self.state is State.OPEN and self.side is Side.SERVER and self.role is Role.SOURCE
 
     def receive_text(self, text: str) -> None:
         """A text WebSocket message arrived: protocol v1 is binary-only (1003)."""

@@ -8,6 +8,7 @@ field sets, never in ``values``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 
@@ -16,6 +17,10 @@ from numpy.typing import NDArray
 
 from .errors import TableError
 from .faps import BLEND_MAX, EXPRESSIONS, NUM_FAPS, VISEMES, fap_index
+
+_set = object.__setattr__  # how the frozen dataclasses' own __init__ assigns their fields
+_VISEME_TOP = len(VISEMES) - 1
+_EXPRESSION_TOP = len(EXPRESSIONS) - 1
 
 
 @dataclass(frozen=True, slots=True)
@@ -28,6 +33,20 @@ class Viseme:
     define: int = 0
 
     def __post_init__(self) -> None:
+        s1, s2, blend, define = self.select1, self.select2, self.blend, self.define
+        # built for every frame read or decoded: the plain-int case is tested inline, and the
+        # loop below only runs to word the error
+        if (
+            type(s1) is int
+            and type(s2) is int
+            and type(blend) is int
+            and type(define) is int
+            and 0 <= s1 <= _VISEME_TOP
+            and 0 <= s2 <= _VISEME_TOP
+            and 0 <= blend <= BLEND_MAX
+            and 0 <= define <= 1
+        ):
+            return
         for name, value, top in (
             ("viseme_select1", self.select1, len(VISEMES) - 1),
             ("viseme_select2", self.select2, len(VISEMES) - 1),
@@ -35,6 +54,16 @@ class Viseme:
             ("viseme_def", self.define, 1),
         ):
             _check_int(name, value, 0, top)
+
+    @classmethod
+    def _from_checked(cls, select1: int, select2: int, blend: int, define: int) -> Viseme:
+        """A viseme from plain ints already known to be in range (skips ``__post_init__``)."""
+        viseme = object.__new__(cls)
+        _set(viseme, "select1", select1)
+        _set(viseme, "select2", select2)
+        _set(viseme, "blend", blend)
+        _set(viseme, "define", define)
+        return viseme
 
     def fields(self) -> tuple[int, int, int, int]:
         """The four integers a ``.fap`` file writes for FAP 1."""
@@ -53,6 +82,23 @@ class Expression:
     define: int = 0
 
     def __post_init__(self) -> None:
+        e1, i1, e2, i2 = self.select1, self.intensity1, self.select2, self.intensity2
+        init, define = self.init_face, self.define
+        if (
+            type(e1) is int
+            and type(i1) is int
+            and type(e2) is int
+            and type(i2) is int
+            and type(init) is int
+            and type(define) is int
+            and 0 <= e1 <= _EXPRESSION_TOP
+            and 0 <= i1 <= BLEND_MAX
+            and 0 <= e2 <= _EXPRESSION_TOP
+            and 0 <= i2 <= BLEND_MAX
+            and 0 <= init <= 1
+            and 0 <= define <= 1
+        ):
+            return
         top = len(EXPRESSIONS) - 1
         for name, value, hi in (
             ("expression_select1", self.select1, top),
@@ -63,6 +109,26 @@ class Expression:
             ("expression_def", self.define, 1),
         ):
             _check_int(name, value, 0, hi)
+
+    @classmethod
+    def _from_checked(
+        cls,
+        select1: int,
+        intensity1: int,
+        select2: int,
+        intensity2: int,
+        init_face: int,
+        define: int,
+    ) -> Expression:
+        """An expression from plain ints already known to be in range (skips ``__post_init__``)."""
+        expression = object.__new__(cls)
+        _set(expression, "select1", select1)
+        _set(expression, "intensity1", intensity1)
+        _set(expression, "select2", select2)
+        _set(expression, "intensity2", intensity2)
+        _set(expression, "init_face", init_face)
+        _set(expression, "define", define)
+        return expression
 
     def fields(self) -> tuple[int, int, int, int, int, int]:
         """The six integers a ``.fap`` file writes for FAP 2."""
@@ -118,12 +184,41 @@ class FapFrame:
                 f"a FAP frame needs 68 values and a 68-entry mask, got {self.values.shape} "
                 f"and {self.mask.shape}"
             )
-        if not np.all(np.isfinite(self.values)):
+        # a finite sum of squares means finite values (one BLAS call; in float64, where float32
+        # squares cannot overflow); else test each
+        wide = self.values.astype(np.float64)
+        if not math.isfinite(np.dot(wide, wide)) and not np.all(np.isfinite(self.values)):
             bad = [int(i) + 1 for i in np.flatnonzero(~np.isfinite(self.values))]
             raise TableError(f"FAP values must be finite numbers; FAPs {bad} are not")
         self.values[:2] = 0.0
         self.mask[0] = self.viseme is not None
         self.mask[1] = self.expression is not None
+
+    @classmethod
+    def _from_checked(
+        cls,
+        values: NDArray[np.float32],
+        mask: NDArray[np.bool_],
+        viseme: Viseme | None,
+        expression: Expression | None,
+        number: int,
+        timestamp: float | None,
+    ) -> FapFrame:
+        """A frame from parts that already satisfy every invariant ``__post_init__`` enforces.
+
+        For decoders that validated the fields themselves (``protocol.messages``): ``values``
+        and ``mask`` are fresh C-contiguous (68,) float32 / bool arrays the frame may own,
+        ``values`` is finite with entries 0 and 1 at 0, and ``mask[0]`` / ``mask[1]`` say
+        whether ``viseme`` / ``expression`` are set. Nothing is checked or copied.
+        """
+        frame = object.__new__(cls)
+        frame.values = values
+        frame.mask = mask
+        frame.viseme = viseme
+        frame.expression = expression
+        frame.number = number
+        frame.timestamp = timestamp
+        return frame
 
     @classmethod
     def from_mapping(

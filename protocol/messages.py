@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import re
+import struct
 from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import StrEnum
@@ -27,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .errors import CloseCode, ProtocolError, WireError
-from .faps import EXPRESSIONS, NUM_FAPS, VISEMES, fap_index
+from .faps import BLEND_MAX, EXPRESSIONS, NUM_FAPS, VISEMES, fap_index
 from .frame import Expression, FapFrame, Viseme
 
 SUBPROTOCOL: Final = "facecast.v1"
@@ -50,6 +51,9 @@ MAX_FRAME_NUMBER: Final = (1 << 53) - 1
 
 MAX_FACES: Final = 256
 """Most entries in ``mesh_info.faces``."""
+
+_NORM2_BOUND: Final = MAX_FAP_VALUE**2 * (1.0 - 2.0**-20)
+"""A computed sum of squares below this (rounding included) puts every value within ±2^20."""
 
 SESSION_RE: Final = re.compile(r"[A-Za-z0-9_.-]{1,64}")
 """Session and mesh ids: safe in URLs, file names and log lines."""
@@ -98,7 +102,10 @@ def _bad(message: str, fld: str | None) -> WireError:
 
 # --- field validators ------------------------------------------------------------------------
 def _int(value: object, fld: str, lo: int, hi: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+    if type(value) is int:  # what msgpack gives: skip the union isinstance tests
+        if lo <= value <= hi:
+            return value
+    elif isinstance(value, bool) or not isinstance(value, int | np.integer):
         raise _bad(f"expected an integer, got {type(value).__name__}", fld)
     if not lo <= value <= hi:
         raise _bad(f"{value} is out of range {lo}..{hi}", fld)
@@ -108,9 +115,12 @@ def _int(value: object, fld: str, lo: int, hi: int) -> int:
 def _float(
     value: object, fld: str, lo: float = -math.inf, hi: float = math.inf, *, open_lo: bool = False
 ) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+    if type(value) is float:  # what msgpack gives: skip the union isinstance tests
+        number = value
+    elif isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
         raise _bad(f"expected a number, got {type(value).__name__}", fld)
-    number = float(value)
+    else:
+        number = float(value)
     if not math.isfinite(number):
         raise _bad(f"{number} is not a finite number", fld)
     if number < lo or number > hi or (open_lo and number == lo):
@@ -227,14 +237,26 @@ class FapMessage:
 
     frame: FapFrame
 
+    @classmethod
+    def _from_checked(cls, frame: FapFrame) -> FapMessage:
+        """The message for a frame that already passed every check of ``__post_init__``."""
+        msg = object.__new__(cls)
+        object.__setattr__(msg, "frame", frame)
+        return msg
+
     def __post_init__(self) -> None:
         if not isinstance(self.frame, FapFrame):
             raise _bad(f"expected a FapFrame, got {type(self.frame).__name__}", "frame")
         _int(self.frame.number, "n", 0, MAX_FRAME_NUMBER)
         if self.frame.timestamp is not None:
             _float(self.frame.timestamp, "t")
-        if np.any(np.abs(self.frame.values) > MAX_FAP_VALUE):
-            worst = int(np.argmax(np.abs(self.frame.values))) + 1
+        values = self.frame.values
+        # The sum of squares bounds every value in one BLAS call (float64: float32 squares
+        # cannot overflow). Only a frame of large values, or with a NaN (which the exact test
+        # lets through, as it always did), needs the exact test.
+        wide = values.astype(np.float64)
+        if not np.dot(wide, wide) < _NORM2_BOUND and np.any(np.abs(values) > MAX_FAP_VALUE):
+            worst = int(np.argmax(np.abs(values))) + 1
             raise _bad(f"FAP {worst} exceeds |value| <= 2^20", "f")
 
 
@@ -609,6 +631,20 @@ def to_wire(msg: Message) -> dict[str, Any]:
     """The msgpack-ready map for ``msg`` (``None`` optionals are left out)."""
     out: dict[str, Any]
     match msg:
+        # the per-frame messages first: cases are tried in order
+        case FapMessage(frame):
+            out = {"type": "fap", "n": frame.number, "f": _fap_map(frame)}
+            if frame.timestamp is not None:
+                out["t"] = float(frame.timestamp)
+            if frame.viseme is not None:
+                out["vis"] = list(frame.viseme.fields())
+            if frame.expression is not None:
+                out["exp"] = list(frame.expression.fields())
+        case DeltaFrame(number, t_src, t_srv, codec, payload):
+            out = {"type": "delta", "n": number, "t_srv": t_srv, "codec": codec.value}
+            if t_src is not None:
+                out["t_src"] = t_src
+            out["d"] = payload
         case SourceHello(session, fps, token, version):
             out = {"type": "hello", "role": "source", "v": version, "session": session, "fps": fps}
             if token is not None:
@@ -626,14 +662,6 @@ def to_wire(msg: Message) -> dict[str, Any]:
                 out["mesh"] = mesh
             if token is not None:
                 out["token"] = token
-        case FapMessage(frame):
-            out = {"type": "fap", "n": frame.number, "f": _fap_map(frame)}
-            if frame.timestamp is not None:
-                out["t"] = float(frame.timestamp)
-            if frame.viseme is not None:
-                out["vis"] = list(frame.viseme.fields())
-            if frame.expression is not None:
-                out["exp"] = list(frame.expression.fields())
         case Bye(reason):
             out = {"type": "bye"}
             if reason is not None:
@@ -652,11 +680,6 @@ def to_wire(msg: Message) -> dict[str, Any]:
             }
             if faces is not None:
                 out["faces"] = list(faces)
-        case DeltaFrame(number, t_src, t_srv, codec, payload):
-            out = {"type": "delta", "n": number, "t_srv": t_srv, "codec": codec.value}
-            if t_src is not None:
-                out["t_src"] = t_src
-            out["d"] = payload
         case CompactOperator():
             out = {
                 "type": "operator",
@@ -700,7 +723,118 @@ def to_wire(msg: Message) -> dict[str, Any]:
 
 def encode(msg: Message) -> bytes:
     """The bytes of one WebSocket binary message carrying ``msg``."""
+    if type(msg) is FapMessage:
+        data = _fap_bytes(msg.frame)
+        if data is not None:
+            return data
     return msgpack.packb(to_wire(msg), use_bin_type=True)
+
+
+# The hub encodes a ``fap`` message per frame for every compact-viewer face. _fap_bytes() writes
+# the same bytes as packb(to_wire(msg)) without building the ``f`` dict: msgpack serialises a
+# map as its header followed by key, value, key, value..., which is exactly the body of an array
+# of those items, so it packs one flat list and splices the two map headers into the array's
+# body; numpy sorts the values into ints and floats without a Python step per FAP. Frames it is
+# not sure about (values beyond ±2^50, fields of unexpected types: only a frame mutated after
+# validation can have them) go to the general encoder.
+
+_LOW_LEVEL_MASK: Final = b"\x01" * (NUM_FAPS - 2)
+"""``mask[2:].tobytes()`` of a frame that carries every low-level FAP."""
+
+_FAP_KEY_ARRAY: Final = np.arange(3, NUM_FAPS + 1)
+_FAP_KEY_ARRAY.flags.writeable = False
+
+_VECTOR_MIN: Final = 16
+"""From this many FAPs on, numpy's whole-array steps beat a Python loop over the values."""
+
+_FULL_FAP_ITEMS: Final[tuple[Any, ...]] = (
+    *("type", "fap", "n", None, "f"),
+    *(item for n in range(3, NUM_FAPS + 1) for item in (n, None)),
+)
+"""What _fap_bytes() packs for a frame of every low-level FAP, n and the values left blank."""
+
+_MAP_HEADERS: Final = tuple(
+    bytes([0x80 | n]) if n < 16 else b"\xde" + n.to_bytes(2, "big") for n in range(NUM_FAPS + 1)
+)
+"""msgpack map header of n entries (fixmap, then map 16)."""
+
+_ENCODE_NORM2_LIMIT: Final = 2.0**100
+"""Below this sum of squares every value is < 2^51, so an integral one converts to int64."""
+
+_FAP_PREFIX_BYTES: Final = 13
+"""Bytes of "type", "fap", "n" and "f" in msgpack: the body offset of ``f``, plus n's size."""
+
+
+def _uint_size(number: int) -> int:
+    """Bytes msgpack uses for a non-negative int."""
+    if number < 0x80:
+        return 1
+    if number < 0x100:
+        return 2
+    if number < 0x10000:
+        return 3
+    return 5 if number < 0x100000000 else 9
+
+
+def _fap_bytes(frame: FapFrame) -> bytes | None:
+    """``encode(FapMessage(frame))`` for a frame as validation left it, else None."""
+    number, values, mask = frame.number, frame.values, frame.mask
+    if (
+        type(number) is not int
+        or not 0 <= number <= MAX_FRAME_NUMBER
+        or type(values) is not np.ndarray
+        or type(mask) is not np.ndarray
+        or values.dtype is not _F32
+        or mask.dtype is not _BOOL
+        or values.shape != (NUM_FAPS,)
+        or mask.shape != (NUM_FAPS,)
+    ):
+        return None
+    low = mask[2:]
+    full = low.tobytes() == _LOW_LEVEL_MASK
+    chosen = values[2:] if full else values[2:][low]
+    count = len(chosen)
+    numbers: list[Any]
+    if count < _VECTOR_MIN:  # numpy's fixed costs exceed a few Python steps
+        numbers = [int(v) if v.is_integer() else v for v in chosen.tolist()]
+    else:
+        wide = chosen.astype(np.float64)  # exact, and its squares cannot overflow
+        if not np.dot(wide, wide) < _ENCODE_NORM2_LIMIT:  # NaN and inf fail too
+            return None
+        integral = np.trunc(wide) == wide
+        whole = np.count_nonzero(integral)
+        if whole == count:  # .fap replays: integers only
+            numbers = wide.astype(np.int64).tolist()
+        elif whole == 0:  # trackers: float32 values only
+            numbers = wide.tolist()
+        else:  # integral values travel as ints (1-3 bytes instead of 9)
+            mixed = wide.astype(object)
+            np.copyto(mixed, wide.astype(np.int64), casting="unsafe", where=integral)
+            numbers = mixed.tolist()
+    if full:
+        items = list(_FULL_FAP_ITEMS)  # the keys are in place already
+        items[3] = number
+    else:
+        items = [None] * (5 + 2 * count)
+        items[:5] = ("type", "fap", "n", number, "f")
+        items[5::2] = _FAP_KEY_ARRAY[low].tolist()
+    items[6::2] = numbers
+    fields = 3
+    if frame.timestamp is not None:
+        items += ("t", float(frame.timestamp))
+        fields += 1
+    if frame.viseme is not None:
+        items += ("vis", list(frame.viseme.fields()))
+        fields += 1
+    if frame.expression is not None:
+        items += ("exp", list(frame.expression.fields()))
+        fields += 1
+    packed = memoryview(msgpack.packb(items))  # no bytes inside: use_bin_type is moot
+    start = 1 if len(items) < 16 else 3  # the array header: fixarray or array 16
+    split = start + _FAP_PREFIX_BYTES + _uint_size(number)
+    return b"".join(
+        (_MAP_HEADERS[fields], packed[start:split], _MAP_HEADERS[count], packed[split:])
+    )
 
 
 # --- decoding --------------------------------------------------------------------------------
@@ -769,6 +903,163 @@ def _fap_frame(obj: Mapping[str, Any]) -> FapFrame:
     viseme = _fields(obj.get("vis"), "vis", 4, Viseme)
     expression = _fields(obj.get("exp"), "exp", 6, Expression)
     return FapFrame(values, mask, viseme, expression, number, timestamp)
+
+
+# --- the fast path for ``fap`` frames ------------------------------------------------------
+# Every source sends one ``fap`` per frame, so decoding it dominates the relay's per-frame cost.
+# _fap_fast() enforces the rules of _fap_frame() + FapMessage/FapFrame.__post_init__ on what
+# unpack() returns, with a few whole-map passes in C (bytes(), a type-set test, math.hypot, a
+# struct packer) instead of two helper calls per FAP, and builds the frame without re-checking
+# it. It only ever says "valid, here is the message" or "not mine" (None): decode() then hands
+# the map to the general path, which accepts it or raises its usual error. So the accepted set,
+# the decoded frames and every error (message, close code, field) are the general path's;
+# tests/property/test_messages_fastpath.py compares the two on generated valid and hostile maps.
+
+_FAP_KEY_BYTES: Final = bytes(range(3, NUM_FAPS + 1))
+"""The low-level FAP numbers 3..68 as bytes, ascending: what ``bytes(f)`` is for a full frame."""
+
+_KEY_TO_INDEX: Final = bytes.maketrans(bytes(range(1, 256)), bytes(range(255)))
+"""``bytes.translate`` table: FAP number n → its index n - 1."""
+
+_NUMBER_TYPES: Final = frozenset((int, float))
+"""The exact msgpack number types (bool, a subclass of int, is not one)."""
+
+_INT_ONLY: Final = frozenset((int,))
+
+_PACK_F32: Final = tuple(struct.Struct(f"<{n}f") for n in range(NUM_FAPS + 1))
+"""Packers of n float32s, rounding each number as numpy's float64 → float32 cast does."""
+
+_PACK_I32: Final = tuple(struct.Struct(f"<{n}i") for n in range(NUM_FAPS + 1))
+"""Packers of n int32s: ints within ±2^20 convert to float32 exactly from there, and faster."""
+
+_FAP_NORM_LIMIT: Final = MAX_FAP_VALUE * (1.0 - 2.0**-40)
+"""Below this Euclidean norm, every value is within ±2^20 despite the rounding of hypot()."""
+
+_FULL_MASK: Final = np.array([False, False] + [True] * (NUM_FAPS - 2), dtype=np.bool_)
+_FULL_MASK.flags.writeable = False
+
+# dtypes passed positionally: numpy parses keyword arguments slowly, by its own standards
+_F32: Final = np.dtype(np.float32)
+_LE_F32: Final = np.dtype("<f4")  # what the struct packers write, on any host
+_LE_I32: Final = np.dtype("<i4")
+_U8: Final = np.dtype(np.uint8)
+_INTP: Final = np.dtype(np.intp)
+_BOOL: Final = np.dtype(np.bool_)
+
+_VISEME_TOP: Final = len(VISEMES) - 1
+_EXPRESSION_TOP: Final = len(EXPRESSIONS) - 1
+
+
+def _fap_values_fast(
+    faps: dict[Any, Any],
+) -> tuple[NDArray[np.float32], NDArray[np.bool_]] | None:
+    """(68,) values and mask of a valid ``fap.f`` map as msgpack decodes it, else None.
+
+    Each check is one C-level pass over the map; the comments say why it is enough.
+    """
+    try:
+        # ints 0..255 only: a float, str, bytes or None key raises, bool passes as 0/1
+        keys = bytes(faps)
+    except (TypeError, ValueError):
+        return None
+    if keys.translate(None, _FAP_KEY_BYTES):  # some key (True/False included) outside 3..68
+        return None
+    numbers = tuple(faps.values())  # built once: the C calls below take it as their args
+    kinds = set(map(type, numbers))
+    if not kinds <= _NUMBER_TYPES:
+        return None
+    # Every |value| <= their norm, so one cheap pass bounds them all (inf and NaN fail the
+    # comparison). Only a frame of many large values needs the exact test of each.
+    if not math.hypot(*numbers) < _FAP_NORM_LIMIT and not (
+        np.abs(np.array(numbers, dtype=np.float64)).max(initial=0.0) <= MAX_FAP_VALUE
+    ):
+        return None
+    count = len(keys)
+    if kinds == _INT_ONLY:  # .fap replays
+        packed = np.frombuffer(_PACK_I32[count].pack(*numbers), _LE_I32)
+    else:
+        packed = np.frombuffer(_PACK_F32[count].pack(*numbers), _LE_F32)
+    values = np.zeros(NUM_FAPS, _F32)
+    if keys == _FAP_KEY_BYTES:  # every low-level FAP, in order: what encoders write
+        values[2:] = packed
+        return values, _FULL_MASK.copy()
+    # intp: numpy converts any other index dtype first, which costs more than this cast
+    index = np.frombuffer(keys.translate(_KEY_TO_INDEX), _U8).astype(_INTP)
+    values[index] = packed
+    mask = np.zeros(NUM_FAPS, _BOOL)
+    mask[index] = True
+    return values, mask
+
+
+def _fap_fast(obj: dict[str, Any]) -> FapMessage | None:
+    """The message for a valid ``fap`` map as :func:`unpack` returns it, else None.
+
+    None (anything invalid or unusual) means: ask the general path, :func:`from_wire`.
+    """
+    number = obj.get("n")
+    if type(number) is not int or not 0 <= number <= MAX_FRAME_NUMBER:
+        return None
+    timestamp = obj.get("t")
+    if timestamp is not None:
+        kind = type(timestamp)
+        if kind is float:
+            if timestamp - timestamp != 0.0:  # inf or NaN
+                return None
+        elif kind is int:
+            timestamp = float(timestamp)
+        else:
+            return None
+    faps = obj.get("f")
+    if type(faps) is not dict:
+        return None
+    arrays = _fap_values_fast(faps)
+    if arrays is None:
+        return None
+    values, mask = arrays
+    viseme = None
+    vis = obj.get("vis")
+    if vis is not None:
+        if type(vis) is not list or len(vis) != 4:
+            return None
+        s1, s2, blend, define = vis
+        if not (
+            type(s1) is int
+            and type(s2) is int
+            and type(blend) is int
+            and type(define) is int
+            and 0 <= s1 <= _VISEME_TOP
+            and 0 <= s2 <= _VISEME_TOP
+            and 0 <= blend <= BLEND_MAX
+            and 0 <= define <= 1
+        ):
+            return None
+        viseme = Viseme._from_checked(s1, s2, blend, define)
+        mask[0] = True
+    expression = None
+    exp = obj.get("exp")
+    if exp is not None:
+        if type(exp) is not list or len(exp) != 6:
+            return None
+        e1, i1, e2, i2, init, define = exp
+        if not (
+            type(e1) is int
+            and type(i1) is int
+            and type(e2) is int
+            and type(i2) is int
+            and type(init) is int
+            and type(define) is int
+            and 0 <= e1 <= _EXPRESSION_TOP
+            and 0 <= i1 <= BLEND_MAX
+            and 0 <= e2 <= _EXPRESSION_TOP
+            and 0 <= i2 <= BLEND_MAX
+            and 0 <= init <= 1
+            and 0 <= define <= 1
+        ):
+            return None
+        expression = Expression._from_checked(e1, i1, e2, i2, init, define)
+        mask[1] = True
+    frame = FapFrame._from_checked(values, mask, viseme, expression, number, timestamp)
+    return FapMessage._from_checked(frame)
 
 
 def _fields(value: object, fld: str, count: int, cls: Any) -> Any:
@@ -951,7 +1242,12 @@ _KNOWN_KEYS: Final[Mapping[str, frozenset[str]]] = {
 
 def decode(data: bytes | bytearray | memoryview) -> Message:
     """Decode one WebSocket binary message; raises WireError carrying the close code."""
-    return from_wire(unpack(data))
+    obj = unpack(data)
+    if obj.get("type") == "fap":
+        msg = _fap_fast(obj)
+        if msg is not None:
+            return msg
+    return from_wire(obj)
 
 
 __all__ = [

@@ -66,6 +66,7 @@ MAX_VIEWERS = 4000
 MAX_SESSIONS = 250
 """The hub holds at most 256 sessions per process (``Hub.max_sessions``)."""
 TEN_K = 10_000
+SESSION_CODECS = ("f32", "q16", "q16z", "compact")
 SERVER_START_TIMEOUT = 90.0
 GOALS = {
     "cpu_ratio_max": 1.2,
@@ -116,13 +117,24 @@ def register_bench(subparsers: argparse._SubParsersAction[argparse.ArgumentParse
     parser.add_argument("--codec", default="q16z", choices=("f32", "q16", "q16z"))
     parser.add_argument(
         "--sessions-codec",
-        default="q16z",
-        choices=("f32", "q16", "q16z", "compact"),
-        help="codec of the 10k-vertex sessions' viewers (compact: FAP frames, viewer deforms)",
+        type=_codecs,
+        default=("q16z", "compact"),
+        help="comma-separated codecs of the 10k-vertex sessions' viewers, each measured in "
+        "turn (compact: FAP frames, the viewer deforms; default q16z,compact)",
     )
     parser.add_argument("--skip-raw", action="store_true", help="no raw broadcast() reference")
     parser.add_argument("--skip-sessions", action="store_true", help="no 10k-vertex sessions")
     parser.set_defaults(func=_handler)
+
+
+def _codecs(text: str) -> tuple[str, ...]:
+    names = tuple(part.strip() for part in text.split(",") if part.strip())
+    bad = [n for n in names if n not in SESSION_CODECS]
+    if not names or bad:
+        raise argparse.ArgumentTypeError(
+            f"expected a comma-separated list of {', '.join(SESSION_CODECS)}, got {text!r}"
+        )
+    return names
 
 
 def _counts(text: str) -> tuple[int, ...]:
@@ -219,18 +231,20 @@ class RawProcess:
 
     payloads: list[bytes]
     codec: str
+    relay: bool = False
+    """True: the sessions reference (:func:`server.bench_fanout_raw.raw_relay_main`)."""
     proc: Any = None
     stop_event: Any = None
     port: int = 0
 
     def start(self, max_seconds: float) -> None:
-        from .bench_fanout_raw import raw_server_main
+        from .bench_fanout_raw import raw_relay_main, raw_server_main
 
         ctx = mp.get_context("spawn")
         out = ctx.Queue()
         self.stop_event = ctx.Event()
         self.proc = ctx.Process(
-            target=raw_server_main,
+            target=raw_relay_main if self.relay else raw_server_main,
             args=(self.payloads, self.codec, FPS, out, self.stop_event, max_seconds),
             name="raw-broadcast",
             daemon=True,
@@ -648,7 +662,7 @@ async def _run(args: argparse.Namespace, progress: Progress) -> dict[str, Any]:
             "warmup": args.warmup,
             "codec": args.codec,
             "fps": FPS,
-            "sessions_codec": args.sessions_codec,
+            "sessions_codecs": list(args.sessions_codec),
             "cpus": os.cpu_count(),
         },
         "goals": GOALS,
@@ -746,9 +760,12 @@ async def _run(args: argparse.Namespace, progress: Progress) -> dict[str, Any]:
         await asyncio.to_thread(facecast.stop)
     try:
         if not args.skip_sessions:
-            report["sessions_10k_per_core"] = await _sessions(
-                args, tmp, frames, sessions_steps, seconds, common, progress, notes
-            )
+            report["sessions_10k_per_core"] = {
+                codec: await _sessions(
+                    args, codec, tmp, frames, sessions_steps, seconds, common, progress, notes
+                )
+                for codec in args.sessions_codec
+            }
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     report["notes"] = notes
@@ -811,6 +828,7 @@ def _cpu_table(fc: list[dict[str, Any]], raw: list[dict[str, Any]]) -> dict[str,
 
 async def _sessions(
     args: argparse.Namespace,
+    codec: str,
     tmp: Path,
     frames: tuple[dict[str, Any], ...],
     counts: tuple[int, ...],
@@ -825,10 +843,14 @@ async def _sessions(
         (*common, "--no-demo", "--mesh", str(mesh_path), "--fdp", str(fdp_path))
     )
     results: list[dict[str, Any]] = []
-    compact = args.sessions_codec == "compact"
+    relayed: dict[int, dict[str, Any]] = {}
+    compact = codec == "compact"
+    relay = RawProcess([], "fap", relay=True) if compact and not args.skip_raw else None
     try:
         progress(f"fanout: starting facecast serve with the {vertices}-vertex face")
         await asyncio.to_thread(server.start)
+        if relay is not None:
+            await asyncio.to_thread(relay.start, 3600.0)
         misses = 0
         for count in sorted(counts):
             names = tuple(f"s{count}-{k}" for k in range(count))
@@ -841,7 +863,7 @@ async def _sessions(
                     names,
                     frames,
                     mesh=mesh_path.stem,
-                    codec="q16z" if compact else args.sessions_codec,
+                    codec="q16z" if compact else codec,
                     compact=compact,
                     seconds=seconds,
                     warmup=args.warmup,
@@ -849,46 +871,92 @@ async def _sessions(
                 ),
                 progress,
             )
-            step["held"] = bool(step["connected"] >= count and step["sessions_below_held"] == 0)
+            step["held"] = _sessions_held(step, count)
             progress(_line(step) + f"; slowest session {step['sessions_min_fps']} fps")
             results.append(step)
             notes.extend(f"{step['label']}: {w}" for w in step["warnings"])
+            if relay is not None:
+                ref = await run_step(
+                    Step(
+                        f"raw relay x {count} sessions",
+                        relay.port,
+                        relay.pid,
+                        names,
+                        names,
+                        frames,
+                        codec="q16z",
+                        compact=True,
+                        seconds=seconds,
+                        warmup=args.warmup,
+                        processes=2,
+                    ),
+                    progress,
+                )
+                ref["held"] = _sessions_held(ref, count)
+                progress(_line(ref))
+                relayed[count] = ref
             misses = 0 if step["held"] else misses + 1
             if misses >= 2:
                 break
     finally:
+        if relay is not None:
+            await asyncio.to_thread(relay.stop)
         await asyncio.to_thread(server.stop)
     held = [s for s in results if s["held"]]
     best = max(held, key=lambda s: s["sources"]) if held else None
-    cores = None if best is None else max(1.0, float(best["server"]["cores"]))
-    per_core = None if best is None or cores is None else round(best["sources"] / cores, 1)
+    cores = None if best is None else float(best["server"]["cores"])
+    us = None if best is None else best["server"]["cpu_us_per_frame"]
+    by_cpu = None if us is None or not us else round(1e6 / (FPS * float(us)), 1)
+    ref_best = None if best is None else relayed.get(int(best["sources"]))
+    ref_us = None if ref_best is None else ref_best["server"]["cpu_us_per_frame"]
     return {
         "vertices": vertices,
-        "codec": args.sessions_codec,
+        "codec": codec,
         "criterion": f"every session's viewer >= {HELD_FPS} fps",
         "max_sessions_held": None if best is None else best["sources"],
         "server_cores_at_max": cores,
-        "per_core": per_core,
-        "note": "cores = the server process's measured CPU at that step, at least 1 (the event "
-        "loop); faces above offload_vertices (5,000) deform on the hub's 2 worker threads",
+        "held_per_process": None if best is None else best["sources"],
+        "us_per_session_frame": us,
+        "per_core": by_cpu,
+        "per_core_basis": "1 s / (30 x server CPU per session-frame) at the largest step held: "
+        "the sessions one fully used core carries (the step itself used `server_cores_at_max`; "
+        "this machine's 2 cores also run the load generators, so no step can use a whole core)",
+        "raw_relay_us_per_session_frame": ref_us,
+        "ratio_to_raw_relay": None if not us or not ref_us else round(float(us) / ref_us, 2),
+        "raw_relay_per_core": None if not ref_us else round(1e6 / (FPS * float(ref_us)), 1),
+        "note": "faces above offload_vertices (5,000) deform on the hub's 2 worker threads; "
+        "compact sessions do not deform on the server (the viewer does)",
         "goal": GOALS["sessions_10k_per_core_min"],
-        "met": per_core is not None and per_core >= GOALS["sessions_10k_per_core_min"],
-        "steps": [
-            {
-                "sessions": s["sources"],
-                "held": s["held"],
-                "sessions_min_fps": s["sessions_min_fps"],
-                "sessions_below_held": s["sessions_below_held"],
-                "fps_median": s["fps_median"],
-                "latency_ms": s["latency_ms"],
-                "bytes_per_frame": s["bytes_per_frame"],
-                "server": s["server"],
-                "clients": s["clients"],
-                "errors": s["errors"],
-            }
-            for s in results
-        ],
+        "met": by_cpu is not None and by_cpu >= GOALS["sessions_10k_per_core_min"],
+        "steps": [_session_row(s, relayed.get(int(s["sources"]))) for s in results],
     }
+
+
+def _sessions_held(step: dict[str, Any], count: int) -> bool:
+    return bool(step["connected"] >= count and step["sessions_below_held"] == 0)
+
+
+def _session_row(s: dict[str, Any], ref: dict[str, Any] | None) -> dict[str, Any]:
+    row = {
+        "sessions": s["sources"],
+        "held": s["held"],
+        "sessions_min_fps": s["sessions_min_fps"],
+        "sessions_below_held": s["sessions_below_held"],
+        "fps_median": s["fps_median"],
+        "latency_ms": s["latency_ms"],
+        "bytes_per_frame": s["bytes_per_frame"],
+        "server": s["server"],
+        "clients": s["clients"],
+        "errors": s["errors"],
+    }
+    if ref is not None:
+        row["raw_relay"] = {
+            "held": ref["held"],
+            "sessions_min_fps": ref["sessions_min_fps"],
+            "latency_ms": ref["latency_ms"],
+            "server": ref["server"],
+        }
+    return row
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:

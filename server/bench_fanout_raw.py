@@ -99,6 +99,71 @@ async def _serve(
                 )
 
 
+async def _relay(out: QueueLike, stop: EventLike, max_seconds: float) -> None:
+    viewers: dict[str, set[ServerConnection]] = {}
+    welcome = msgpack.packb({"type": "welcome", "v": 1, "session": "", "fps_budget": 45.0})
+
+    async def handler(ws: ServerConnection) -> None:
+        try:
+            hello = msgpack.unpackb(await ws.recv(), raw=False)
+        except (ConnectionClosed, ValueError, TypeError):
+            return
+        session = str(hello.get("session"))
+        if hello.get("role") == "source":
+            await ws.send(welcome)
+            try:
+                async for message in ws:
+                    broadcast(viewers.get(session, ()), message)
+            except ConnectionClosed:
+                pass
+            return
+        group = viewers.setdefault(session, set())
+        group.add(ws)
+        try:
+            await ws.wait_closed()
+        finally:
+            group.discard(ws)
+
+    async with serve(
+        handler,
+        "127.0.0.1",
+        0,
+        compression=None,
+        subprotocols=[Subprotocol(SUBPROTOCOL)],
+        max_size=64 * 1024,
+        backlog=4096,
+    ) as server:
+        port = next(iter(server.sockets)).getsockname()[1]
+        out.put({"kind": "port", "port": int(port)})
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + min(max_seconds, MAX_SECONDS)
+        # ``stop`` is a multiprocessing event (set by the parent): it can only be polled.
+        while not stop.is_set() and loop.time() < deadline:  # noqa: ASYNC110
+            await asyncio.sleep(0.1)
+
+
+def raw_relay_main(
+    payloads: list[bytes],
+    codec: str,
+    fps: float,
+    out: QueueLike,
+    stop: EventLike,
+    max_seconds: float = 600.0,
+) -> None:
+    """Process entry point of the sessions reference: a plain relay, source bytes to viewers.
+
+    Each source's messages go, as received, to its session's viewers with ``broadcast()``: no
+    validation, no decoding, no re-encoding; what receiving and sending a frame costs in plain
+    ``websockets``, the floor under facecast's compact sessions. ``payloads``, ``codec`` and
+    ``fps`` are unused (the signature matches :func:`raw_server_main`).
+    """
+    del payloads, codec, fps
+    try:
+        asyncio.run(_relay(out, stop, max_seconds))
+    except Exception as exc:
+        out.put({"kind": "error", "error": f"{type(exc).__name__}: {exc}"})
+
+
 def raw_server_main(
     payloads: list[bytes],
     codec: str,

@@ -19,6 +19,7 @@ from typing import Any
 BENCH_MODULES: tuple[tuple[str, str], ...] = (
     ("deform", "server.bench_deform"),
     ("codec", "server.bench_codec"),
+    ("messages", "server.bench_messages"),
     ("fidelity", "server.bench_fidelity"),
     ("fanout", "server.bench_fanout"),
 )

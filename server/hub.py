@@ -98,11 +98,16 @@ def compact_frame(faces: FaceLookup, face_id: str, frame: FapFrame) -> FapFrame:
     fold = getattr(face, "fap_values", None)
     if fold is None:
         return frame
-    values = np.array(fold(frame), dtype=np.float32)
+    values = np.array(fold(frame), dtype=np.float32)  # a fresh array this frame owns
     np.maximum(values, 0.0, out=values, where=UNIDIRECTIONAL)
+    values[:2] = 0.0
+    if not np.isfinite(values).all():  # finite inputs plus finite profiles, barring overflow
+        return FapFrame(values, frame.mask, None, None, frame.number, frame.timestamp)  # raises
     mask = frame.mask | (values != 0.0)
     mask[:2] = False
-    return FapFrame(values, mask, None, None, frame.number, frame.timestamp)
+    # Every invariant FapFrame checks holds by construction here (shape, dtype, finite, FAP
+    # 1/2 folded away): skip the re-validation, which was a tenth of a relayed frame's cost.
+    return FapFrame._from_checked(values, mask, None, None, frame.number, frame.timestamp)
 
 
 # --- rates -----------------------------------------------------------------------------------
@@ -540,7 +545,7 @@ class Session:
                 continue
             if codec == FAP_KEY:
                 outputs[(face_id, codec)] = encode(
-                    FapMessage(compact_frame(hub.faces, face_id, item.frame))
+                    FapMessage._from_checked(compact_frame(hub.faces, face_id, item.frame))
                 )
             else:
                 wanted.setdefault(face_id, []).append(codec)

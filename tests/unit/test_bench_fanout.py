@@ -157,7 +157,15 @@ def test_tiny_run_reports_every_figure() -> None:
     lat = report["latency_100"]
     assert lat["viewers"] == 6
     assert 0.0 < lat["p50"] <= lat["p99"]
-    sessions = report["sessions_10k_per_core"]
+    by_codec = report["sessions_10k_per_core"]
+    assert set(by_codec) == {"q16z", "compact"}
+    sessions = by_codec["q16z"]
     assert sessions["vertices"] == 10_000
     assert sessions["steps"][0]["sessions"] == 2
     assert sessions["steps"][0]["bytes_per_frame"] > 1000
+    compact = by_codec["compact"]
+    row = compact["steps"][0]
+    assert 0 < row["bytes_per_frame"] < 1000, "compact viewers get FAP frames, not deltas"
+    # the plain relay reference ran beside it, on the same sessions
+    assert row["raw_relay"]["server"]["cpu_s"] >= 0.0
+    assert row["raw_relay"]["sessions_min_fps"] > 20.0

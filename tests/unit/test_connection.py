@@ -11,6 +11,7 @@ from protocol.connection import (
     TRANSITIONS,
     ClientConnection,
     Connection,
+    Direction,
     ServerConnection,
     Side,
     State,
@@ -294,6 +295,72 @@ def test_close_reason_fits_a_websocket_close_frame() -> None:
     server.fail(1008, "é" * 200)
     assert server.close_reason is not None
     assert len(server.close_reason.encode()) <= 123
+
+
+def _fap_outcome(conn: Connection, data: bytes) -> tuple[object, ...]:
+    try:
+        conn.receive_data(data)
+        error = None
+    except WireError as exc:
+        error = (str(exc), exc.close_code, exc.field)
+    return (error, conn.events_received(), conn.state, conn.close_code, conn.data_to_send())
+
+
+def _fap_scenarios() -> list[tuple[str, Connection]]:
+    def server(role: Role | None, *hellos: Message) -> ServerConnection:
+        conn = ServerConnection(role)
+        for msg in hellos:
+            conn.receive_data(encode(msg))
+        conn.events_received()
+        return conn
+
+    closing = server(Role.SOURCE, SourceHello("demo", 30.0))
+    closing.close("done")
+    closing.data_to_send()
+    compact = ClientConnection(Role.VIEWER)
+    compact.send(ViewerHello("demo", compact=True))
+    compact.receive_data(encode(mesh_info(compact=True)))
+    compact.receive_data(encode(operator()))
+    compact.events_received()
+    early = ClientConnection(Role.VIEWER)
+    early.send(ViewerHello("demo", compact=True))
+    early.receive_data(encode(mesh_info(compact=True)))
+    return [
+        ("source open", server(Role.SOURCE, SourceHello("demo", 30.0))),
+        ("source learnt", server(None, SourceHello("demo", 30.0))),
+        ("source before hello", server(Role.SOURCE)),
+        ("role unknown", server(None)),
+        ("viewer open", server(Role.VIEWER, ViewerHello("demo"))),
+        ("closing", closing),
+        ("compact viewer", compact),
+        ("before the operator", early),
+    ]
+
+
+@pytest.mark.parametrize("index", range(len(_fap_scenarios())))
+def test_the_source_frame_shortcut_changes_nothing(
+    index: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # receive_data() skips the general bookkeeping for a source's frames on an open server
+    # connection; with the shortcut off, every connection must end up exactly the same
+    data = encode(frame(7))
+    _, fast = _fap_scenarios()[index]
+    got = _fap_outcome(fast, data)
+    monkeypatch.setattr(Connection, "_takes_frames", property(lambda self: False))
+    _, general = _fap_scenarios()[index]
+    assert got == _fap_outcome(general, data)
+
+
+def test_the_shortcut_rests_on_the_transition_table() -> None:
+    source = TRANSITIONS[Side.SERVER, Role.SOURCE][State.OPEN]
+    assert source[Direction.RECEIVE][FapMessage] is State.OPEN
+    server = ServerConnection(Role.SOURCE)
+    server.receive_data(encode(SourceHello("demo", 30.0)))
+    assert server._takes_frames
+    assert not ServerConnection(Role.SOURCE)._takes_frames  # before the hello
+    viewer = ServerConnection(Role.VIEWER)
+    viewer.receive_data(encode(ViewerHello("demo")))
+    assert not viewer._takes_frames
 
 
 def test_transition_table_is_complete_and_consistent() -> None:
