@@ -105,7 +105,8 @@ async def _relay(out: QueueLike, stop: EventLike, max_seconds: float) -> None:
 
     async def handler(ws: ServerConnection) -> None:
         try:
-            hello = msgpack.unpackb(await ws.recv(), raw=False)
+            first = await ws.recv()
+            hello = msgpack.unpackb(first if isinstance(first, bytes) else first.encode())
         except (ConnectionClosed, ValueError, TypeError):
             return
         session = str(hello.get("session"))
