@@ -109,6 +109,8 @@ async def _relay(out: QueueLike, stop: EventLike, max_seconds: float) -> None:
             hello = msgpack.unpackb(first if isinstance(first, bytes) else first.encode())
         except (ConnectionClosed, ValueError, TypeError):
             return
+        if not isinstance(hello, dict):
+            return
         session = str(hello.get("session"))
         if hello.get("role") == "source":
             await ws.send(welcome)
