@@ -56,7 +56,7 @@ class Viseme:
             _check_int(name, value, 0, top)
 
     @classmethod
-    def _from_checked(cls, select1: int, select2: int, blend: int, define: int) -> Viseme:
+    def from_checked(cls, select1: int, select2: int, blend: int, define: int) -> Viseme:
         """A viseme from plain ints already known to be in range (skips ``__post_init__``)."""
         viseme = object.__new__(cls)
         _set(viseme, "select1", select1)
@@ -111,7 +111,7 @@ class Expression:
             _check_int(name, value, 0, hi)
 
     @classmethod
-    def _from_checked(
+    def from_checked(
         cls,
         select1: int,
         intensity1: int,
@@ -195,7 +195,7 @@ class FapFrame:
         self.mask[1] = self.expression is not None
 
     @classmethod
-    def _from_checked(
+    def from_checked(
         cls,
         values: NDArray[np.float32],
         mask: NDArray[np.bool_],

@@ -238,7 +238,7 @@ class FapMessage:
     frame: FapFrame
 
     @classmethod
-    def _from_checked(cls, frame: FapFrame) -> FapMessage:
+    def from_checked(cls, frame: FapFrame) -> FapMessage:
         """The message for a frame that already passed every check of ``__post_init__``."""
         msg = object.__new__(cls)
         object.__setattr__(msg, "frame", frame)
@@ -1033,7 +1033,7 @@ def _fap_fast(obj: dict[str, Any]) -> FapMessage | None:
             and 0 <= define <= 1
         ):
             return None
-        viseme = Viseme._from_checked(s1, s2, blend, define)
+        viseme = Viseme.from_checked(s1, s2, blend, define)
         mask[0] = True
     expression = None
     exp = obj.get("exp")
@@ -1056,10 +1056,10 @@ def _fap_fast(obj: dict[str, Any]) -> FapMessage | None:
             and 0 <= define <= 1
         ):
             return None
-        expression = Expression._from_checked(e1, i1, e2, i2, init, define)
+        expression = Expression.from_checked(e1, i1, e2, i2, init, define)
         mask[1] = True
-    frame = FapFrame._from_checked(values, mask, viseme, expression, number, timestamp)
-    return FapMessage._from_checked(frame)
+    frame = FapFrame.from_checked(values, mask, viseme, expression, number, timestamp)
+    return FapMessage.from_checked(frame)
 
 
 def _fields(value: object, fld: str, count: int, cls: Any) -> Any:

@@ -107,7 +107,7 @@ def compact_frame(faces: FaceLookup, face_id: str, frame: FapFrame) -> FapFrame:
     mask[:2] = False
     # Every invariant FapFrame checks holds by construction here (shape, dtype, finite, FAP
     # 1/2 folded away): skip the re-validation, which was a tenth of a relayed frame's cost.
-    return FapFrame._from_checked(values, mask, None, None, frame.number, frame.timestamp)
+    return FapFrame.from_checked(values, mask, None, None, frame.number, frame.timestamp)
 
 
 # --- rates -----------------------------------------------------------------------------------
@@ -545,7 +545,7 @@ class Session:
                 continue
             if codec == FAP_KEY:
                 outputs[(face_id, codec)] = encode(
-                    FapMessage._from_checked(compact_frame(hub.faces, face_id, item.frame))
+                    FapMessage.from_checked(compact_frame(hub.faces, face_id, item.frame))
                 )
             else:
                 wanted.setdefault(face_id, []).append(codec)
