@@ -837,6 +837,46 @@ def _fap_bytes(frame: FapFrame) -> bytes | None:
     )
 
 
+_F32_ENTRY: Final = np.dtype([("key", "u1"), ("tag", "u1"), ("value", ">f4")])
+"""One ``f`` entry as msgpack writes a positive fixint key (3..68) and a float32 value."""
+_MSGPACK_FLOAT32: Final = 0xCA
+_F32_PREFIX: Final = msgpack.packb("type") + msgpack.packb("fap") + msgpack.packb("n")
+_F32_KEY_T: Final = msgpack.packb("t")
+_F32_KEY_F: Final = msgpack.packb("f")
+_F32_KEY_VIS: Final = msgpack.packb("vis")
+_F32_KEY_EXP: Final = msgpack.packb("exp")
+
+
+def encode_fap_f32(frame: FapFrame) -> bytes:
+    """The ``fap`` message of a valid ``frame`` with every FAP value as a msgpack float32.
+
+    A frame's values are float32, so float32 on the wire is exact: it decodes (with any msgpack
+    decoder) to the same frame as :func:`encode`, in 6 bytes per FAP instead of up to 10, and is
+    built in a few whole-array steps — the server relays one per frame per compact face.
+    ``frame`` must satisfy FapFrame's invariants (it is not checked again).
+    """
+    low = frame.mask[2:]
+    index = np.flatnonzero(low)
+    entries = np.empty(index.size, dtype=_F32_ENTRY)
+    entries["key"] = index + 3
+    entries["tag"] = _MSGPACK_FLOAT32
+    entries["value"] = frame.values[2:][index]
+    fields = 3
+    parts = [b"", _F32_PREFIX, msgpack.packb(frame.number)]
+    if frame.timestamp is not None:
+        parts += (_F32_KEY_T, msgpack.packb(float(frame.timestamp)))
+        fields += 1
+    parts += (_F32_KEY_F, _MAP_HEADERS[index.size], entries.tobytes())
+    if frame.viseme is not None:
+        parts += (_F32_KEY_VIS, msgpack.packb(list(frame.viseme.fields())))
+        fields += 1
+    if frame.expression is not None:
+        parts += (_F32_KEY_EXP, msgpack.packb(list(frame.expression.fields())))
+        fields += 1
+    parts[0] = _MAP_HEADERS[fields]
+    return b"".join(parts)
+
+
 # --- decoding --------------------------------------------------------------------------------
 def _no_ext(code: int, data: bytes) -> Any:
     raise WireError(
@@ -1277,6 +1317,7 @@ __all__ = [
     "close_code",
     "decode",
     "encode",
+    "encode_fap_f32",
     "from_wire",
     "to_wire",
     "unpack",

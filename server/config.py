@@ -75,6 +75,10 @@ class ServerConfig:
     max_upload_bytes: int = 64 * 1024 * 1024
     hello_timeout: float = 5.0
     source_idle_timeout: float = 30.0
+    direct_io: bool = True
+    """Below ASGI where the server offers it (facecast's uvicorn protocol): frames framed once
+    and written to viewers' transports, source frames taken as they are parsed. False: plain
+    ASGI send/receive (slower; for diagnosis, or another ASGI server)."""
     viewer_stall_timeout: float = 30.0
     """A viewer whose socket accepts nothing for this long (it stopped reading) is dropped."""
     max_source_fps: float = 120.0
@@ -160,7 +164,7 @@ _INTS = {
     "max_sessions",
     "max_connections_per_host",
 }
-_BOOLS = {"demo"}
+_BOOLS = {"demo", "direct_io"}
 
 
 def _check(cfg: ServerConfig) -> None:

@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 from protocol.codecs import DeltaEncoder, step_for
 from protocol.faps import FAPS
 from protocol.frame import FapFrame
-from protocol.messages import Codec, DeltaFrame, FapMessage, Status, encode
+from protocol.messages import Codec, DeltaFrame, FapMessage, Status, encode, encode_fap_f32
 
 from .backend import HubBackend, MemoryBackend, SessionSummary, SourceInfo
 from .errors import ServerError
@@ -308,6 +308,8 @@ class SourceLease:
     fps: float
     peer: str = ""
     preemptible: bool = False
+    io: str = "asgi"
+    """How the connection reads frames: "direct" (below ASGI) or "asgi"."""
     id: int = field(default_factory=lambda: next(_ids))
     ended: asyncio.Event = field(default_factory=asyncio.Event)
     end_code: int = 1000
@@ -544,8 +546,9 @@ class Session:
             if (face_id, codec) in outputs:
                 continue
             if codec == FAP_KEY:
-                outputs[(face_id, codec)] = encode(
-                    FapMessage.from_checked(compact_frame(hub.faces, face_id, item.frame))
+                # float32 values: exact for a frame's float32 values, and built vectorised
+                outputs[(face_id, codec)] = encode_fap_f32(
+                    compact_frame(hub.faces, face_id, item.frame)
                 )
             else:
                 wanted.setdefault(face_id, []).append(codec)
@@ -623,6 +626,7 @@ class Session:
                 "declared_fps": source.fps,
                 "builtin": source.preemptible,
                 "node": self._hub.node_id,
+                "io": source.io,
             }
         elif remote is not None:
             described = {"declared_fps": remote.fps, "builtin": False, "node": remote.node}

@@ -18,6 +18,9 @@ a write buffer that never drains.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 from uvicorn.protocols.websockets.websockets_sansio_impl import WebSocketsSansIOProtocol
 from websockets.protocol import State
 
@@ -26,7 +29,8 @@ DIRECT_WRITER = "facecast.direct_writer"
 
 
 class DirectWriter:
-    """Writes pre-framed data frames straight to one connection's transport.
+    """Writes pre-framed data frames straight to one connection's transport (and, for sources,
+    takes parsed binary messages straight from it: :meth:`receive_directly`).
 
     Only whole frames are ever written, and only while the connection is open and its
     transport is not paused: a paused transport (the write buffer over its high-water mark: a
@@ -38,7 +42,7 @@ class DirectWriter:
 
     __slots__ = ("_protocol",)
 
-    def __init__(self, protocol: WebSocketsSansIOProtocol) -> None:
+    def __init__(self, protocol: FacecastWebSocketProtocol) -> None:
         self._protocol = protocol
 
     def write(self, frame: bytes) -> bool:
@@ -63,6 +67,28 @@ class DirectWriter:
         """True while the transport's buffer is over the high-water mark."""
         return not self._protocol.writable.is_set()
 
+    def receive_directly(self, receiver: Callable[[bytes], None]) -> list[dict[str, Any]]:
+        """Hand every binary message to ``receiver`` as it is parsed, instead of queueing it.
+
+        ``receiver`` runs inside the protocol's ``data_received`` (no queue, no task switch) and
+        must not raise. Text messages and the disconnect still reach the app through the ASGI
+        ``receive``. Returns the ASGI events already queued (they arrived before the switch and
+        come first), and resumes reading if the backlog had paused it.
+        """
+        p = self._protocol
+        queued: list[dict[str, Any]] = []
+        while not p.queue.empty():
+            queued.append(dict(p.queue.get_nowait()))
+        p.receiver = receiver
+        if p.read_paused:
+            p.read_paused = False
+            p.transport.resume_reading()
+        return queued
+
+    def stop_receiving(self) -> None:
+        """Binary messages go to the ASGI queue again (e.g. during the closing handshake)."""
+        self._protocol.receiver = None
+
     def abort(self) -> None:
         """Drop the connection now, discarding buffered data (for a peer that stopped reading)."""
         # Also after close(): a closing transport still waits for a buffer nobody drains.
@@ -85,6 +111,9 @@ class FacecastWebSocketProtocol(WebSocketsSansIOProtocol):
     and a peer that outpaces the app is still throttled by TCP once reading pauses.
     """
 
+    receiver: Callable[[bytes], None] | None = None
+    """Set through :meth:`DirectWriter.receive_directly`: takes binary messages as parsed."""
+
     def handle_connect(self, event: object) -> None:
         super().handle_connect(event)  # type: ignore[arg-type]
         scope = getattr(self, "scope", None)
@@ -92,6 +121,12 @@ class FacecastWebSocketProtocol(WebSocketsSansIOProtocol):
             scope["extensions"][DIRECT_WRITER] = DirectWriter(self)
 
     def send_receive_event_to_app(self) -> None:
+        receiver = self.receiver
+        if receiver is not None and self.curr_msg_data_type == "bytes" and not self.close_sent:
+            frames = self.frames
+            self.frames = []
+            receiver(frames[0] if len(frames) == 1 else b"".join(frames))
+            return
         if self.read_paused or self.queue.qsize() + 1 >= READ_BACKLOG:
             super().send_receive_event_to_app()  # queues the message and pauses reading
             return

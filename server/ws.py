@@ -18,11 +18,12 @@ import asyncio
 import functools
 import logging
 import time
-from collections.abc import Awaitable, Coroutine, Generator
+from asyncio import FIRST_COMPLETED
+from collections.abc import Awaitable, Callable, Coroutine, Generator
 from types import CoroutineType
 from typing import TYPE_CHECKING, Any
 
-from starlette.types import Send
+from starlette.types import Message, Send
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
 from protocol.codecs import step_for
@@ -302,6 +303,10 @@ class Endpoints:
     async def _source_reader(
         self, ws: WebSocket, conn: ServerConnection, lease: SourceLease, budget: float
     ) -> str:
+        direct = _direct_writer(ws) if self.state.config.direct_io else None
+        if direct is not None:
+            lease.io = "direct"
+            return await self._source_direct(ws, conn, lease, budget, direct)
         idle = self.state.config.source_idle_timeout
         loop = asyncio.get_running_loop()
         # One deadline for the whole stream, pushed forward only when it comes within ``idle``
@@ -314,28 +319,23 @@ class Endpoints:
             conn.fail(CloseCode.GOING_AWAY, f"no frame for {idle:g} s")
             return "idle"
 
-    async def _source_frames(
-        self,
-        ws: WebSocket,
-        conn: ServerConnection,
-        lease: SourceLease,
-        budget: float,
-        deadline: asyncio.Timeout,
-        idle: float,
-    ) -> str:
+    def _source_handler(
+        self, conn: ServerConnection, lease: SourceLease, budget: float
+    ) -> Callable[[bytes], str | None]:
+        """What to do with one binary message of a source: None to go on, else why to stop.
+
+        Shared by both read paths: decode and check it (``conn``), drop frames over the rate
+        budget (closing a flooding source), publish, record.
+        """
         st = self.state
         session = lease.session
         limiter = RateLimiter(budget, burst=max(5.0, budget))
         recorder = st.recorder
-        loop = asyncio.get_running_loop()
-        while True:
-            when = deadline.when()
-            now = loop.time()
-            if when is not None and when - now < idle:
-                deadline.reschedule(now + 1.25 * idle)
+        hub = st.hub
+
+        def handle(data: bytes) -> str | None:
             try:
-                if not await self._receive(ws, conn, None, "source"):
-                    return "disconnected"
+                conn.receive_data(data)
             except WireError as exc:
                 log.info(
                     "protocol fault role=source session=%s code=%d error=%s",
@@ -361,12 +361,118 @@ class Endpoints:
                             )
                             return "rate"
                         continue
-                    if not st.hub.publish(lease, event.frame, now):
+                    if not hub.publish(lease, event.frame, now):
                         return "superseded"
                     if recorder is not None:
                         recorder.record(session.name, lease.fps, event.frame, time.time())
                 elif isinstance(event, Bye):
                     return "bye"
+            return None
+
+        return handle
+
+    async def _source_direct(
+        self,
+        ws: WebSocket,
+        conn: ServerConnection,
+        lease: SourceLease,
+        budget: float,
+        direct: DirectWriter,
+    ) -> str:
+        """The source read path below ASGI: frames are handled as the protocol parses them.
+
+        Saves, per frame, the ASGI queue, a task wake-up and Starlette's receive. The ASGI
+        ``receive`` is still read for what the direct path leaves to it (a text message, the
+        disconnect). The idle timeout is a deadline checked when it could have passed, not a
+        timer per frame.
+        """
+        loop = asyncio.get_running_loop()
+        idle = self.state.config.source_idle_timeout
+        handle = self._source_handler(conn, lease, budget)
+        ended: asyncio.Future[str] = loop.create_future()
+        last = loop.time()
+
+        def on_message(data: bytes) -> None:
+            nonlocal last
+            if ended.done():
+                return  # stopping: what still arrives is dropped, as the ASGI path would
+            last = loop.time()
+            try:
+                reason = handle(data)
+            except Exception:  # runs inside the protocol's data_received: never let it escape
+                log.exception("source frame failed session=%s", lease.session.name)
+                conn.fail(CloseCode.INTERNAL_ERROR, "internal error")
+                reason = "error"
+            if reason is not None:
+                ended.set_result(reason)
+
+        watch: asyncio.Future[Message] | None = None
+        try:
+            for message in direct.receive_directly(on_message):
+                if ended.done():
+                    break
+                data = message.get("bytes")
+                if message["type"] == "websocket.receive" and data is not None:
+                    on_message(data)
+                else:
+                    ended.set_result(self._asgi_event(ws, conn, message))
+            while not ended.done():
+                if watch is None:
+                    watch = asyncio.ensure_future(ws.receive())
+                left = last + idle - loop.time()
+                if left <= 0:
+                    conn.fail(CloseCode.GOING_AWAY, f"no frame for {idle:g} s")
+                    return "idle"
+                waiting: set[asyncio.Future[Any]] = {ended, watch}
+                await asyncio.wait(waiting, timeout=left, return_when=FIRST_COMPLETED)
+                if watch.done() and not ended.done():
+                    ended.set_result(self._asgi_event(ws, conn, watch.result()))
+                    watch = None
+            return ended.result()
+        finally:
+            direct.stop_receiving()
+            if watch is not None and not watch.done():
+                watch.cancel()
+
+    def _asgi_event(self, ws: WebSocket, conn: ServerConnection, message: Message) -> str:
+        """A source's ASGI event other than a binary message: why the reader stops."""
+        if message["type"] == "websocket.disconnect":
+            conn.connection_lost()
+            code = message.get("code")
+            if code in TRANSPORT_FAULTS:
+                log.info("protocol fault role=source peer=%s code=%d", _peer(ws), code)
+                self.state.metrics.ws_closed.labels("source", str(code)).inc()
+            return "disconnected"
+        try:
+            conn.receive_text(message.get("text") or "")
+        except WireError as exc:
+            log.info("protocol fault role=source code=%d error=%s", exc.close_code, exc)
+        return "protocol"
+
+    async def _source_frames(
+        self,
+        ws: WebSocket,
+        conn: ServerConnection,
+        lease: SourceLease,
+        budget: float,
+        deadline: asyncio.Timeout,
+        idle: float,
+    ) -> str:
+        """The ASGI read path (``direct_io`` off, or a server without the direct writer)."""
+        handle = self._source_handler(conn, lease, budget)
+        loop = asyncio.get_running_loop()
+        while True:
+            when = deadline.when()
+            now = loop.time()
+            if when is not None and when - now < idle:
+                deadline.reschedule(now + 1.25 * idle)
+            message = await ws.receive()
+            data = message.get("bytes")
+            if message["type"] != "websocket.receive" or data is None:
+                return self._asgi_event(ws, conn, message)
+            reason = handle(data)
+            if reason is not None:
+                return reason
 
     # -- viewers ------------------------------------------------------------------------------
     async def _viewer(self, ws: WebSocket) -> None:
@@ -438,7 +544,8 @@ class Endpoints:
         sender = asyncio.create_task(self._viewer_sender(send, viewer, direct))
         reader = asyncio.create_task(self._viewer_reader(ws, conn))
         box.writer = functools.partial(_write_now, send)
-        box.direct = None if direct is None else direct.write
+        if direct is not None and self.state.config.direct_io:
+            box.direct = direct.write
         try:
             await asyncio.wait({sender, reader}, return_when=asyncio.FIRST_COMPLETED)
         finally:

@@ -31,6 +31,7 @@ from protocol.messages import (
     _fap_fast,
     decode,
     encode,
+    encode_fap_f32,
     from_wire,
     to_wire,
     unpack,
@@ -414,3 +415,17 @@ def outcome_any(fn: Any, *args: Any) -> tuple[str, Any]:
         return "ok", fn(*args)
     except Exception as exc:
         return "error", (type(exc), str(exc))
+
+
+@given(encodable_frames())
+@settings(max_examples=300)
+def test_float32_encoding_decodes_to_the_same_message(frame: FapFrame) -> None:
+    data = encode_fap_f32(frame)
+    msg = decode(data)
+    assert msg == FapMessage(frame), "float32 on the wire must be exact for float32 values"
+    assert decode(encode(FapMessage(frame))) == msg
+    # the general decoder and a plain msgpack read agree (any client's decoder will)
+    assert from_wire(unpack(data)) == msg
+    plain = msgpack.unpackb(data, strict_map_key=False)
+    assert plain["type"] == "fap"
+    assert plain["n"] == frame.number

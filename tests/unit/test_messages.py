@@ -34,6 +34,7 @@ from protocol.messages import (
     Welcome,
     decode,
     encode,
+    encode_fap_f32,
     from_wire,
     to_wire,
 )
@@ -56,7 +57,11 @@ def test_golden_vector_decodes_to_its_expectation(entry: dict[str, Any]) -> None
     msg = decode(data)
     assert generate.wire_json(msg) == entry["expect"]
     assert MESSAGE_TYPES[type(msg)] == entry["expect"]["type"]
-    assert encode(msg) == data  # the Python encoder is canonical for these files
+    if entry.get("encoder") == "encode_fap_f32":  # the server's relay encoding
+        assert isinstance(msg, FapMessage)
+        assert encode_fap_f32(msg.frame) == data
+    else:
+        assert encode(msg) == data  # the Python encoder is canonical for these files
 
 
 @pytest.mark.parametrize("entry", INVALID, ids=[v["name"] for v in INVALID])

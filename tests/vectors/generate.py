@@ -38,6 +38,7 @@ from protocol.messages import (
     ViewerHello,
     Welcome,
     encode,
+    encode_fap_f32,
     to_wire,
 )
 
@@ -285,6 +286,20 @@ def build() -> tuple[dict[str, bytes], list[dict[str, Any]]]:
                 "max_error": 0.0 if codec is Codec.F32 else DELTA_STEP / 2,
             }
         index.append(entry)
+    relayed = FapFrame.from_mapping(
+        {3: 120.5, 4: -0.375, 19: 1000.25, 52: -3.0}, number=43, timestamp=12.4375
+    )
+    files["fap_float32.msgpack"] = encode_fap_f32(relayed)
+    index.append(
+        {
+            "name": "fap_float32",
+            "file": "fap_float32.msgpack",
+            "description": "a FAP frame as relayed to compact viewers: every value a float32",
+            "valid": True,
+            "encoder": "encode_fap_f32",
+            "expect": wire_json(FapMessage(relayed)),
+        }
+    )
     for name, description, data, code, fld in invalid_messages():
         files[f"{name}.msgpack"] = data
         entry = {
