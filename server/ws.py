@@ -281,7 +281,12 @@ class Endpoints:
             return
         try:
             conn.send(Welcome(hello.session, budget))
-            await self._flush(ws, conn)
+            try:
+                await self._flush(ws, conn)
+            except _GONE:
+                # The source left right after its hello. What it sent before leaving is
+                # queued and still read: its frames are published, then its disconnect.
+                pass
             reader = asyncio.create_task(self._source_reader(ws, conn, lease, budget))
             ended = asyncio.create_task(lease.ended.wait())
             await asyncio.wait({reader, ended}, return_when=asyncio.FIRST_COMPLETED)

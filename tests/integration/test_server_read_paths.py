@@ -122,3 +122,21 @@ async def test_an_idle_source_is_closed_after_the_idle_timeout(server: ServerPro
         assert await close_code(src, seconds=5) == 1001
     waited = loop.time() - stopped
     assert IDLE * 0.9 <= waited <= IDLE * 1.25 + 0.6, f"closed after {waited:.2f} s"
+
+
+async def test_frames_then_an_immediate_close_are_all_delivered(server: ServerProcess) -> None:
+    # The hello, the frames and the close can all be queued before the reader switches to the
+    # direct path: the frames still go out, in order, and the disconnect still ends the source.
+    session = "paths-burst-close"
+    async with viewer(server, session, Codec.F32) as (watch, _):
+        async with ws_connect(f"{server.ws}/ws/source") as src:
+            await src.send(encode(SourceHello(session, 60.0)))
+            for n in range(1, 6):
+                await src.send(encode(FapMessage(frame(n))))
+        deltas, _ = await collect_deltas(watch, 5)
+        async with httpx.AsyncClient(base_url=server.base, trust_env=False, timeout=10) as http:
+            await asyncio.sleep(0.3)
+            snap = (await http.get(f"/api/sessions/{session}")).json()
+    assert [d.number for d in deltas][-1] == 5
+    assert snap["source_present"] is False, "the closed source must be gone"
+    assert snap["frames_in"] == 5
