@@ -15,6 +15,7 @@ shutdown -> 1001 after the viewer's mailbox is drained.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import functools
 import logging
 import time
@@ -281,12 +282,10 @@ class Endpoints:
             return
         try:
             conn.send(Welcome(hello.session, budget))
-            try:
+            # If the source left right after its hello, what it sent before leaving is queued
+            # and still read: its frames are published, then its disconnect.
+            with contextlib.suppress(*_GONE):
                 await self._flush(ws, conn)
-            except _GONE:
-                # The source left right after its hello. What it sent before leaving is
-                # queued and still read: its frames are published, then its disconnect.
-                pass
             reader = asyncio.create_task(self._source_reader(ws, conn, lease, budget))
             ended = asyncio.create_task(lease.ended.wait())
             await asyncio.wait({reader, ended}, return_when=asyncio.FIRST_COMPLETED)
