@@ -27,7 +27,6 @@ only its result (and the rows of a rotated part that is not the whole head).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,6 +35,7 @@ from numpy.typing import NDArray
 from protocol.faps import AU_RADIANS, BLEND_MAX, NUM_FAPS
 from protocol.frame import FapFrame
 from protocol.messages import CompactOperator, RigidPivot
+from protocol.rotations import axis_rotation
 
 from .errors import ConnectError
 
@@ -56,18 +56,6 @@ class _RigidPart:
     vertices: NDArray[np.intp] | None
     offset: NDArray[np.float32]
     rotations: tuple[tuple[int, int, int], ...]
-
-
-def axis_rotation(axis: int, angle: float) -> NDArray[np.float64]:
-    """(3, 3) rotation by ``angle`` rad about x/y/z (``axis`` 0/1/2), right-hand rule."""
-    c, s = math.cos(angle), math.sin(angle)
-    if axis == 0:
-        rows = ((1.0, 0.0, 0.0), (0.0, c, -s), (0.0, s, c))
-    elif axis == 1:
-        rows = ((c, 0.0, s), (0.0, 1.0, 0.0), (-s, 0.0, c))
-    else:
-        rows = ((c, -s, 0.0), (s, c, 0.0), (0.0, 0.0, 1.0))
-    return np.array(rows, dtype=np.float64)
 
 
 class CompactDeformer:

@@ -18,6 +18,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import time
+from collections.abc import AsyncIterator, Awaitable, Callable
 from typing import Any, Protocol
 
 import msgpack
@@ -28,6 +29,7 @@ from websockets.typing import Subprotocol
 from .bench_fanout_worker import SUBPROTOCOL
 
 MAX_SECONDS = 1800.0
+Handler = Callable[[ServerConnection], Awaitable[None]]
 
 
 class QueueLike(Protocol):
@@ -36,6 +38,24 @@ class QueueLike(Protocol):
 
 class EventLike(Protocol):
     def is_set(self) -> bool: ...
+
+
+@contextlib.asynccontextmanager
+async def _listen(handler: Handler, out: QueueLike) -> AsyncIterator[None]:
+    """Serve ``handler`` on 127.0.0.1 as facecast is served (no compression, the subprotocol),
+    and tell the parent the port."""
+    async with serve(
+        handler,
+        "127.0.0.1",
+        0,
+        compression=None,
+        subprotocols=[Subprotocol(SUBPROTOCOL)],
+        max_size=64 * 1024,
+        backlog=4096,
+    ) as server:
+        port = next(iter(server.sockets)).getsockname()[1]
+        out.put({"kind": "port", "port": int(port)})
+        yield
 
 
 async def _serve(
@@ -59,17 +79,7 @@ async def _serve(
         finally:
             clients.discard(ws)
 
-    async with serve(
-        handler,
-        "127.0.0.1",
-        0,
-        compression=None,
-        subprotocols=[Subprotocol(SUBPROTOCOL)],
-        max_size=64 * 1024,
-        backlog=4096,
-    ) as server:
-        port = next(iter(server.sockets)).getsockname()[1]
-        out.put({"kind": "port", "port": int(port)})
+    async with _listen(handler, out):
         loop = asyncio.get_running_loop()
         period = 1.0 / fps
         start = loop.time()
@@ -127,17 +137,7 @@ async def _relay(out: QueueLike, stop: EventLike, max_seconds: float) -> None:
         finally:
             group.discard(ws)
 
-    async with serve(
-        handler,
-        "127.0.0.1",
-        0,
-        compression=None,
-        subprotocols=[Subprotocol(SUBPROTOCOL)],
-        max_size=64 * 1024,
-        backlog=4096,
-    ) as server:
-        port = next(iter(server.sockets)).getsockname()[1]
-        out.put({"kind": "port", "port": int(port)})
+    async with _listen(handler, out):
         loop = asyncio.get_running_loop()
         deadline = loop.time() + min(max_seconds, MAX_SECONDS)
         # ``stop`` is a multiprocessing event (set by the parent): it can only be polled.

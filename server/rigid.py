@@ -18,13 +18,13 @@ final position - neutral position.
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from protocol.faps import AU_RADIANS, Fapu, fap, fap_index
+from protocol.rotations import axis_rotation
 
 from .operator import any_nonzero, rotate_displacements
 
@@ -40,18 +40,6 @@ EYE_FAPS: dict[str, tuple[int, int, int]] = {
 _EYE_FAP_INDICES = np.array([fap_index(n) for t in EYE_FAPS.values() for n in t], dtype=np.int64)
 _HEAD_FAP_INDICES = np.array([fap_index(n) for n in HEAD_FAPS], dtype=np.int64)
 _RIGID_FAP_INDICES = np.concatenate([_HEAD_FAP_INDICES, _EYE_FAP_INDICES]).astype(np.int64)
-
-
-def axis_rotation(axis: int, angle: float) -> NDArray[np.float64]:
-    """(3, 3) rotation by ``angle`` rad about axis 0/1/2 (x/y/z), right-hand rule."""
-    c, s = math.cos(angle), math.sin(angle)
-    if axis == 0:
-        rows = ((1.0, 0.0, 0.0), (0.0, c, -s), (0.0, s, c))
-    elif axis == 1:
-        rows = ((c, 0.0, s), (0.0, 1.0, 0.0), (-s, 0.0, c))
-    else:
-        rows = ((c, -s, 0.0), (s, c, 0.0), (0.0, 0.0, 1.0))
-    return np.array(rows)
 
 
 # (axis, sign, 0-based index) per FAP: looked up once, not per frame.

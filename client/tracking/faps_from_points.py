@@ -44,6 +44,7 @@ from numpy.typing import NDArray
 from client.errors import TrackingError
 from protocol.faps import AU_RADIANS, FAPS, NUM_FAPS, Axis, Fap, Fapu, Motion, fap, fap_index
 from protocol.feature_points import FeaturePoint
+from protocol.rotations import axis_rotation
 
 Array = NDArray[np.float64]
 
@@ -76,15 +77,6 @@ _FP = FeaturePoint.parse
 # Head rotation <-> FAPs 48-50
 
 
-def _axis_rotation(axis: Axis, angle: float) -> Array:
-    c, s = math.cos(angle), math.sin(angle)
-    if axis is Axis.X:
-        return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-    if axis is Axis.Y:
-        return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def _signed(number: int) -> tuple[Axis, int]:
     f = fap(number)
     assert f.axis is not None
@@ -99,9 +91,9 @@ def head_rotation(pitch: float, yaw: float, roll: float) -> Array:
     """
     (ax_p, s_p), (ax_y, s_y), (ax_r, s_r) = (_signed(n) for n in HEAD_FAPS)
     return (
-        _axis_rotation(ax_y, s_y * yaw)
-        @ _axis_rotation(ax_p, s_p * pitch)
-        @ _axis_rotation(ax_r, s_r * roll)
+        axis_rotation(int(ax_y), s_y * yaw)
+        @ axis_rotation(int(ax_p), s_p * pitch)
+        @ axis_rotation(int(ax_r), s_r * roll)
     )
 
 

@@ -12,10 +12,10 @@ from protocol.errors import ProtocolError
 from protocol.faps import FAPS, NUM_FAPS, Fapu, Motion, fap_index
 from protocol.feature_points import FeaturePoint
 from protocol.frame import FapFrame
+from protocol.rotations import axis_rotation
 from server.errors import FdpError, MeshError, WeightsError
 from server.face import Face
 from server.mesh import Mesh
-from server.rigid import axis_rotation
 
 
 @pytest.fixture(scope="module")

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from protocol.feature_points import FeaturePoint
+from protocol.rotations import axis_rotation
 from server.errors import FdpError, MeshError
 from server.fdp import Fdp
 from server.mesh import Mesh
 from server.morph import fit_similarity, morph
-from server.rigid import axis_rotation
 
 
 @pytest.fixture(scope="module")

@@ -9,10 +9,11 @@ import pytest
 
 from protocol.faps import Fapu
 from protocol.feature_points import FeaturePoint
+from protocol.rotations import axis_rotation
 from server.face import Face
 from server.fdp import Fdp, FdpPoint, RigidPart
 from server.mesh import Mesh
-from server.rigid import axis_rotation, compose, head_rotation
+from server.rigid import compose, head_rotation
 from tests.unit.test_weights_meshes import slit_grid
 
 AU = 1e-5

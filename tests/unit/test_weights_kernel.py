@@ -135,8 +135,8 @@ def test_influence_grows_only_through_passing_vertices() -> None:
 
 @pytest.mark.parametrize("per_axis", [False, True])
 def test_fused_rotation_matches_two_passes(per_axis: bool) -> None:
+    from protocol.rotations import axis_rotation
     from server.operator import rotate_displacements
-    from server.rigid import axis_rotation
 
     g = slit_grid(bump=1.0)
     masks = np.ones((len(g.fps), 3), dtype=bool)
