@@ -23,6 +23,45 @@ _VISEME_TOP = len(VISEMES) - 1
 _EXPRESSION_TOP = len(EXPRESSIONS) - 1
 
 
+def viseme_fields_valid(select1: object, select2: object, blend: object, define: object) -> bool:
+    """True for plain ints in range (FAP 1's four fields); anything else needs the full check."""
+    return (
+        type(select1) is int
+        and type(select2) is int
+        and type(blend) is int
+        and type(define) is int
+        and 0 <= select1 <= _VISEME_TOP
+        and 0 <= select2 <= _VISEME_TOP
+        and 0 <= blend <= BLEND_MAX
+        and 0 <= define <= 1
+    )
+
+
+def expression_fields_valid(
+    select1: object,
+    intensity1: object,
+    select2: object,
+    intensity2: object,
+    init_face: object,
+    define: object,
+) -> bool:
+    """True for plain ints in range (FAP 2's six fields); anything else needs the full check."""
+    return (
+        type(select1) is int
+        and type(intensity1) is int
+        and type(select2) is int
+        and type(intensity2) is int
+        and type(init_face) is int
+        and type(define) is int
+        and 0 <= select1 <= _EXPRESSION_TOP
+        and 0 <= intensity1 <= BLEND_MAX
+        and 0 <= select2 <= _EXPRESSION_TOP
+        and 0 <= intensity2 <= BLEND_MAX
+        and 0 <= init_face <= 1
+        and 0 <= define <= 1
+    )
+
+
 @dataclass(frozen=True, slots=True)
 class Viseme:
     """FAP 1: ``select1·(blend/63) + select2·(1 − blend/63)``; ids 0..14, blend 0..63."""
@@ -36,16 +75,7 @@ class Viseme:
         s1, s2, blend, define = self.select1, self.select2, self.blend, self.define
         # built for every frame read or decoded: the plain-int case is tested inline, and the
         # loop below only runs to word the error
-        if (
-            type(s1) is int
-            and type(s2) is int
-            and type(blend) is int
-            and type(define) is int
-            and 0 <= s1 <= _VISEME_TOP
-            and 0 <= s2 <= _VISEME_TOP
-            and 0 <= blend <= BLEND_MAX
-            and 0 <= define <= 1
-        ):
+        if viseme_fields_valid(s1, s2, blend, define):
             return
         for name, value, top in (
             ("viseme_select1", self.select1, len(VISEMES) - 1),
@@ -84,20 +114,7 @@ class Expression:
     def __post_init__(self) -> None:
         e1, i1, e2, i2 = self.select1, self.intensity1, self.select2, self.intensity2
         init, define = self.init_face, self.define
-        if (
-            type(e1) is int
-            and type(i1) is int
-            and type(e2) is int
-            and type(i2) is int
-            and type(init) is int
-            and type(define) is int
-            and 0 <= e1 <= _EXPRESSION_TOP
-            and 0 <= i1 <= BLEND_MAX
-            and 0 <= e2 <= _EXPRESSION_TOP
-            and 0 <= i2 <= BLEND_MAX
-            and 0 <= init <= 1
-            and 0 <= define <= 1
-        ):
+        if expression_fields_valid(e1, i1, e2, i2, init, define):
             return
         top = len(EXPRESSIONS) - 1
         for name, value, hi in (

@@ -28,8 +28,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .errors import CloseCode, ProtocolError, WireError
-from .faps import BLEND_MAX, EXPRESSIONS, NUM_FAPS, VISEMES, fap_index
-from .frame import Expression, FapFrame, Viseme
+from .faps import EXPRESSIONS, NUM_FAPS, VISEMES, fap_index
+from .frame import (
+    Expression,
+    FapFrame,
+    Viseme,
+    expression_fields_valid,
+    viseme_fields_valid,
+)
 
 SUBPROTOCOL: Final = "facecast.v1"
 """The WebSocket subprotocol (``Sec-WebSocket-Protocol``) both sides must agree on."""
@@ -986,9 +992,6 @@ _U8: Final = np.dtype(np.uint8)
 _INTP: Final = np.dtype(np.intp)
 _BOOL: Final = np.dtype(np.bool_)
 
-_VISEME_TOP: Final = len(VISEMES) - 1
-_EXPRESSION_TOP: Final = len(EXPRESSIONS) - 1
-
 
 def _fap_values_fast(
     faps: dict[Any, Any],
@@ -1062,16 +1065,7 @@ def _fap_fast(obj: dict[str, Any]) -> FapMessage | None:
         if type(vis) is not list or len(vis) != 4:
             return None
         s1, s2, blend, define = vis
-        if not (
-            type(s1) is int
-            and type(s2) is int
-            and type(blend) is int
-            and type(define) is int
-            and 0 <= s1 <= _VISEME_TOP
-            and 0 <= s2 <= _VISEME_TOP
-            and 0 <= blend <= BLEND_MAX
-            and 0 <= define <= 1
-        ):
+        if not viseme_fields_valid(s1, s2, blend, define):
             return None
         viseme = Viseme.from_checked(s1, s2, blend, define)
         mask[0] = True
@@ -1081,20 +1075,7 @@ def _fap_fast(obj: dict[str, Any]) -> FapMessage | None:
         if type(exp) is not list or len(exp) != 6:
             return None
         e1, i1, e2, i2, init, define = exp
-        if not (
-            type(e1) is int
-            and type(i1) is int
-            and type(e2) is int
-            and type(i2) is int
-            and type(init) is int
-            and type(define) is int
-            and 0 <= e1 <= _EXPRESSION_TOP
-            and 0 <= i1 <= BLEND_MAX
-            and 0 <= e2 <= _EXPRESSION_TOP
-            and 0 <= i2 <= BLEND_MAX
-            and 0 <= init <= 1
-            and 0 <= define <= 1
-        ):
+        if not expression_fields_valid(e1, i1, e2, i2, init, define):
             return None
         expression = Expression.from_checked(e1, i1, e2, i2, init, define)
         mask[1] = True

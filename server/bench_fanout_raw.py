@@ -40,6 +40,15 @@ class EventLike(Protocol):
     def is_set(self) -> bool: ...
 
 
+async def _member_until_closed(ws: ServerConnection, group: set[ServerConnection]) -> None:
+    """Keep ``ws`` in ``group`` (a broadcast target) while it is open."""
+    group.add(ws)
+    try:
+        await ws.wait_closed()
+    finally:
+        group.discard(ws)
+
+
 @contextlib.asynccontextmanager
 async def _listen(handler: Handler, out: QueueLike) -> AsyncIterator[None]:
     """Serve ``handler`` on 127.0.0.1 as facecast is served (no compression, the subprotocol),
@@ -73,11 +82,7 @@ async def _serve(
             await ws.recv()  # the viewer's hello
         except ConnectionClosed:
             return
-        clients.add(ws)
-        try:
-            await ws.wait_closed()
-        finally:
-            clients.discard(ws)
+        await _member_until_closed(ws, clients)
 
     async with _listen(handler, out):
         loop = asyncio.get_running_loop()
@@ -130,12 +135,7 @@ async def _relay(out: QueueLike, stop: EventLike, max_seconds: float) -> None:
             except ConnectionClosed:
                 pass
             return
-        group = viewers.setdefault(session, set())
-        group.add(ws)
-        try:
-            await ws.wait_closed()
-        finally:
-            group.discard(ws)
+        await _member_until_closed(ws, viewers.setdefault(session, set()))
 
     async with _listen(handler, out):
         loop = asyncio.get_running_loop()
