@@ -19,7 +19,7 @@ import math
 import re
 import struct
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any, Final, TypeAlias
 
@@ -239,15 +239,24 @@ def _check_version(version: object) -> None:
 
 @dataclass(frozen=True, slots=True, eq=True)
 class FapMessage:
-    """One FAP frame: source → server, and server → viewer in compact mode."""
+    """One FAP frame: source → server, and server → viewer in compact mode.
+
+    ``wire``: the bytes :func:`decode` read this message from, when they may be relayed as
+    they are — a ``fap`` map of protocol fields only (``type n t f vis exp``), integer FAP
+    keys, at most :data:`RELAY_MAX_BYTES`; otherwise None. They decode to this same frame
+    (on any msgpack decoder), so a server forwards them instead of encoding the frame again.
+    Not part of the message's value (ignored by ``==`` and ``repr``).
+    """
 
     frame: FapFrame
+    wire: bytes | None = field(default=None, compare=False, repr=False)
 
     @classmethod
-    def from_checked(cls, frame: FapFrame) -> FapMessage:
+    def from_checked(cls, frame: FapFrame, wire: bytes | None = None) -> FapMessage:
         """The message for a frame that already passed every check of ``__post_init__``."""
         msg = object.__new__(cls)
         object.__setattr__(msg, "frame", frame)
+        object.__setattr__(msg, "wire", wire)
         return msg
 
     def __post_init__(self) -> None:
@@ -961,6 +970,11 @@ def _fap_frame(obj: Mapping[str, Any]) -> FapFrame:
 # the decoded frames and every error (message, close code, field) are the general path's;
 # tests/property/test_messages_fastpath.py compares the two on generated valid and hostile maps.
 
+RELAY_MAX_BYTES: Final = 1024
+"""Largest ``fap`` message kept as :attr:`FapMessage.wire` (66 float64 FAPs take ~700)."""
+
+_FAP_WIRE_FIELDS: Final = frozenset(("type", "n", "t", "f", "vis", "exp"))
+
 _FAP_KEY_BYTES: Final = bytes(range(3, NUM_FAPS + 1))
 """The low-level FAP numbers 3..68 as bytes, ascending: what ``bytes(f)`` is for a full frame."""
 
@@ -1267,6 +1281,10 @@ def decode(data: bytes | bytearray | memoryview) -> Message:
     if obj.get("type") == "fap":
         msg = _fap_fast(obj)
         if msg is not None:
+            # Only what the fast path accepted (int keys, plain numbers), with no field a
+            # viewer would have to skip, and small: relaying can never amplify a source's junk.
+            if len(data) <= RELAY_MAX_BYTES and obj.keys() <= _FAP_WIRE_FIELDS:
+                object.__setattr__(msg, "wire", bytes(data))
             return msg
     return from_wire(obj)
 
@@ -1278,6 +1296,7 @@ __all__ = [
     "MAX_TOKEN_CHARS",
     "MAX_VERTICES",
     "MESSAGE_TYPES",
+    "RELAY_MAX_BYTES",
     "SESSION_RE",
     "SUBPROTOCOL",
     "VERSION",

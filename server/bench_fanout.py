@@ -52,6 +52,7 @@ from typing import Any
 import numpy as np
 
 from .bench_fanout_worker import WorkerConfig, worker_main
+from .cli_serve import loop_factory
 
 HOST = "127.0.0.1"
 FPS = 30.0
@@ -543,6 +544,8 @@ async def run_step(step: Step, progress: Progress) -> dict[str, Any]:
         "cores": round(cpu_s / (w1 - w0), 3),
         "cpu_pct_per_s_max": round(max(server_cpu, default=0.0), 1),
         "cpu_us_per_frame": round(1e6 * cpu_s / frames, 2) if frames else None,
+        # kernel time is mostly the socket syscalls, which no user-space change removes
+        "system_share": round((c1.system - c0.system) / cpu_s, 3) if cpu_s > 0 else None,
         "threads": server.num_threads(),
     }
     return summary
@@ -664,6 +667,8 @@ async def _run(args: argparse.Namespace, progress: Progress) -> dict[str, Any]:
             "fps": FPS,
             "sessions_codecs": list(args.sessions_codec),
             "cpus": os.cpu_count(),
+            # both servers run on the loop `facecast serve` picks by default
+            "event_loop": "asyncio" if loop_factory("auto") is None else "uvloop",
         },
         "goals": GOALS,
         "anchors": ANCHORS,

@@ -18,7 +18,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import time
-from collections.abc import AsyncIterator, Awaitable, Callable
+from collections.abc import AsyncIterator, Awaitable, Callable, Coroutine
 from typing import Any, Protocol
 
 import msgpack
@@ -145,6 +145,15 @@ async def _relay(out: QueueLike, stop: EventLike, max_seconds: float) -> None:
             await asyncio.sleep(0.1)
 
 
+def _run_on_servers_loop(main: Coroutine[Any, Any, None]) -> None:
+    """Run ``main`` on the event loop ``facecast serve`` picks by default (uvloop when it is
+    installed), so the two servers differ in their own code only."""
+    from .cli_serve import loop_factory
+
+    with asyncio.Runner(loop_factory=loop_factory("auto")) as runner:
+        runner.run(main)
+
+
 def raw_relay_main(
     payloads: list[bytes],
     codec: str,
@@ -162,7 +171,7 @@ def raw_relay_main(
     """
     del payloads, codec, fps
     try:
-        asyncio.run(_relay(out, stop, max_seconds))
+        _run_on_servers_loop(_relay(out, stop, max_seconds))
     except Exception as exc:
         out.put({"kind": "error", "error": f"{type(exc).__name__}: {exc}"})
 
@@ -180,6 +189,6 @@ def raw_server_main(
         out.put({"kind": "error", "error": "no payloads to broadcast"})
         return
     try:
-        asyncio.run(_serve(payloads, codec, fps, out, stop, max_seconds))
+        _run_on_servers_loop(_serve(payloads, codec, fps, out, stop, max_seconds))
     except Exception as exc:  # the parent waits for the port: tell it what went wrong
         out.put({"kind": "error", "error": f"{type(exc).__name__}: {exc}"})

@@ -16,7 +16,11 @@ import argparse
 import os
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    import asyncio
+    from collections.abc import Callable
 
 
 def register(subparsers: Any) -> None:
@@ -61,6 +65,11 @@ def register(subparsers: Any) -> None:
     p.add_argument("--weights-mode", choices=("faithful", "robust", "continuous"))
     p.add_argument("--log-level", choices=("debug", "info", "warning", "error"))
     p.add_argument(
+        "--event-loop",
+        choices=("auto", "asyncio", "uvloop"),
+        help="asyncio event loop implementation (default auto: uvloop when installed)",
+    )
+    p.add_argument(
         "--redis",
         metavar="URL",
         help="redis://HOST:PORT/DB: run as one node of several sharing sessions (FACECAST_REDIS)",
@@ -98,12 +107,31 @@ def build_config(args: argparse.Namespace, env: dict[str, str] | None = None) ->
             "admin_token",
             "weights_mode",
             "log_level",
+            "event_loop",
             "redis",
             "node_id",
         )
     }
     overrides["faces"] = [FaceSpec(m, f) for m, f in zip(args.mesh, args.fdp, strict=True)]
     return load_config(config_path, env=os.environ if env is None else env, overrides=overrides)
+
+
+def loop_factory(choice: str) -> Callable[[], asyncio.AbstractEventLoop] | None:
+    """The event loop factory for ``event_loop`` = auto / asyncio / uvloop (None: standard)."""
+    from .errors import ConfigError
+
+    if choice == "asyncio":
+        return None
+    try:
+        import uvloop
+    except ImportError:
+        if choice == "uvloop":
+            raise ConfigError(
+                "event_loop = uvloop, but uvloop is not installed: pip install uvloop, "
+                "or set event_loop = auto / asyncio"
+            ) from None
+        return None
+    return uvloop.new_event_loop
 
 
 def serve(args: argparse.Namespace) -> int:
@@ -130,7 +158,8 @@ def serve(args: argparse.Namespace) -> int:
     server = FacecastServer(uvicorn_config(app, config), app, on_started=started)
     sock = bind_socket(config)
     try:
-        asyncio.run(server.serve(sockets=[sock]))
+        with asyncio.Runner(loop_factory=loop_factory(config.event_loop)) as runner:
+            runner.run(server.serve(sockets=[sock]))
     except KeyboardInterrupt:
         # uvicorn re-raises the SIGINT it handled once its graceful shutdown is done.
         pass

@@ -29,6 +29,7 @@ SESSION_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 CODECS = ("f32", "q16", "q16z")
 REDIS_SCHEMES = ("redis://", "rediss://", "unix://")
 WEIGHT_MODES = ("faithful", "robust", "continuous")
+EVENT_LOOPS = ("auto", "asyncio", "uvloop")
 """The modes of ``server.weights.Mode`` (kept here so that reading a config stays light)."""
 
 
@@ -97,6 +98,9 @@ class ServerConfig:
     """Kernel send buffer per connection: bounds what a stalled viewer can have in flight
     (memory and latency); above it the viewer's mailbox starts replacing frames."""
     log_level: str = "info"
+    event_loop: str = "auto"
+    """``uvloop`` (libuv; fewer µs of loop and socket overhead per message), ``asyncio`` (the
+    standard loop), or ``auto``: uvloop when it is installed."""
     redis: str | None = None
     """``redis://HOST:PORT/DB``: share sessions with other nodes through this Redis server."""
     node_id: str | None = None
@@ -210,6 +214,8 @@ def _check(cfg: ServerConfig) -> None:
         raise bad("redis_heartbeat", "must be 0.05..60 seconds")
     if cfg.log_level.lower() not in ("debug", "info", "warning", "error"):
         raise bad("log_level", "must be debug, info, warning or error")
+    if cfg.event_loop not in EVENT_LOOPS:
+        raise bad("event_loop", f"must be one of {', '.join(EVENT_LOOPS)}")
     for name, session in cfg.sessions.items():
         if not SESSION_NAME.match(name):
             raise ConfigError(

@@ -264,9 +264,12 @@ async def drive(hub: Hub, session: str, animation: DemoAnimation) -> None:
     period = 1.0 / animation.fps
     start = time.monotonic()
     lease = None
+    number = -1
     while True:
         now = time.monotonic()
-        number = int((now - start) / period)
+        # A timer may fire a little before its deadline (uvloop rounds to whole milliseconds):
+        # the next frame is then due, not the one just sent again.
+        number = max(number + 1, int((now - start) / period))
         if lease is None or not lease.active:
             try:
                 lease = hub.attach_source(session, animation.fps, peer="builtin", preemptible=True)

@@ -2,10 +2,12 @@
 
 Flow of one accepted source frame::
 
-    source handler --submit()--> Session inbox (a few frames; when deformation falls behind,
-                                  the oldest is skipped, so the backlog never grows)
-        --> Session processor task: per face that has viewers, deform once; per codec in use,
-            encode once; per compact viewer group, one ``fap`` message
+    source handler --submit()--> processed right there when the session's processor is idle
+                                  and nothing needs the executor; else the Session inbox (a few
+                                  frames; when deformation falls behind, the oldest is skipped,
+                                  so the backlog never grows) and the processor task
+        --> per face that has viewers, deform once; per codec in use, encode once; per compact
+            viewer group, one ``fap`` message (the source's own validated bytes when kept)
         --> the SAME bytes object goes to every viewer: written at once, broadcast-style,
             to each viewer whose sender is idle (``Mailbox.write_now``), else put into that
             viewer's one-frame Mailbox
@@ -35,7 +37,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from protocol.codecs import DeltaEncoder, step_for
-from protocol.faps import FAPS
 from protocol.frame import FapFrame
 from protocol.messages import Codec, DeltaFrame, FapMessage, Status, encode, encode_fap_f32
 
@@ -45,9 +46,6 @@ from .metrics import Metrics
 from .ws_frames import binary_frame
 
 log = logging.getLogger(__name__)
-
-UNIDIRECTIONAL = np.array([f.unidirectional for f in FAPS], dtype=np.bool_)
-"""(68,) bool: FAPs that only move in their positive direction."""
 
 INBOX_FRAMES = 8
 """Accepted frames a session holds while its processor is busy; older ones are skipped."""
@@ -86,28 +84,15 @@ class FaceLookup(Protocol):
     def ready_face(self, face_id: str) -> DeformableFace | None: ...
 
 
-def compact_frame(faces: FaceLookup, face_id: str, frame: FapFrame) -> FapFrame:
-    """The FAP frame a compact viewer of ``face_id`` deforms with.
+def compact_relay(frame: FapFrame, wire: bytes | None = None) -> bytes:
+    """The ``fap`` message compact viewers get for ``frame``: the frame itself, unfolded.
 
-    The ``operator`` message carries the FAP matrix, weights and rigid parts but not the face's
-    viseme/expression profiles nor the unidirectional clamp, so the server folds FAP 1/2 into
-    the low-level values (with this face's profiles) and clamps unidirectional FAPs at 0: the
-    viewer's ``A @ f`` then matches the server's own deformation.
+    A compact viewer folds FAP 1/2 in and clamps unidirectional FAPs with the profiles and
+    flags of its operator (PROTOCOL.md §7), so the server forwards the source's own validated
+    bytes when :attr:`FapMessage.wire` kept them, and otherwise encodes the frame with float32
+    values (exact for a frame's float32 values, and built vectorised).
     """
-    face = faces.ready_face(face_id)
-    fold = getattr(face, "fap_values", None)
-    if fold is None:
-        return frame
-    values = np.array(fold(frame), dtype=np.float32)  # a fresh array this frame owns
-    np.maximum(values, 0.0, out=values, where=UNIDIRECTIONAL)
-    values[:2] = 0.0
-    if not np.isfinite(values).all():  # finite inputs plus finite profiles, barring overflow
-        return FapFrame(values, frame.mask, None, None, frame.number, frame.timestamp)  # raises
-    mask = frame.mask | (values != 0.0)
-    mask[:2] = False
-    # Every invariant FapFrame checks holds by construction here (shape, dtype, finite, FAP
-    # 1/2 folded away): skip the re-validation, which was a tenth of a relayed frame's cost.
-    return FapFrame.from_checked(values, mask, None, None, frame.number, frame.timestamp)
+    return encode_fap_f32(frame) if wire is None else wire
 
 
 # --- rates -----------------------------------------------------------------------------------
@@ -330,6 +315,7 @@ class Accepted:
     frame: FapFrame
     seq: int
     arrival: float
+    wire: bytes | None = None
 
 
 class _Renderer:
@@ -386,6 +372,10 @@ class Session:
         self._inbox: deque[Accepted] = deque()
         self._rerender = False
         self._wake = asyncio.Event()
+        self._busy = False
+        """The processor task is handling frames (or waiting on an off-loop render)."""
+        self._offloaded: list[OutputKey] = []
+        """Outputs of the frame being built that need the executor (large faces' deltas)."""
         self._seq = 0
         self.viewers: dict[int, Viewer] = {}
         self.groups: dict[OutputKey, dict[int, Viewer]] = {}
@@ -403,8 +393,12 @@ class Session:
         self.drops = 0
         self.last_activity = time.monotonic()
         m = hub.metrics
+        # frames_in/out reach Prometheus at scrape time (flush_counters): a locked counter
+        # increment per frame was a measurable share of a relayed frame's cost
         self._m_in = m.frames_in.labels(name)
         self._m_out = m.frames_out.labels(name)
+        self._flushed_in = 0
+        self._flushed_out = 0
         self._m_drops = m.viewer_drops.labels(name)
         self._m_skipped = m.frames_skipped.labels(name)
         self._m_latency = m.latency_seconds.labels(name)
@@ -416,19 +410,43 @@ class Session:
         )
 
     # -- source side --------------------------------------------------------------------------
-    def submit(self, frame: FapFrame, arrival: float) -> None:
-        """Accept one frame from this session's source; never blocks."""
+    def submit(self, frame: FapFrame, arrival: float, wire: bytes | None = None) -> None:
+        """Accept one frame from this session's source; never blocks.
+
+        ``wire``: the frame's validated ``fap`` message as the source sent it
+        (:attr:`FapMessage.wire`), relayed to compact viewers as it is.
+        """
         self._seq += 1
         self.frames_in += 1
-        self._m_in.inc()
         self.fps_in.tick(arrival)
         self.last_activity = arrival
+        item = Accepted(frame, self._seq, arrival, wire)
+        if not self._busy and not self._inbox and not self._rerender:
+            # The processor is idle: handle the frame right here, in the caller's callback
+            # (the source's read), when every output can be built on the loop. Waking the
+            # processor task instead costs two task steps and an extra loop pass per frame,
+            # a third of a relayed (compact) frame's server cost.
+            try:
+                if self._process_inline(item):
+                    return
+            except Exception:  # a bad frame or a face bug must not reach the source's read
+                log.exception("frame failed session=%s seq=%d", self.name, item.seq)
+                return
         if len(self._inbox) >= INBOX_FRAMES:
             self._inbox.popleft()
             self.skipped += 1
             self._m_skipped.inc()
-        self._inbox.append(Accepted(frame, self._seq, arrival))
+        self._inbox.append(item)
         self._wake.set()
+
+    def flush_counters(self) -> None:
+        """Bring the Prometheus frame counters up to ``frames_in`` / ``frames_out``."""
+        if self.frames_in != self._flushed_in:
+            self._m_in.inc(self.frames_in - self._flushed_in)
+            self._flushed_in = self.frames_in
+        if self.frames_out != self._flushed_out:
+            self._m_out.inc(self.frames_out - self._flushed_out)
+            self._flushed_out = self.frames_out
 
     def count_rate_dropped(self) -> None:
         self.rate_dropped += 1
@@ -444,7 +462,6 @@ class Session:
         now = time.monotonic()
         viewer.sent += 1
         self.frames_out += 1
-        self._m_out.inc()
         self.fps_out.tick(now)
         self._m_latency.observe(now - packet.arrival)
 
@@ -457,7 +474,6 @@ class Session:
         """
         now = time.monotonic()
         self.frames_out += n
-        self._m_out.inc(n)
         self.fps_out.tick(now, n)
         self._m_latency.observe(now - arrival)
 
@@ -518,55 +534,95 @@ class Session:
         while True:
             await self._wake.wait()
             self._wake.clear()
-            while self._inbox or self._rerender:
-                if self._inbox:
-                    item: Accepted | None = self._inbox.popleft()
-                    self._rerender = False  # a new frame renders for every viewer anyway
-                else:
-                    item, self._rerender = self.latest, False
-                if item is None:
-                    continue
-                try:
-                    await self._process(item)
-                except Exception:  # a bad frame or a face bug must not kill the session
-                    log.exception("frame failed session=%s seq=%d", self.name, item.seq)
-                # Let the viewer senders take this frame before the next one replaces it.
-                await asyncio.sleep(0)
+            self._busy = True
+            try:
+                while self._inbox or self._rerender:
+                    if self._inbox:
+                        item: Accepted | None = self._inbox.popleft()
+                        self._rerender = False  # a new frame renders for every viewer anyway
+                    else:
+                        item, self._rerender = self.latest, False
+                    if item is None:
+                        continue
+                    try:
+                        await self._process(item)
+                    except Exception:  # a bad frame or a face bug must not kill the session
+                        log.exception("frame failed session=%s seq=%d", self.name, item.seq)
+                    # Let the viewer senders take this frame before the next one replaces it.
+                    await asyncio.sleep(0)
+            finally:
+                self._busy = False
 
-    async def _process(self, item: Accepted) -> None:
+    def _process_inline(self, item: Accepted) -> bool:
+        """Build and fan out ``item`` now if no output needs an off-loop render; else False
+        (what was built stays in ``_outputs`` for the processor task)."""
+        outputs = self._build_on_loop(item)
+        if outputs is None:
+            return True
+        if any(key not in outputs for key in self._offloaded):
+            return False
+        self.latest = item
+        self._fan_out(item, outputs)
+        return True
+
+    def _build_on_loop(self, item: Accepted) -> dict[OutputKey, bytes] | None:
+        """Every output of ``item`` that is cheap enough for the loop (compact relays, small
+        faces' deltas); records in ``_offloaded`` the renders left for the executor. None
+        when ``item`` is older than the pose already rendered."""
         hub = self._hub
         if item.seq < self._outputs_seq:
-            return  # an older pose than the one already rendered
+            return None
         if self._outputs_seq != item.seq:
             self._outputs = {}
             self._outputs_seq = item.seq
         outputs = self._outputs
+        offloaded: list[OutputKey] = []
         wanted: dict[str, list[str]] = {}
-        for face_id, codec in self.groups:
-            if (face_id, codec) in outputs:
+        for key in self.groups:
+            if key in outputs:
                 continue
+            face_id, codec = key
             if codec == FAP_KEY:
-                # float32 values: exact for a frame's float32 values, and built vectorised
-                outputs[(face_id, codec)] = encode_fap_f32(
-                    compact_frame(hub.faces, face_id, item.frame)
-                )
+                outputs[key] = compact_relay(item.frame, item.wire)
             else:
                 wanted.setdefault(face_id, []).append(codec)
         for face_id, codecs in wanted.items():
             face = hub.faces.ready_face(face_id)
             if face is None:
                 continue
-            renderer = self._renderers.get(face_id)
-            if renderer is None or renderer.face is not face:
-                renderer = self._renderers[face_id] = _Renderer(face)
             if face.vertex_count > hub.offload_vertices:
-                loop = asyncio.get_running_loop()
-                rendered = await loop.run_in_executor(
+                offloaded.extend((face_id, codec) for codec in codecs)
+                continue
+            outputs.update(self._renderer(face_id, face).render(face_id, item, codecs, hub.metrics))
+        self._offloaded = offloaded
+        return outputs
+
+    def _renderer(self, face_id: str, face: DeformableFace) -> _Renderer:
+        renderer = self._renderers.get(face_id)
+        if renderer is None or renderer.face is not face:
+            renderer = self._renderers[face_id] = _Renderer(face)
+        return renderer
+
+    async def _process(self, item: Accepted) -> None:
+        hub = self._hub
+        outputs = self._build_on_loop(item)
+        if outputs is None:
+            return  # an older pose than the one already rendered
+        wanted: dict[str, list[str]] = {}
+        for face_id, codec in self._offloaded:
+            if (face_id, codec) not in outputs:
+                wanted.setdefault(face_id, []).append(codec)
+        loop = asyncio.get_running_loop()
+        for face_id, codecs in wanted.items():
+            face = hub.faces.ready_face(face_id)
+            if face is None:
+                continue
+            renderer = self._renderer(face_id, face)
+            outputs.update(
+                await loop.run_in_executor(
                     hub.executor, renderer.render, face_id, item, codecs, hub.metrics
                 )
-            else:
-                rendered = renderer.render(face_id, item, codecs, hub.metrics)
-            outputs.update(rendered)
+            )
         self.latest = item
         self._fan_out(item, outputs)
 
@@ -582,7 +638,7 @@ class Session:
             data = outputs.get(key)
             if data is None:
                 continue  # joined during an off-loop render: served by the re-render below
-            packet = Packet(data, seq, item.arrival)
+            packet: Packet | None = None  # only a busy viewer's mailbox needs one
             framed = binary_frame(data)  # once per output: every viewer gets the same frame
             for viewer in group.values():
                 if viewer.last_seq >= seq:
@@ -596,6 +652,8 @@ class Session:
                     viewer.sent += 1
                     written += 1
                 else:
+                    if packet is None:
+                        packet = Packet(data, seq, item.arrival)
                     drops += box.put_frame(packet)
         if direct:
             self.frames_direct += direct
@@ -607,8 +665,12 @@ class Session:
         # Viewers who joined while a render ran off the loop lack this pose; render it for them
         # (only for faces that can be rendered, or this would spin).
         faces = self._hub.faces
-        if not self._inbox and any(
-            key not in outputs and faces.ready_face(key[0]) is not None for key in self.groups
+        if (
+            not self._inbox
+            and not outputs.keys() >= self.groups.keys()
+            and any(
+                key not in outputs and faces.ready_face(key[0]) is not None for key in self.groups
+            )
         ):
             self._rerender = True
             self._wake.set()
@@ -802,14 +864,17 @@ class Hub:
         log.info("source detached session=%s reason=%s", session.name, reason)
         self._check_drained()
 
-    def publish(self, lease: SourceLease, frame: FapFrame, arrival: float) -> bool:
-        """Submit a frame from ``lease``; False if the lease is no longer the session's source."""
+    def publish(
+        self, lease: SourceLease, frame: FapFrame, arrival: float, wire: bytes | None = None
+    ) -> bool:
+        """Submit a frame from ``lease`` (``wire``: see :meth:`Session.submit`); False if the
+        lease is no longer the session's source."""
         session = lease.session
         if session.source is not lease:
             return False
-        session.submit(frame, arrival)
+        session.submit(frame, arrival, wire)
         if not lease.preemptible and self.backend.shared:
-            self.backend.publish(session.name, encode(FapMessage(frame)))
+            self.backend.publish(session.name, encode(FapMessage(frame)) if wire is None else wire)
         return True
 
     def add_viewer(
@@ -977,7 +1042,9 @@ class Hub:
         return out
 
     def refresh_gauges(self) -> None:
+        """Bring the per-session gauges and frame counters up to date (before a scrape)."""
         now = time.monotonic()
         for session in self.sessions.values():
+            session.flush_counters()
             self.metrics.fps_in.labels(session.name).set(session.fps_in.rate(now))
             self.metrics.fps_out.labels(session.name).set(session.fps_out.rate(now))

@@ -218,6 +218,8 @@ def operator_bytes(face: ServedFace) -> bytes:
     fap_matrix = op["fap_matrix"]
     parts: list[Any] = getattr(face, "rigid_parts", list)()
     rigid = tuple(RigidPivot(name, verts, pivot, rots) for name, verts, pivot, rots in parts)
+    # The profiles and clamp flags let the viewer fold FAP 1/2 in itself: the server relays
+    # frames unfolded (server.hub.compact_relay).
     message = CompactOperator(
         face.vertex_count,
         int(fap_matrix.shape[0]) // 3,
@@ -225,6 +227,9 @@ def operator_bytes(face: ServedFace) -> bytes:
         op["weights"],
         fap_matrix,
         rigid,
+        unidirectional=op.get("unidirectional"),
+        viseme_profiles=op.get("viseme_profiles"),
+        expression_profiles=op.get("expression_profiles"),
     )
     return encode(message)
 

@@ -365,7 +365,7 @@ class Endpoints:
                             )
                             return "rate"
                         continue
-                    if not hub.publish(lease, event.frame, now):
+                    if not hub.publish(lease, event.frame, now, event.wire):
                         return "superseded"
                     if recorder is not None:
                         recorder.record(session.name, lease.fps, event.frame, time.time())

@@ -186,32 +186,32 @@ async def test_fap_frames_from_a_viewer_are_refused(dev_server: ServerProcess) -
         assert await close_code(ws) == 1002
 
 
-async def test_compact_viewers_get_frames_folded_for_their_face(dev_server: ServerProcess) -> None:
-    """FAP 1 (viseme) is folded into low-level values with the face's profiles and
-    unidirectional FAPs are clamped, so ``A @ f`` on the viewer equals the server's deformation.
-    """
-    from protocol.faps import fap
+async def test_compact_viewers_get_the_sources_frame_and_fold_it_themselves(
+    dev_server: ServerProcess,
+) -> None:
+    """The source's validated ``fap`` message reaches compact viewers byte for byte, FAP 1
+    (viseme) and all; the operator carries the face's profiles and clamp flags, so the
+    viewer's fold and ``A @ f`` equal the server's own deformation (PROTOCOL.md §7)."""
+    from client.compact import CompactDeformer
     from protocol.frame import FapFrame, Viseme
 
     session = "compact-fold"
     sent = FapFrame.from_mapping({3: -200.0, 49: 3000.0}, viseme=Viseme(10, 0, 63), number=7)
+    data = encode(FapMessage(sent))
     async with (
         viewer(dev_server, session, compact=True) as (ws, _),
         source(dev_server, session) as src,
     ):
         operator = await recv_until(ws, CompactOperator)
-        await src.send(encode(FapMessage(sent)))
-        got = (await recv_until(ws, FapMessage)).frame
-    assert got.number == 7
-    assert got.viseme is None
+        await src.send(data)
+        got = await recv_until(ws, FapMessage)
+    assert got.wire == data  # relayed as sent, not re-encoded
+    assert got.frame.number == 7
+    assert got.frame.viseme == Viseme(10, 0, 63)
+    assert operator.viseme_profiles is not None
+    assert operator.unidirectional is not None
     face = demo_face()
-    expected = face.fap_values(sent)
-    expected[2] = max(expected[2], 0.0)  # open_jaw is unidirectional
-    assert fap(3).unidirectional
-    np.testing.assert_allclose(got.values, expected, atol=1e-3)
-    # The viewer-side operator reproduces the server's deltas for the translational part.
-    fp = (operator.fap_matrix @ got.values).reshape(-1, 3)
-    weights = operator.weights if operator.weights.ndim == 3 else operator.weights[..., None]
-    local = (weights * fp[operator.indices]).sum(axis=1)
-    no_rotation = FapFrame(got.values * (np.arange(68) != 48), got.mask)
-    np.testing.assert_allclose(local, face.deform(no_rotation), atol=1e-4)
+    deformer = CompactDeformer(operator, face.neutral)
+    vector = deformer.fap_vector(got.frame)
+    assert vector[2] >= 0.0  # open_jaw is unidirectional: -200 plus the viseme, clamped
+    np.testing.assert_allclose(deformer.deform(got.frame), face.deform(sent), atol=1e-4)

@@ -2,7 +2,8 @@
 
 The operator is built by the server's own code (``server.uploads.operator_bytes``, what
 ``/ws/viewer`` sends) and the frames are what the server relays to compact viewers
-(``server.hub.compact_frame``), both through the wire encoding; the client side uses only
+(``server.hub.compact_relay``: the frame unfolded), both through the wire encoding; the client
+side, which folds FAP 1/2 in and clamps, uses only
 ``client`` and ``protocol``.
 """
 
@@ -28,17 +29,9 @@ from protocol.messages import (
 )
 from server.errors import MeshError
 from server.face import Face
-from server.hub import compact_frame
+from server.hub import compact_relay
 from server.uploads import operator_bytes
 from tests.unit.test_rigid import synthetic_face
-
-
-class _Faces:
-    def __init__(self, face: Face) -> None:
-        self.face = face
-
-    def ready_face(self, face_id: str) -> Face:
-        return self.face
 
 
 @pytest.fixture(scope="module")
@@ -61,9 +54,9 @@ def _operator(face: Face) -> CompactOperator:
     return message
 
 
-def _relayed(face: Face, frame: FapFrame) -> FapFrame:
-    """The frame as a compact viewer receives it: folded by the server, then over the wire."""
-    message = decode(encode(FapMessage(compact_frame(_Faces(face), "f", frame))))
+def _relayed(frame: FapFrame) -> FapFrame:
+    """The frame as a compact viewer receives it: relayed by the server, over the wire."""
+    message = decode(compact_relay(frame))
     assert isinstance(message, FapMessage)
     return message.frame
 
@@ -81,7 +74,7 @@ def test_compact_frame_equals_the_servers_q16_delta_within_half_a_step(
 ) -> None:
     deformer = CompactDeformer(_operator(demo), demo.neutral)
     frame = FapFrame.from_mapping(values, number=7, timestamp=1.0)
-    got = deformer.deform(_relayed(demo, frame))
+    got = deformer.deform(_relayed(frame))
     assert got.shape == (demo.vertex_count, 3)
     assert got.dtype == np.float32
 
@@ -95,12 +88,13 @@ def test_compact_frame_equals_the_servers_q16_delta_within_half_a_step(
     assert float(np.abs(exact).max()) > 20 * step  # the frame really moves the face
 
 
-def test_visemes_and_expressions_folded_by_the_server_match(demo: Face) -> None:
+def test_visemes_and_expressions_folded_by_the_viewer_match(demo: Face) -> None:
     deformer = CompactDeformer(_operator(demo), demo.neutral)
     base = FapFrame.from_mapping({3: 120.0, 48: -3000.0}, number=3)
     frame = FapFrame(base.values, base.mask, Viseme(3, 7, 40), Expression(1, 63, 4, 20), 3, None)
-    relayed = _relayed(demo, frame)
-    assert relayed.viseme is None  # folded into the low-level values
+    relayed = _relayed(frame)
+    assert relayed.viseme == frame.viseme  # relayed as sent: the viewer folds it
+    assert relayed.expression == frame.expression
     np.testing.assert_allclose(deformer.deform(relayed), demo.deform(frame), atol=2e-5)
 
 
@@ -123,6 +117,10 @@ def test_operator_profiles_and_clamp_follow_protocol_section_7(demo: Face) -> No
     received = decode(encode(full))
     assert isinstance(received, CompactOperator)
     assert received.viseme_profiles is not None
+    served = _operator(demo)  # what /ws/viewer sends carries the same extras
+    assert served.viseme_profiles is not None
+    assert served.unidirectional is not None
+    np.testing.assert_array_equal(served.viseme_profiles, received.viseme_profiles)
     deformer = CompactDeformer(received, demo.neutral)
     base = FapFrame.from_mapping({3: -250.0, 49: 7000.0}, number=5)  # jaw clamped at 0
     frame = FapFrame(base.values, base.mask, Viseme(9, 2, 21), Expression(3, 40, 5, 63), 5, None)
@@ -132,7 +130,15 @@ def test_operator_profiles_and_clamp_follow_protocol_section_7(demo: Face) -> No
     assert vector[fap_index(3)] >= 0.0
     np.testing.assert_allclose(deformer.deform(message.frame), demo.deform(frame), atol=2e-5)
     # Without the extras the same raw frame deforms differently: the extras were used.
-    bare = CompactDeformer(_operator(demo), demo.neutral)
+    minimal = CompactOperator(
+        demo.vertex_count,
+        op["fap_matrix"].shape[0] // 3,
+        op["indices"],
+        op["weights"],
+        op["fap_matrix"],
+        rigid,
+    )
+    bare = CompactDeformer(minimal, demo.neutral)
     assert float(np.abs(bare.deform(message.frame) - demo.deform(frame)).max()) > 1e-3
 
 
@@ -144,7 +150,7 @@ def test_eyeballs_then_head_turn_like_the_server(eyed: Face) -> None:
         {3: 300.0, 23: 20000.0, 25: -15000.0, 24: -9000.0, 26: 12000.0, 48: 6000.0, 49: 8000.0},
         number=1,
     )
-    got = deformer.deform(_relayed(eyed, frame))
+    got = deformer.deform(_relayed(frame))
     np.testing.assert_allclose(got, eyed.deform(frame), atol=1e-5 * eyed.bbox_diagonal)
     part = eyed.fdp.rigid_part("left_eye")
     assert part is not None

@@ -1,6 +1,7 @@
 // Compact mode: the page deforms the face itself from FAP frames, with the sparse operator the
 // server sends once (protocol v1 "operator"; see CompactOperator in protocol/messages.py):
 //
+//   f = low-level FAPs + FAP 1/2 profiles (visemes, expressions), unidirectional FAPs >= 0
 //   fp = (A @ f).reshape(K, 3)                      feature-point displacements, mesh units
 //   d[v] = sum_j weights[v, j] * fp[indices[v, j]]  ELL rows, width W, weights (V,W) or (V,W,3)
 //   then each rigid part turns about its pivot, rotation by rotation, in order.
@@ -9,6 +10,7 @@
 
 const AU_RADIANS = 1e-5;
 const NUM_FAPS = 68;
+const BLEND_MAX = 63;
 
 function asView(bytes, Type) {
   if (bytes instanceof Type) return bytes; // protocol.js already typed it
@@ -26,7 +28,9 @@ export class CompactDeformer {
    *   vertices V, feature_points K, ell_shape [V, W], indices (V*W Uint8Array),
    *   weights_shape [V, W] or [V, W, 3], weights (Float32Array), A (3K*68 Float32Array,
    *   row-major), rigid [{name, vertices: Uint32Array, pivot: [x, y, z],
-   *   rot: [[fap, axis, sign], ...]}] (raw wire maps with `v` bytes are accepted too)
+   *   rot: [[fap, axis, sign], ...]}] (raw wire maps with `v` bytes are accepted too);
+   *   optional unidirectional (68 Uint8Array flags), visemes (15*68) and expressions (7*68)
+   *   Float32Array profiles, row-major (PROTOCOL.md section 7, steps 2 and 3)
    * @param {Float32Array} neutral (V*3) neutral positions (needed for the rigid rotations)
    */
   constructor(op, neutral) {
@@ -63,6 +67,17 @@ export class CompactDeformer {
     this.neutral = neutral;
     this.fp = new Float32Array(3 * K);
     this.values = new Float32Array(NUM_FAPS);
+    this.visemes = op.visemes ? asView(op.visemes, Float32Array) : null;
+    this.expressions = op.expressions ? asView(op.expressions, Float32Array) : null;
+    if (this.visemes && this.visemes.length !== 15 * NUM_FAPS) {
+      throw new RangeError('operator visemes size mismatch');
+    }
+    if (this.expressions && this.expressions.length !== 7 * NUM_FAPS) {
+      throw new RangeError('operator expressions size mismatch');
+    }
+    const flags = op.unidirectional ? asView(op.unidirectional, Uint8Array) : null;
+    if (flags && flags.length !== NUM_FAPS) throw new RangeError('operator unidirectional size mismatch');
+    this.clamped = flags ? Int32Array.from(Array.from(flags).flatMap((f, i) => (f ? [i] : []))) : new Int32Array(0);
     this.rigid = (op.rigid || []).map((part) => ({
       name: part.name,
       vertices: asView(part.vertices ?? part.v, Uint32Array),
@@ -75,14 +90,32 @@ export class CompactDeformer {
    * Vertex displacements for one FAP frame.
    * @param {Map<number, number>|Object<string, number>} faps {FAP number (3..68): value}
    * @param {Float32Array} out (V*3) written in full
+   * @param {number[]|null} vis the frame's FAP 1 `[select1, select2, blend, define]`, if any
+   * @param {number[]|null} exp the frame's FAP 2 `[select1, intensity1, select2, intensity2,
+   *   init_face, define]`, if any
    */
-  deformInto(faps, out) {
+  deformInto(faps, out, vis = null, exp = null) {
     const values = this.values;
     values.fill(0);
     const entries = faps instanceof Map ? faps.entries() : Object.entries(faps);
     for (const [key, value] of entries) {
       const n = Number(key);
       if (n >= 3 && n <= NUM_FAPS) values[n - 1] = value;
+    }
+    // The server relays frames as the source sent them: the high-level FAPs are folded here,
+    // with this face's profiles, before the clamp (PROTOCOL.md section 7).
+    if (vis && this.visemes) {
+      const a = vis[2] / BLEND_MAX;
+      this.addProfile(this.visemes, vis[0], a);
+      this.addProfile(this.visemes, vis[1], 1 - a);
+    }
+    if (exp && this.expressions) {
+      this.addProfile(this.expressions, exp[0], exp[1] / BLEND_MAX);
+      this.addProfile(this.expressions, exp[2], exp[3] / BLEND_MAX);
+    }
+    for (let u = 0; u < this.clamped.length; u += 1) {
+      const i = this.clamped[u];
+      if (values[i] < 0) values[i] = 0;
     }
     const { A, fp, K, W, V, indices, weights, perAxis, usedColumns } = this;
     for (let r = 0; r < 3 * K; r += 1) {
@@ -118,6 +151,14 @@ export class CompactDeformer {
       out[o + 2] = z;
     }
     for (const part of this.rigid) this.rotatePart(part, out);
+  }
+
+  addProfile(profiles, select, scale) {
+    if (scale === 0) return;
+    const values = this.values;
+    const row = select * NUM_FAPS;
+    // FAP 1/2 themselves (indices 0, 1) carry no displacement of their own
+    for (let i = 2; i < NUM_FAPS; i += 1) values[i] += scale * profiles[row + i];
   }
 
   rotatePart(part, out) {

@@ -309,7 +309,7 @@ class App {
     if (!this.deformer) return; // fap frames before the operator mean nothing yet
     this.stats.frame(performance.now(), msg.n, bytes.byteLength, this.latencyOf(msg));
     const t0 = performance.now();
-    this.deformer.deformInto(msg.f, this.scratch);
+    this.deformer.deformInto(msg.f, this.scratch, msg.vis ?? null, msg.exp ?? null);
     this.face.applyDeltas(this.scratch);
     this.noteUpdate(performance.now() - t0, msg.n);
   }

@@ -56,3 +56,34 @@ test('a rigid part turns about its pivot by value × 1e-5 rad, right-handed', ()
 test('an operator for another vertex count is refused', () => {
   assert.throws(() => new CompactDeformer(operator(), new Float32Array(12)), RangeError);
 });
+
+test('visemes and expressions fold in with the face profiles, then unidirectional FAPs clamp', () => {
+  const op = operator();
+  op.visemes = new Float32Array(15 * NUM_FAPS);
+  op.expressions = new Float32Array(7 * NUM_FAPS);
+  op.visemes[4 * NUM_FAPS + (3 - 1)] = 63; // viseme 4 opens FAP 3 by 63 units
+  op.visemes[9 * NUM_FAPS + (6 - 1)] = 126; // viseme 9 moves FAP 6
+  op.expressions[2 * NUM_FAPS + (3 - 1)] = -400; // expression 2 pulls FAP 3 negative
+  op.unidirectional = new Uint8Array(NUM_FAPS);
+  op.unidirectional[3 - 1] = 1;
+  const d = new CompactDeformer(op, neutral);
+  const out = new Float32Array(9);
+  // blend 21 of 63: 1/3 of viseme 4, 2/3 of viseme 9
+  d.deformInto(new Map([[3, 79]]), out, [4, 9, 21, 0]);
+  // FAP 3 = 79 + 21 = 100 -> fp0.y = -1; FAP 6 = 84 -> fp1.x = 1.68
+  assert.ok(Math.abs(out[1] - -1) < 1e-5, `fp0.y ${out[1]}`);
+  assert.ok(Math.abs(out[3] - 0.5 * 1.68) < 1e-5, `v1.x ${out[3]}`);
+  // intensity 63 of expression 2: FAP 3 = 79 - 400 < 0, clamped at rest
+  d.deformInto(new Map([[3, 79]]), out, null, [2, 63, 0, 0, 0, 0]);
+  assert.equal(out[1], 0);
+  // without profiles in the operator the fields are ignored (a minimal operator)
+  const plain = new CompactDeformer(operator(), neutral);
+  plain.deformInto(new Map([[3, 100]]), out, [4, 9, 21, 0], [2, 63, 0, 0, 0, 0]);
+  assert.ok(Math.abs(out[1] - -1) < 1e-6);
+});
+
+test('profiles of the wrong size are refused', () => {
+  const op = operator();
+  op.visemes = new Float32Array(14 * NUM_FAPS);
+  assert.throws(() => new CompactDeformer(op, neutral), RangeError);
+});

@@ -1,0 +1,109 @@
+"""What compact viewers receive: the source's frame itself, unfolded, as it was validated.
+
+``decode`` keeps a ``fap`` message's own bytes (``FapMessage.wire``) only when forwarding them
+is safe — fast-path types, protocol fields only, bounded size — and ``compact_relay`` forwards
+them, or encodes the frame when there are none. Either way a viewer decodes the same frame.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import msgpack
+import numpy as np
+import pytest
+
+from protocol.faps import FAPS
+from protocol.frame import Expression, FapFrame, Viseme
+from protocol.messages import RELAY_MAX_BYTES, FapMessage, decode, encode
+from server.hub import compact_relay
+
+
+def _frames() -> list[FapFrame]:
+    rng = np.random.default_rng(7)
+    out = []
+    for n in range(1, 41):
+        values = {f.number: float(rng.uniform(-300, 300)) for f in FAPS[2:] if rng.random() < 0.5}
+        viseme = Viseme(int(rng.integers(0, 15)), int(rng.integers(0, 15)), int(rng.integers(64)))
+        expression = Expression(int(rng.integers(0, 7)), int(rng.integers(64)), 0, 0)
+        out.append(
+            FapFrame.from_mapping(
+                values,
+                number=n,
+                timestamp=n / 30 if n % 3 else None,
+                viseme=viseme if n % 2 else None,
+                expression=expression if n % 4 == 1 else None,
+            )
+        )
+    return out
+
+
+def _same(a: FapFrame, b: FapFrame) -> None:
+    np.testing.assert_array_equal(a.values, b.values)
+    np.testing.assert_array_equal(a.mask, b.mask)
+    assert (a.viseme, a.expression, a.number, a.timestamp) == (
+        b.viseme,
+        b.expression,
+        b.number,
+        b.timestamp,
+    )
+
+
+@pytest.mark.parametrize("frame", _frames()[:12], ids=lambda f: f"n{f.number}")
+def test_a_sources_own_bytes_are_relayed_as_they_came(frame: FapFrame) -> None:
+    data = encode(FapMessage(frame))
+    msg = decode(data)
+    assert isinstance(msg, FapMessage)
+    assert msg.wire == data
+    relayed = compact_relay(msg.frame, msg.wire)
+    assert relayed is msg.wire  # forwarded, not encoded again
+    again = decode(relayed)
+    assert isinstance(again, FapMessage)
+    _same(again.frame, frame)  # high-level fields included: the viewer folds them
+
+
+def test_without_kept_bytes_the_frame_is_encoded_unfolded() -> None:
+    for frame in _frames():
+        relayed = decode(compact_relay(frame))
+        assert isinstance(relayed, FapMessage)
+        _same(relayed.frame, frame)
+
+
+def _wire(
+    extra: Mapping[str, object] | None = None, faps: Mapping[int, float] | None = None
+) -> bytes:
+    obj: dict[object, object] = {"type": "fap", "n": 5, "f": faps or {3: 100.0, 5: -20}}
+    obj.update(extra or {})
+    return bytes(msgpack.packb(obj))
+
+
+def test_bytes_with_fields_a_viewer_would_skip_are_not_kept() -> None:
+    msg = decode(_wire({"x-debug": "a" * 200}))
+    assert isinstance(msg, FapMessage)
+    assert msg.wire is None
+    relayed = decode(compact_relay(msg.frame, msg.wire))
+    assert isinstance(relayed, FapMessage)
+    _same(relayed.frame, msg.frame)
+
+
+def test_large_messages_are_not_kept() -> None:
+    # 66 FAPs as float64 fit; a long timestamp-free map padded past the bound does not
+    full = {n: float(n) + 0.5 for n in range(3, 69)}
+    kept = decode(_wire(faps=full))
+    assert isinstance(kept, FapMessage)
+    assert kept.wire is not None
+    padded = _wire({"vis": [1, 2, 30, 0]}, faps=full)
+    assert len(padded) <= RELAY_MAX_BYTES
+    big = bytes(
+        msgpack.packb({"type": "fap", "n": 5, "f": full, "t": 1.0, "pad": "x" * RELAY_MAX_BYTES})
+    )
+    msg = decode(big)
+    assert isinstance(msg, FapMessage)
+    assert msg.wire is None
+
+
+def test_wire_is_not_part_of_the_messages_value() -> None:
+    frame = _frames()[0]
+    kept = decode(encode(FapMessage(frame)))
+    assert kept == FapMessage(frame)
+    assert "wire" not in repr(kept)
