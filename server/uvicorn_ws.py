@@ -24,6 +24,11 @@ from typing import Any
 from uvicorn.protocols.websockets.websockets_sansio_impl import WebSocketsSansIOProtocol
 from websockets.protocol import State
 
+try:  # the C version, as websockets itself uses it
+    from websockets.speedups import apply_mask
+except ImportError:  # pragma: no cover - websockets installed without its extension
+    from websockets.utils import apply_mask
+
 DIRECT_WRITER = "facecast.direct_writer"
 """Key of the :class:`DirectWriter` in ``scope["extensions"]``."""
 
@@ -97,6 +102,9 @@ class DirectWriter:
             transport.abort()
 
 
+_FIN_BINARY = 0x82
+"""First byte of an unfragmented binary frame with no extension bits (RFC 6455 §5.2)."""
+
 READ_BACKLOG = 4
 """Messages a connection may have waiting for the app before its reading is paused."""
 
@@ -113,6 +121,55 @@ class FacecastWebSocketProtocol(WebSocketsSansIOProtocol):
 
     receiver: Callable[[bytes], None] | None = None
     """Set through :meth:`DirectWriter.receive_directly`: takes binary messages as parsed."""
+
+    def data_received(self, data: bytes) -> None:
+        # A direct source's bytes are, nearly always, whole single-frame binary messages: those
+        # are unmasked and handed over here, which costs a fraction of the general parser
+        # (a generator per frame, events, dispatch). Anything else — a control or text frame,
+        # a fragment, a frame split across reads, a frame over the size limit, a protocol
+        # error — goes, from the first byte the fast path did not take, to the full parser.
+        if self.receiver is None or not self._parser_idle():
+            super().data_received(data)
+            return
+        size = len(data)
+        limit = self.conn.max_message_size
+        at = 0
+        while at < size:
+            if data[at] != _FIN_BINARY or at + 2 > size:
+                break
+            length = data[at + 1] ^ 0x80  # the mask bit must be set (client frames)
+            head = 6
+            if length == 126:
+                if at + 4 > size:
+                    break
+                length = int.from_bytes(data[at + 2 : at + 4], "big")
+                head = 8
+            elif length > 126:  # unmasked (>= 128 after the xor), or a 64-bit length
+                break
+            end = at + head + length
+            if end > size or (limit is not None and length > limit):
+                break
+            payload = apply_mask(data[at + head : end], data[at + head - 4 : at + head])
+            at = end
+            self.receiver(payload)
+            if self.receiver is None or self.close_sent:  # the handler stopped reading
+                break
+        if at < size:
+            super().data_received(data[at:] if at else data)
+
+    def _parser_idle(self) -> bool:
+        """The general parser sits at a frame boundary of an open connection with nothing
+        buffered and no fragmented message in progress (so skipping it loses no state)."""
+        conn = self.conn
+        return (
+            conn.state is State.OPEN
+            and not self.close_sent
+            and not conn.reader.buffer
+            and conn.current_size is None
+            and not conn.extensions
+            and conn.parser_exc is None
+            and not self.frames
+        )
 
     def handle_connect(self, event: object) -> None:
         super().handle_connect(event)  # type: ignore[arg-type]
