@@ -11,8 +11,10 @@ paths' costs depend a little on the values):
 * ``source_fap_partial_int`` — 40 integer FAPs and a timestamp (most ``.fap`` files in the
   real-data corpus animate 40-48 FAPs);
 * ``source_fap_sparse`` — 10 integer FAPs (jaw and lips) and a timestamp;
-* ``compact_fap`` — what the hub sends a compact viewer of the demo face for the full-int
-  frames: FAP 1/2 folded in, unidirectional FAPs clamped (every FAP present, ints and floats);
+* ``compact_fap`` — what the hub sends a compact viewer for the full-int frames when it has no
+  source bytes to forward (built-in demo, frames from another node): the frame unfolded, every
+  value as float32. A live source's frames are forwarded as received (``FapMessage.wire``),
+  which costs no encode at all;
 * ``delta_q16z`` — ``delta`` messages with the demo face's q16z payloads for those frames.
 
 Per row: mean message bytes; ``decode_us`` (bytes → message, :func:`protocol.messages.decode`);
@@ -110,29 +112,19 @@ def _source_frames(count: int) -> dict[str, list[Any]]:
 def _viewer_frames(sources: Sequence[Any]) -> tuple[list[Any], list[bytes], float]:
     """The compact-viewer frames and q16z payloads of the demo face for ``sources``.
 
-    Mirrors the hub's compact fold (FAP 1/2 into low-level values, unidirectional FAPs clamped
-    at 0) rather than importing the hub: the hub's own costs are not measured here.
+    Compact viewers get the frames themselves (they fold FAP 1/2 in with the operator's
+    profiles), so the frames are the sources'; the payloads are the face's deformation.
     """
     from protocol.codecs import DeltaEncoder, step_for
-    from protocol.faps import FAPS
-    from protocol.frame import FapFrame
     from protocol.messages import Codec
 
     from .face import Face
 
     face = Face.demo()
-    unidirectional = np.array([f.unidirectional for f in FAPS], dtype=np.bool_)
     step = step_for(face.bbox_diagonal)
     encoder = DeltaEncoder(Codec.Q16Z, face.vertex_count, step)
-    compact, payloads = [], []
-    for source in sources:
-        values = np.array(face.fap_values(source), dtype=np.float32)
-        np.maximum(values, 0.0, out=values, where=unidirectional)
-        mask = source.mask | (values != 0.0)
-        mask[:2] = False
-        compact.append(FapFrame(values, mask, None, None, source.number, source.timestamp))
-        payloads.append(encoder.encode(face.deform(source)))
-    return compact, payloads, step
+    payloads = [encoder.encode(face.deform(source)) for source in sources]
+    return list(sources), payloads, step
 
 
 # --- timing --------------------------------------------------------------------------------
@@ -168,6 +160,18 @@ def _receiver() -> Callable[[bytes], object]:
     return receive
 
 
+def _encode(msg: Any) -> bytes:
+    from protocol.messages import encode
+
+    return encode(msg)
+
+
+def _encode_f32(msg: Any) -> bytes:
+    from protocol.messages import encode_fap_f32
+
+    return encode_fap_f32(msg.frame)
+
+
 def _row(
     messages: Sequence[Any],
     build: Callable[[Any], Any],
@@ -175,10 +179,13 @@ def _row(
     repeat: int,
     *,
     receive: bool,
+    encoder: Callable[[Any], bytes] | None = None,
 ) -> dict[str, Any]:
-    """Timings of one message kind; ``build`` makes a validated message from one of them."""
-    from protocol.messages import decode, encode
+    """Timings of one message kind; ``build`` makes a validated message from one of them;
+    ``encoder`` replaces :func:`protocol.messages.encode` (the hub's own encoder of a kind)."""
+    from protocol.messages import decode
 
+    encode = encoder or _encode
     encoded = [encode(m) for m in messages]
     for msg, data in zip(messages, encoded, strict=True):
         if decode(data) != msg:  # the figures mean nothing if the round trip is wrong
@@ -215,18 +222,20 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         return DeltaFrame(msg.number, msg.source_time, msg.server_time, msg.codec, msg.payload)
 
     rows: dict[str, Any] = {}
-    kinds: list[tuple[str, list[Any], Callable[[Any], Any], bool]] = [
-        (name, [FapMessage(f) for f in frames], fap, True) for name, frames in sources.items()
+    kinds: list[tuple[str, list[Any], Callable[[Any], Any], bool, Any]] = [
+        (name, [FapMessage(f) for f in frames], fap, True, None) for name, frames in sources.items()
     ]
-    kinds.append(("compact_fap", [FapMessage(f) for f in compact], fap, False))
+    kinds.append(("compact_fap", [FapMessage(f) for f in compact], fap, False, _encode_f32))
     server_time = 1_765_600_000.25
     deltas = [
         DeltaFrame(f.number, f.timestamp, server_time + i / 25, Codec.Q16Z, p)
         for i, (f, p) in enumerate(zip(compact, payloads, strict=True))
     ]
-    kinds.append(("delta_q16z", deltas, delta, False))
-    for name, messages, build, receive in kinds:
-        rows[name] = row = _row(messages, build, iterations, repeat, receive=receive)
+    kinds.append(("delta_q16z", deltas, delta, False, None))
+    for name, messages, build, receive, encoder in kinds:
+        rows[name] = row = _row(
+            messages, build, iterations, repeat, receive=receive, encoder=encoder
+        )
         print(
             f"  {name:<22} {row['bytes']:>7.1f} B  decode {row['decode_us']['median']:>6.2f} µs"
             f"  encode {row['encode_us']['median']:>6.2f} µs"
