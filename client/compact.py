@@ -15,9 +15,9 @@ same (V, 3) displacements a ``delta`` frame would carry:
    ``d[i] = c + R·(p + d[i] − c) − p`` with ``R`` the product of the part's rotations, the
    first listed acting first.
 
-The facecast server folds FAP 1/2 and the clamp into the frames it relays and sends operators
-without the optional profiles, so steps 2–3 usually do nothing; they are implemented for any
-server that sends them (the web page's ``compact.js`` does steps 1, 4, 5 and 6 only).
+The facecast server relays frames unfolded (a source's own bytes, ``vis``/``exp`` included)
+and its operators carry the profiles and the clamp flags, so steps 2–3 are this viewer's job,
+as they are the web page's (``compact.js``); with a minimal operator they do nothing.
 
 Step 5 runs per axis: one gather of the K feature-point displacements into a (V, W) scratch
 (all ELL slots at once) and one row-wise dot product with the weights, so a frame is six

@@ -243,8 +243,10 @@ class FapMessage:
 
     ``wire``: the bytes :func:`decode` read this message from, when they may be relayed as
     they are — a ``fap`` map of protocol fields only (``type n t f vis exp``), integer FAP
-    keys, at most :data:`RELAY_MAX_BYTES`; otherwise None. They decode to this same frame
-    (on any msgpack decoder), so a server forwards them instead of encoding the frame again.
+    keys, at most :data:`RELAY_MAX_BYTES`; otherwise None. They decode to this same frame, up
+    to the float32 rounding every peer applies, on any msgpack decoder that keeps the last of
+    repeated map keys (msgpack-python and @msgpack/msgpack do), so a server forwards them
+    instead of encoding the frame again.
     Not part of the message's value (ignored by ``==`` and ``repr``).
     """
 

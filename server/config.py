@@ -29,8 +29,8 @@ SESSION_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 CODECS = ("f32", "q16", "q16z")
 REDIS_SCHEMES = ("redis://", "rediss://", "unix://")
 WEIGHT_MODES = ("faithful", "robust", "continuous")
-EVENT_LOOPS = ("auto", "asyncio", "uvloop")
 """The modes of ``server.weights.Mode`` (kept here so that reading a config stays light)."""
+EVENT_LOOPS = ("auto", "asyncio", "uvloop")
 
 
 @dataclass(frozen=True, slots=True)

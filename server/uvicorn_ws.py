@@ -23,6 +23,7 @@ from typing import Any
 
 from uvicorn.protocols.websockets.websockets_sansio_impl import WebSocketsSansIOProtocol
 from websockets.protocol import State
+from websockets.streams import StreamReader
 
 try:  # the C version, as websockets itself uses it
     from websockets.speedups import apply_mask
@@ -102,6 +103,9 @@ class DirectWriter:
             transport.abort()
 
 
+_AT_FRAME_BOUNDARY = StreamReader.at_eof.__code__
+"""Where websockets' parser waits between frames (see ``_parser_idle``)."""
+
 _FIN_BINARY = 0x82
 """First byte of an unfragmented binary frame with no extension bits (RFC 6455 §5.2)."""
 
@@ -159,10 +163,24 @@ class FacecastWebSocketProtocol(WebSocketsSansIOProtocol):
 
     def _parser_idle(self) -> bool:
         """The general parser sits at a frame boundary of an open connection with nothing
-        buffered and no fragmented message in progress (so skipping it loses no state)."""
+        buffered and no fragmented message in progress (so skipping it loses no state).
+
+        An empty buffer alone does not say so: the parser consumes a frame's head and mask as
+        soon as they arrive, and then waits, mid-frame, on an empty buffer for the payload.
+        At a boundary its generator is suspended in the reader's ``at_eof()`` (websockets'
+        ``Protocol.parse`` checks for the end of the stream before each frame); anything else,
+        including a websockets version that parses differently, keeps the general path.
+        """
         conn = self.conn
+        waiting = conn.parser  # the server's parse() delegates to Protocol.parse(): innermost
+        for _ in range(4):
+            inner = getattr(waiting, "gi_yieldfrom", None)
+            if inner is None:
+                break
+            waiting = inner
         return (
-            conn.state is State.OPEN
+            getattr(waiting, "gi_code", None) is _AT_FRAME_BOUNDARY
+            and conn.state is State.OPEN
             and not self.close_sent
             and not conn.reader.buffer
             and conn.current_size is None

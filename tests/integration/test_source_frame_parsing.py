@@ -43,6 +43,23 @@ def _fap(n: int, wide: bool = False) -> bytes:
     return encode(FapMessage(FapFrame.from_mapping(values, number=n, timestamp=time.time())))
 
 
+def _masked(payload: bytes, key: bytes) -> bytes:
+    """A client binary frame with the mask ``key`` (7- or 16-bit length)."""
+    n = len(payload)
+    head = bytes([0x82, 0x80 | n]) if n < 126 else bytes([0x82, 0xFE]) + n.to_bytes(2, "big")
+    return head + key + bytes(b ^ key[i % 4] for i, b in enumerate(payload))
+
+
+def _lookalikes(first: int, second: int) -> list[tuple[bytes, int]]:
+    """Frames ``first`` and ``second`` cut where the next read begins with bytes that look like
+    a frame head (0x82 0x8a): right after the head, and right after the mask."""
+    a, b = _fap(first), _fap(second, wide=True)
+    after_head = _masked(a, b"\x82\x8a\x01\x02")  # the mask itself looks like a head
+    key = bytes([b[0] ^ 0x82, b[1] ^ 0x8A, 3, 4])  # the masked payload looks like a head
+    after_mask = _masked(b, key)
+    return [(after_head, 2), (after_mask, 8)]
+
+
 def _send_patterns(port: int, session: str) -> list[int]:
     """Frames 1..N in every framing a client may use; returns the numbers sent."""
     with raw_ws(port, "/ws/source") as (sock, head):
@@ -57,7 +74,7 @@ def _send_patterns(port: int, session: str) -> list[int]:
         sock.sendall(f(1) + f(2) + f(3, wide=True))  # three whole frames in one write
         _pause(0.05)
         split = f(4, wide=True) + f(5)
-        for cut in (3, 9, 140):  # inside a header, inside a mask, inside a payload
+        for cut in (3, 6, 140):  # inside a head, inside a mask, inside a payload
             sock.sendall(split[:cut])
             _pause(0.02)
             split = split[cut:]
@@ -71,6 +88,14 @@ def _send_patterns(port: int, session: str) -> list[int]:
         sock.sendall(f(8) + ws_frame(b"hi", PING) + f(9))  # a control frame in between
         _pause(0.05)
         sock.sendall(f(10))  # after the parser had work again, back on the fast path
+        _pause(0.05)
+        for data, cut in _lookalikes(11, 12):  # a read that ends on a frame's head or mask
+            sent.append(11 + len(sent) - 10)
+            sock.sendall(data[:cut])
+            _pause(0.05)
+            sock.sendall(data[cut:])
+            _pause(0.05)
+        sock.sendall(f(13))
         _pause(0.2)
         sock.sendall(ws_frame(encode(Bye())))
         _pause(0.1)
@@ -86,14 +111,14 @@ async def test_every_framing_reaches_viewers_once_and_in_order(dev_server: Serve
         sender = asyncio.create_task(asyncio.to_thread(_send_patterns, dev_server.port, session))
         got: list[int] = []
         deadline = time.monotonic() + 10
-        while len(got) < 10 and time.monotonic() < deadline - 0.5:
+        while len(got) < 13 and time.monotonic() < deadline - 0.5:
             try:
                 msg = await recv_until(ws, FapMessage, seconds=deadline - time.monotonic())
             except TimeoutError:
                 break
             got.append(msg.frame.number)
         sent = await sender
-    assert got == sent == list(range(1, 11)), (got, sent)
+    assert got == sent == list(range(1, 14)), (got, sent)
 
 
 def _close_after_good_frames(port: int, session: str, bad: bytes) -> tuple[int | None, int]:
