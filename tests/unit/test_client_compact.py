@@ -9,6 +9,7 @@ side, which folds FAP 1/2 in and clamps, uses only
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any, cast
 
 import numpy as np
@@ -103,16 +104,19 @@ def test_operator_profiles_and_clamp_follow_protocol_section_7(demo: Face) -> No
     server does (steps 2 and 3 of PROTOCOL.md §7 on the client)."""
     op = demo.compact_operator()
     rigid = tuple(RigidPivot(*part) for part in demo.rigid_parts())
-    full = CompactOperator(
+    minimal = CompactOperator(
         demo.vertex_count,
         op["fap_matrix"].shape[0] // 3,
         op["indices"],
         op["weights"],
         op["fap_matrix"],
         rigid,
-        op["unidirectional"],
-        op["viseme_profiles"],
-        op["expression_profiles"],
+    )
+    full = dataclasses.replace(
+        minimal,
+        unidirectional=op["unidirectional"],
+        viseme_profiles=op["viseme_profiles"],
+        expression_profiles=op["expression_profiles"],
     )
     received = decode(encode(full))
     assert isinstance(received, CompactOperator)
@@ -130,14 +134,6 @@ def test_operator_profiles_and_clamp_follow_protocol_section_7(demo: Face) -> No
     assert vector[fap_index(3)] >= 0.0
     np.testing.assert_allclose(deformer.deform(message.frame), demo.deform(frame), atol=2e-5)
     # Without the extras the same raw frame deforms differently: the extras were used.
-    minimal = CompactOperator(
-        demo.vertex_count,
-        op["fap_matrix"].shape[0] // 3,
-        op["indices"],
-        op["weights"],
-        op["fap_matrix"],
-        rigid,
-    )
     bare = CompactDeformer(minimal, demo.neutral)
     assert float(np.abs(bare.deform(message.frame) - demo.deform(frame)).max()) > 1e-3
 
