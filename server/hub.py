@@ -374,8 +374,6 @@ class Session:
         self._wake = asyncio.Event()
         self._busy = False
         """The processor task is handling frames (or waiting on an off-loop render)."""
-        self._offloaded: list[OutputKey] = []
-        """Outputs of the frame being built that need the executor (large faces' deltas)."""
         self._seq = 0
         self.viewers: dict[int, Viewer] = {}
         self.groups: dict[OutputKey, dict[int, Viewer]] = {}
@@ -424,8 +422,8 @@ class Session:
         if not self._busy and not self._inbox and not self._rerender:
             # The processor is idle: handle the frame right here, in the caller's callback
             # (the source's read), when every output can be built on the loop. Waking the
-            # processor task instead costs two task steps and an extra loop pass per frame,
-            # a third of a relayed (compact) frame's server cost.
+            # processor task instead adds two task steps and a loop pass before the frame
+            # goes out (p99 at 250 compact sessions: 35 ms that way, 2.5 ms this way).
             try:
                 if self._process_inline(item):
                     return
@@ -556,18 +554,21 @@ class Session:
     def _process_inline(self, item: Accepted) -> bool:
         """Build and fan out ``item`` now if no output needs an off-loop render; else False
         (what was built stays in ``_outputs`` for the processor task)."""
-        outputs = self._build_on_loop(item)
-        if outputs is None:
+        built = self._build_on_loop(item)
+        if built is None:
             return True
-        if any(key not in outputs for key in self._offloaded):
+        outputs, offloaded = built
+        if offloaded:
             return False
         self.latest = item
         self._fan_out(item, outputs)
         return True
 
-    def _build_on_loop(self, item: Accepted) -> dict[OutputKey, bytes] | None:
+    def _build_on_loop(
+        self, item: Accepted
+    ) -> tuple[dict[OutputKey, bytes], dict[str, tuple[DeformableFace, list[str]]]] | None:
         """Every output of ``item`` that is cheap enough for the loop (compact relays, small
-        faces' deltas); records in ``_offloaded`` the renders left for the executor. None
+        faces' deltas), and the renders left for the executor (face id → face, codecs). None
         when ``item`` is older than the pose already rendered."""
         hub = self._hub
         if item.seq < self._outputs_seq:
@@ -576,7 +577,7 @@ class Session:
             self._outputs = {}
             self._outputs_seq = item.seq
         outputs = self._outputs
-        offloaded: list[OutputKey] = []
+        offloaded: dict[str, tuple[DeformableFace, list[str]]] = {}
         wanted: dict[str, list[str]] = {}
         for key in self.groups:
             if key in outputs:
@@ -591,11 +592,10 @@ class Session:
             if face is None:
                 continue
             if face.vertex_count > hub.offload_vertices:
-                offloaded.extend((face_id, codec) for codec in codecs)
+                offloaded[face_id] = (face, codecs)
                 continue
             outputs.update(self._renderer(face_id, face).render(face_id, item, codecs, hub.metrics))
-        self._offloaded = offloaded
-        return outputs
+        return outputs, offloaded
 
     def _renderer(self, face_id: str, face: DeformableFace) -> _Renderer:
         renderer = self._renderers.get(face_id)
@@ -605,18 +605,12 @@ class Session:
 
     async def _process(self, item: Accepted) -> None:
         hub = self._hub
-        outputs = self._build_on_loop(item)
-        if outputs is None:
+        built = self._build_on_loop(item)
+        if built is None:
             return  # an older pose than the one already rendered
-        wanted: dict[str, list[str]] = {}
-        for face_id, codec in self._offloaded:
-            if (face_id, codec) not in outputs:
-                wanted.setdefault(face_id, []).append(codec)
+        outputs, offloaded = built
         loop = asyncio.get_running_loop()
-        for face_id, codecs in wanted.items():
-            face = hub.faces.ready_face(face_id)
-            if face is None:
-                continue
+        for face_id, (face, codecs) in offloaded.items():
             renderer = self._renderer(face_id, face)
             outputs.update(
                 await loop.run_in_executor(

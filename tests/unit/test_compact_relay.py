@@ -7,6 +7,7 @@ them, or encodes the frame when there are none. Either way a viewer decodes the 
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Mapping
 
 import msgpack
@@ -87,18 +88,31 @@ def test_bytes_with_fields_a_viewer_would_skip_are_not_kept() -> None:
 
 
 def test_large_messages_are_not_kept() -> None:
-    # 66 FAPs as float64 fit; a long timestamp-free map padded past the bound does not
+    # every FAP as float64, with a timestamp and a viseme: the largest plain frame is kept
     full = {n: float(n) + 0.5 for n in range(3, 69)}
-    kept = decode(_wire(faps=full))
+    padded = _wire({"t": 1.5, "vis": [1, 2, 30, 0]}, faps=full)
+    kept = decode(padded)
     assert isinstance(kept, FapMessage)
-    assert kept.wire is not None
-    padded = _wire({"vis": [1, 2, 30, 0]}, faps=full)
-    assert len(padded) <= RELAY_MAX_BYTES
-    big = bytes(
-        msgpack.packb({"type": "fap", "n": 5, "f": full, "t": 1.0, "pad": "x" * RELAY_MAX_BYTES})
+    assert kept.wire == padded
+    # protocol fields only, but padded past the bound with a repeated key: decoded (the last
+    # one wins) and never forwarded, so relaying cannot amplify what a source sends
+    repeats = 120
+    entry = b"\x03\xcb" + struct.pack(">d", 7.0)
+    big = (
+        b"\x83"
+        + bytes(msgpack.packb("type"))
+        + bytes(msgpack.packb("fap"))
+        + bytes(msgpack.packb("n"))
+        + b"\x05"
+        + bytes(msgpack.packb("f"))
+        + b"\xde"
+        + struct.pack(">H", repeats)
+        + entry * repeats
     )
+    assert len(big) > RELAY_MAX_BYTES
     msg = decode(big)
     assert isinstance(msg, FapMessage)
+    assert msg.frame.values[2] == 7.0
     assert msg.wire is None
 
 
