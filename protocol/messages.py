@@ -1277,6 +1277,27 @@ _KNOWN_KEYS: Final[Mapping[str, frozenset[str]]] = {
 }
 
 
+def _keys_unique(data: bytes | bytearray | memoryview, obj: Mapping[str, Any]) -> bool:
+    """True when neither the message map nor its ``f`` map repeats a key.
+
+    msgpack leaves repeated keys undefined: this library keeps the last, other decoders may
+    keep the first or refuse the document. Bytes relayed to viewers must mean one frame to
+    every decoder, so a message with a repeated key is decoded (last wins, like every other
+    message) but never relayed as it came. Repeats only shrink the parsed maps, so comparing
+    the entry counts in the map headers with the parsed sizes finds them (≈ 1.7 µs).
+    """
+    reader = msgpack.Unpacker(raw=False, strict_map_key=False)
+    reader.feed(data)
+    entries = reader.read_map_header()
+    if entries != len(obj):
+        return False
+    for _ in range(entries):
+        if reader.unpack() == "f":
+            return bool(reader.read_map_header() == len(obj["f"]))
+        reader.skip()
+    return False
+
+
 def decode(data: bytes | bytearray | memoryview) -> Message:
     """Decode one WebSocket binary message; raises WireError carrying the close code."""
     obj = unpack(data)
@@ -1285,7 +1306,11 @@ def decode(data: bytes | bytearray | memoryview) -> Message:
         if msg is not None:
             # Only what the fast path accepted (int keys, plain numbers), with no field a
             # viewer would have to skip, and small: relaying can never amplify a source's junk.
-            if len(data) <= RELAY_MAX_BYTES and obj.keys() <= _FAP_WIRE_FIELDS:
+            if (
+                len(data) <= RELAY_MAX_BYTES
+                and obj.keys() <= _FAP_WIRE_FIELDS
+                and _keys_unique(data, obj)
+            ):
                 object.__setattr__(msg, "wire", bytes(data))
             return msg
     return from_wire(obj)

@@ -116,6 +116,77 @@ def test_large_messages_are_not_kept() -> None:
     assert msg.wire is None
 
 
+def _map(entries: list[tuple[bytes, bytes]]) -> bytes:
+    """A msgpack map of already-encoded (key, value) pairs, repeats allowed."""
+    assert len(entries) < 16
+    return bytes([0x80 | len(entries)]) + b"".join(k + v for k, v in entries)
+
+
+def _packed(value: object) -> bytes:
+    return bytes(msgpack.packb(value))
+
+
+@pytest.mark.parametrize(
+    ("where", "entries"),
+    [
+        (
+            "f repeats FAP 3",
+            [
+                (_packed("type"), _packed("fap")),
+                (_packed("n"), b"\x05"),
+                (_packed("f"), _map([(b"\x03", _packed(1.0)), (b"\x03", _packed(9.0))])),
+            ],
+        ),
+        (
+            "the message repeats n",
+            [
+                (_packed("type"), _packed("fap")),
+                (_packed("n"), b"\x04"),
+                (_packed("f"), _map([(b"\x03", _packed(9.0))])),
+                (_packed("n"), b"\x05"),
+            ],
+        ),
+        (
+            "the message repeats f",
+            [
+                (_packed("type"), _packed("fap")),
+                (_packed("n"), b"\x05"),
+                (_packed("f"), _map([(b"\x03", _packed(1.0)), (b"\x04", _packed(2.0))])),
+                (_packed("f"), _map([(b"\x03", _packed(9.0))])),
+            ],
+        ),
+    ],
+)
+def test_bytes_with_a_repeated_key_are_decoded_but_never_relayed(
+    where: str, entries: list[tuple[bytes, bytes]]
+) -> None:
+    # Decoders disagree on repeated keys (first wins, last wins, refuse): forwarding these
+    # bytes could show viewers another frame than the one the server deformed.
+    data = _map(entries)
+    msg = decode(data)
+    assert isinstance(msg, FapMessage), where
+    assert msg.frame.number == 5
+    assert msg.frame.values[2] == 9.0  # this library keeps the last
+    assert msg.frame.values[3] == 0.0
+    assert msg.wire is None, where
+    relayed = decode(compact_relay(msg.frame, msg.wire))
+    assert isinstance(relayed, FapMessage)
+    _same(relayed.frame, msg.frame)
+
+
+def test_the_same_entries_without_repeats_are_relayed() -> None:
+    data = _map(
+        [
+            (_packed("type"), _packed("fap")),
+            (_packed("n"), b"\x05"),
+            (_packed("f"), _map([(b"\x03", _packed(1.0)), (b"\x04", _packed(9.0))])),
+        ]
+    )
+    msg = decode(data)
+    assert isinstance(msg, FapMessage)
+    assert msg.wire == data
+
+
 def test_wire_is_not_part_of_the_messages_value() -> None:
     frame = _frames()[0]
     kept = decode(encode(FapMessage(frame)))
