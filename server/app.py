@@ -547,6 +547,21 @@ async def _upload(st: AppState, request: Request) -> JSONResponse:
     )
 
 
+class RevalidatedStaticFiles(StaticFiles):
+    """Static files the browser must revalidate on every load (``Cache-Control: no-cache``).
+
+    Without a Cache-Control header browsers cache by heuristic (a fraction of the file's age
+    since Last-Modified), so after an upgrade a page could run an old module against a newer
+    server: e.g. a compact viewer that does not fold visemes in. Revalidation costs a 304 per
+    module, by ETag, and the page is a handful of modules.
+    """
+
+    def file_response(self, *args: Any, **kwargs: Any) -> Response:
+        response = super().file_response(*args, **kwargs)
+        response.headers["Cache-Control"] = "no-cache"
+        return response
+
+
 def _static(app: FastAPI, web: Path) -> None:
     index = web / "index.html"
 
@@ -560,13 +575,13 @@ def _static(app: FastAPI, web: Path) -> None:
         )
 
     if (web / "src").is_dir():
-        app.mount("/src", StaticFiles(directory=web / "src"), name="web-src")
+        app.mount("/src", RevalidatedStaticFiles(directory=web / "src"), name="web-src")
     for package in WEB_PACKAGES:
         folder = web / "node_modules" / package
         if folder.is_dir():
             app.mount(
                 f"/node_modules/{package}",
-                StaticFiles(directory=folder),
+                RevalidatedStaticFiles(directory=folder),
                 name=f"npm-{package}",
             )
 

@@ -129,6 +129,24 @@ async def test_static_page_and_restricted_node_modules(
     assert (await http.get("/node_modules/three/../../package.json")).status_code == 404
 
 
+async def test_page_modules_are_revalidated_on_every_load(
+    dev_server: ServerProcess, http: httpx.AsyncClient
+) -> None:
+    # A module cached by heuristic would outlive an upgrade of the server it talks to.
+    root = await http.get("/")
+    module = await http.get("/src/compact.js")
+    assert root.headers["cache-control"] == "no-cache"
+    assert module.status_code == 200
+    assert module.headers["cache-control"] == "no-cache"
+    etag = module.headers["etag"]
+    again = await http.get("/src/compact.js", headers={"If-None-Match": etag})
+    assert again.status_code == 304
+    assert again.headers["cache-control"] == "no-cache"
+    if await asyncio.to_thread(THREE.is_file):
+        npm = await http.get("/node_modules/three/package.json")
+        assert npm.headers["cache-control"] == "no-cache"
+
+
 def _upload(http: httpx.Client, mesh: Path, fdp: Path, **data: str) -> httpx.Response:
     with mesh.open("rb") as m, fdp.open("rb") as f:
         return http.post(
