@@ -11,7 +11,8 @@ same (V, 3) displacements a ``delta`` frame would carry:
 3. unidirectional FAPs clamped at 0 when the operator lists them;
 4. ``fp = (A · f)`` reshaped (K, 3);
 5. ``d[v] = Σ_j w[v, j] · fp[indices[v, j]]`` (ELL rows, shared or per-axis weights);
-6. each rigid part (eyes, then the head) turned about its pivot:
+6. each rigid part (eyes, then the head) first shifted (an eyeball's thrust:
+   ``d[i, axis] += sign·f[fap]·unit``), then turned about its pivot:
    ``d[i] = c + R·(p + d[i] − c) − p`` with ``R`` the product of the part's rotations, the
    first listed acting first.
 
@@ -50,12 +51,15 @@ class _RigidPart:
             (the head): then slices replace gathers and scatters.
         offset: (N, 3) float32 neutral positions of the part minus the pivot, mesh units.
         rotations: ((0-based FAP index, axis 0/1/2, sign ±1), ...) in application order.
+        shifts: ((0-based FAP index, axis 0/1/2, sign × unit mesh units per FAP unit), ...),
+            applied before the rotations.
     """
 
     name: str
     vertices: NDArray[np.intp] | None
     offset: NDArray[np.float32]
     rotations: tuple[tuple[int, int, int], ...]
+    shifts: tuple[tuple[int, int, float], ...] = ()
 
 
 class CompactDeformer:
@@ -125,6 +129,7 @@ class CompactDeformer:
             vertices=None if every else verts,
             offset=np.ascontiguousarray(offset, dtype=np.float32),
             rotations=tuple((fap - 1, axis, sign) for fap, axis, sign in part.rotations),
+            shifts=tuple((fap - 1, axis, sign * unit) for fap, axis, sign, unit in part.shifts),
         )
 
     @property
@@ -157,6 +162,7 @@ class CompactDeformer:
             np.take(fp[axis], self._indices, out=gather)  # fp of every ELL slot, (V, W)
             np.einsum("vw,vw->v", self._weights[axis], gather, out=out[:, axis])
         for part in self._rigid:
+            self._shift(part, values, out)
             self._rotate(part, values, out)
 
     def _fill_values(self, frame: FapFrame) -> NDArray[np.float32]:
@@ -177,6 +183,17 @@ class CompactDeformer:
             clamp = values[self._unidirectional]
             values[self._unidirectional] = np.maximum(clamp, 0.0)
         return values
+
+    @staticmethod
+    def _shift(part: _RigidPart, values: NDArray[np.float32], out: NDArray[np.float32]) -> None:
+        for index, axis, scale in part.shifts:
+            step = np.float32(scale * float(values[index]))
+            if not step:
+                continue
+            if part.vertices is None:
+                out[:, axis] += step
+            else:
+                out[part.vertices, axis] += step
 
     def _rotate(
         self, part: _RigidPart, values: NDArray[np.float32], out: NDArray[np.float32]

@@ -433,21 +433,26 @@ def _array(value: object, fld: str, dtype: type[np.generic], shape: tuple[int, .
 class RigidPivot:
     """A rigid part (eyeball, teeth, tongue, or the whole head) rotated about a pivot.
 
-    For each ``(fap, axis, sign)`` in ``rotations``, in order, the part's vertices turn by
-    ``sign × value(fap) × 1e-5`` rad about ``axis`` (0 = x, 1 = y, 2 = z) through ``pivot``,
-    right-hand rule. The rotation applies after the ELL operator displacement.
+    First, for each ``(fap, axis, sign, unit)`` in ``shifts``, the part's vertices move by
+    ``sign × value(fap) × unit`` mesh units along ``axis`` (an eyeball's thrust, FAPs 27/28:
+    unit = ES / 1024). Then, for each ``(fap, axis, sign)`` in ``rotations``, in order, they
+    turn by ``sign × value(fap) × 1e-5`` rad about ``axis`` (0 = x, 1 = y, 2 = z) through
+    ``pivot`` (which does not move), right-hand rule. Both apply after the ELL operator
+    displacement.
 
     Attributes:
         name: "left_eye", "right_eye", "upper_teeth", "lower_teeth", "tongue", "head", ...
         vertices: (N,) uint32 vertex indices.
         pivot: (3,) float32, mesh units.
         rotations: ((fap number, axis, sign), ...).
+        shifts: ((fap number, axis, sign, unit mesh units per FAP unit), ...), at most 3.
     """
 
     name: str
     vertices: U32
     pivot: F32
     rotations: tuple[tuple[int, int, int], ...]
+    shifts: tuple[tuple[int, int, int, float], ...] = ()
 
     def __post_init__(self) -> None:
         _ident(self.name, "rigid.name")
@@ -476,6 +481,21 @@ class RigidPivot:
                 raise _bad("sign must be -1 or +1", "rigid.rot")
             rotations.append((fap_n, axis, sign))
         _set(self, "rotations", tuple(rotations))
+        shifts = []
+        if not isinstance(self.shifts, list | tuple) or len(self.shifts) > 3:
+            raise _bad("expected at most 3 [fap, axis, sign, unit] entries", "rigid.shift")
+        for shift in self.shifts:
+            if not isinstance(shift, list | tuple) or len(shift) != 4:
+                raise _bad("expected [fap, axis, sign, unit]", "rigid.shift")
+            fap_n = _int(shift[0], "rigid.shift", 3, NUM_FAPS)
+            axis = _int(shift[1], "rigid.shift", 0, 2)
+            sign = _int(shift[2], "rigid.shift", -1, 1)
+            if sign == 0:
+                raise _bad("sign must be -1 or +1", "rigid.shift")
+            # float32 like every other mesh-unit quantity, so the wire form round-trips
+            unit = float(np.float32(_float(shift[3], "rigid.shift", -1e6, 1e6)))
+            shifts.append((fap_n, axis, sign, unit))
+        _set(self, "shifts", tuple(shifts))
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, RigidPivot):
@@ -485,6 +505,7 @@ class RigidPivot:
             and bool(np.array_equal(self.vertices, other.vertices))
             and bool(np.array_equal(self.pivot, other.pivot))
             and self.rotations == other.rotations
+            and self.shifts == other.shifts
         )
 
     __hash__ = None  # type: ignore[assignment]
@@ -644,6 +665,18 @@ def _fap_map(frame: FapFrame) -> dict[int, float | int]:
     }
 
 
+def _rigid_wire(part: RigidPivot) -> dict[str, Any]:
+    out: dict[str, Any] = {
+        "name": part.name,
+        "v": part.vertices.astype("<u4").tobytes(),
+        "pivot": [float(p) for p in part.pivot],
+        "rot": [list(r) for r in part.rotations],
+    }
+    if part.shifts:  # optional: viewers from before shifts existed see the same parts
+        out["shift"] = [list(s) for s in part.shifts]
+    return out
+
+
 def to_wire(msg: Message) -> dict[str, Any]:
     """The msgpack-ready map for ``msg`` (``None`` optionals are left out)."""
     out: dict[str, Any]
@@ -707,15 +740,7 @@ def to_wire(msg: Message) -> dict[str, Any]:
                 "weights_shape": list(msg.weights.shape),
                 "weights": msg.weights.astype("<f4").tobytes(),
                 "A": msg.fap_matrix.astype("<f4").tobytes(),
-                "rigid": [
-                    {
-                        "name": part.name,
-                        "v": part.vertices.astype("<u4").tobytes(),
-                        "pivot": [float(p) for p in part.pivot],
-                        "rot": [list(r) for r in part.rotations],
-                    }
-                    for part in msg.rigid
-                ],
+                "rigid": [_rigid_wire(part) for part in msg.rigid],
             }
             if msg.unidirectional is not None:
                 out["unidirectional"] = msg.unidirectional.astype(np.uint8).tobytes()
@@ -1143,6 +1168,7 @@ def _operator(obj: Mapping[str, Any]) -> CompactOperator:
                 _bytes(_need(part, "v"), "rigid.v"),  # type: ignore[arg-type]
                 _need(part, "pivot"),
                 _need(part, "rot"),
+                part.get("shift", ()),
             )
         )
     extras: list[Any] = []

@@ -329,6 +329,39 @@ def test_operator_validation() -> None:
     assert caught.value.field == "weights"
 
 
+def test_rigid_shifts_round_trip_and_are_checked() -> None:
+    indices = np.array([[0, 1], [1, 0], [0, 0]], np.uint8)
+    weights = np.ones((3, 2), np.float32)
+    a = np.zeros((6, 68), np.float32)
+    v, pivot = np.array([0, 2], np.uint32), np.zeros(3, np.float32)
+    eye = RigidPivot("eye", v, pivot, ((23, 1, 1),), ((27, 2, 1, 0.1),))
+    assert eye.shifts == ((27, 2, 1, float(np.float32(0.1))),)  # float32 like the wire
+    op = CompactOperator(3, 2, indices, weights, a, (eye,))
+    back = decode(encode(op))
+    assert back == op
+    assert isinstance(back, CompactOperator)
+    assert back.rigid[0].shifts == eye.shifts
+    # a part without shifts has no "shift" key: older viewers see exactly what they did
+    plain = to_wire(CompactOperator(3, 2, indices, weights, a, (RigidPivot("eye", v, pivot, ()),)))
+    assert "shift" not in plain["rigid"][0]
+    for bad, field_text in [
+        (((27, 2, 0, 0.1),), "sign"),
+        (((27, 3, 1, 0.1),), "rigid.shift"),
+        (((2, 2, 1, 0.1),), "rigid.shift"),
+        (((27, 2, 1, float("nan")),), "finite"),
+        (((27, 2, 1, 1e9),), "rigid.shift"),
+        (((27, 2, 1),), r"\[fap, axis, sign, unit\]"),
+        (((27, 2, 1, 0.1),) * 4, "at most 3"),
+    ]:
+        with pytest.raises(WireError, match=field_text):
+            RigidPivot("eye", v, pivot, (), bad)
+    wire = to_wire(op)
+    wire["rigid"][0]["shift"] = [[27, 2, 1, "far"]]
+    with pytest.raises(WireError) as caught:
+        decode(pack(wire))
+    assert caught.value.field == "rigid.shift"
+
+
 def test_close_code_table_uses_only_rfc6455_codes() -> None:
     assert set(CLOSE_CODES.values()) <= set(CloseCode)
     assert CLOSE_CODES["text_frame"] == 1003

@@ -104,7 +104,11 @@ def _operator_full() -> CompactOperator:
         base.indices,
         base.weights,
         base.fap_matrix,
-        base.rigid,
+        # the eye also pushes forward with thrust_l_eyeball (27), ES/1024 = 0.003 per unit
+        tuple(
+            RigidPivot(p.name, p.vertices, p.pivot, p.rotations, ((27, 2, 1, 0.003),))
+            for p in base.rigid
+        ),
         unidirectional,
         visemes,
         expressions,

@@ -4,7 +4,8 @@
 //   f = low-level FAPs + FAP 1/2 profiles (visemes, expressions), unidirectional FAPs >= 0
 //   fp = (A @ f).reshape(K, 3)                      feature-point displacements, mesh units
 //   d[v] = sum_j weights[v, j] * fp[indices[v, j]]  ELL rows, width W, weights (V,W) or (V,W,3)
-//   then each rigid part turns about its pivot, rotation by rotation, in order.
+//   then each rigid part shifts (an eyeball's thrust) and turns about its pivot, rotation by
+//   rotation, in order.
 //
 // All buffers are allocated in the constructor; deformInto() allocates nothing.
 
@@ -28,7 +29,8 @@ export class CompactDeformer {
    *   vertices V, feature_points K, ell_shape [V, W], indices (V*W Uint8Array),
    *   weights_shape [V, W] or [V, W, 3], weights (Float32Array), A (3K*68 Float32Array,
    *   row-major), rigid [{name, vertices: Uint32Array, pivot: [x, y, z],
-   *   rot: [[fap, axis, sign], ...]}] (raw wire maps with `v` bytes are accepted too);
+   *   rot: [[fap, axis, sign], ...], shift: [[fap, axis, sign, unit], ...] (optional)}]
+   *   (raw wire maps with `v` bytes are accepted too);
    *   optional unidirectional (68 Uint8Array flags), visemes (15*68) and expressions (7*68)
    *   Float32Array profiles, row-major (PROTOCOL.md section 7, steps 2 and 3)
    * @param {Float32Array} neutral (V*3) neutral positions (needed for the rigid rotations)
@@ -83,6 +85,7 @@ export class CompactDeformer {
       vertices: asView(part.vertices ?? part.v, Uint32Array),
       pivot: Float64Array.from(part.pivot),
       rotations: part.rot.map(([fap, axis, sign]) => ({ index: fap - 1, axis, sign })),
+      shifts: (part.shift || []).map(([fap, axis, sign, unit]) => ({ index: fap - 1, axis, scale: sign * unit })),
     }));
   }
 
@@ -150,7 +153,19 @@ export class CompactDeformer {
       out[o + 1] = y;
       out[o + 2] = z;
     }
-    for (const part of this.rigid) this.rotatePart(part, out);
+    for (const part of this.rigid) {
+      this.shiftPart(part, out);
+      this.rotatePart(part, out);
+    }
+  }
+
+  shiftPart(part, out) {
+    for (const { index, axis, scale } of part.shifts) {
+      const step = scale * this.values[index];
+      if (step === 0) continue;
+      const verts = part.vertices;
+      for (let i = 0; i < verts.length; i += 1) out[verts[i] * 3 + axis] += step;
+    }
   }
 
   addProfile(profiles, select, scale) {

@@ -262,6 +262,16 @@ function validateOperator(obj) {
   }
   const weights = floats(bin(need(obj, 'weights'), 'weights'), V * W * (perAxis ? 3 : 1), 'weights');
   const A = floats(bin(need(obj, 'A'), 'A'), 3 * K * NUM_FAPS, 'A');
+  const shifts = (raw) => {
+    if (!Array.isArray(raw) || raw.length > 3) throw bad('expected at most 3 [fap, axis, sign, unit]', 'rigid.shift');
+    return raw.map((r) => {
+      if (!Array.isArray(r) || r.length !== 4) throw bad('expected [fap, axis, sign, unit]', 'rigid.shift');
+      const sign = int(r[2], 'rigid.shift', -1, 1);
+      if (sign === 0) throw bad('sign must be -1 or +1', 'rigid.shift');
+      const unit = num(r[3], 'rigid.shift', -1e6, 1e6);
+      return [int(r[0], 'rigid.shift', 3, NUM_FAPS), int(r[1], 'rigid.shift', 0, 2), sign, Math.fround(unit)];
+    });
+  };
   const rawRigid = obj.rigid ?? [];
   if (!Array.isArray(rawRigid) || rawRigid.length > 64) throw bad('expected a list of rigid parts', 'rigid');
   const rigid = rawRigid.map((part) => {
@@ -286,6 +296,7 @@ function validateOperator(obj) {
         if (sign === 0) throw bad('sign must be -1 or +1', 'rigid.rot');
         return [int(r[0], 'rigid.rot', 3, NUM_FAPS), int(r[1], 'rigid.rot', 0, 2), sign];
       }),
+      shift: shifts(part.shift ?? []),
     };
   });
   const extras = {};
@@ -370,6 +381,7 @@ export function encodeMessage(msg) {
       v: new Uint8Array(p.vertices.buffer, p.vertices.byteOffset, p.vertices.byteLength),
       pivot: Array.from(p.pivot),
       rot: p.rot,
+      ...(p.shift?.length ? { shift: p.shift } : {}),
     }));
   }
   if (m.type === 'fap') {
@@ -396,6 +408,7 @@ function operatorBytes(msg) {
       v: asBytes(p.v ?? p.vertices),
       pivot: Array.from(p.pivot),
       rot: p.rot,
+      ...(p.shift?.length ? { shift: p.shift } : {}),
     })),
   };
 }

@@ -53,6 +53,26 @@ test('a rigid part turns about its pivot by value × 1e-5 rad, right-handed', ()
   assert.equal(out[0], 0, 'vertices outside the part do not turn');
 });
 
+test('a rigid part shifts (eyeball thrust) before it turns about its unmoved pivot', () => {
+  const rigid = [{
+    name: 'left_eye',
+    vertices: Uint32Array.from([1]),
+    pivot: [0, 0, 0],
+    rot: [[23, 1, 1]],
+    shift: [[27, 2, 1, 0.5]],
+  }];
+  const d = new CompactDeformer(operator({ rigid }), neutral);
+  const out = new Float32Array(9);
+  d.deformInto(new Map([[27, 2]]), out);
+  // thrust alone: vertex 1 at (1, 0, 0) moves 2 × 0.5 along +z
+  assert.deepEqual(Array.from(out.slice(3, 6)), [0, 0, 1]);
+  d.deformInto(new Map([[27, 2], [23, (Math.PI / 2) / 1e-5]]), out);
+  // (1, 0, 1) turned +90° about +y through the origin lands on (1, 0, -1)
+  const got = Array.from(out.slice(3, 6));
+  [0, 0, -1].forEach((v, i) => assert.ok(Math.abs(got[i] - v) < 1e-5, `got ${got}`));
+  assert.deepEqual(Array.from(out.slice(0, 3)), [0, 0, 0], 'vertices outside the part stay');
+});
+
 test('an operator for another vertex count is refused', () => {
   assert.throws(() => new CompactDeformer(operator(), new Float32Array(12)), RangeError);
 });

@@ -35,7 +35,13 @@ function toJson(msg) {
     } else if (ArrayBuffer.isView(value)) {
       out[key] = { $bin: hex(value) };
     } else if (key === 'rigid') {
-      out[key] = value.map((p) => ({ name: p.name, v: { $bin: hex(p.vertices) }, pivot: Array.from(p.pivot), rot: p.rot }));
+      out[key] = value.map((p) => ({
+        name: p.name,
+        v: { $bin: hex(p.vertices) },
+        pivot: Array.from(p.pivot),
+        rot: p.rot,
+        ...(p.shift.length ? { shift: p.shift } : {}),
+      }));
     } else {
       out[key] = value;
     }
