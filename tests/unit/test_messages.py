@@ -344,7 +344,7 @@ def test_rigid_shifts_round_trip_and_are_checked() -> None:
     # a part without shifts has no "shift" key: older viewers see exactly what they did
     plain = to_wire(CompactOperator(3, 2, indices, weights, a, (RigidPivot("eye", v, pivot, ()),)))
     assert "shift" not in plain["rigid"][0]
-    for bad, field_text in [
+    bad_shifts: list[tuple[Any, str]] = [
         (((27, 2, 0, 0.1),), "sign"),
         (((27, 3, 1, 0.1),), "rigid.shift"),
         (((2, 2, 1, 0.1),), "rigid.shift"),
@@ -352,7 +352,8 @@ def test_rigid_shifts_round_trip_and_are_checked() -> None:
         (((27, 2, 1, 1e9),), "rigid.shift"),
         (((27, 2, 1),), r"\[fap, axis, sign, unit\]"),
         (((27, 2, 1, 0.1),) * 4, "at most 3"),
-    ]:
+    ]
+    for bad, field_text in bad_shifts:
         with pytest.raises(WireError, match=field_text):
             RigidPivot("eye", v, pivot, (), bad)
     wire = to_wire(op)
