@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,6 +43,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from protocol.feature_points import FeaturePoint
+
+from .errors import BenchError
 
 Array = NDArray[np.float64]
 Deformer = Callable[[Array], Array]
@@ -118,15 +121,41 @@ class Track:
     source: str
 
 
+_TRACK_LAYOUT = (
+    "a MediaPipe FaceMesh track: .npz with landmarks (frames, 468 or 478, 3) normalised image "
+    "coordinates, width, height, fps (the layout of realdata/tracks/*_mediapipe478.npz)"
+)
+
+
 def load_mediapipe_track(path: Path) -> Track:
-    """Read the ``.npz`` layout of MediaPipe FaceMesh tracks (see the realdata README)."""
-    with np.load(path, allow_pickle=False) as data:
-        landmarks = np.asarray(data["landmarks"], dtype=np.float64)
-        width = float(data["width"])
-        height = float(data["height"])
-        fps = float(data["fps"])
+    """Read the ``.npz`` layout of MediaPipe FaceMesh tracks (see the realdata README).
+
+    Raises :class:`~server.errors.BenchError` naming the file and what is wrong with it.
+    """
+    if path.suffix.lower() == ".csv":
+        # OpenFace and similar trackers report 68 landmarks: ground truth at 68 points, not at
+        # the demo mesh's 468 vertices, and most feature points would have no input.
+        raise BenchError(
+            f"{path}: a CSV landmark file (e.g. OpenFace's 68 points) does not cover the demo "
+            f"face's vertices; fidelity needs {_TRACK_LAYOUT}"
+        )
+    with path.open("rb") as head:
+        if head.read(4) != b"PK\x03\x04":  # what every .npz starts with (a zip archive)
+            raise BenchError(f"{path}: not an .npz archive; fidelity needs {_TRACK_LAYOUT}")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            landmarks = np.asarray(data["landmarks"], dtype=np.float64)
+            width = float(data["width"])
+            height = float(data["height"])
+            fps = float(data["fps"])
+    except (KeyError, ValueError, TypeError, EOFError, zipfile.BadZipFile) as exc:
+        detail = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
+        raise BenchError(f"{path}: not a track file ({detail}); expected {_TRACK_LAYOUT}") from None
     if landmarks.ndim != 3 or landmarks.shape[1] < 468 or landmarks.shape[2] != 3:
-        raise ValueError(f"{path}: landmarks must be frames x 468+ x 3, got {landmarks.shape}")
+        raise BenchError(
+            f"{path}: landmarks must be frames x 468+ x 3, got {landmarks.shape}; "
+            f"expected {_TRACK_LAYOUT}"
+        )
     # Image x runs to the viewer's right, which is the face's own left; image y runs down;
     # MediaPipe z is negative towards the camera.
     points = np.stack(
@@ -148,17 +177,23 @@ def similarity_transform(source: Array, target: Array) -> tuple[float, Array, Ar
         d[2] = -1.0
     rotation = u @ np.diag(d) @ vt
     var = (a**2).sum() / len(source)
+    if not var > 0:
+        raise BenchError("the stable landmarks of a frame all coincide: not a tracked face")
     scale = float((sig * d).sum() / var)
     return scale, rotation, mu_t - scale * rotation @ mu_s
 
 
 def aligned_displacements(track: Track, canonical: Array, neutral: int) -> tuple[Array, list[int]]:
     """Ground truth: (T', V, 3) displacements from the neutral frame, in canonical units."""
-    aligned = aligned_track(track, canonical)
     if not 0 <= neutral < len(track.points):
-        raise ValueError(f"neutral frame {neutral} is outside 0..{len(track.points) - 1}")
+        raise BenchError(
+            f"--neutral {neutral} is outside the track's frames 0..{len(track.points) - 1}"
+        )
     if not track.valid[neutral]:
-        raise ValueError(f"neutral frame {neutral} of {track.source} has no face")
+        raise BenchError(
+            f"--neutral {neutral}: frame {neutral} of {track.source} has no face; pick another"
+        )
+    aligned = aligned_track(track, canonical)
     frames = [f for f in range(len(track.points)) if track.valid[f] and f != neutral]
     return aligned[frames] - aligned[neutral], frames
 
@@ -200,7 +235,7 @@ def choose_neutral(track: Track) -> int:
         return smooth
 
     if not track.valid.any():
-        raise ValueError(f"{track.source}: no frame has a face")
+        raise BenchError(f"{track.source}: no frame has a face")
     mouth, eyes = gap((_MOUTH_PAIR,)), gap(_EYELID_PAIRS)
     closed = mouth <= np.nanmin(mouth) + NEUTRAL_MOUTH_TOLERANCE
     return int(np.nanargmax(np.where(closed, eyes, -np.inf)))
@@ -448,7 +483,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     left_pupil = face.fdp.position("3.5", neutral)
     right_pupil = face.fdp.position("3.6", neutral)
     if left_pupil is None or right_pupil is None:
-        raise ValueError("the demo FDP lacks the pupils 3.5/3.6 needed for the IPD")
+        raise BenchError("the demo FDP lacks the pupils 3.5/3.6 needed for the IPD")
     ipd = float(np.linalg.norm(left_pupil - right_pupil))
     regions = _regions(neutral, fp_vertices, face.feature_points)
 

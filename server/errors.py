@@ -8,6 +8,7 @@ Hierarchy::
     +-- WeightsError          weights cannot be computed or a cache entry is unusable
     +-- ConfigError           server configuration is invalid
     +-- AuthError             a credential is missing or wrong (never carries the secret)
+    +-- BenchError            a benchmark's input (e.g. a track file) is unusable
 """
 
 from __future__ import annotations
@@ -35,3 +36,7 @@ class ConfigError(ServerError):
 
 class AuthError(ServerError):
     """A request lacks the right credential. Never includes the token itself."""
+
+
+class BenchError(ServerError):
+    """A benchmark cannot run on what it was given; the message names the file and the fix."""

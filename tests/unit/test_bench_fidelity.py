@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from server import bench_fidelity as bf
-from server.errors import MeshError
+from server.errors import BenchError, MeshError
 
 
 def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -190,3 +190,43 @@ def test_real_track_two_scale_variant(realdata: Path) -> None:
     assert two["vs_tps"] == pytest.approx(
         two["mean"] / {r["deformer"]: r for r in report["results"]}["thin_plate_spline"]["mean"]
     )
+
+
+def _npz(path: Path, **arrays: Any) -> Path:
+    np.savez(path, **arrays)
+    return path
+
+
+def test_unusable_track_files_get_one_clear_error(tmp_path: Path) -> None:
+    from server.cli import main
+
+    csv = tmp_path / "openface.csv"
+    csv.write_text("frame, confidence, success, x_0\n1, 0.98, 1, 301.2\n", "utf-8")
+    other = tmp_path / "motion.c3d"
+    other.write_bytes(b"\x02\x50" + bytes(510))
+    thin = _npz(
+        tmp_path / "thin.npz", landmarks=np.zeros((4, 68, 3)), width=640, height=480, fps=30
+    )
+    unnamed = _npz(tmp_path / "unnamed.npz", points=np.zeros((4, 468, 3)))
+    cases = [
+        (csv, "does not cover the demo face's vertices"),
+        (other, "not an .npz archive"),
+        (thin, r"landmarks must be frames x 468\+ x 3, got \(4, 68, 3\)"),
+        (unnamed, "landmarks is not a file in the archive"),
+    ]
+    for path, reason in cases:
+        with pytest.raises(BenchError, match=reason) as caught:
+            bf.load_mediapipe_track(path)
+        assert str(path) in str(caught.value)
+        assert "MediaPipe FaceMesh track" in str(caught.value)  # says what would work
+    # on the command line: one line on stderr and exit code 1, not a traceback
+    assert main(["bench", "fidelity", "--track", str(csv)]) == 1
+
+
+def test_a_neutral_frame_outside_the_track_is_refused() -> None:
+    track = bf.Track(np.zeros((3, 468, 3)), np.array([True, False, True]), 30.0, "t.npz")
+    canonical = np.random.default_rng(2).normal(size=(468, 3))
+    with pytest.raises(BenchError, match=r"--neutral 7 is outside the track's frames 0\.\.2"):
+        bf.aligned_displacements(track, canonical, 7)
+    with pytest.raises(BenchError, match=r"frame 1 of t\.npz has no face"):
+        bf.aligned_displacements(track, canonical, 1)
