@@ -52,6 +52,7 @@ from .uploads import (
     suffix_of,
 )
 from .uvicorn_ws import FacecastWebSocketProtocol
+from .weights_process import FaceJob, WeightsProcesses, load_face
 from .ws import Endpoints, HostLimits
 
 log = logging.getLogger(__name__)
@@ -78,6 +79,8 @@ class AppState:
     recorder: Recorder | None
     upload_dir: Path
     limits: HostLimits
+    weights_processes: WeightsProcesses
+    """Where uploaded faces are parsed and their weights computed (child processes)."""
     started: float = field(default_factory=time.time)
     tasks: list[asyncio.Task[None]] = field(default_factory=list)
     loop_lag_max: float = 0.0
@@ -311,7 +314,16 @@ async def _start(
     auth = Authenticator(config)
     limits = HostLimits(config.max_connections_per_host)
     st = AppState(
-        config, metrics, auth, registry, hub, recorder, upload_dir, limits, _own_upload_dir=own
+        config,
+        metrics,
+        auth,
+        registry,
+        hub,
+        recorder,
+        upload_dir,
+        limits,
+        WeightsProcesses(config.weights_processes),
+        _own_upload_dir=own,
     )
     if auth.dev_mode:
         log.warning(
@@ -329,6 +341,8 @@ async def _start(
 
 
 async def _stop(st: AppState) -> None:
+    # First: a child computing a big face's weights would otherwise outlive the server.
+    await asyncio.to_thread(st.weights_processes.close)
     for task in st.tasks:
         task.cancel()
     for task in st.tasks:
@@ -523,19 +537,12 @@ async def _upload(st: AppState, request: Request) -> JSONResponse:
         except OSError as exc:
             entry.state, entry.error = "failed", f"cannot store the upload: {exc.strerror}"
             raise UploadError(entry.error, 507) from None
-    config = st.config
+    job = FaceJob(mesh_path, fdp_path, st.config.weights_mode, st.config.cache_dir)
 
     def loader(progress: Callable[[str, int, int], None]) -> ServedFace:
-        from .face import Face
-
-        face: ServedFace = call_with_progress(
-            Face.load,
-            progress,
-            mesh_path,
-            fdp_path,
-            mode=config.weights_mode,
-            cache_dir=config.cache_dir,
-        )
+        # Parsing and weights run in a child process (they hold the GIL for ~1 s per 100k
+        # vertices); this loading thread relays progress and builds the operator.
+        face: ServedFace = load_face(st.weights_processes, job, face_id=face_id, progress=progress)
         return face
 
     st.faces.load_in_background(entry, loader)

@@ -17,7 +17,9 @@ import logging
 import os
 import tempfile
 import zipfile
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -80,8 +82,9 @@ def entry_path(directory: Path, key: str) -> Path:
     return directory / f"weights-{key[:40]}.npz"
 
 
-def save_weights(path: Path, key: str, weights: Weights) -> None:
-    """Write ``weights`` atomically to ``path``."""
+def weights_arrays(weights: Weights, key: str = "") -> dict[str, NDArray[np.generic]]:
+    """``weights`` as named arrays (strings as 0-d unicode arrays): what an entry stores, and
+    how :mod:`server.weights_process` hands weights back without pickle."""
     arrays: dict[str, NDArray[np.generic]] = {
         "key": np.array(key),
         "version": np.array(ALGORITHM_VERSION),
@@ -99,6 +102,40 @@ def save_weights(path: Path, key: str, weights: Weights) -> None:
     for i, t in enumerate(weights.tables):
         for name in _TABLE_FIELDS:
             arrays[f"t{i}_{name}"] = getattr(t, name)
+    return arrays
+
+
+def weights_from_arrays(arrays: Mapping[str, NDArray[Any]]) -> Weights:
+    """The inverse of :func:`weights_arrays`. Raises KeyError (a missing array), ValueError
+    (inconsistent shapes, unknown mode or metric) or WeightsError (bad parameters)."""
+    params = WeightParams(
+        Mode(str(arrays["mode"])),
+        float(arrays["angle_limit"]),
+        Metric(str(arrays["metric"])),
+        float(arrays["support_scale"]),
+        bool(arrays["two_scale"]) if "two_scale" in arrays else False,
+    )
+    n = int(arrays["vertex_count"])
+    tables = []
+    for i in range(int(arrays["tables"])):
+        fields = {name: np.asarray(arrays[f"t{i}_{name}"]) for name in _TABLE_FIELDS}
+        t = WeightTable(**fields)
+        if t.indptr.shape != (n + 1,) or t.columns.shape != t.coef.shape:
+            raise ValueError(f"table {i} has inconsistent shapes")
+        tables.append(t)
+    return Weights(
+        n,
+        np.asarray(arrays["fp_vertices"], dtype=np.int64),
+        np.asarray(arrays["masks"], dtype=np.bool_),
+        params,
+        tables,
+        np.asarray(arrays["axis_table"], dtype=np.int64),
+    )
+
+
+def save_weights(path: Path, key: str, weights: Weights) -> None:
+    """Write ``weights`` atomically to ``path``."""
+    arrays = weights_arrays(weights, key)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=path.stem, suffix=".tmp", dir=path.parent)
     try:
@@ -119,29 +156,7 @@ def load_weights(path: Path, key: str) -> Weights | None:
             if str(z["key"]) != key or int(z["version"]) != ALGORITHM_VERSION:
                 log.warning("weights cache %s does not match its key; recomputing", path)
                 return None
-            params = WeightParams(
-                Mode(str(z["mode"])),
-                float(z["angle_limit"]),
-                Metric(str(z["metric"])),
-                float(z["support_scale"]),
-                bool(z["two_scale"]) if "two_scale" in z else False,
-            )
-            n = int(z["vertex_count"])
-            tables = []
-            for i in range(int(z["tables"])):
-                fields = {name: np.asarray(z[f"t{i}_{name}"]) for name in _TABLE_FIELDS}
-                t = WeightTable(**fields)
-                if t.indptr.shape != (n + 1,) or t.columns.shape != t.coef.shape:
-                    raise ValueError(f"table {i} has inconsistent shapes")
-                tables.append(t)
-            return Weights(
-                n,
-                np.asarray(z["fp_vertices"], dtype=np.int64),
-                np.asarray(z["masks"], dtype=np.bool_),
-                params,
-                tables,
-                np.asarray(z["axis_table"], dtype=np.int64),
-            )
+            return weights_from_arrays(z)
     except (OSError, KeyError, ValueError, zipfile.BadZipFile) as exc:
         log.warning("weights cache %s is unreadable (%s); recomputing", path, exc)
         return None

@@ -74,6 +74,10 @@ class ServerConfig:
     max_message_bytes: int = 64 * 1024
     """Largest WebSocket message accepted from a client (a FAP frame is a few hundred bytes)."""
     max_upload_bytes: int = 64 * 1024 * 1024
+    weights_processes: int = 1
+    """Uploaded faces are parsed and their weights computed in child processes (off the
+    server's event loop and GIL), at most this many at once: each takes a core while it runs.
+    Further uploads wait in state ``loading``, stage ``queued``."""
     hello_timeout: float = 5.0
     source_idle_timeout: float = 30.0
     direct_io: bool = True
@@ -162,6 +166,7 @@ _INTS = {
     "port",
     "max_message_bytes",
     "max_upload_bytes",
+    "weights_processes",
     "offload_vertices",
     "deform_threads",
     "send_buffer_bytes",
@@ -186,6 +191,7 @@ def _check(cfg: ServerConfig) -> None:
     for name in (
         "max_message_bytes",
         "max_upload_bytes",
+        "weights_processes",
         "deform_threads",
         "send_buffer_bytes",
         "max_sessions",

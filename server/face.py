@@ -128,30 +128,31 @@ class Face:
         cache_dir: str | os.PathLike[str] | None = None,
         use_cache: bool = False,
         progress: ProgressFn | None = None,
+        weights: Weights | None = None,
+        weights_cached: bool = False,
     ) -> Face:
         """Build a face from a loaded mesh and FDP.
 
         With ``use_cache`` the weights go through :mod:`server.cache` (``cache_dir`` or its
-        default). Raises :class:`FdpError` for an FDP that does not fit the mesh,
-        :class:`MeshError` for non-finite vertices, :class:`WeightsError` for bad parameters.
+        default). ``weights`` given (computed elsewhere by :func:`face_weights` for this mesh,
+        FDP and parameters, e.g. in a child process) are used as they are, after a check that
+        they fit; ``weights_cached`` then says whether they came from the cache. Raises
+        :class:`FdpError` for an FDP that does not fit the mesh, :class:`MeshError` for
+        non-finite vertices, :class:`WeightsError` for bad parameters or weights that do not
+        fit.
         """
         started = time.perf_counter()
         params = WeightParams(Mode.parse(mode), angle_limit)
-        _check_mesh(mesh)
-        _check_fdp(fdp, mesh)
-        fapu = face_fapu(fdp, mesh.vertices)
-        fps = np.array([p.vertex for p in fdp.points.values()], dtype=np.int64)
-        masks = np.array([p.mask for p in fdp.points.values()], dtype=np.bool_).reshape(-1, 3)
-        skin = skin_triangles(mesh, fdp)
-        if use_cache:
-            from .cache import cached_weights
-
-            weights, cached = cached_weights(
-                mesh.vertices, skin, fps, masks, params, cache_dir, progress
+        if weights is None:
+            weights, cached = face_weights(
+                mesh, fdp, params, cache_dir=cache_dir, use_cache=use_cache, progress=progress
             )
         else:
-            weights = compute_weights(mesh.vertices, skin, fps, masks, params, progress)
-            cached = False
+            _check_mesh(mesh)
+            _check_fdp(fdp, mesh)
+            _check_given_weights(weights, mesh, fdp, params)
+            cached = weights_cached
+        fapu = face_fapu(fdp, mesh.vertices)
         if face_id is None:
             src = Path(mesh.source)
             face_id = src.stem if src.suffix.lower() in MESH_SUFFIXES else "face"
@@ -407,6 +408,53 @@ def face_fapu(fdp: Fdp, vertices: NDArray[np.float64]) -> dict[Fapu, float]:
             silenced,
         )
     return units
+
+
+def face_weights(
+    mesh: Mesh,
+    fdp: Fdp,
+    params: WeightParams,
+    *,
+    cache_dir: str | os.PathLike[str] | None = None,
+    use_cache: bool = False,
+    progress: ProgressFn | None = None,
+) -> tuple[Weights, bool]:
+    """The skin weights of a face and whether they came from the cache: the heavy part of
+    :meth:`Face.from_parts`, which can run apart from it (a child process) and be handed back
+    through its ``weights`` argument.
+
+    Raises :class:`MeshError`, :class:`FdpError` or :class:`WeightsError` as ``from_parts``.
+    """
+    _check_mesh(mesh)
+    _check_fdp(fdp, mesh)
+    fps, masks = _fp_arrays(fdp)
+    skin = skin_triangles(mesh, fdp)
+    if use_cache:
+        from .cache import cached_weights
+
+        return cached_weights(mesh.vertices, skin, fps, masks, params, cache_dir, progress)
+    return compute_weights(mesh.vertices, skin, fps, masks, params, progress), False
+
+
+def _fp_arrays(fdp: Fdp) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+    """(K,) int64 FP vertices and (K, 3) bool masks, in the FDP's (the operator's) order."""
+    fps = np.array([p.vertex for p in fdp.points.values()], dtype=np.int64)
+    masks = np.array([p.mask for p in fdp.points.values()], dtype=np.bool_).reshape(-1, 3)
+    return fps, masks
+
+
+def _check_given_weights(weights: Weights, mesh: Mesh, fdp: Fdp, params: WeightParams) -> None:
+    """Weights computed elsewhere must be for this mesh, these FPs and these parameters."""
+    fps, masks = _fp_arrays(fdp)
+    if weights.vertex_count != mesh.vertex_count:
+        raise WeightsError(
+            f"{mesh.source}: the given weights are for {weights.vertex_count} vertices, the "
+            f"mesh has {mesh.vertex_count}"
+        )
+    if not (np.array_equal(weights.fp_vertices, fps) and np.array_equal(weights.masks, masks)):
+        raise WeightsError(f"{fdp.source}: the given weights are for other feature points")
+    if weights.params != params:
+        raise WeightsError(f"the given weights were computed with {weights.params}, not {params}")
 
 
 def skin_triangles(mesh: Mesh, fdp: Fdp) -> NDArray[np.int64]:

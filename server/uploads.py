@@ -1,9 +1,11 @@
 """The faces a server offers: loaded at start-up or uploaded, with their state and progress.
 
-A :class:`FaceRegistry` maps face ids to :class:`FaceEntry`. Uploaded faces compute their
-weights in a background thread; ``/api/meshes/{id}`` shows ``state`` (``loading``, ``ready``,
-``failed``) and the progress the weights computation reports. Derived HTTP payloads (geometry,
-compact operator) are built once per face, off the event loop, and cached.
+A :class:`FaceRegistry` maps face ids to :class:`FaceEntry`. An uploaded face loads in a
+background thread, which waits for a child process that parses the files and computes the
+weights (:mod:`server.weights_process`) and then builds the operator; ``/api/meshes/{id}``
+shows ``state`` (``loading``, ``ready``, ``failed``) and the progress the child reports
+(stages ``queued``, ``parse``, ``weights``). Derived HTTP payloads (geometry, compact
+operator) are built once per face, off the event loop, and cached.
 
 Upload ids come from the client-supplied file name or ``id`` field and are reduced to
 ``[A-Za-z0-9_.-]`` with no leading dot, so a name can never reach outside the upload folder.
@@ -49,7 +51,9 @@ class ServedFace(Protocol):
     triangles: NDArray[np.int32]
     uvs: NDArray[np.float32] | None
     fdp: Any
-    fapu: Mapping[Fapu, float]
+
+    @property
+    def fapu(self) -> Mapping[Fapu, float]: ...  # read-only: a Face's dict is one
 
     @property
     def vertex_count(self) -> int: ...
@@ -124,7 +128,7 @@ class FaceEntry:
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
     def progress(self, stage: str, done: int, total: int) -> None:
-        """Progress callback for the weights computation (called from a worker thread)."""
+        """Progress callback of the loading (called from its thread, relayed from the child)."""
         self.stage, self.done, self.total = stage, done, total
 
     @property
@@ -269,7 +273,8 @@ def warm_up(face: ServedFace) -> None:
 
 
 class FaceRegistry:
-    """Face ids → entries. Reads are lock-free; loading runs in worker threads."""
+    """Face ids → entries. Reads are lock-free; loading runs in worker threads (an upload's
+    heavy part in a child process, see :mod:`server.weights_process`)."""
 
     def __init__(self) -> None:
         self._entries: dict[str, FaceEntry] = {}
