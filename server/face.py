@@ -310,18 +310,34 @@ class Face:
     def rigid_parts(
         self,
     ) -> list[
-        tuple[str, NDArray[np.uint32], NDArray[np.float32], tuple[tuple[int, int, int], ...]]
+        tuple[
+            str,
+            NDArray[np.uint32],
+            NDArray[np.float32],
+            tuple[tuple[int, int, int], ...],
+            tuple[tuple[int, int, int, float], ...],
+        ]
     ]:
-        """(name, vertices, pivot, rotations) in application order: eyes, then the head.
+        """(name, vertices, pivot, rotations, shifts) in application order: eyes, then the head.
 
-        ``rotations`` are (fap, axis, sign) triples applied in order (see :mod:`server.rigid`).
+        ``rotations`` are (fap, axis, sign) triples applied in order (see :mod:`server.rigid`);
+        ``shifts`` are (fap, axis, sign, unit) moves applied before them: an eyeball's thrust,
+        ``value × ES`` along +z (unit = the ES FAPU in mesh units).
         """
         parts = []
+        es_unit = float(self.fapu.get(Fapu.ES, 0.0))
         for eye in self._eyes:
-            pitch, yaw, _thrust = eye.faps
+            pitch, yaw, thrust = eye.faps
             rots = tuple(_rotation_triple(n) for n in (pitch, yaw))
+            shifts = ((thrust, 2, int(FAPS[thrust - 1].sign), es_unit),) if es_unit else ()
             parts.append(
-                (eye.name, eye.vertices.astype(np.uint32), eye.pivot.astype(np.float32), rots)
+                (
+                    eye.name,
+                    eye.vertices.astype(np.uint32),
+                    eye.pivot.astype(np.float32),
+                    rots,
+                    shifts,
+                )
             )
         parts.append(
             (
@@ -329,6 +345,7 @@ class Face:
                 np.arange(self.vertex_count, dtype=np.uint32),
                 self.head_pivot.astype(np.float32),
                 tuple(_rotation_triple(n) for n in HEAD_FAPS),
+                (),
             )
         )
         return parts
@@ -345,8 +362,10 @@ class Face:
             fp_vertices: (K,) uint32; feature_points: (K,) str labels.
             rigid_names: (R,) str; rigid_pivots: (R, 3) float32; rigid_offsets: (R + 1,)
             int64 into rigid_vertices (N,) uint32; rigid_rotations: (R, 3, 3) int32 rows of
-            (fap, axis, sign), fap = 0 for an unused row. Parts apply in order, the head last.
-        Eyeball thrust (FAPs 27/28) is not representable and is left out.
+            (fap, axis, sign), fap = 0 for an unused row; rigid_shifts: (R, 3, 4) float32 rows
+            of (fap, axis, sign, unit mesh units per FAP unit), fap = 0 for an unused row,
+            applied before the part's rotations (eyeball thrust, FAPs 27/28). Parts apply in
+            order, the head last.
         """
         from .operator import UNIDIRECTIONAL
 
@@ -354,9 +373,12 @@ class Face:
         offsets = np.zeros(len(parts) + 1, dtype=np.int64)
         offsets[1:] = np.cumsum([p[1].size for p in parts])
         rotations = np.zeros((len(parts), 3, 3), dtype=np.int32)
+        shifts = np.zeros((len(parts), 3, 4), dtype=np.float32)
         for i, p in enumerate(parts):
             for j, rot in enumerate(p[3]):
                 rotations[i, j] = rot
+            for j, shift in enumerate(p[4]):
+                shifts[i, j] = shift
         return {
             "indices": self.operator.ell.indices,
             "weights": self.operator.ell.weights,
@@ -371,6 +393,7 @@ class Face:
             "rigid_offsets": offsets,
             "rigid_vertices": np.concatenate([p[1] for p in parts]).astype(np.uint32),
             "rigid_rotations": rotations,
+            "rigid_shifts": shifts,
         }
 
     def __repr__(self) -> str:

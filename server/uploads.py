@@ -221,7 +221,7 @@ def operator_bytes(face: ServedFace) -> bytes:
     op = face.compact_operator()
     fap_matrix = op["fap_matrix"]
     parts: list[Any] = getattr(face, "rigid_parts", list)()
-    rigid = tuple(RigidPivot(name, verts, pivot, rots) for name, verts, pivot, rots in parts)
+    rigid = tuple(RigidPivot(*part) for part in parts)
     # The profiles and clamp flags let the viewer fold FAP 1/2 in itself: the server relays
     # frames unfolded (server.hub.compact_relay).
     message = CompactOperator(

@@ -148,6 +148,12 @@ def test_eyeballs_then_head_turn_like_the_server(eyed: Face) -> None:
     )
     got = deformer.deform(_relayed(frame))
     np.testing.assert_allclose(got, eyed.deform(frame), atol=1e-5 * eyed.bbox_diagonal)
+    # eyeball thrust (FAPs 27/28) too: the eyes push out, then turn about their own pivots
+    thrust = FapFrame.from_mapping({27: 400.0, 28: -250.0, 23: 20000.0, 49: 8000.0}, number=2)
+    pushed = deformer.deform(_relayed(thrust))
+    np.testing.assert_allclose(pushed, eyed.deform(thrust), atol=1e-5 * eyed.bbox_diagonal)
+    unpushed = eyed.deform(FapFrame.from_mapping({23: 20000.0, 49: 8000.0}, number=3))
+    assert float(np.abs(pushed - unpushed).max()) > 0.01 * eyed.bbox_diagonal  # it moved
     part = eyed.fdp.rigid_part("left_eye")
     assert part is not None
     left = part.vertices

@@ -159,6 +159,9 @@ def _client_deform(
     for r, _name in enumerate(op["rigid_names"]):
         verts = op["rigid_vertices"][op["rigid_offsets"][r] : op["rigid_offsets"][r + 1]]
         pivot = op["rigid_pivots"][r].astype(np.float64)
+        for number, axis, sign, unit in op["rigid_shifts"][r]:
+            if number:
+                pos[verts, int(axis)] += sign * vals[int(number) - 1] * unit
         rot = np.eye(3)
         for number, axis, sign in op["rigid_rotations"][r]:
             if number:
