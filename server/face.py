@@ -307,24 +307,14 @@ class Face:
 
     # -- the client-side operator ------------------------------------------------------------
 
-    def rigid_parts(
-        self,
-    ) -> list[
-        tuple[
-            str,
-            NDArray[np.uint32],
-            NDArray[np.float32],
-            tuple[tuple[int, int, int], ...],
-            tuple[tuple[int, int, int, float], ...],
-        ]
-    ]:
+    def rigid_parts(self) -> list[RigidPartSpec]:
         """(name, vertices, pivot, rotations, shifts) in application order: eyes, then the head.
 
         ``rotations`` are (fap, axis, sign) triples applied in order (see :mod:`server.rigid`);
         ``shifts`` are (fap, axis, sign, unit) moves applied before them: an eyeball's thrust,
         ``value × ES`` along +z (unit = the ES FAPU in mesh units).
         """
-        parts = []
+        parts: list[RigidPartSpec] = []
         es_unit = float(self.fapu.get(Fapu.ES, 0.0))
         for eye in self._eyes:
             pitch, yaw, thrust = eye.faps
@@ -401,6 +391,16 @@ class Face:
             f"Face(id={self.id!r}, vertices={self.vertex_count}, "
             f"feature_points={len(self.feature_points)}, mode={self.mode.value})"
         )
+
+
+RigidPartSpec = tuple[
+    str,
+    NDArray[np.uint32],
+    NDArray[np.float32],
+    tuple[tuple[int, int, int], ...],
+    tuple[tuple[int, int, int, float], ...],
+]
+"""(name, vertices, pivot, rotations, shifts) of a rigid part, as the compact operator sends it."""
 
 
 def _rotation_triple(number: int) -> tuple[int, int, int]:
