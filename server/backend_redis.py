@@ -131,6 +131,7 @@ class RedisBackend(HubBackend):
         self._refresh_script = self._redis.register_script(_REFRESH)
         self._pubsub: PubSub | None = None
         self._up = False
+        self._reported = False
         self._down_since: float | None = time.monotonic()
         self._watched: set[str] = set()
         self._held: dict[str, bytes] = {}
@@ -172,8 +173,11 @@ class RedisBackend(HubBackend):
             self._metrics.redis_up.set(1 if self._up else 0)
 
     def _set_up(self, up: bool, why: object = None) -> None:
-        if up == self._up:
+        # The node starts out "down" until Redis first answers: the first failure must still
+        # be logged, or a node pointed at a dead Redis would look healthy in its log.
+        if up == self._up and self._reported:
             return
+        self._reported = True
         self._up = up
         self._set_gauge()
         if up:

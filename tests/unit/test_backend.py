@@ -214,3 +214,31 @@ def test_redis_settings_from_the_environment() -> None:
         load_config(env={"FACECAST_REDIS": "http://localhost:6379"})
     with pytest.raises(ConfigError, match="node_id"):
         load_config(env={"FACECAST_NODE_ID": "../x"})
+
+
+async def test_a_node_whose_redis_never_answers_says_so_at_once(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    from server.backend_redis import RedisBackend
+
+    # Nothing listens on the discard port of loopback: every connection is refused at once.
+    backend = RedisBackend("redis://127.0.0.1:9/0", "lonely", heartbeat=0.2)
+    hub = Hub(Faces(), Metrics(), backend=backend)
+    with caplog.at_level("WARNING", logger="server.backend_redis"):
+        await hub.start()
+        try:
+            for _ in range(100):  # the first attempt fails within the 1 s connect timeout
+                if "redis down" in caplog.text:
+                    break
+                await asyncio.sleep(0.05)
+            assert "redis down url=redis://127.0.0.1:9/0 node=lonely" in caplog.text
+            assert "serving local sessions only" in caplog.text
+            assert backend.health()["redis"] == "down"
+            # and the node still serves its own sessions
+            viewer = hub.add_viewer("solo", "tiny", Codec.F32, False)
+            lease = await hub.claim_source("solo", 30.0)
+            hub.publish(lease, fap(1), time.monotonic())
+            assert (await next_delta(viewer)).number == 1
+        finally:
+            await hub.close()
+    assert caplog.text.count("redis down") == 1  # said once, not on every retry
