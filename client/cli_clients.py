@@ -85,7 +85,10 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="server URL (loopback); repeat for the nodes of one cluster, tested at once",
     )
     load.add_argument("--session", default="demo", help="session id (default %(default)s)")
-    load.add_argument("--viewers", type=int, default=100, help="viewers (without --ramp)")
+    counts = load.add_mutually_exclusive_group()
+    counts.add_argument(
+        "--viewers", type=int, default=100, help="viewers of the one step (default %(default)s)"
+    )
     load.add_argument(
         "--sources",
         type=int,
@@ -101,7 +104,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="compact viewers (operator once, then relayed FAP frames; the load viewers count "
         "frames without deforming them)",
     )
-    load.add_argument("--ramp", default=None, help="viewer counts, e.g. 100,500,1000,1500")
+    counts.add_argument(
+        "--ramp", default=None, help="one step per viewer count, e.g. 100,500,1000,1500"
+    )
     load.add_argument("--processes", type=int, default=None, help="worker processes")
     load.add_argument("--max-p99-ms", type=float, default=100.0, help="p99 latency bound (ms)")
     load.add_argument("--token", default=None, help="source token for the synthetic sources")
@@ -112,11 +117,23 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 def _replay(args: argparse.Namespace) -> int:
     from .errors import ClientError
-    from .replay import ReplayProgress, load_fap, replay
-    from .source import SourceClient
+    from .outputs import refuse_overwriting_inputs
+    from .replay import MAX_SPEED, MIN_SPEED, ReplayProgress, load_fap, replay
+    from .source import SourceClient, check_url
+
+    if not args.dry_run:
+        check_url(args.url)
 
     if not (math.isfinite(args.speed) and args.speed > 0):
         raise ClientError(f"--speed must be a positive number, got {args.speed}")
+    if not MIN_SPEED <= args.speed <= MAX_SPEED:
+        raise ClientError(
+            f"--speed must be in {MIN_SPEED:g}..{MAX_SPEED:g} (1 = the file's own rate), "
+            f"got {args.speed:g}"
+        )
+    if args.frames is not None and args.frames < 1:
+        raise ClientError(f"--frames must be >= 1, got {args.frames}")
+    refuse_overwriting_inputs(args.json, {"the .fap file being replayed": args.file}, "--json")
     from protocol.messages import MAX_FPS
 
     fap = load_fap(args.file)
@@ -180,8 +197,26 @@ def _replay(args: argparse.Namespace) -> int:
 
 
 def _view(args: argparse.Namespace) -> int:
-    from .view_window import run_headless, run_window
+    from .errors import ClientError
+    from .source import check_url
+    from .view_window import (
+        MAX_HEADLESS_FRAMES,
+        MAX_WAIT_SECONDS,
+        check_image_size,
+        run_headless,
+        run_window,
+    )
 
+    # Checked before connecting: the image size was otherwise refused only once the frames
+    # had arrived, after the whole wait.
+    check_url(args.url)
+    check_image_size(args.size)
+    if not (math.isfinite(args.wait) and 0 <= args.wait <= MAX_WAIT_SECONDS):
+        raise ClientError(f"--wait must be 0..{MAX_WAIT_SECONDS:g} seconds, got {args.wait:g}")
+    if not (math.isfinite(args.seconds) and args.seconds >= 0):
+        raise ClientError(f"--seconds must be >= 0 (0 = until closed), got {args.seconds:g}")
+    if args.frames is not None and not 0 <= args.frames <= MAX_HEADLESS_FRAMES:
+        raise ClientError(f"--frames must be in 0..{MAX_HEADLESS_FRAMES}, got {args.frames}")
     if args.headless:
         frames = 1 if args.frames is None else args.frames
         result = asyncio.run(
@@ -224,21 +259,31 @@ def _loadtest(args: argparse.Namespace) -> int:
     from .errors import ClientError
     from .loadtest import (
         LoadtestConfig,
+        plot_path,
         run_loadtest,
         stderr_progress,
         write_json,
         write_plot,
     )
+    from .outputs import refuse_overwriting_inputs
 
     urls = args.url or [None]
-    if args.ramp:
+    if args.ramp is not None:
         try:
             steps = tuple(int(x) for x in args.ramp.split(",") if x.strip())
         except ValueError:
-            raise ClientError(f"--ramp must be comma-separated counts, got {args.ramp!r}") from None
+            steps = ()
+        if not steps:
+            raise ClientError(
+                f"--ramp must be comma-separated viewer counts such as 100,500,1000; "
+                f"got {args.ramp!r}"
+            )
     else:
         steps = (args.viewers,)
-    processes = args.processes or max(2, os.cpu_count() or 2)
+    # 0 is not "the default": it is refused by LoadtestConfig like any other bad count.
+    processes = args.processes if args.processes is not None else max(2, os.cpu_count() or 2)
+    if args.plot is not None:
+        refuse_overwriting_inputs(plot_path(args.plot), {"the --json file": args.json}, "--plot")
     progress = stderr_progress()
     # Several --url: nodes of one cluster (facecast serve --redis), measured at the same time;
     # the synthetic sources connect to the first, so the others' viewers get frames via Redis.
@@ -257,13 +302,20 @@ def _loadtest(args: argparse.Namespace) -> int:
     )
     report = asyncio.run(run_loadtest(cfg, progress))
     held = report["max_viewers_held"]
+    failures = [
+        f"{s['viewers'] - s['connected']} of {s['viewers']} viewers failed to connect"
+        for s in report["steps"]
+        if s["connected"] < s["viewers"]
+    ]
+    failed = f" ({'; '.join(failures)})" if failures else ""
     print(
         f"{', '.join(report['config']['urls'])}: most viewers held at 30 fps: "
-        f"{held if held else 'none'}",
+        f"{held if held else 'none'}{failed}",
         file=sys.stderr,
     )
     if args.json is not None:
         write_json(report, args.json)
+        print(f"wrote {args.json}", file=sys.stderr)
     if args.plot is not None:
-        write_plot(report, args.plot)
+        print(f"wrote {write_plot(report, args.plot)}", file=sys.stderr)
     return 0

@@ -226,7 +226,12 @@ def _print_info(result: dict[str, Any], reader: FapReader) -> None:
 
 
 def convert_command(args: argparse.Namespace) -> int:
-    """``facecast fap convert``: write IN in the standard form to OUT."""
+    """``facecast fap convert``: write IN in the standard form to OUT (never IN itself)."""
+    from client.outputs import refuse_overwriting_inputs
+
+    # Converting in place would replace the original (quirks, VREng scale, its exact text)
+    # with no way back; the user must pick another name and rename on purpose.
+    refuse_overwriting_inputs(args.output, {"the input file": args.input})
     source = _source(args.input)
     # The header needs the exact frame count before the first frame. A file is read twice
     # (count, then write) so memory stays constant; stdin can be read only once, so its
@@ -265,7 +270,7 @@ def _reread(args: argparse.Namespace, source: str) -> Iterator[FapFrame]:
 
 def _write_file(out: Path, frames: Iterable[FapFrame], fps: float, name: str, count: int) -> None:
     # Write beside the target and rename at the end, so a failure half-way leaves no
-    # truncated output (and converting a file onto itself is safe).
+    # truncated output.
     fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
     try:
         # mkstemp makes the file private (0600); give the result ordinary permissions.

@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from client.errors import ClientError, TrackingError
+from client.outputs import refuse_overwriting_inputs
 
 
 def register(subparsers: Any) -> None:
@@ -79,8 +80,15 @@ def track_command(args: argparse.Namespace) -> int:
 
     if args.url is not None and not args.session:
         raise TrackingError("--url needs --session SESSION (the session to animate)")
+    if args.url is not None:
+        from client.source import check_url
+
+        check_url(args.url)  # before the tracking, which can take a while
     if args.fps is not None and not args.fps > 0:
         raise TrackingError(f"--fps {args.fps} must be a positive frame rate")
+    refuse_overwriting_inputs(
+        args.out, {"the input file": args.input, "the --map file": args.map}, "--out"
+    )
     track = read_track(args.kind, args.input, args.map)
     result = track_faps(track, neutral=args.neutral, method=args.method, progress=_progress)
     for line in result.summary.lines():

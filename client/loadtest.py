@@ -17,6 +17,9 @@ memory (psutil on the pid when self-hosted, else ``/metrics``).
 median delivered fps >= 29.5, p99 latency <= ``--max-p99-ms`` (default 100 ms) and at least 99 %
 of the viewers connected. The ramp stops after two consecutive steps that are not held (one
 miss may be noise on a shared machine); the report's ``max_viewers_held`` is the largest held.
+A first step in which no viewer connects (:class:`ConnectError`) or no frame arrives
+(:class:`ClientError`) ends the test: its figures would all be zeros, which read like a server
+too slow rather than the setup error they are.
 
 Sessions other than the built-in demo (which the server animates itself at 30 fps) get
 ``--sources`` synthetic sources paced at 30 fps by this process; with M > 1 sources the sessions
@@ -60,7 +63,7 @@ from urllib.parse import urlsplit
 
 import numpy as np
 
-from .errors import ClientError
+from .errors import ClientError, ConnectError
 from .loadtest_worker import (
     MAX_VIEWERS_PER_WORKER,
     WorkerConfig,
@@ -68,7 +71,7 @@ from .loadtest_worker import (
     run_worker,
 )
 from .pacing import Pacer
-from .source import SourceClient, http_base, synthetic_frame
+from .source import SourceClient, check_url, http_base, synthetic_frame
 
 log = logging.getLogger(__name__)
 
@@ -145,8 +148,13 @@ class LoadtestConfig:
 
 
 def check_loopback(url: str) -> None:
-    """Refuse any URL whose host is not loopback: a load test must never leave the machine."""
-    host = urlsplit(url).hostname
+    """Refuse any URL whose host is not loopback: a load test must never leave the machine.
+
+    Raises:
+        ConnectError: not a ws(s)/http(s) URL with a host and a valid port.
+        ClientError: the host is not 127.0.0.1, localhost or ::1.
+    """
+    host = check_url(url).hostname
     if host not in LOOPBACK_HOSTS:
         raise ClientError(
             f"refusing to load-test {url!r}: only 127.0.0.1 / localhost / ::1 are allowed"
@@ -496,7 +504,12 @@ async def run_step(
                     raise ClientError(f"the load-test source failed: {task.exception()}")
             connected = sum(p["connected"] for p in latest.values())
             failed = sum(p["failed"] for p in latest.values())
-            if phase == "connecting" and (
+            if phase == "connecting" and failed >= viewers:
+                # Nobody connected: nothing to warm up or measure, collect the reasons now.
+                phase = "collecting"
+                stop.set()
+                final_deadline = now + 30.0
+            elif phase == "connecting" and (
                 connected + failed >= viewers or now > connect_deadline or len(errors)
             ):
                 phase = "warmup"
@@ -645,6 +658,10 @@ async def run_loadtest(cfg: LoadtestConfig, progress: Callable[[str], None]) -> 
             others.append((handle, await asyncio.to_thread(ServerProbe, handle)))
         for viewers in cfg.steps:
             step = await run_step(cfg, server, viewers, probe, progress, others)
+            if not steps:
+                # A first step that measured nothing is a setup error (wrong port, no source);
+                # a later one is a result (the server gave out) and stays in the report.
+                _check_step(step, cfg, server.url)
             steps.append(step)
             lat = step["latency_ms"]
             progress(
@@ -685,15 +702,70 @@ async def run_loadtest(cfg: LoadtestConfig, progress: Callable[[str], None]) -> 
     }
 
 
+def first_failure(step: dict[str, Any]) -> str:
+    """The most common viewer error of a step (or a worker's own error), for a message."""
+    for worker in step["workers"]:
+        for reason in worker["errors"]:
+            return str(reason)
+    errors = step.get("errors") or []
+    return str(errors[0]) if errors else "no reason reported"
+
+
+def _check_step(step: dict[str, Any], cfg: LoadtestConfig, url: str) -> None:
+    """Raise when a step measured nothing: a report of zeros would pass for a slow server.
+
+    Raises:
+        ConnectError: no viewer connected (server down, wrong port, refused every viewer).
+        ClientError: viewers connected but not one frame arrived (no source on the session).
+    """
+    viewers = step["viewers"]
+    where = ", ".join(cfg.urls) if cfg.urls else url
+    if step["connected"] == 0:
+        raise ConnectError(f"0/{viewers} viewers connected to {where}: {first_failure(step)}")
+    if step["frames"] == 0:
+        hint = (
+            "start a source on it, or let the load test drive it with --sources 1"
+            if cfg.source_count == 0
+            else "check the server log"
+        )
+        raise ClientError(
+            f"{step['connected']}/{viewers} viewers connected to {where} but no frame of "
+            f"session {cfg.session!r} arrived in {cfg.seconds:g} s: {hint}"
+        )
+
+
 def _ms(value: float | None) -> str:
     return "-" if value is None else f"{value:.1f}ms"
 
 
-def write_plot(report: dict[str, Any], path: Path) -> None:
-    """PNG: delivered fps and latency percentiles against viewers (matplotlib, Agg)."""
+def plot_path(path: Path) -> Path:
+    """Where :func:`write_plot` writes ``path``: as given, or with ``.png`` when it has no suffix.
+
+    Raises:
+        ClientError: a suffix matplotlib cannot write (checked before a long run, not after).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    path = path if path.suffix else path.with_name(path.name + ".png")
+    formats = FigureCanvasBase.get_supported_filetypes()
+    if path.suffix[1:].lower() not in formats:
+        raise ClientError(
+            f"--plot {path}: matplotlib cannot write {path.suffix} files; use one of "
+            f"{', '.join('.' + f for f in sorted(formats))}"
+        )
+    return path
+
+
+def write_plot(report: dict[str, Any], path: Path) -> Path:
+    """Delivered fps and latency percentiles against viewers (matplotlib, Agg).
+
+    The format follows the suffix (``.png``, ``.svg``, ``.pdf`` ...); a path without one gets
+    ``.png`` (:func:`plot_path`). Returns the path written.
+    """
+    path = plot_path(path)
     import matplotlib.pyplot as plt
 
     steps = report["steps"]
@@ -719,8 +791,9 @@ def write_plot(report: dict[str, Any], path: Path) -> None:
     fig.suptitle(f"facecast load test — held at 30 fps: {held if held else 'none'}")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
+    fig.savefig(path, dpi=100, format=path.suffix[1:].lower())
     plt.close(fig)
+    return path
 
 
 def write_json(report: dict[str, Any], path: Path) -> None:

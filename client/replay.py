@@ -25,6 +25,9 @@ from .pacing import Pacer, PacerStats
 from .source import SourceClient
 
 MAX_FAP_BYTES = 256 * 1024 * 1024
+MIN_SPEED = 0.01
+"""Slowest playback: 100× slower than the file. Below it a frame may wait for days (the pacer
+would sleep until its deadline), which looks exactly like a hang."""
 MAX_SPEED = 100.0
 
 
@@ -100,15 +103,15 @@ async def replay(
         frames: the frames to send, in order (non-empty).
         fps: the file's frame rate.
         client: a connected source, or None to pace without sending (dry run).
-        speed: playback speed factor in (0, 100].
+        speed: playback speed factor in [MIN_SPEED, MAX_SPEED] (0.01..100).
         loop: start over after the last frame (needs ``max_frames`` or runs until cancelled).
         max_frames: stop after this many frames (None: one pass, or forever with ``loop``).
         progress: called about every ``progress_interval`` seconds.
     """
     if not frames:
         raise ClientError("nothing to replay: no frames")
-    if not 0 < speed <= MAX_SPEED:
-        raise ClientError(f"--speed must be in (0, {MAX_SPEED:g}], got {speed}")
+    if not MIN_SPEED <= speed <= MAX_SPEED:
+        raise ClientError(f"--speed must be in {MIN_SPEED:g}..{MAX_SPEED:g}, got {speed:g}")
     if max_frames is not None and max_frames < 1:
         raise ClientError(f"--frames must be >= 1, got {max_frames}")
     total = max_frames if max_frames is not None else (None if loop else len(frames))

@@ -33,7 +33,7 @@ from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from types import TracebackType
 from typing import Self
-from urllib.parse import urlsplit, urlunsplit
+from urllib.parse import SplitResult, urlsplit, urlunsplit
 
 from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidStatus
@@ -108,10 +108,39 @@ class ServerRefused(ConnectError):
             if close_code is not None
             else "refused"
         )
+        # 1008 also means "no such mesh" or "too fast": the token hint only where a credential
+        # is what failed (the server's auth refusals all name the token).
         hint = ""
-        if close_code == CloseCode.POLICY_VIOLATION or http_status in (401, 403):
+        if http_status in (401, 403) or (
+            close_code == CloseCode.POLICY_VIOLATION and "token" in reason.lower()
+        ):
             hint = " (check --token / the server's auth settings)"
         super().__init__(f"{url}: server refused the connection ({what}): {reason}{hint}")
+
+
+URL_SCHEMES = frozenset({"ws", "wss", "http", "https"})
+
+
+def check_url(url: str) -> SplitResult:
+    """``url`` split, once it is known to be a ws(s)/http(s) URL with a host and a valid port.
+
+    Checked here rather than left to the connect, because ``urllib`` only rejects a bad port
+    when ``.port`` is first read (deep inside the handshake) and then with a bare ValueError.
+
+    Raises:
+        ConnectError: another scheme, no host, or a port that is not a number in 1..65535.
+    """
+    parts = urlsplit(url)
+    if parts.scheme not in URL_SCHEMES or not parts.hostname:
+        raise ConnectError(f"{url!r} is not a ws:// or http:// URL with a host")
+    try:
+        port = parts.port
+    except ValueError:
+        port = 0
+    if port == 0:
+        shown = parts.netloc.rpartition(":")[2]
+        raise ConnectError(f"{url}: port must be 1..65535, got {shown!r}")
+    return parts
 
 
 def endpoint_url(url: str, role: str) -> str:
@@ -119,10 +148,8 @@ def endpoint_url(url: str, role: str) -> str:
 
     Accepts a server base (``ws://host:port``, ``http://host:port/``) or the full endpoint.
     """
-    parts = urlsplit(url)
-    scheme = {"http": "ws", "https": "wss", "ws": "ws", "wss": "wss"}.get(parts.scheme)
-    if scheme is None or not parts.netloc:
-        raise ConnectError(f"{url!r} is not a ws:// or http:// URL with a host")
+    parts = check_url(url)
+    scheme = {"http": "ws", "https": "wss", "ws": "ws", "wss": "wss"}[parts.scheme]
     path = parts.path.rstrip("/")
     if not path.endswith(f"/ws/{role}"):
         path = f"{path}/ws/{role}"
@@ -131,10 +158,8 @@ def endpoint_url(url: str, role: str) -> str:
 
 def http_base(url: str) -> str:
     """The ``http(s)://host:port`` base of a ws or http URL (for the REST endpoints)."""
-    parts = urlsplit(url)
-    scheme = {"ws": "http", "wss": "https", "http": "http", "https": "https"}.get(parts.scheme)
-    if scheme is None or not parts.netloc:
-        raise ConnectError(f"{url!r} is not a ws:// or http:// URL with a host")
+    parts = check_url(url)
+    scheme = {"ws": "http", "wss": "https", "http": "http", "https": "https"}[parts.scheme]
     return urlunsplit((scheme, parts.netloc, "", "", ""))
 
 

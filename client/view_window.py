@@ -36,6 +36,8 @@ log = logging.getLogger(__name__)
 
 MAX_HEADLESS_FRAMES = 100_000
 MAX_WAIT_SECONDS = 600.0
+MIN_IMAGE_SIZE = 16
+MAX_IMAGE_SIZE = 4096
 
 
 class SoftwareRenderer:
@@ -74,8 +76,13 @@ class SoftwareRenderer:
             raise ValueError(f"neutral vertices must be (V, 3), got {base.shape}")
         if len(tri) and (tri.min() < 0 or tri.max() >= len(base)):
             raise ValueError(f"triangle indices must be in 0..{len(base) - 1}")
-        if not 16 <= width <= 4096 or not 16 <= height <= 4096:
-            raise ValueError(f"image size must be 16..4096 pixels, got {width}×{height}")
+        if not (
+            MIN_IMAGE_SIZE <= width <= MAX_IMAGE_SIZE and MIN_IMAGE_SIZE <= height <= MAX_IMAGE_SIZE
+        ):
+            raise ValueError(
+                f"image size must be {MIN_IMAGE_SIZE}..{MAX_IMAGE_SIZE} pixels, "
+                f"got {width}×{height}"
+            )
         self.triangles = tri
         self.vertex_count = len(base)
         self.width = width
@@ -287,6 +294,12 @@ def _pose(geometry: Geometry, update: ViewerUpdate | None) -> NDArray[np.float32
     return geometry.vertices + update.deltas
 
 
+def check_image_size(size: int) -> None:
+    """Refuse an image size the renderer cannot take, before any connection is made."""
+    if not MIN_IMAGE_SIZE <= size <= MAX_IMAGE_SIZE:
+        raise ClientError(f"--size must be {MIN_IMAGE_SIZE}..{MAX_IMAGE_SIZE} pixels, got {size}")
+
+
 async def run_headless(
     url: str,
     session: str,
@@ -312,6 +325,7 @@ async def run_headless(
     """
     if not 0 <= frames <= MAX_HEADLESS_FRAMES:
         raise ClientError(f"--frames must be in 0..{MAX_HEADLESS_FRAMES}, got {frames}")
+    check_image_size(size)
     wait = min(max(wait, 0.1), MAX_WAIT_SECONDS)
     meter = RateMeter(window=MAX_WAIT_SECONDS)
     async with ViewerClient(url, session, mesh, codec, token, compact=compact) as viewer:
@@ -452,6 +466,7 @@ def run_window(
     tests under Xvfb); ``snapshot`` saves the window's pixels as read back from GL on exit (the
     rendered image with the text drawn over it, if the GL cannot be read back).
     """
+    check_image_size(size)
     pyglet = _import_pyglet()
     shared = _Shared()
     loop = asyncio.new_event_loop()

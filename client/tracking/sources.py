@@ -177,6 +177,11 @@ class MarkerMap:
             data = json.loads(p.read_text(encoding="utf-8"))
         except OSError as exc:
             raise TrackingError(f"{p}: cannot read the marker map: {exc.strerror}") from None
+        except UnicodeDecodeError:
+            raise TrackingError(
+                f"{p}: not a text (UTF-8 JSON) map file; --map takes a marker map such as "
+                '{"markers": {"LABEL": "8.3", ...}, "head": [...], "units": "mm"}'
+            ) from None
         except json.JSONDecodeError as exc:
             raise TrackingError(f"{p}:{exc.lineno}: not valid JSON: {exc.msg}") from None
         return cls.from_json(data, str(p))
@@ -226,6 +231,11 @@ class LandmarkMap:
             text = p.read_text(encoding="utf-8")
         except OSError as exc:
             raise TrackingError(f"{p}: cannot read the landmark map: {exc.strerror}") from None
+        except UnicodeDecodeError:
+            raise TrackingError(
+                f"{p}: not a text (UTF-8 JSON/TSV) map file; --map takes a landmark TSV like "
+                "the shipped ones (fp<TAB>landmark) or a marker-map JSON"
+            ) from None
         if p.suffix.lower() == ".json":
             try:
                 data = json.loads(text)
@@ -407,9 +417,33 @@ def read_c3d(path: str | Path, marker_map: MarkerMap) -> Track:
 # MediaPipe
 
 
+_ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")  # a zip's first entry, or an empty archive
+# What the file probably is, by extension, and the command that reads it.
+_OTHER_KINDS = {".csv": "openface", ".c3d": "c3d"}
+
+
+def _check_npz(p: Path) -> None:
+    """Refuse a file that is not a zip archive before numpy guesses it is a pickle."""
+    try:
+        with p.open("rb") as fh:
+            magic = fh.read(4)
+    except OSError as exc:
+        raise TrackingError(f"{p}: cannot read the MediaPipe track: {exc.strerror}") from None
+    if magic in _ZIP_MAGIC:
+        return
+    kind = _OTHER_KINDS.get(p.suffix.lower())
+    hint = f" (for a {p.suffix} file use `facecast track {kind}`)" if kind else ""
+    what = "an empty file" if not magic else "not an .npz archive"
+    raise TrackingError(
+        f"{p}: {what}; expected a MediaPipe FaceMesh track (an .npz with landmarks, fps, "
+        f"width, height){hint}"
+    )
+
+
 def read_mediapipe(path: str | Path, landmark_map: LandmarkMap | None = None) -> Track:
     """A MediaPipe Face Mesh ``.npz`` track (see the module doc)."""
     p = Path(path)
+    _check_npz(p)
     try:
         with np.load(p, allow_pickle=False) as npz:
             missing = [k for k in ("landmarks", "fps", "width", "height") if k not in npz.files]
@@ -423,8 +457,13 @@ def read_mediapipe(path: str | Path, landmark_map: LandmarkMap | None = None) ->
             width, height = float(npz["width"]), float(npz["height"])
     except OSError as exc:
         raise TrackingError(f"{p}: cannot read the MediaPipe track: {exc}") from None
-    except (ValueError, EOFError, zipfile.BadZipFile) as exc:  # not an npz, truncated, pickled
-        raise TrackingError(f"{p}: not a numpy .npz without pickled objects ({exc})") from None
+    except (EOFError, zipfile.BadZipFile) as exc:
+        raise TrackingError(f"{p}: a damaged or truncated .npz archive ({exc})") from None
+    except ValueError as exc:  # np.load refuses object arrays without allow_pickle
+        raise TrackingError(
+            f"{p}: the .npz holds pickled (object) arrays, which are not loaded for safety; "
+            f"save landmarks, fps, width and height as numeric arrays ({exc})"
+        ) from None
     if raw.ndim != 3 or raw.shape[2] != 3 or raw.shape[1] < 468:
         raise TrackingError(f"{p}: landmarks must be frames x 468 (or 478) x 3, got {raw.shape}")
     if not (fps > 0 and width > 0 and height > 0):

@@ -120,15 +120,35 @@ def test_convert_normalises_and_reports(
     assert list(tmp_path.iterdir()) == [out_path]  # no temporary file left behind
 
 
-def test_convert_in_place_and_name(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+def test_convert_name(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     path = tmp_path / "x.fap"
     path.write_bytes((DATA / "crlf.fap").read_bytes())
-    code, _, err = _run(capsys, "fap", "convert", "--name", "renamed here", str(path), str(path))
+    out_path = tmp_path / "y.fap"
+    code, _, err = _run(
+        capsys, "fap", "convert", "--name", "renamed here", str(path), str(out_path)
+    )
     assert code == 0
     assert "[crlf]" in err
-    fap_file = read_fap(path.read_bytes(), strict=True)
+    fap_file = read_fap(out_path.read_bytes(), strict=True)
     assert fap_file.header.name == "renamed_here"
     assert len(fap_file.frames) == 2
+
+
+def test_convert_refuses_to_overwrite_its_input(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    original = (DATA / "crlf.fap").read_bytes()
+    path = tmp_path / "x.fap"
+    path.write_bytes(original)
+    link = tmp_path / "link.fap"
+    link.symlink_to(path)
+    for out in (str(path), str(tmp_path / "." / "x.fap"), str(link)):
+        code, _, err = _run(capsys, "fap", "convert", str(path), out)
+        assert code == 1
+        assert err.startswith(f"facecast fap convert: error: {out}: is the input file")
+        assert "choose another output" in err
+        assert path.read_bytes() == original
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["link.fap", "x.fap"]
 
 
 def test_convert_strict_leaves_no_output(
