@@ -29,6 +29,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .errors import BenchError
+
 DEFAULT_FAP_DIR = Path("..") / "shared" / "realdata" / "fap"
 GOAL_BYTES = 2048
 
@@ -57,7 +59,13 @@ def register_bench(subparsers: argparse._SubParsersAction[argparse.ArgumentParse
 
 def _handler(args: argparse.Namespace) -> int:
     from .cli_bench import write_report
+    from .cli_paths import check_output
 
+    if args.json:
+        fap_files = (
+            [] if args.synthetic or not args.fap_dir.is_dir() else args.fap_dir.rglob("*.fap")
+        )
+        check_output("--json", args.json, (("a .fap input", f) for f in fap_files), BenchError)
     write_report(run(args), args.json)
     return 0
 
@@ -74,7 +82,7 @@ def _real_deltas(
     face = Face.demo()
     files = sorted(fap_dir.rglob("*.fap")) if fap_dir.is_dir() else []
     if not files:
-        raise FileNotFoundError(
+        raise BenchError(
             f"no .fap files under {fap_dir}: pass --fap-dir, or --synthetic to run without data"
         )
     frames = []
@@ -211,21 +219,35 @@ def _time_per_frame(fn: Callable[[Any], Any], inputs: list[Any], repeat: int) ->
     return best
 
 
+def check_args(args: argparse.Namespace) -> None:
+    """Raise :class:`~server.errors.BenchError` unless ``--max-frames`` and ``--repeat`` are
+    at least 1."""
+    for option in ("max_frames", "repeat"):
+        value = getattr(args, option)
+        if value < 1:
+            raise BenchError(f"--{option.replace('_', '-')} {value}: must be at least 1")
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """Measure every codec on the same frames; returns the JSON-ready report."""
     from protocol.codecs import step_for
     from protocol.frame import FapFrame
     from protocol.messages import Codec, DeltaFrame, FapMessage, encode
 
+    check_args(args)
     quick = bool(getattr(args, "quick", False))
     max_frames = min(args.max_frames, 300) if quick else args.max_frames
-    repeat = 2 if quick else max(1, args.repeat)
+    repeat = 2 if quick else args.repeat
     if args.synthetic:
         deltas, diag, info = _synthetic_deltas(max_frames)
     else:
         deltas, diag, info = _real_deltas(args.fap_dir, max_frames)
     if len(deltas) == 0:
-        raise ValueError("no frames to measure")
+        raise BenchError(
+            f"no frames to measure: the .fap files under {args.fap_dir} have no frames "
+            f"(skipped: {', '.join(info.get('skipped', {})) or 'none'}); pass another "
+            "--fap-dir, or --synthetic"
+        )
     frames = list(deltas)
     vertices = int(deltas.shape[1])
     step = step_for(diag)

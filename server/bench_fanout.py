@@ -65,6 +65,8 @@ FULL_SESSIONS = (8, 16, 24, 32, 48, 64, 96, 128, 192, 250)
 QUICK_SESSIONS = (4, 8)
 MAX_VIEWERS = 4000
 MAX_SESSIONS = 250
+MAX_PROCESSES = 64
+"""Load-generator processes at most: far beyond what one machine's cores can drive."""
 """The hub holds at most 256 sessions per process (``Hub.max_sessions``)."""
 TEN_K = 10_000
 SESSION_CODECS = ("f32", "q16", "q16z", "compact")
@@ -634,19 +636,46 @@ def _line(s: dict[str, Any]) -> str:
 
 
 # --- the benchmark ---------------------------------------------------------------------------
-async def _run(args: argparse.Namespace, progress: Progress) -> dict[str, Any]:
+@dataclass(frozen=True)
+class Plan:
+    """The checked run parameters: viewer counts, session counts, window seconds."""
+
+    steps: tuple[int, ...]
+    sessions: tuple[int, ...]
+    seconds: float
+
+
+def check_args(args: argparse.Namespace) -> Plan:
+    """The run's plan from ``args``, or :class:`~server.errors.BenchError` naming the option
+    that is out of range (checked before any server or load process starts)."""
+    from .errors import BenchError
+
     quick = bool(args.quick)
     steps = tuple(args.steps or (QUICK_STEPS if quick else FULL_STEPS))
     sessions_steps = tuple(args.sessions or (QUICK_SESSIONS if quick else FULL_SESSIONS))
-    seconds = float(args.seconds or (3.0 if quick else 8.0))
+    seconds = float(args.seconds) if args.seconds is not None else (3.0 if quick else 8.0)
     if any(v > MAX_VIEWERS for v in steps):
-        raise ValueError(f"at most {MAX_VIEWERS} viewers per step")
+        raise BenchError(f"--steps {','.join(map(str, steps))}: at most {MAX_VIEWERS} per step")
     if any(s > MAX_SESSIONS for s in sessions_steps):
-        raise ValueError(f"at most {MAX_SESSIONS} sessions (the hub's limit is 256)")
+        raise BenchError(
+            f"--sessions {','.join(map(str, sessions_steps))}: at most {MAX_SESSIONS} "
+            "(the hub's limit is 256)"
+        )
     if not 1 <= args.latency_viewers <= MAX_VIEWERS:
-        raise ValueError(f"--latency-viewers must be in 1..{MAX_VIEWERS}")
-    if not 0.5 <= seconds <= 120.0:
-        raise ValueError("--seconds must be in 0.5..120")
+        raise BenchError(f"--latency-viewers {args.latency_viewers}: must be in 1..{MAX_VIEWERS}")
+    if not 0.5 <= seconds <= 120.0:  # also rejects nan
+        raise BenchError(f"--seconds {seconds:g}: must be in 0.5..120")
+    if not 0.0 <= args.warmup <= 60.0:
+        raise BenchError(f"--warmup {args.warmup:g}: must be in 0..60 seconds")
+    if args.processes is not None and not 1 <= args.processes <= MAX_PROCESSES:
+        raise BenchError(f"--processes {args.processes}: must be in 1..{MAX_PROCESSES}")
+    return Plan(steps, sessions_steps, seconds)
+
+
+async def _run(args: argparse.Namespace, progress: Progress) -> dict[str, Any]:
+    quick = bool(args.quick)
+    plan_args = check_args(args)
+    steps, sessions_steps, seconds = plan_args.steps, plan_args.sessions, plan_args.seconds
     notes: list[str] = [
         "one machine: source stamps and viewer receipt both read time.time() on the same clock",
         "server CPU = psutil user+system seconds of the server process (all threads) over the "
@@ -966,4 +995,5 @@ def _session_row(s: dict[str, Any], ref: dict[str, Any] | None) -> dict[str, Any
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """The fan-out report (see the module docstring); progress goes to stderr."""
+    check_args(args)  # before the event loop and any process starts
     return asyncio.run(_run(args, _progress))

@@ -471,9 +471,17 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
     track_path = Path(args.track) if args.track else _default_track()
     if not track_path.is_file():
-        raise FileNotFoundError(f"track file {track_path} not found (pass --track FILE.npz)")
+        raise BenchError(f"track file {track_path} not found (pass --track FILE.npz)")
+    plot = plot_path(args.plot) if args.plot else None
     track = load_mediapipe_track(track_path)
     print(f"fidelity: {track_path.name}: {len(track.points)} frames", file=sys.stderr)
+    fit = None
+    if args.fit_track:
+        fit = load_mediapipe_track(Path(args.fit_track))
+        check_usable_frames(fit, MIN_FIT_FRAMES, "fit")
+        check_usable_frames(track, MIN_SCORED_FRAMES, "score")
+    else:
+        check_usable_frames(track, MIN_FIT_FRAMES + MIN_SCORED_FRAMES, "fit and score")
     faces = {mode: Face.demo(mode=mode) for mode in ("faithful", "robust", "continuous")}
     face = faces["robust"]
     neutral = np.asarray(face.neutral, dtype=np.float64)
@@ -487,8 +495,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     ipd = float(np.linalg.norm(left_pupil - right_pupil))
     regions = _regions(neutral, fp_vertices, face.feature_points)
 
-    if args.fit_track:
-        fit = load_mediapipe_track(Path(args.fit_track))
+    if fit is not None:
         fit_truth, _ = aligned_displacements(fit, neutral, _neutral(fit, None)[0])
         scored = truth
         fit_note = f"fitted on {Path(args.fit_track).name}, scored on {track_path.name}"
@@ -583,9 +590,51 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             row["init_ms"] = 1000.0 * w.timings["total"]
             variants.append(row)
         report["variants"] = variants
-    if args.plot:
-        _plot(results, Path(args.plot))
+    if plot is not None:
+        _plot(results, plot)
     return report
+
+
+MIN_FIT_FRAMES = 2
+"""Frames the fitted bounds learn from: with one, every FP moves in one fixed proportion."""
+MIN_SCORED_FRAMES = 2
+"""Frames every deformer is scored on (p95 and per-region figures of one frame are noise)."""
+
+
+def check_usable_frames(track: Track, need: int, purpose: str) -> None:
+    """Raise :class:`BenchError` unless ``track`` has ``need`` frames with a face besides the
+    neutral one (the frames the fidelity figures are computed from)."""
+    faces = int(np.count_nonzero(track.valid))
+    if faces == 0:
+        raise BenchError(f"{track.source}: no frame has a face (of {len(track.points)})")
+    usable = faces - 1
+    if usable < need:
+        raise BenchError(
+            f"{track.source}: {usable} usable frame(s) (with a face, besides the neutral) of "
+            f"{len(track.points)}; need at least {need} to {purpose} on: pass a longer track"
+        )
+
+
+def plot_path(given: str | Path) -> Path:
+    """Where ``--plot`` really writes: ``.png`` added when the name has no extension (as
+    matplotlib would), refused when matplotlib cannot write its format or it is a directory."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    path = Path(given)
+    if path.is_dir():
+        raise BenchError(f"--plot {path} is a directory; give a file name such as errors.png")
+    if not path.suffix:
+        path = path.with_name(path.name + ".png")
+    formats = Figure().canvas.get_supported_filetypes()
+    if path.suffix[1:].lower() not in formats:
+        raise BenchError(
+            f"--plot {path}: {path.suffix!r} is not an image format matplotlib writes; "
+            f"use one of {', '.join('.' + f for f in sorted(formats))}"
+        )
+    return path
 
 
 def _plot(results: list[dict[str, Any]], out: Path) -> None:
@@ -630,6 +679,13 @@ def register_bench(subparsers: argparse._SubParsersAction[argparse.ArgumentParse
 
 def _main(args: argparse.Namespace) -> int:
     from .cli_bench import write_report
+    from .cli_paths import check_output
 
+    track = args.track or str(_default_track())
+    inputs = (("the track", track), ("the fit track", args.fit_track))
+    if args.json:
+        check_output("--json", args.json, inputs, BenchError)
+    if args.plot:
+        check_output("--plot", plot_path(args.plot), inputs, BenchError)
     write_report(run(args), args.json)
     return 0

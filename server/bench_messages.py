@@ -199,14 +199,25 @@ def _row(
     return row
 
 
+def check_args(args: argparse.Namespace) -> None:
+    """Raise :class:`~server.errors.BenchError` unless every count is at least 1."""
+    from .errors import BenchError
+
+    for option in ("iterations", "repeat", "frames"):
+        value = getattr(args, option)
+        if value < 1:
+            raise BenchError(f"--{option} {value}: must be at least 1")
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """Time decode/encode of every hot-path message kind; returns the JSON-ready report."""
     from protocol.messages import Codec, DeltaFrame, FapMessage
 
+    check_args(args)
     quick = bool(getattr(args, "quick", False))
-    iterations = min(args.iterations, 2_000) if quick else max(1, args.iterations)
-    repeat = min(args.repeat, 3) if quick else max(1, args.repeat)
-    count = min(args.frames, 16) if quick else max(1, args.frames)
+    iterations = min(args.iterations, 2_000) if quick else args.iterations
+    repeat = min(args.repeat, 3) if quick else args.repeat
+    count = min(args.frames, 16) if quick else args.frames
     print(
         f"messages bench: {iterations} calls × {repeat} passes per figure, {count} frames each",
         file=sys.stderr,

@@ -26,6 +26,10 @@ COMMAND_MODULES: tuple[str, ...] = (
     "server.cli_bench",  # bench ...
 )
 
+# Commands whose actions are subparsers that do not name themselves in ``command`` (as
+# ``fap info`` does with ``set_defaults(command=...)``): the attribute holding the action.
+ACTION_DESTS: dict[str, str] = {"fdp": "fdp_command", "bench": "bench"}
+
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -37,6 +41,13 @@ def build_parser() -> argparse.ArgumentParser:
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(sub)
     return parser
+
+
+def command_label(args: argparse.Namespace) -> str:
+    """The command as typed, for error lines: ``fdp check``, ``bench codec``, ``weights``."""
+    label = str(args.command)
+    action = getattr(args, ACTION_DESTS.get(label, ""), None)
+    return f"{label} {action}" if isinstance(action, str) and action else label
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -73,7 +84,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         except ImportError:
             pass
         if isinstance(exc, ProtocolError | ServerError | client_error | OSError):
-            print(f"facecast {args.command}: error: {exc}", file=sys.stderr)
+            print(f"facecast {command_label(args)}: error: {exc}", file=sys.stderr)
             return 1
         raise
     return int(result or 0)

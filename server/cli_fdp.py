@@ -89,9 +89,14 @@ def _check(args: argparse.Namespace) -> int:
 
 
 def _import(args: argparse.Namespace) -> int:
+    from .cli_paths import check_output
+    from .errors import FdpError
     from .fdp import detach_far_points, resolve_fdp, save_fdp
     from .fdp_formats import parse_fdp_file
 
+    mesh_input = None if args.mesh == DEMO else args.mesh
+    inputs = [("the FDP", args.input), ("the mesh", mesh_input)]
+    check_output("--out", args.out, inputs, FdpError)
     raw = parse_fdp_file(args.input)
     mesh = _load_mesh(args.mesh)
     _apply_point_options(raw, args.point)
@@ -118,12 +123,18 @@ def _apply_point_options(raw: Any, options: list[str]) -> None:
 
     for option in options:
         label, sep, vertex = option.partition("=")
-        try:
-            key = FeaturePoint.parse(label)
-            index = int(vertex)
-        except (TableError, ValueError) as exc:
-            raise FdpError(f"--point {option!r}: expected FP=VERTEX, e.g. 9.15=2151") from exc
-        if not sep:
+        if not sep or not label.strip() or not vertex.strip():
             raise FdpError(f"--point {option!r}: expected FP=VERTEX, e.g. 9.15=2151")
+        try:
+            key = FeaturePoint.parse(label.strip())
+        except TableError as exc:  # names the label and the valid range
+            raise FdpError(f"--point {option!r}: {exc}") from None
+        try:
+            index = int(vertex)
+        except ValueError:
+            raise FdpError(
+                f"--point {option!r}: vertex {vertex!r} is not a whole number; "
+                "give a 0-based vertex index, e.g. 9.15=2151"
+            ) from None
         raw.points = [p for p in raw.points if p.fp != key]
         raw.points.append(RawPoint(fp=key, vertex=index, item=f"--point {option}"))

@@ -19,6 +19,8 @@ from typing import Any
 
 DEMO = "demo"
 MODES = ("faithful", "robust", "continuous")
+MIN_MORPH_TARGETS = 3
+"""A similarity alignment (and so the morph) needs three feature points on both faces."""
 
 
 def register(subparsers: Any) -> None:
@@ -38,25 +40,66 @@ def register(subparsers: Any) -> None:
     m.add_argument("generic", help=f"generic mesh file or {DEMO!r}")
     m.add_argument("--fdp", help="the generic mesh's FDP (demo: optional)")
     m.add_argument("--target", required=True, help="FDP file giving target FP positions")
-    m.add_argument("--target-mesh", help="mesh to resolve the target's vertex references")
+    m.add_argument(
+        "--target-mesh", help=f"mesh to resolve the target's vertex references, or {DEMO!r}"
+    )
     m.add_argument("--mode", choices=MODES, default="robust")
-    m.add_argument("--out", required=True, help="output mesh (.obj/.ply/.glb)")
+    m.add_argument("--out", required=True, help="output mesh (.obj/.ply/.glb/.gltf/.stl)")
     m.set_defaults(func=_morph)
+
+
+def _input(spec: str | None) -> str | None:
+    """A path the command reads, or None for the built-in demo (nothing to overwrite)."""
+    return None if spec is None or spec == DEMO else spec
+
+
+def _load_mesh(spec: str) -> Any:
+    if spec == DEMO:
+        from .demo import demo_mesh
+
+        return demo_mesh()
+    from .mesh import load_mesh
+
+    return load_mesh(spec)
+
+
+def _angle_limit(degrees: float | None) -> float:
+    """The eq. (1) limit in radians from ``--angle-limit`` in degrees (default 90)."""
+    import math
+
+    from .errors import WeightsError
+
+    if degrees is None:
+        return math.pi / 2
+    if not 0.0 < degrees <= 90.0:  # also rejects nan
+        raise WeightsError(
+            f"--angle-limit {degrees:g}°: must be in (0, 90] degrees (eq. 2 needs positive cosines)"
+        )
+    return math.radians(degrees)
+
+
+def _cache_dir(explicit: str | None) -> Path:
+    """The weights cache directory, refused up front when a file is in its place."""
+    from .cache import CACHE_ENV, default_cache_dir
+    from .errors import WeightsError
+
+    path = default_cache_dir(explicit)
+    if path.exists() and not path.is_dir():
+        given = f"--cache-dir {path}" if explicit is not None else f"${CACHE_ENV} {path}"
+        raise WeightsError(
+            f"{given} is a file, not a directory; point it at a directory (or use --no-cache)"
+        )
+    return path
 
 
 def _load(mesh_spec: str, fdp_path: str | None) -> tuple[Any, Any]:
     from .errors import FdpError
 
-    if mesh_spec == DEMO:
-        from .demo import demo_fdp, demo_mesh
+    mesh = _load_mesh(mesh_spec)
+    if mesh_spec == DEMO and fdp_path is None:
+        from .demo import demo_fdp
 
-        mesh = demo_mesh()
-        if fdp_path is None:
-            return mesh, demo_fdp(mesh)
-    else:
-        from .mesh import load_mesh
-
-        mesh = load_mesh(mesh_spec)
+        return mesh, demo_fdp(mesh)
     if fdp_path is None:
         raise FdpError(f"{mesh_spec}: --fdp FDP is required for a mesh file")
     from .fdp import load_fdp
@@ -90,10 +133,19 @@ class _Progress:
 def _weights(args: argparse.Namespace) -> int:
     import math
 
-    from .cache import default_cache_dir, entry_path, save_weights, weights_key
+    from .cache import entry_path, save_weights, weights_key
+    from .cli_paths import check_output
+    from .errors import WeightsError
     from .face import skin_triangles
     from .weights import Mode, WeightParams, compute_weights
 
+    # Everything the user typed is checked before the (possibly minutes-long) computation.
+    limit = _angle_limit(args.angle_limit)
+    cache_dir = None if args.no_cache else _cache_dir(args.cache_dir)
+    out = None
+    if args.out:
+        inputs = [("the mesh", _input(args.mesh)), ("the FDP", args.fdp)]
+        out = check_output("--out", args.out, inputs, WeightsError)
     started = time.perf_counter()
     mesh, fdp = _load(args.mesh, args.fdp)
     loaded = time.perf_counter()
@@ -101,7 +153,6 @@ def _weights(args: argparse.Namespace) -> int:
         f"{mesh.source}: {mesh.vertex_count} vertices, {len(fdp.points)} feature points",
         file=sys.stderr,
     )
-    limit = math.pi / 2 if args.angle_limit is None else math.radians(args.angle_limit)
     params = WeightParams(Mode.parse(args.mode), limit)
     import numpy as np
 
@@ -111,13 +162,13 @@ def _weights(args: argparse.Namespace) -> int:
     weights = compute_weights(mesh.vertices, skin, fps, masks, params, _Progress())
     key = weights_key(mesh.vertices, skin, fps, masks, params)
     written: list[str] = []
-    if not args.no_cache:
-        path = entry_path(default_cache_dir(args.cache_dir), key)
+    if cache_dir is not None:
+        path = entry_path(cache_dir, key)
         save_weights(path, key, weights)
         written.append(str(path))
-    if args.out:
-        save_weights(Path(args.out), key, weights)
-        written.append(args.out)
+    if out is not None:
+        save_weights(out, key, weights)
+        written.append(str(out))
     tables = weights.tables
     lengths = np.concatenate([t.row_lengths() for t in tables])
     summary = {
@@ -160,9 +211,7 @@ def _targets(args: argparse.Namespace) -> dict[Any, Any]:
                     f"{args.target}: {rp.item} gives a vertex, not a position; pass "
                     "--target-mesh MESH to resolve vertex references"
                 )
-            from .mesh import load_mesh
-
-            target_mesh = load_mesh(args.target_mesh)
+            target_mesh = _load_mesh(args.target_mesh)
         assert rp.vertex is not None
         if not 0 <= rp.vertex < target_mesh.vertex_count:
             raise FdpError(f"{args.target}: {rp.item}: vertex {rp.vertex} is out of range")
@@ -170,24 +219,52 @@ def _targets(args: argparse.Namespace) -> dict[Any, Any]:
     return out
 
 
+def _morph_output(args: argparse.Namespace) -> Path:
+    """``--out`` once it is known to be a new (or non-input) file of a format we write."""
+    from .cli_paths import check_output
+    from .errors import MeshError
+    from .mesh import MESH_SUFFIXES
+
+    inputs = [
+        ("the generic mesh", _input(args.generic)),
+        ("the generic FDP", args.fdp),
+        ("the target FDP", args.target),
+        ("the target mesh", _input(args.target_mesh)),
+    ]
+    out = check_output("--out", args.out, inputs, MeshError)
+    # the formats trimesh writes and load_mesh reads back (so `serve --mesh` takes the result)
+    if out.suffix.lower() not in MESH_SUFFIXES:
+        formats = ", ".join(MESH_SUFFIXES[:-1]) + " or " + MESH_SUFFIXES[-1]
+        kind = f"{out.suffix!r} is not a mesh format" if out.suffix else "no file extension"
+        raise MeshError(f"--out {out}: {kind}; write {formats}")
+    return out
+
+
 def _morph(args: argparse.Namespace) -> int:
     import trimesh
 
+    from .errors import FdpError
     from .morph import morph
 
+    out_path = _morph_output(args)
     mesh, fdp = _load(args.generic, args.fdp)
     targets = _targets(args)
+    if len(targets) < MIN_MORPH_TARGETS:
+        raise FdpError(
+            f"{args.target}: gives {len(targets)} feature point(s); the morph needs at least "
+            f"{MIN_MORPH_TARGETS} that the generic FDP also has"
+        )
     started = time.perf_counter()
-    result = morph(mesh, fdp, targets, mode=args.mode)
+    result = morph(mesh, fdp, targets, mode=args.mode, target_source=args.target)
     elapsed = time.perf_counter() - started
     out = trimesh.Trimesh(result.mesh.vertices, result.mesh.faces, process=False)
     if result.mesh.uvs is not None:
         out.visual = trimesh.visual.TextureVisuals(uv=result.mesh.uvs)  # type: ignore[no-untyped-call]
-    out.export(args.out)
+    out.export(str(out_path))
     print(
         json.dumps(
             {
-                "out": args.out,
+                "out": str(out_path),
                 "vertices": result.mesh.vertex_count,
                 "matched_feature_points": len(result.matched),
                 "unmatched_feature_points": len(fdp.points) - len(result.matched),

@@ -749,6 +749,10 @@ def parse_fdp_file(path: str | Path) -> RawFdp:
         text = p.read_text(encoding="utf-8-sig")
     except FileNotFoundError as exc:
         raise FdpError(f"{p}: no such FDP file") from exc
+    except IsADirectoryError as exc:
+        raise FdpError(
+            f"{p}: is a directory, not an FDP file; give the FDP file inside it"
+        ) from exc
     except UnicodeDecodeError as exc:
         raise FdpError(f"{p}: not a text file ({exc.reason} at byte {exc.start})") from exc
     try:

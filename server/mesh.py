@@ -300,6 +300,8 @@ def load_mesh(path: str | Path) -> Mesh:
 
     p = Path(path)
     src = str(p)
+    if p.is_dir():
+        raise MeshError(f"{src}: is a directory, not a mesh file; give the mesh file inside it")
     if not p.is_file():
         raise MeshError(f"{src}: no such mesh file")
     if p.suffix.lower() not in MESH_SUFFIXES:

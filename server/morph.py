@@ -92,17 +92,25 @@ def morph(
     targets: Mapping[FeaturePoint, NDArray[np.floating]],
     *,
     mode: str | Mode = Mode.ROBUST,
+    target_source: str = "the target",
 ) -> MorphResult:
-    """Reshape ``generic`` so that its FPs sit on ``targets`` (FP -> (3,) position)."""
+    """Reshape ``generic`` so that its FPs sit on ``targets`` (FP -> (3,) position).
+
+    ``target_source`` names where the targets came from (a file) in error messages.
+    """
     matched = tuple(fp for fp in fdp.points if fp in targets)
     if len(matched) < 3:
         raise FdpError(
-            f"{fdp.source}: only {len(matched)} feature points have a target; the morph needs "
-            "at least 3 shared between the generic FDP and the target"
+            f"{target_source}: only {len(matched)} of its {len(targets)} feature points are "
+            f"also in the generic FDP {fdp.source}; the morph needs at least 3 shared"
         )
     target = np.array([np.asarray(targets[fp], dtype=np.float64) for fp in matched])
-    if not np.all(np.isfinite(target)):
-        raise FdpError("target feature point positions must be finite")
+    bad = [fp.label for fp, row in zip(matched, target, strict=True) if not np.isfinite(row).all()]
+    if bad:
+        raise FdpError(
+            f"{target_source}: feature point position(s) {', '.join(bad)} are not finite; "
+            "fix them or drop them from the target"
+        )
     fps = list(fdp.points)
     fp_vertices = np.array([fdp.points[fp].vertex for fp in fps], dtype=np.int64)
     generic_pos = generic.vertices[[fdp.points[fp].vertex for fp in matched]]

@@ -272,7 +272,8 @@ def test_cli_import_bad_point_option(realdata: Path, tmp_path: Path) -> None:
     argv = ["fdp", "import", str(realdata / "meshes/greta_head/greta_FDPs.txt"),
             "--mesh", str(realdata / "meshes/greta_head/greta_head.obj"),
             "--out", str(tmp_path / "x.json"), "--point", "9.16=3"]  # fmt: skip
-    with pytest.raises(FdpError, match=r"--point '9\.16=3': expected FP=VERTEX"):
+    # the syntax is right: the message must say 9.16 is no MPEG-4 feature point
+    with pytest.raises(FdpError, match=r"--point '9\.16=3': feature point 9\.16 is not one of"):
         run_cli(argv)
 
 
