@@ -79,8 +79,9 @@ class AppState:
     recorder: Recorder | None
     upload_dir: Path
     limits: HostLimits
-    weights_processes: WeightsProcesses
-    """Where uploaded faces are parsed and their weights computed (child processes)."""
+    weights_processes: WeightsProcesses | None
+    """Where uploaded faces are parsed and their weights computed (child processes); None
+    (``weights_processes = 0``): in their loading threads, in this process."""
     started: float = field(default_factory=time.time)
     tasks: list[asyncio.Task[None]] = field(default_factory=list)
     loop_lag_max: float = 0.0
@@ -322,7 +323,7 @@ async def _start(
         recorder,
         upload_dir,
         limits,
-        WeightsProcesses(config.weights_processes),
+        WeightsProcesses(config.weights_processes) if config.weights_processes else None,
         _own_upload_dir=own,
     )
     if auth.dev_mode:
@@ -342,7 +343,8 @@ async def _start(
 
 async def _stop(st: AppState) -> None:
     # First: a child computing a big face's weights would otherwise outlive the server.
-    await asyncio.to_thread(st.weights_processes.close)
+    if st.weights_processes is not None:
+        await asyncio.to_thread(st.weights_processes.close)
     for task in st.tasks:
         task.cancel()
     for task in st.tasks:
@@ -541,7 +543,8 @@ async def _upload(st: AppState, request: Request) -> JSONResponse:
 
     def loader(progress: Callable[[str, int, int], None]) -> ServedFace:
         # Parsing and weights run in a child process (they hold the GIL for ~1 s per 100k
-        # vertices); this loading thread relays progress and builds the operator.
+        # vertices); this loading thread relays progress and builds the operator. With
+        # weights_processes = 0 they run here, in this thread.
         face: ServedFace = load_face(st.weights_processes, job, face_id=face_id, progress=progress)
         return face
 

@@ -22,6 +22,7 @@ BENCH_MODULES: tuple[tuple[str, str], ...] = (
     ("messages", "server.bench_messages"),
     ("fidelity", "server.bench_fidelity"),
     ("fanout", "server.bench_fanout"),
+    ("upload", "server.bench_upload"),
 )
 
 

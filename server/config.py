@@ -77,7 +77,10 @@ class ServerConfig:
     weights_processes: int = 1
     """Uploaded faces are parsed and their weights computed in child processes (off the
     server's event loop and GIL), at most this many at once: each takes a core while it runs.
-    Further uploads wait in state ``loading``, stage ``queued``."""
+    Further uploads wait in state ``loading``, stage ``queued``. 0: no child processes; each
+    upload loads in its own thread of the server, with no bound, holding the GIL the event
+    loop needs (live sessions stall for tens of ms per 100k vertices; see ``facecast bench
+    upload``). For where child processes are not allowed."""
     hello_timeout: float = 5.0
     source_idle_timeout: float = 30.0
     direct_io: bool = True
@@ -191,14 +194,13 @@ def _check(cfg: ServerConfig) -> None:
     for name in (
         "max_message_bytes",
         "max_upload_bytes",
-        "weights_processes",
         "deform_threads",
         "send_buffer_bytes",
         "max_sessions",
     ):
         if getattr(cfg, name) < 1:
             raise bad(name, "must be a positive integer")
-    for name in ("offload_vertices", "max_connections_per_host"):
+    for name in ("offload_vertices", "max_connections_per_host", "weights_processes"):
         if getattr(cfg, name) < 0:
             raise bad(name, "must be >= 0")
     for name in (

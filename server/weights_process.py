@@ -38,7 +38,9 @@ fails the jobs still waiting.
 An upload runs :func:`face_job` in the child: it parses the mesh and the FDP and computes the
 weights (or reads them from the cache). :func:`load_face` then parses the small FDP file
 again in the parent (an ``Fdp`` has no encoding but pickle) and builds the operator: tens
-of milliseconds for 100k vertices.
+of milliseconds for 100k vertices. Without a pool (``weights_processes = 0``: where child
+processes are not allowed, and the baseline of ``facecast bench upload``) :func:`load_face`
+does all of it in the calling thread, as :meth:`server.face.Face.load` does.
 """
 
 from __future__ import annotations
@@ -661,7 +663,7 @@ def decode_face_job(data: bytes) -> tuple[Mesh, Weights, bool, dict[str, float]]
 
 
 def load_face(
-    processes: WeightsProcesses,
+    processes: WeightsProcesses | None,
     job: FaceJob,
     *,
     face_id: str,
@@ -670,10 +672,31 @@ def load_face(
     """The face of ``job``: :func:`face_job` in a child, then the FDP and operator here.
 
     Blocks the calling thread (a loading thread, never the event loop). While the job waits
-    for a slot, progress reports the stage ``queued``.
+    for a slot, progress reports the stage ``queued``. With ``processes`` None everything
+    runs in the calling thread (:meth:`Face.load <server.face.Face.load>`), holding the GIL
+    the server's event loop needs: its progress has the stage ``weights`` only.
     """
     from .face import Face
     from .fdp import load_fdp
+
+    if processes is None:
+        t = time.perf_counter()
+        face = Face.load(
+            job.mesh_path,
+            job.fdp_path,
+            job.mode,
+            job.cache_dir,
+            use_cache=job.use_cache,
+            face_id=face_id,
+            progress=progress,
+        )
+        log.info(
+            "face built in-thread id=%s seconds=%.2f cached=%s",
+            face_id,
+            time.perf_counter() - t,
+            face.weights_cached,
+        )
+        return face
 
     def queued() -> None:
         if progress is not None:

@@ -59,6 +59,7 @@ def test_file_then_environment_then_command_line(tmp_path: Path) -> None:
         ("port = \n", {}, {}, "not valid TOML"),
         ("", {}, {"default_codec": "png"}, "default_codec"),
         ("", {}, {"rate_slack": 0.5}, "rate_slack"),
+        ("", {"FACECAST_WEIGHTS_PROCESSES": "-1"}, {}, "weights_processes = -1: must be >= 0"),
         ('[sessions."../x"]\nsource_token = "long-enough-token"\n', {}, {}, "session name"),
         ('admin_token = "short"\n', {}, {}, "admin_token is too short"),
         ("", {"FACECAST_DEMO": "maybe"}, {}, "FACECAST_DEMO"),

@@ -147,3 +147,37 @@ def test_uploads_load_in_child_processes(spawn: Any, faces: dict[str, Path]) -> 
         assert time.monotonic() < deadline, [p for p in everything if not _gone(p)]
         pause.wait(0.05)
     assert all(_gone(p) for p in children)
+
+
+def test_with_no_weights_processes_uploads_load_in_a_thread(
+    spawn: Any, faces: dict[str, Path], tmp_path: Path
+) -> None:
+    """``weights_processes = 0``: the old path, in the server's loading thread, with progress."""
+    server: ServerProcess = spawn(
+        # Its own cache: weights the other test cached would load without progress.
+        "--cache-dir",
+        str(tmp_path / "cache"),
+        env={"FACECAST_MAX_UPLOAD_BYTES": str(32 * 2**20), "FACECAST_WEIGHTS_PROCESSES": "0"},
+    )
+    pause = threading.Event()
+    stages: set[str] = set()
+    most_children = 0
+    with httpx.Client(base_url=server.base, trust_env=False, timeout=30) as http:
+        _upload(http, faces["medium"], faces["fdp"], "medium")
+        deadline = time.monotonic() + WAIT
+        while (medium := _details(http, "medium"))["state"] == "loading":
+            assert time.monotonic() < deadline, medium
+            stages.add(medium["weights"]["stage"])
+            most_children = max(most_children, len(_weights_children(server)))
+            pause.wait(0.02)
+        assert medium["state"] == "ready", medium
+        assert medium["vertex_count"] > 20_000
+        assert http.get("/api/meshes/medium/geometry").status_code == 200
+        # Progress reached the entry, from Face.load's weights (no child's "parse" stage).
+        w = medium["weights"]
+        assert w["stage"] == "weights"
+        assert w["done"] == w["total"] > 0
+        assert "parse" not in stages
+        assert most_children == 0
+    assert server.logged("face built in-thread id=medium")
+    assert server.stop() == 0

@@ -6,6 +6,7 @@ things (the face test checks the result, the progress, the pid and the log relay
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -138,6 +139,45 @@ def test_a_face_loads_in_a_child_as_it_does_in_process(
     assert _gone(pid)
     # The child's log records are re-emitted here.
     assert any("cannot write the weights cache" in r.getMessage() for r in caplog.records)
+
+
+def test_without_a_pool_a_face_loads_in_the_calling_thread(tmp_path: Path) -> None:
+    """``weights_processes = 0``: ``load_face(None, ...)`` is ``Face.load`` in this thread."""
+    obj, fdp = _write_face(tmp_path)
+    cache = tmp_path / "cache"
+    events: list[tuple[str, int, int, int]] = []
+    children: set[int] = set()
+    me = psutil.Process()
+
+    def weights_children() -> set[int]:
+        # Only children running this module count: other tests of the session may leave
+        # unrelated ones (multiprocessing's resource tracker lives as long as pytest).
+        found = set()
+        for child in me.children(recursive=True):
+            with contextlib.suppress(psutil.Error):
+                if "server.weights_process" in " ".join(child.cmdline()):
+                    found.add(child.pid)
+        return found
+
+    def progress(stage: str, done: int, total: int) -> None:
+        events.append((stage, done, total, threading.get_ident()))
+        children.update(weights_children())
+
+    face = load_face(None, FaceJob(obj, fdp, "robust", cache), face_id="here", progress=progress)
+    reference = Face.load(obj, fdp, mode="robust", use_cache=False)
+    assert face.id == "here"
+    assert not face.weights_cached
+    for got, want in zip(_tables(face), _tables(reference), strict=True):
+        for a, b in zip(got, want, strict=True):
+            np.testing.assert_array_equal(a, b)
+    weights = [e for e in events if e[0] == "weights"]
+    assert weights
+    assert weights[-1][1] == weights[-1][2] > 0
+    assert {e[3] for e in events} == {threading.get_ident()}
+    assert children == set()
+    # The job's cache settings hold: a second load reads what the first one wrote.
+    again = load_face(None, FaceJob(obj, fdp, "robust", cache), face_id="again")
+    assert again.weights_cached
 
 
 def test_errors_in_the_child_keep_their_type_and_message(tmp_path: Path) -> None:
