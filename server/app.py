@@ -34,7 +34,7 @@ from protocol.feature_points import FeaturePoint
 from .auth import Authenticator, bearer
 from .backend import HubBackend, MemoryBackend, default_node_id
 from .config import SESSION_NAME, FaceSpec, ServerConfig
-from .errors import AuthError, ServerError
+from .errors import AuthError, ConfigError, ServerError
 from .hub import Hub
 from .metrics import Metrics
 from .recording import Recorder
@@ -237,9 +237,14 @@ def create_app(
     """The facecast app. ``faces`` (already built) skip ``face_factory`` (tests, embedding)."""
     Authenticator.check_startup(config)
 
+    async def start_state() -> AppState:
+        return await _start(config, face_factory, faces)
+
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        st = await _start(config, face_factory, faces)
+        # FacecastServer builds the state before uvicorn's lifespan (see its startup); any
+        # other ASGI server gets it built here.
+        st: AppState = getattr(app.state, "facecast", None) or await start_state()
         app.state.facecast = st
         try:
             yield
@@ -252,6 +257,7 @@ def create_app(
         summary="MPEG-4 facial animation server: FAP streams in, vertex deltas out",
         lifespan=lifespan,
     )
+    app.state.facecast_start = start_state
     _routes(app, config)
 
     @app.websocket("/ws/source")
@@ -309,7 +315,13 @@ async def _start(
     recorder = Recorder(config.record_dir, metrics) if config.record_dir is not None else None
     if config.cache_dir is not None:
         upload_dir, own = config.cache_dir / "uploads", False
-        upload_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            upload_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ConfigError(
+                f"cache_dir {config.cache_dir}: cannot create {upload_dir} ({exc.strerror}); "
+                "point cache_dir at a writable directory"
+            ) from None
     else:
         upload_dir, own = Path(tempfile.mkdtemp(prefix="facecast-uploads-")), True
     auth = Authenticator(config)
@@ -611,6 +623,14 @@ class FacecastServer(uvicorn.Server):
         self.bound_port: int | None = None
 
     async def startup(self, sockets: Any = None) -> None:
+        # Faces, folders and the backend are set up before uvicorn's lifespan: an error there
+        # (a bad face file, a record folder that is a file) then reaches the caller as the
+        # exception itself, one clear line, instead of a traceback uvicorn logs before it
+        # exits with status 3.
+        state = self.fc_app.state
+        start = getattr(state, "facecast_start", None)
+        if start is not None and getattr(state, "facecast", None) is None:
+            state.facecast = await start()
         await super().startup(sockets)
         if self.started and self.servers:
             self.bound_port = int(self.servers[0].sockets[0].getsockname()[1])
@@ -639,9 +659,11 @@ def bind_socket(config: ServerConfig) -> socket.socket:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, config.send_buffer_bytes)
         sock.bind(address)
-    except OSError:
+    except OSError as exc:
         sock.close()
-        raise
+        raise OSError(
+            exc.errno, f"cannot listen on {config.host}:{config.port}: {exc.strerror}"
+        ) from None
     sock.set_inheritable(True)
     return sock
 

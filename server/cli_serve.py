@@ -134,13 +134,28 @@ def loop_factory(choice: str) -> Callable[[], asyncio.AbstractEventLoop] | None:
     return uvloop.new_event_loop
 
 
+def check_web_dir(web_dir: Path | None) -> None:
+    """A ``web_dir`` given explicitly must hold the page: refuse it now, not 404 later."""
+    from .errors import ConfigError
+
+    if web_dir is not None and not (web_dir / "index.html").is_file():
+        what = "is not a directory" if not web_dir.is_dir() else "has no index.html"
+        raise ConfigError(
+            f"web_dir {web_dir} {what}: point it at the folder with the viewer page "
+            "(index.html, src/), e.g. client/web"
+        )
+
+
 def serve(args: argparse.Namespace) -> int:
     import asyncio
     import logging
 
+    from uvicorn.config import STARTUP_FAILURE
+
     from .app import FacecastServer, bind_socket, create_app, uvicorn_config
 
     config = build_config(args)
+    check_web_dir(config.web_dir)
     if config.cache_dir is None:
         # Weights are worth keeping between runs; a per-user cache by default.
         from dataclasses import replace
@@ -163,6 +178,10 @@ def serve(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         # uvicorn re-raises the SIGINT it handled once its graceful shutdown is done.
         pass
+    except SystemExit as exc:
+        # uvicorn's own start-up failure (it has logged why): reported below, status 1
+        if exc.code != STARTUP_FAILURE:
+            raise
     finally:
         sock.close()
     if not server.started:

@@ -302,6 +302,12 @@ def _from_table(table: Mapping[str, Any], origin: str) -> dict[str, Any]:
             for i, item in enumerate(value):
                 if not isinstance(item, Mapping) or "mesh" not in item or "fdp" not in item:
                     raise ConfigError(f"{origin}: faces[{i}] needs mesh = '...' and fdp = '...'")
+                for part in ("mesh", "fdp", "id"):
+                    if part in item and not isinstance(item[part], str):
+                        raise ConfigError(
+                            f"{origin}: faces[{i}].{part} must be a string, got "
+                            f"{type(item[part]).__name__}"
+                        )
                 specs.append(
                     FaceSpec(
                         Path(str(item["mesh"])), Path(str(item["fdp"])), str(item.get("id", ""))
@@ -366,6 +372,10 @@ def load_config(
             text = path.read_text(encoding="utf-8")
         except OSError as exc:
             raise ConfigError(f"cannot read config file {path}: {exc.strerror}") from None
+        except UnicodeDecodeError as exc:
+            raise ConfigError(
+                f"{path}: not a UTF-8 text file (byte {exc.start}); --config takes a facecast.toml"
+            ) from None
         try:
             table = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:

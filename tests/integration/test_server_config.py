@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -64,6 +65,7 @@ def test_file_then_environment_then_command_line(tmp_path: Path) -> None:
         ('admin_token = "short"\n', {}, {}, "admin_token is too short"),
         ("", {"FACECAST_DEMO": "maybe"}, {}, "FACECAST_DEMO"),
         ("", {"FACECAST_FACES": "only-a-mesh.obj"}, {}, "FACECAST_FACES"),
+        ("[[faces]]\nmesh = 5\nfdp = 'a.json'\n", {}, {}, r"faces\[0\]\.mesh must be a string"),
     ],
 )
 def test_bad_values_are_config_errors_naming_the_setting(
@@ -164,3 +166,40 @@ async def test_connections_per_address_are_limited(spawn: Any) -> None:
     async with httpx.AsyncClient(base_url=server.base, trust_env=False) as http:
         text = (await http.get("/metrics")).text
     assert 'facecast_ws_closed_total{code="1013",role="source"} 1.0' in text
+
+
+def _serve(args: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "server.cli_serve", "--port", "0", *args],
+        cwd=cwd,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+
+
+def test_start_up_failures_are_one_line_not_a_traceback(tmp_path: Path) -> None:
+    # Faces, folders and settings that fail while the server starts: before, uvicorn logged
+    # the exception's traceback and exited with status 3.
+    broken = tmp_path / "broken.obj"
+    broken.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 99\n", encoding="utf-8")
+    fdp = tmp_path / "broken.fdp.json"
+    fdp.write_text("{}", encoding="utf-8")
+    binary = tmp_path / "motion.c3d"
+    binary.write_bytes(b"\x02\x50\xa5\xff" + bytes(60))
+    a_file = tmp_path / "a-file"
+    a_file.write_text("not a folder", encoding="utf-8")
+    cases = [
+        (["--mesh", str(broken), "--fdp", str(fdp)], "broken.obj: line 4"),
+        (["--config", str(binary)], "not a UTF-8 text file"),
+        (["--record", str(a_file)], "record_dir"),
+        (["--cache-dir", str(a_file)], "point cache_dir at a writable directory"),
+        (["--web-dir", str(tmp_path / "nowhere")], "web_dir"),
+    ]
+    for args, message in cases:
+        result = _serve(args, tmp_path)
+        assert result.returncode == 1, (args, result.stderr[-500:])
+        assert "facecast serve: error:" in result.stderr, args
+        assert message in result.stderr.strip().splitlines()[-1], (args, result.stderr[-500:])
+        assert "Traceback" not in result.stderr, (args, result.stderr[-2000:])
