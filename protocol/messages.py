@@ -1168,7 +1168,7 @@ def _operator(obj: Mapping[str, Any]) -> CompactOperator:
                 _bytes(_need(part, "v"), "rigid.v"),  # type: ignore[arg-type]
                 _need(part, "pivot"),
                 _need(part, "rot"),
-                part.get("shift", ()),
+                () if part.get("shift") is None else part["shift"],  # nil = absent, as elsewhere
             )
         )
     extras: list[Any] = []

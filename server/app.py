@@ -17,7 +17,7 @@ import shutil
 import socket
 import tempfile
 import time
-from collections.abc import AsyncIterator, Callable, Mapping
+from collections.abc import AsyncIterator, Awaitable, Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -250,6 +250,8 @@ def create_app(
             yield
         finally:
             await _stop(st)
+            # A stopped state is never reused: serving this app again builds a new one.
+            app.state.facecast = None
 
     app = FastAPI(
         title="facecast",
@@ -302,16 +304,7 @@ async def _start(
             registry.load_now(entry, lambda _progress, face=face: face)  # type: ignore[misc]
     else:
         await asyncio.to_thread(face_factory, config, registry)
-    hub = Hub(
-        registry,
-        metrics,
-        offload_vertices=config.offload_vertices,
-        threads=config.deform_threads,
-        max_sessions=config.max_sessions,
-        backend=make_backend(config, metrics),
-    )
-    await hub.start()
-    _settle_garbage_collector()
+    # Folders before the hub: a failure here leaves no hub or backend running.
     recorder = Recorder(config.record_dir, metrics) if config.record_dir is not None else None
     if config.cache_dir is not None:
         upload_dir, own = config.cache_dir / "uploads", False
@@ -324,6 +317,16 @@ async def _start(
             ) from None
     else:
         upload_dir, own = Path(tempfile.mkdtemp(prefix="facecast-uploads-")), True
+    hub = Hub(
+        registry,
+        metrics,
+        offload_vertices=config.offload_vertices,
+        threads=config.deform_threads,
+        max_sessions=config.max_sessions,
+        backend=make_backend(config, metrics),
+    )
+    await hub.start()
+    _settle_garbage_collector()
     auth = Authenticator(config)
     limits = HostLimits(config.max_connections_per_host)
     st = AppState(
@@ -335,7 +338,11 @@ async def _start(
         recorder,
         upload_dir,
         limits,
-        WeightsProcesses(config.weights_processes) if config.weights_processes else None,
+        (
+            WeightsProcesses(config.weights_processes, timeout=config.weights_timeout)
+            if config.weights_processes
+            else None
+        ),
         _own_upload_dir=own,
     )
     if auth.dev_mode:
@@ -628,10 +635,19 @@ class FacecastServer(uvicorn.Server):
         # exception itself, one clear line, instead of a traceback uvicorn logs before it
         # exits with status 3.
         state = self.fc_app.state
-        start = getattr(state, "facecast_start", None)
-        if start is not None and getattr(state, "facecast", None) is None:
+        start: Callable[[], Awaitable[AppState]] | None = getattr(state, "facecast_start", None)
+        built = start is not None and getattr(state, "facecast", None) is None
+        if start is not None and built:
             state.facecast = await start()
-        await super().startup(sockets)
+        try:
+            await super().startup(sockets)
+        except BaseException:
+            # uvicorn did not start (it raises SystemExit then): nothing will run the
+            # lifespan's shutdown, so the state built here is stopped here.
+            if built and state.facecast is not None:
+                await _stop(state.facecast)
+                state.facecast = None
+            raise
         if self.started and self.servers:
             self.bound_port = int(self.servers[0].sockets[0].getsockname()[1])
             if self.on_started is not None:

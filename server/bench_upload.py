@@ -255,7 +255,7 @@ class BenchServer:
         self.directory.mkdir(parents=True, exist_ok=True)
         args = [str(self.weights_processes), str(self.directory / "cache"), str(self.lag_path)]
         self.proc = subprocess.Popen(
-            [sys.executable, "-c", _SERVE_COMMAND, *args],
+            [sys.executable, "-P", "-c", _SERVE_COMMAND, *args],  # -P: not the cwd first
             env=_child_env(),
             stdin=subprocess.DEVNULL,
             stdout=subprocess.PIPE,

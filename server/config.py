@@ -81,6 +81,9 @@ class ServerConfig:
     upload loads in its own thread of the server, with no bound, holding the GIL the event
     loop needs (live sessions stall for tens of ms per 100k vertices; see ``facecast bench
     upload``). For where child processes are not allowed."""
+    weights_timeout: float = 600.0
+    """Seconds an upload's child process may run before it is stopped and the upload fails
+    (a 1M-vertex face takes 5-10 s here): one stuck upload must not hold the slot forever."""
     hello_timeout: float = 5.0
     source_idle_timeout: float = 30.0
     direct_io: bool = True
@@ -164,6 +167,7 @@ _FLOATS = {
     "rate_slack",
     "shutdown_drain",
     "redis_heartbeat",
+    "weights_timeout",
 }
 _INTS = {
     "port",
@@ -209,6 +213,7 @@ def _check(cfg: ServerConfig) -> None:
         "viewer_stall_timeout",
         "max_source_fps",
         "shutdown_drain",
+        "weights_timeout",
     ):
         if not getattr(cfg, name) > 0:
             raise bad(name, "must be a positive number of seconds (or fps)")

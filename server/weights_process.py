@@ -123,6 +123,11 @@ class RemoteError(ServerError):
         self.child_traceback = child_traceback
 
 
+def _kill_quietly(proc: subprocess.Popen[bytes]) -> None:
+    with contextlib.suppress(OSError):
+        proc.kill()
+
+
 def exit_description(code: int | None) -> str:
     """``weights process exited with code N`` (and the signal's name when N < 0)."""
     text = f"weights process exited with code {code}"
@@ -256,10 +261,14 @@ def _throttled(sender: _Sender) -> ProgressFn:
     return progress
 
 
-def _watch_lifeline(lifeline: IO[bytes]) -> None:
-    """Exit when the parent closes the lifeline (our stdin) or dies: the read sees EOF."""
-    with contextlib.suppress(OSError, ValueError):
-        while lifeline.read(4096):
+def _watch_lifeline(fd: int) -> None:
+    """Exit when the parent closes the lifeline (our stdin) or dies: the read sees EOF.
+
+    Reads the raw descriptor: a thread blocked in ``sys.stdin.buffer.read`` holds the buffer's
+    lock, and interpreter shutdown then aborts on it (SIGABRT, a second after every job).
+    """
+    with contextlib.suppress(OSError):
+        while os.read(fd, 4096):
             pass
     os._exit(3)
 
@@ -287,7 +296,7 @@ def child_main() -> None:
     spec = _read_frame(stdin)
     if spec is None:
         return
-    threading.Thread(target=_watch_lifeline, args=(stdin,), daemon=True).start()
+    threading.Thread(target=_watch_lifeline, args=(stdin.fileno(),), daemon=True).start()
     sys.path.extend(p for p in spec["sys_path"] if p not in sys.path)
     if spec["niceness"]:
         with contextlib.suppress(OSError):
@@ -299,12 +308,16 @@ def child_main() -> None:
     kwargs = dict(spec["kwargs"])
     if spec["progress"]:
         kwargs["progress"] = _throttled(sender)
+    message: list[Any]
     try:
-        value = bytes(_resolve(spec["target"])(*spec["args"], **kwargs))
+        message = ["result", bytes(_resolve(spec["target"])(*spec["args"], **kwargs))]
     except BaseException as exc:
-        sender.send(error_message(exc))
-        return
-    sender.send(["result", value])
+        message = list(error_message(exc))
+    sender.send(message)
+    out.flush()
+    # Done: the answer is on its way. Skip interpreter teardown (module finalisers, the
+    # lifeline thread still blocked in its read); the parent reaps this exit at once.
+    os._exit(0)
 
 
 # -- the parent side -----------------------------------------------------------------------------
@@ -339,17 +352,31 @@ class WeightsProcesses:
     blocks its calling thread: never call it on the event loop.
     """
 
-    def __init__(self, max_processes: int = 1, *, niceness: int = CHILD_NICENESS) -> None:
+    def __init__(
+        self,
+        max_processes: int = 1,
+        *,
+        niceness: int = CHILD_NICENESS,
+        timeout: float | None = None,
+    ) -> None:
         if max_processes < 1:
             raise ValueError(f"max_processes must be >= 1, got {max_processes}")
+        if timeout is not None and not timeout > 0:
+            raise ValueError(f"timeout must be > 0 seconds, got {timeout}")
         self.max_processes = max_processes
         self.niceness = niceness
+        self.timeout = timeout
+        """Seconds a job may run before its child is killed (None: no limit). One stuck
+        upload would otherwise hold a slot, and every later upload would wait behind it."""
         self._cond = threading.Condition()
         self._slots = 0
         """Jobs past their wait for a slot (starting, running or being reaped)."""
         self._running: dict[int, subprocess.Popen[bytes]] = {}
+        """id(Popen) -> the child (not the pid: a reaped pid may be reused before removal)."""
         self._waiting = 0
         self._closed = False
+        self.last_exit_code: int | None = None
+        """Exit status of the most recently reaped child (0 when it finished cleanly)."""
 
     @property
     def closed(self) -> bool:
@@ -418,27 +445,46 @@ class WeightsProcesses:
                 if self._closed:  # close() ran while this job took its slot
                     raise WeightsProcessError("the server is shutting down; the job did not run")
                 proc = subprocess.Popen(
-                    [sys.executable, "-c", _CHILD_COMMAND, str(write_fd)],
+                    # -P: the server's working directory is not on the child's path (a
+                    # folder named "server" or a stray numpy.py there would shadow ours)
+                    [sys.executable, "-P", "-c", _CHILD_COMMAND, str(write_fd)],
                     stdin=subprocess.PIPE,
                     pass_fds=(write_fd,),
                     env=_child_env(),
                 )
-                self._running[proc.pid] = proc
+                self._running[id(proc)] = proc
         except BaseException:
             messages.close()
             raise
         finally:
             os.close(write_fd)  # only the child holds it now: its exit shows as EOF
+        timer = None
+        if self.timeout is not None:
+            timer = threading.Timer(self.timeout, _kill_quietly, args=(proc,))
+            timer.daemon = True
+            timer.start()
         try:
             assert proc.stdin is not None
             with contextlib.suppress(OSError):  # it died at once: its exit code says more
                 _write_frame(proc.stdin, spec)  # stdin then stays open: the lifeline
-            return self._collect(proc, messages, progress)
+            try:
+                return self._collect(proc, messages, progress)
+            except WeightsProcessError as exc:
+                if timer is not None and timer.finished.is_set() and not self._closed:
+                    raise WeightsProcessError(
+                        f"weights process stopped after {self.timeout:g} s (weights_timeout): "
+                        "the face is too large or degenerate to finish; check the mesh, or "
+                        "raise weights_timeout"
+                    ) from exc
+                raise
         finally:
+            if timer is not None:
+                timer.cancel()
             messages.close()
             self._reap(proc)
+            self.last_exit_code = proc.returncode
             with self._cond:
-                del self._running[proc.pid]
+                del self._running[id(proc)]
                 self._cond.notify_all()
 
     def _collect(
@@ -456,8 +502,12 @@ class WeightsProcesses:
                 return data
             elif kind == "error":
                 _, type_name, text, child_traceback = message
-                log.debug("weights process %s raised:\n%s", proc.pid, child_traceback)
-                raise rebuild_error(type_name, text, child_traceback)
+                error = rebuild_error(type_name, text, child_traceback)
+                # A server error is the user's to fix and says so; anything else is ours,
+                # and its traceback is what a bug report needs.
+                level = logging.WARNING if isinstance(error, RemoteError) else logging.DEBUG
+                log.log(level, "weights process %s raised:\n%s", proc.pid, child_traceback)
+                raise error
         try:
             code: int | None = proc.wait(EXIT_WAIT)
         except subprocess.TimeoutExpired:

@@ -357,6 +357,10 @@ def test_rigid_shifts_round_trip_and_are_checked() -> None:
         with pytest.raises(WireError, match=field_text):
             RigidPivot("eye", v, pivot, (), bad)
     wire = to_wire(op)
+    wire["rigid"][0]["shift"] = None  # nil means absent, like every optional field
+    nil = decode(pack(wire))
+    assert isinstance(nil, CompactOperator)
+    assert nil.rigid[0].shifts == ()
     wire["rigid"][0]["shift"] = [[27, 2, 1, "far"]]
     with pytest.raises(WireError) as caught:
         decode(pack(wire))

@@ -199,6 +199,27 @@ def test_errors_in_the_child_keep_their_type_and_message(tmp_path: Path) -> None
     assert "ValueError" in other.value.child_traceback
 
 
+def test_a_child_that_answered_exits_cleanly_at_once() -> None:
+    # A child used to abort (SIGABRT) in interpreter teardown a second after every job: its
+    # lifeline thread held stdin's buffer lock. It now exits 0 right after its answer.
+    with WeightsProcesses(1) as processes:
+        assert processes.run(parse_int, "7") == b"7"
+        assert processes.last_exit_code == 0
+        with pytest.raises(RemoteError):
+            processes.run(parse_int, "seven")
+        assert processes.last_exit_code == 0
+
+
+def test_a_job_past_its_timeout_is_stopped_and_says_why() -> None:
+    with WeightsProcesses(1, timeout=1.0) as processes:
+        with pytest.raises(WeightsProcessError, match=r"stopped after 1 s \(weights_timeout\)"):
+            processes.run(running_then_pause, progress=lambda *_: None)
+        assert processes.pids() == []
+        assert processes.run(parse_int, "3") == b"3"  # the slot is free again
+    with pytest.raises(ValueError, match="timeout"):
+        WeightsProcesses(1, timeout=0.0)
+
+
 def test_a_killed_child_is_a_clear_failure() -> None:
     with WeightsProcesses(1) as processes, ThreadPoolExecutor(1) as pool:
         job = _start_running(processes, pool)
