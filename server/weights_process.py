@@ -14,11 +14,10 @@ pickled either way: the job is named ``"module:qualname"`` and its arguments and
 message are msgpack.
 
 Each job gets its own child: a crash or a leak ends with the job, and the memory of a big
-face goes back to the system. The price is start-up: imports and first-call warm-up make a
-100k-vertex upload ready in ~3.1 s instead of ~1.1 s in a thread (measured side by side on
-2 shared cores), while the loop's worst stall during it fell from 39-62 ms to 6-15 ms. The
-child writes length-prefixed msgpack messages to a pipe that the waiting thread (never the
-loop) reads:
+face goes back to the system. The price is start-up (imports, first-call warm-up): a
+100k-vertex upload is ready ~0.8 s later than in a thread, while the loop's worst stall
+during it falls ~10-fold (``facecast bench upload``; BENCHMARKS.md). The child writes
+length-prefixed msgpack messages to a pipe that the waiting thread (never the loop) reads:
 
 * ``progress(stage, done, total)`` calls: at most one every ``PROGRESS_INTERVAL`` seconds
   per stage, plus the last one of each stage;
