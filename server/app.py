@@ -615,6 +615,10 @@ def _static(app: FastAPI, web: Path) -> None:
             )
 
 
+FORCED_STOP_SECONDS = 5.0
+"""How long a forced exit (a second Ctrl-C) still waits for recordings and children."""
+
+
 class FacecastServer(uvicorn.Server):
     """uvicorn with facecast's shutdown: drain viewers and close them with 1001 first."""
 
@@ -660,6 +664,14 @@ class FacecastServer(uvicorn.Server):
             remaining = await st.hub.drain(st.config.shutdown_drain)
             log.info("drained remaining=%d", remaining)
         await super().shutdown(sockets)
+        if self.force_exit and self.started:
+            # A second Ctrl-C makes uvicorn skip the lifespan's shutdown, which is where the
+            # recorder closes its files and the upload children are stopped (skipped, it also
+            # ends in a logged CancelledError traceback). Run it anyway, bounded.
+            log.warning("forced exit: stopping within %.0f s", FORCED_STOP_SECONDS)
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(FORCED_STOP_SECONDS):
+                    await self.lifespan.shutdown()
 
 
 def bind_socket(config: ServerConfig) -> socket.socket:

@@ -141,3 +141,40 @@ async def test_sigterm_long_form(spawn: Spawn, tmp_path: Path) -> None:
     record = tmp_path / "rec"
     server = spawn("--record", str(record))
     await _shutdown_under_load(server, record, 120.0)
+
+
+@pytest.mark.timeout(120)
+async def test_a_second_ctrl_c_still_completes_the_recording(spawn: Spawn, tmp_path: Path) -> None:
+    # Two SIGINTs make uvicorn skip the app's shutdown (where the recorder closes its files
+    # and upload children stop) and log a CancelledError traceback; facecast runs it anyway,
+    # bounded: the recording is complete and the log clean.
+    record = tmp_path / "rec"
+    server = spawn("--record", str(record))
+    frames = 45
+    async with ws_connect(f"{server.ws}/ws/source") as ws:
+        await ws.send(encode(SourceHello(SESSION, 30.0)))
+        await recv_until(ws, Welcome)
+        for n in range(frames):
+            frame = FapFrame.from_mapping({3: _value(n), 19: 5.0}, number=n)
+            await ws.send(encode(FapMessage(frame)))
+            await asyncio.sleep(1 / 30)
+        for _ in range(100):
+            detail = await asyncio.to_thread(session_detail, server, SESSION)
+            if detail["frames_in"] >= frames:
+                break
+            await asyncio.sleep(0.05)
+        assert detail["frames_in"] == frames
+        assert server.proc is not None
+        server.proc.send_signal(signal.SIGINT)
+        await asyncio.sleep(0.05)
+        server.proc.send_signal(signal.SIGINT)
+        await asyncio.to_thread(server.proc.wait, 30)
+    log = "\n".join(server.log)
+    faps = sorted(record.glob(f"{SESSION}-*.fap"))
+    assert len(faps) == 1, sorted(p.name for p in record.iterdir())
+    fap = read_fap(faps[0].read_text(encoding="utf-8"), str(faps[0]))
+    assert not fap.warnings, fap.warnings  # the header's count was made final
+    assert len(fap.frames) == frames
+    assert [f.get(3) for f in fap.frames] == [_value(n) for n in range(frames)]
+    assert "Traceback" not in log, log[-3000:]
+    assert server.logged("forced exit"), log[-3000:]
