@@ -429,6 +429,29 @@ def _array(value: object, fld: str, dtype: type[np.generic], shape: tuple[int, .
     return array
 
 
+def _rigid_steps(
+    steps: object, fld: str, form: str, most: int
+) -> list[tuple[int, int, int, float]]:
+    """Checked ``[fap, axis, sign]`` (rotations) or ``[fap, axis, sign, unit]`` (shifts)
+    entries of a rigid part; a rotation's unit slot is 0.0 and dropped by the caller."""
+    width = form.count(",") + 1
+    if not isinstance(steps, list | tuple) or len(steps) > most:
+        raise _bad(f"expected at most {most} {form} entries", fld)
+    out = []
+    for step in steps:
+        if not isinstance(step, list | tuple) or len(step) != width:
+            raise _bad(f"expected {form}", fld)
+        fap_n = _int(step[0], fld, 3, NUM_FAPS)
+        axis = _int(step[1], fld, 0, 2)
+        sign = _int(step[2], fld, -1, 1)
+        if sign == 0:
+            raise _bad("sign must be -1 or +1", fld)
+        # float32 like every other mesh-unit quantity, so the wire form round-trips
+        unit = float(np.float32(_float(step[3], fld, -1e6, 1e6))) if width == 4 else 0.0
+        out.append((fap_n, axis, sign, unit))
+    return out
+
+
 @dataclass(frozen=True, slots=True, eq=False)
 class RigidPivot:
     """A rigid part (eyeball, teeth, tongue, or the whole head) rotated about a pivot.
@@ -468,33 +491,9 @@ class RigidPivot:
         if isinstance(pivot, list | tuple):
             pivot = np.asarray([_float(p, "rigid.pivot") for p in pivot], dtype=np.float32)
         _set(self, "pivot", _array(pivot, "rigid.pivot", np.float32, (3,)))
-        rotations = []
-        if not isinstance(self.rotations, list | tuple) or len(self.rotations) > 8:
-            raise _bad("expected at most 8 [fap, axis, sign] triples", "rigid.rot")
-        for rot in self.rotations:
-            if not isinstance(rot, list | tuple) or len(rot) != 3:
-                raise _bad("expected [fap, axis, sign]", "rigid.rot")
-            fap_n = _int(rot[0], "rigid.rot", 3, NUM_FAPS)
-            axis = _int(rot[1], "rigid.rot", 0, 2)
-            sign = _int(rot[2], "rigid.rot", -1, 1)
-            if sign == 0:
-                raise _bad("sign must be -1 or +1", "rigid.rot")
-            rotations.append((fap_n, axis, sign))
-        _set(self, "rotations", tuple(rotations))
-        shifts = []
-        if not isinstance(self.shifts, list | tuple) or len(self.shifts) > 3:
-            raise _bad("expected at most 3 [fap, axis, sign, unit] entries", "rigid.shift")
-        for shift in self.shifts:
-            if not isinstance(shift, list | tuple) or len(shift) != 4:
-                raise _bad("expected [fap, axis, sign, unit]", "rigid.shift")
-            fap_n = _int(shift[0], "rigid.shift", 3, NUM_FAPS)
-            axis = _int(shift[1], "rigid.shift", 0, 2)
-            sign = _int(shift[2], "rigid.shift", -1, 1)
-            if sign == 0:
-                raise _bad("sign must be -1 or +1", "rigid.shift")
-            # float32 like every other mesh-unit quantity, so the wire form round-trips
-            unit = float(np.float32(_float(shift[3], "rigid.shift", -1e6, 1e6)))
-            shifts.append((fap_n, axis, sign, unit))
+        rotations = _rigid_steps(self.rotations, "rigid.rot", "[fap, axis, sign]", 8)
+        _set(self, "rotations", tuple(r[:3] for r in rotations))
+        shifts = _rigid_steps(self.shifts, "rigid.shift", "[fap, axis, sign, unit]", 3)
         _set(self, "shifts", tuple(shifts))
 
     def __eq__(self, other: object) -> bool:

@@ -38,11 +38,9 @@ import os
 import queue as queue_module
 import re
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -51,6 +49,7 @@ from typing import Any
 
 import numpy as np
 
+from .bench_child import spawn_logged, stop_gracefully
 from .bench_fanout_worker import WorkerConfig, worker_main
 from .cli_serve import loop_factory
 
@@ -181,31 +180,16 @@ class FacecastProcess:
         cmd = [*facecast_command(), "serve", "--host", HOST, "--port", "0", *self.extra]
         # Every load-generator connection comes from 127.0.0.1: lift the per-address cap.
         env = {**os.environ, "FACECAST_MAX_CONNECTIONS_PER_HOST": "0"}
-        self.proc = subprocess.Popen(
-            cmd,
-            env=env,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-            text=True,
-            bufsize=1,
+
+        def serving(line: str) -> bool:
+            match = _URL_RE.search(line)
+            if match:
+                self.port = int(match.group(1))
+            return match is not None
+
+        self.proc = spawn_logged(
+            cmd, env, log=self.log, ready=serving, timeout=timeout, name="facecast-serve-log"
         )
-        ready = threading.Event()
-        proc = self.proc
-
-        def pump() -> None:  # keeps draining so the server never blocks on a full pipe
-            assert proc.stdout is not None
-            for line in proc.stdout:
-                if len(self.log) < 5000:
-                    self.log.append(line.rstrip())
-                match = _URL_RE.search(line)
-                if match and not self.port:
-                    self.port = int(match.group(1))
-                    ready.set()
-            ready.set()
-
-        threading.Thread(target=pump, name="facecast-serve-log", daemon=True).start()
-        ready.wait(timeout)
         if not self.port:
             self.stop()
             tail = "\n".join(self.log[-20:])
@@ -217,15 +201,7 @@ class FacecastProcess:
         return self.proc.pid
 
     def stop(self) -> None:
-        proc = self.proc
-        if proc is None or proc.poll() is not None:
-            return
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=5)
+        stop_gracefully(self.proc, 15.0)
 
 
 @dataclass

@@ -39,12 +39,10 @@ import asyncio
 import contextlib
 import os
 import shutil
-import signal
 import statistics
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -53,6 +51,7 @@ from typing import Any
 
 import numpy as np
 
+from .bench_child import spawn_logged, stop_gracefully
 from .errors import BenchError
 
 HOST = "127.0.0.1"
@@ -254,30 +253,22 @@ class BenchServer:
     def start(self, timeout: float = SERVER_START_TIMEOUT) -> None:
         self.directory.mkdir(parents=True, exist_ok=True)
         args = [str(self.weights_processes), str(self.directory / "cache"), str(self.lag_path)]
-        self.proc = subprocess.Popen(
+
+        def serving(line: str) -> bool:
+            if line.startswith(SERVING):
+                self.base = line[len(SERVING) :].strip().split("/?")[0]
+                return True
+            return False
+
+        self.proc = spawn_logged(
             [sys.executable, "-P", "-c", _SERVE_COMMAND, *args],  # -P: not the cwd first
-            env=_child_env(),
-            stdin=subprocess.DEVNULL,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            bufsize=1,
+            _child_env(),
+            log=self.log,
+            ready=serving,
+            timeout=timeout,
+            name=f"bench-upload-{self.mode}",
+            log_limit=2000,
         )
-        ready = threading.Event()
-        proc = self.proc
-
-        def pump() -> None:  # keeps draining so the server never blocks on a full pipe
-            assert proc.stdout is not None
-            for line in proc.stdout:
-                if len(self.log) < 2000:
-                    self.log.append(line.rstrip())
-                if line.startswith(SERVING) and not self.base:
-                    self.base = line[len(SERVING) :].strip().split("/?")[0]
-                    ready.set()
-            ready.set()
-
-        threading.Thread(target=pump, name=f"bench-upload-{self.mode}", daemon=True).start()
-        ready.wait(timeout)
         if not self.base:
             self.stop()
             tail = "\n".join(self.log[-20:])
@@ -285,17 +276,7 @@ class BenchServer:
 
     def stop(self) -> int | None:
         """SIGINT (graceful), SIGKILL after ``STOP_TIMEOUT`` s; the exit code."""
-        proc = self.proc
-        if proc is None:
-            return None
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(STOP_TIMEOUT)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5.0)
-        return proc.returncode
+        return stop_gracefully(self.proc, STOP_TIMEOUT)
 
     def lags(self, start: float, end: float) -> list[tuple[float, float]]:
         """(stamp, lag) of the probe's samples stamped in ``[start, end]`` (s)."""
