@@ -260,16 +260,18 @@ def _throttled(sender: _Sender) -> ProgressFn:
     return progress
 
 
-def _watch_lifeline(fd: int) -> None:
+def _watch_lifeline(fd: int, answered: threading.Event) -> None:
     """Exit when the parent closes the lifeline (our stdin) or dies: the read sees EOF.
 
     Reads the raw descriptor: a thread blocked in ``sys.stdin.buffer.read`` holds the buffer's
     lock, and interpreter shutdown then aborts on it (SIGABRT, a second after every job).
+    Once the answer is out, the parent closes the lifeline at once and this thread may win the
+    race to exit against the main thread: the status is then 0 as well.
     """
     with contextlib.suppress(OSError):
         while os.read(fd, 4096):
             pass
-    os._exit(3)
+    os._exit(0 if answered.is_set() else 3)
 
 
 def _resolve(target: str) -> Callable[..., bytes]:
@@ -295,7 +297,8 @@ def child_main() -> None:
     spec = _read_frame(stdin)
     if spec is None:
         return
-    threading.Thread(target=_watch_lifeline, args=(stdin.fileno(),), daemon=True).start()
+    answered = threading.Event()
+    threading.Thread(target=_watch_lifeline, args=(stdin.fileno(), answered), daemon=True).start()
     sys.path.extend(p for p in spec["sys_path"] if p not in sys.path)
     if spec["niceness"]:
         with contextlib.suppress(OSError):
@@ -312,6 +315,7 @@ def child_main() -> None:
         message = ["result", bytes(_resolve(spec["target"])(*spec["args"], **kwargs))]
     except BaseException as exc:
         message = list(error_message(exc))
+    answered.set()
     sender.send(message)
     out.flush()
     # Done: the answer is on its way. Skip interpreter teardown (module finalisers, the

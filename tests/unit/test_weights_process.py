@@ -202,12 +202,15 @@ def test_errors_in_the_child_keep_their_type_and_message(tmp_path: Path) -> None
 def test_a_child_that_answered_exits_cleanly_at_once() -> None:
     # A child used to abort (SIGABRT) in interpreter teardown a second after every job: its
     # lifeline thread held stdin's buffer lock. It now exits 0 right after its answer.
+    # (Several rounds: the parent closes the lifeline as soon as the answer arrives, so the
+    # child's lifeline thread and its main thread race to exit; both must say 0.)
     with WeightsProcesses(1) as processes:
-        assert processes.run(parse_int, "7") == b"7"
-        assert processes.last_exit_code == 0
-        with pytest.raises(RemoteError):
-            processes.run(parse_int, "seven")
-        assert processes.last_exit_code == 0
+        for _ in range(3):
+            assert processes.run(parse_int, "7") == b"7"
+            assert processes.last_exit_code == 0
+            with pytest.raises(RemoteError):
+                processes.run(parse_int, "seven")
+            assert processes.last_exit_code == 0
 
 
 def test_a_job_past_its_timeout_is_stopped_and_says_why() -> None:
