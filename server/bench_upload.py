@@ -37,6 +37,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import logging
 import os
 import shutil
 import statistics
@@ -44,7 +45,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -53,6 +54,7 @@ import numpy as np
 
 from .bench_child import spawn_logged, stop_gracefully
 from .errors import BenchError
+from .weights_process import quiet_logger
 
 HOST = "127.0.0.1"
 MODES: tuple[tuple[str, int], ...] = (("thread", 0), ("process", 1))
@@ -671,21 +673,8 @@ async def _run(args: argparse.Namespace, progress: Progress) -> dict[str, Any]:
     return report
 
 
-@contextlib.contextmanager
-def _quiet_http_log() -> Iterator[None]:
-    """httpx logs every request at info: dozens of status polls per upload."""
-    import logging
-
-    logger = logging.getLogger("httpx")
-    level = logger.level
-    logger.setLevel(logging.WARNING)
-    try:
-        yield
-    finally:
-        logger.setLevel(level)
-
-
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """The upload report (see the module docstring); progress goes to stderr."""
-    with _quiet_http_log():
+    # httpx logs every request at info: dozens of status polls per upload
+    with quiet_logger("httpx", logging.WARNING):
         return asyncio.run(_run(args, _progress))

@@ -643,15 +643,15 @@ def _no_progress(stage: str, done: int, total: int) -> None:
 
 
 @contextlib.contextmanager
-def _quiet(name: str) -> Iterator[None]:
-    """Below-error records of logger ``name`` dropped for a while (this process only)."""
+def quiet_logger(name: str, level: int = logging.ERROR) -> Iterator[None]:
+    """Records of logger ``name`` below ``level`` dropped for a while (this process only)."""
     logger = logging.getLogger(name)
-    level = logger.level
-    logger.setLevel(logging.ERROR)
+    before = logger.level
+    logger.setLevel(level)
     try:
         yield
     finally:
-        logger.setLevel(level)
+        logger.setLevel(before)
 
 
 def face_job(
@@ -675,7 +675,7 @@ def face_job(
     )
     from .cache import weights_arrays
 
-    with _quiet("server.fdp"):
+    with quiet_logger("server.fdp"):
         prepared = prepare_face(job, progress)
     mesh = prepared.mesh
     arrays: dict[str, NDArray[Any]] = {
