@@ -16,6 +16,7 @@ import logging
 import shutil
 import socket
 import tempfile
+import threading
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable, Mapping
 from dataclasses import dataclass, field
@@ -52,7 +53,7 @@ from .uploads import (
     suffix_of,
 )
 from .uvicorn_ws import FacecastWebSocketProtocol
-from .weights_process import FaceJob, WeightsProcesses, load_face
+from .weights_process import FaceJob, WeightsProcesses, load_face, warm_face_job
 from .ws import Endpoints, HostLimits
 
 log = logging.getLogger(__name__)
@@ -82,6 +83,10 @@ class AppState:
     weights_processes: WeightsProcesses | None
     """Where uploaded faces are parsed and their weights computed (child processes); None
     (``weights_processes = 0``): in their loading threads, in this process."""
+    inline_loads: threading.Lock = field(default_factory=threading.Lock)
+    """With ``weights_processes = 0``: held by the one upload loading in this process (the
+    others wait, stage ``queued``): loads in threads would otherwise run all at once, each
+    holding a big face's memory and competing for the GIL."""
     started: float = field(default_factory=time.time)
     tasks: list[asyncio.Task[None]] = field(default_factory=list)
     loop_lag_max: float = 0.0
@@ -339,7 +344,11 @@ async def _start(
         upload_dir,
         limits,
         (
-            WeightsProcesses(config.weights_processes, timeout=config.weights_timeout)
+            WeightsProcesses(
+                config.weights_processes,
+                timeout=config.weights_timeout,
+                standby=warm_face_job if config.weights_standby else None,
+            )
             if config.weights_processes
             else None
         ),
@@ -564,8 +573,15 @@ async def _upload(st: AppState, request: Request) -> JSONResponse:
         # Parsing and weights run in a child process (they hold the GIL for ~1 s per 100k
         # vertices); this loading thread relays progress and builds the operator. With
         # weights_processes = 0 they run here, in this thread.
-        face: ServedFace = load_face(st.weights_processes, job, face_id=face_id, progress=progress)
-        return face
+        if st.weights_processes is not None:
+            return load_face(st.weights_processes, job, face_id=face_id, progress=progress)
+        if not st.inline_loads.acquire(blocking=False):
+            progress("queued", 0, 0)
+            st.inline_loads.acquire()
+        try:
+            return load_face(None, job, face_id=face_id, progress=progress)
+        finally:
+            st.inline_loads.release()
 
     st.faces.load_in_background(entry, loader)
     log.info("upload accepted id=%s bytes=%d", face_id, size)

@@ -3,11 +3,14 @@
 Loading an uploaded face (parse the mesh and FDP, compute the weights) is Python, numpy and
 scipy holding the GIL for about a second per 100k vertices. ``weights_processes = 0`` does it
 in a thread of the server (the old path); ``weights_processes = 1`` in a child process
-(:mod:`server.weights_process`). One run measures both side by side:
+(:mod:`server.weights_process`), a fresh one per upload or, with ``weights_standby`` (the
+default), one started and warmed up before the upload came. One run measures the three side
+by side:
 
-* two real servers on 127.0.0.1, port 0, each in its own process (they share no GIL), each
+* three real servers on 127.0.0.1, port 0, each in its own process (they share no GIL), each
   with the demo face and session and its own empty weights cache: ``thread``
-  (``weights_processes = 0``) and ``process`` (``= 1``);
+  (``weights_processes = 0``), ``process`` (``= 1``, ``weights_standby = false``) and
+  ``standby`` (``= 1``, ``weights_standby = true``);
 * in each server, next to the app on the same event loop, a lag probe: a ``PROBE_TICK`` (5 ms)
   timer and how late it fires. The server's own probe (``facecast_loop_lag_seconds``, the
   ``loop_lag_max_ms`` of ``/healthz``) ticks every 100 ms, too seldom to catch most stalls
@@ -24,11 +27,12 @@ Per upload, the window runs from the start of ``POST /api/meshes`` to the first 
 window, viewer frame gap max/p99, and the seconds to ready. The same figures over
 ``--baseline`` seconds before the upload say what the machine does without it. Per mode the
 report gives each round (and the warm-up) and the median over rounds; ``ratios`` are
-process / thread of those medians. Each window also records the machine's busy cores and
-what processes other than the two servers and this one used: above 0.25 of a core the round
-is flagged in ``notes`` (the machine is shared; compare figures of one run).
+process / thread and standby / thread of those medians. Each window also records the
+machine's busy cores and what processes other than the servers and this one used: above
+0.25 of a core the round is flagged in ``notes`` (the machine is shared; compare figures of
+one run).
 
-All traffic stays on 127.0.0.1; every loop has a count and a time bound; both servers are
+All traffic stays on 127.0.0.1; every loop has a count and a time bound; every server is
 stopped (SIGINT, then SIGKILL) even on error. ``--quick``: ~20k vertices, 1 round, < 60 s.
 """
 
@@ -57,8 +61,12 @@ from .errors import BenchError
 from .weights_process import quiet_logger
 
 HOST = "127.0.0.1"
-MODES: tuple[tuple[str, int], ...] = (("thread", 0), ("process", 1))
-"""Benchmark mode name and the server's ``weights_processes`` setting."""
+MODES: tuple[tuple[str, int, bool], ...] = (
+    ("thread", 0, False),
+    ("process", 1, False),
+    ("standby", 1, True),
+)
+"""Benchmark mode name and the server's ``weights_processes`` and ``weights_standby``."""
 FULL_VERTICES = 100_000
 QUICK_VERTICES = 20_000
 MIN_VERTICES = 468
@@ -95,7 +103,7 @@ def register_bench(subparsers: argparse._SubParsersAction[argparse.ArgumentParse
     parser = subparsers.add_parser(
         "upload",
         help="a big face upload: loop lag, viewer frame gaps and time to ready, loaded in a "
-        "thread vs a child process (JSON)",
+        "thread vs a child process, fresh or standby (JSON)",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -138,12 +146,13 @@ SERVING = "facecast serving: "
 
 
 def serve_main(argv: Sequence[str] | None = None) -> int:
-    """A bench server: ``python -c "...serve_main()" WEIGHTS_PROCESSES CACHE_DIR LAG_FILE``.
+    """A bench server: ``python -c "...serve_main()" PROCESSES STANDBY CACHE_DIR LAG_FILE``.
 
     ``facecast serve`` on 127.0.0.1, port 0, with the demo face and session, the given
-    ``weights_processes`` and an empty cache, configured from nothing else (no environment,
-    no ``facecast.toml``), plus the lag probe on its event loop. Prints the ``facecast
-    serving: URL`` line once it listens; SIGINT stops it as it stops ``facecast serve``.
+    ``weights_processes`` and ``weights_standby`` (0/1) and an empty cache, configured from
+    nothing else (no environment, no ``facecast.toml``), plus the lag probe on its event
+    loop. Prints the ``facecast serving: URL`` line once it listens; SIGINT stops it as it
+    stops ``facecast serve``.
     """
     import logging
 
@@ -152,10 +161,11 @@ def serve_main(argv: Sequence[str] | None = None) -> int:
     from .config import load_config
 
     args = list(sys.argv[1:] if argv is None else argv)
-    if len(args) != 3:
-        print("usage: serve_main WEIGHTS_PROCESSES CACHE_DIR LAG_FILE", file=sys.stderr)
+    if len(args) != 4:
+        print("usage: serve_main PROCESSES STANDBY CACHE_DIR LAG_FILE", file=sys.stderr)
         return 2
-    processes, cache_dir, lag_path = int(args[0]), Path(args[1]), Path(args[2])
+    processes, standby = int(args[0]), bool(int(args[1]))
+    cache_dir, lag_path = Path(args[2]), Path(args[3])
     config = load_config(
         None,
         env={},
@@ -164,6 +174,7 @@ def serve_main(argv: Sequence[str] | None = None) -> int:
             "port": 0,
             "cache_dir": cache_dir,
             "weights_processes": processes,
+            "weights_standby": standby,
             "max_upload_bytes": MAX_UPLOAD_BYTES,
             "log_level": "warning",
         },
@@ -238,6 +249,7 @@ class BenchServer:
 
     mode: str
     weights_processes: int
+    standby: bool
     directory: Path
     proc: subprocess.Popen[str] | None = None
     base: str = ""
@@ -254,7 +266,12 @@ class BenchServer:
 
     def start(self, timeout: float = SERVER_START_TIMEOUT) -> None:
         self.directory.mkdir(parents=True, exist_ok=True)
-        args = [str(self.weights_processes), str(self.directory / "cache"), str(self.lag_path)]
+        args = [
+            str(self.weights_processes),
+            str(int(self.standby)),
+            str(self.directory / "cache"),
+            str(self.lag_path),
+        ]
 
         def serving(line: str) -> bool:
             if line.startswith(SERVING):
@@ -580,8 +597,9 @@ async def _run(args: argparse.Namespace, progress: Progress) -> dict[str, Any]:
         "(ready_s is that long, so up to one poll late)",
         "each upload: a new id and vertex 0 nudged, into a server with its own empty weights "
         "cache: weights are computed every time, never read from a cache",
-        "the two servers run in their own processes on the same cores; the idle one keeps "
-        "running its demo session (no viewer)",
+        "the three servers run in their own processes on the same cores; the idle ones keep "
+        "running their demo sessions (no viewer); the standby server starts and warms up a "
+        "new standby child (~0.8 s of a core, niced) after each of its uploads",
         "one unmeasured warm-up upload per server first (`warmup`): its first big face also "
         "builds what later faces reuse",
     ]
@@ -598,11 +616,14 @@ async def _run(args: argparse.Namespace, progress: Progress) -> dict[str, Any]:
             "cpus": os.cpu_count(),
             "load_average_1m": round(os.getloadavg()[0], 2),
             "event_loop": "asyncio" if loop_factory("auto") is None else "uvloop",
-            "modes": {mode: {"weights_processes": wp} for mode, wp in MODES},
+            "modes": {
+                mode: {"weights_processes": wp, "weights_standby": standby}
+                for mode, wp, standby in MODES
+            },
         }
     }
-    servers = {mode: BenchServer(mode, wp, tmp / mode) for mode, wp in MODES}
-    rows: dict[str, list[dict[str, Any]]] = {mode: [] for mode, _ in MODES}
+    servers = {mode: BenchServer(mode, wp, sb, tmp / mode) for mode, wp, sb in MODES}
+    rows: dict[str, list[dict[str, Any]]] = {mode: [] for mode, _, _ in MODES}
     warmups: dict[str, dict[str, Any]] = {}
     try:
         progress(f"upload: building the demo face subdivided to ~{target:,} vertices")
@@ -612,11 +633,12 @@ async def _run(args: argparse.Namespace, progress: Progress) -> dict[str, Any]:
             "triangles": face.triangles,
             "obj_bytes": len(face.obj(0)),
         }
-        progress(f"upload: {face.vertices:,} vertices; starting the servers (thread, process)")
+        names = ", ".join(servers)
+        progress(f"upload: {face.vertices:,} vertices; starting the servers ({names})")
         await asyncio.gather(*(asyncio.to_thread(s.start) for s in servers.values()))
         clock = _CpuClock(list(servers.values()))
         n = 0
-        for mode, _ in MODES:
+        for mode in servers:
             # The server's first big face builds what later ones reuse (the deform kernels'
             # compiled variants, worker threads): a cost of the first upload, not of the mode.
             row = await upload_round(servers[mode], face, n, baseline, clock, "bench-warmup")
@@ -626,7 +648,7 @@ async def _run(args: argparse.Namespace, progress: Progress) -> dict[str, Any]:
             if row["state"] != "ready":
                 notes.append(f"warm-up {mode}: ended {row['state']}: {row['error']}")
         for r in range(rounds):
-            order = [mode for mode, _ in MODES]
+            order = list(servers)
             if r % 2:
                 order.reverse()
             for mode in order:
@@ -665,6 +687,7 @@ async def _run(args: argparse.Namespace, progress: Progress) -> dict[str, Any]:
         for mode in rows
     }
     report["ratios_process_over_thread"] = ratios(summary["thread"], summary["process"])
+    report["ratios_standby_over_thread"] = ratios(summary["thread"], summary["standby"])
     report["all_ready"] = all(
         r["state"] == "ready" for mode_rows in rows.values() for r in mode_rows
     )

@@ -244,6 +244,7 @@ def _morph(args: argparse.Namespace) -> int:
     import trimesh
 
     from .errors import FdpError
+    from .mesh import write_obj
     from .morph import morph
 
     out_path = _morph_output(args)
@@ -257,10 +258,13 @@ def _morph(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     result = morph(mesh, fdp, targets, mode=args.mode, target_source=args.target)
     elapsed = time.perf_counter() - started
-    out = trimesh.Trimesh(result.mesh.vertices, result.mesh.faces, process=False)
-    if result.mesh.uvs is not None:
-        out.visual = trimesh.visual.TextureVisuals(uv=result.mesh.uvs)  # type: ignore[no-untyped-call]
-    out.export(str(out_path))
+    if out_path.suffix.lower() == ".obj":
+        write_obj(result.mesh, out_path)  # one file: trimesh adds a .mtl and a .png beside it
+    else:
+        out = trimesh.Trimesh(result.mesh.vertices, result.mesh.faces, process=False)
+        if result.mesh.uvs is not None:
+            out.visual = trimesh.visual.TextureVisuals(uv=result.mesh.uvs)  # type: ignore[no-untyped-call]
+        out.export(str(out_path))
     print(
         json.dumps(
             {

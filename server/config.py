@@ -77,10 +77,14 @@ class ServerConfig:
     weights_processes: int = 1
     """Uploaded faces are parsed and their weights computed in child processes (off the
     server's event loop and GIL), at most this many at once: each takes a core while it runs.
-    Further uploads wait in state ``loading``, stage ``queued``. 0: no child processes; each
-    upload loads in its own thread of the server, with no bound, holding the GIL the event
-    loop needs (live sessions stall for tens of ms per 100k vertices; see ``facecast bench
+    Further uploads wait in state ``loading``, stage ``queued``. 0: no child processes;
+    uploads load one at a time in a thread of the server, holding the GIL the event loop
+    needs (live sessions stall for tens of ms per 100k vertices; see ``facecast bench
     upload``). For where child processes are not allowed."""
+    weights_standby: bool = True
+    """Keep one child process started and warmed up for the next upload (with
+    ``weights_processes`` >= 1): a 100k-vertex upload is then ready ~0.8 s sooner, for
+    ~190 MB of memory held by the idle child (``facecast bench upload``)."""
     weights_timeout: float = 600.0
     """Seconds an upload's child process may run before it is stopped and the upload fails
     (a 1M-vertex face takes 5-10 s here): one stuck upload must not hold the slot forever."""
@@ -180,7 +184,7 @@ _INTS = {
     "max_sessions",
     "max_connections_per_host",
 }
-_BOOLS = {"demo", "direct_io"}
+_BOOLS = {"demo", "direct_io", "weights_standby"}
 
 
 def _check(cfg: ServerConfig) -> None:

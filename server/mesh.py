@@ -515,3 +515,21 @@ def _obj_short_face(path: Path) -> str | None:
     except OSError:
         return None
     return None
+
+
+def write_obj(mesh: Mesh, path: str | Path) -> None:
+    """Write ``mesh`` as one self-contained OBJ file: ``v`` lines, ``vt`` lines when it has
+    UVs (one per vertex, same index), triangles. No material library: facecast meshes carry
+    no texture image, and a ``.mtl`` beside the output would be a second file written
+    without being asked for (and could replace one already there). Vertex order is kept,
+    so :func:`load_mesh` reads the same vertices, faces and UVs back.
+    """
+    lines = ["# written by facecast\n"]
+    lines.extend(f"v {x:.9g} {y:.9g} {z:.9g}\n" for x, y, z in mesh.vertices.tolist())
+    one_based = mesh.faces + 1
+    if mesh.uvs is not None:
+        lines.extend(f"vt {u:.9g} {v:.9g}\n" for u, v in mesh.uvs.tolist())
+        lines.extend(f"f {a}/{a} {b}/{b} {c}/{c}\n" for a, b, c in one_based.tolist())
+    else:
+        lines.extend(f"f {a} {b} {c}\n" for a, b, c in one_based.tolist())
+    Path(path).write_text("".join(lines), encoding="utf-8")

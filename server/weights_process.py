@@ -285,28 +285,48 @@ def _resolve(target: str) -> Callable[..., bytes]:
     return fn
 
 
+def _warm_up(target: str) -> str | None:
+    """Run the warm-up ``target()`` quietly (nobody hears this child's logs yet): None, or
+    what went wrong. A failed warm-up only means the job starts cold."""
+    logging.disable(logging.CRITICAL)
+    try:
+        _resolve(target)()
+    except Exception as exc:
+        return f"{type(exc).__name__}: {exc}"
+    finally:
+        logging.disable(logging.NOTSET)
+    return None
+
+
 def child_main() -> None:
-    """The child process: ``python -c "...child_main()" FD``; the job comes on stdin, the
-    messages go to FD. Started by :meth:`WeightsProcesses.run`, not by hand."""
+    """The child process: ``python -c "...child_main()" FD NICENESS [WARM_UP]``; the job
+    comes on stdin, the messages go to FD. A standby child runs ``WARM_UP`` (a
+    ``"module:qualname"``) first, then waits for its job. Started by
+    :class:`WeightsProcesses`, not by hand."""
     faulthandler.enable()  # a segfault leaves its traceback in the server's stderr
     # The server decides when a child stops: a Ctrl-C in its terminal reaches the whole
     # process group, and the server's graceful shutdown then terminates the child.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     out = os.fdopen(int(sys.argv[1]), "wb")
+    niceness = int(sys.argv[2]) if len(sys.argv) > 2 else 0
+    if niceness:
+        with contextlib.suppress(OSError):
+            os.nice(niceness)
+    warm_up = sys.argv[3] if len(sys.argv) > 3 else None
+    warm_up_failure = _warm_up(warm_up) if warm_up else None
     stdin = sys.stdin.buffer
-    spec = _read_frame(stdin)
+    spec = _read_frame(stdin)  # a standby waits here; EOF (server gone or closing): exit
     if spec is None:
         return
     answered = threading.Event()
     threading.Thread(target=_watch_lifeline, args=(stdin.fileno(), answered), daemon=True).start()
     sys.path.extend(p for p in spec["sys_path"] if p not in sys.path)
-    if spec["niceness"]:
-        with contextlib.suppress(OSError):
-            os.nice(spec["niceness"])
     sender = _Sender(out)
     root = logging.getLogger()
     root.handlers[:] = [_PipeLogHandler(sender)]
     root.setLevel(spec["log_level"])
+    if warm_up_failure:
+        log.warning("weights process warm-up %s failed: %s", warm_up, warm_up_failure)
     kwargs = dict(spec["kwargs"])
     if spec["progress"]:
         kwargs["progress"] = _throttled(sender)
@@ -330,7 +350,7 @@ Job = str | Callable[..., bytes]
 """A job function, or its ``"module:qualname"``: importable in a fresh interpreter."""
 
 
-def _target(fn: Job) -> str:
+def _target(fn: str | Callable[..., object]) -> str:
     if isinstance(fn, str):
         return fn
     module, qualname = getattr(fn, "__module__", None), getattr(fn, "__qualname__", "")
@@ -348,8 +368,21 @@ def _child_env() -> dict[str, str]:
     return env
 
 
+@dataclass(slots=True)
+class _Child:
+    proc: subprocess.Popen[bytes]
+    messages: IO[bytes]
+    """The read end of the child's message pipe."""
+
+
 class WeightsProcesses:
     """Runs jobs in child processes, at most ``max_processes`` at once.
+
+    With ``standby`` (a warm-up job's ``"module:qualname"``, or the function), one more
+    child is kept started and warmed up (imports done, first calls compiled) while no job
+    needs it; the next job runs in it instead of a fresh interpreter. It costs that idle
+    child's memory (~190 MB for :func:`warm_face_job`) and saves the job the start-up
+    (~0.8 s of a 100k-vertex upload here). A new standby is started when a job ends.
 
     Owned by the app (``AppState``) and closed at its shutdown. Thread-safe. :meth:`run`
     blocks its calling thread: never call it on the event loop.
@@ -361,6 +394,7 @@ class WeightsProcesses:
         *,
         niceness: int = CHILD_NICENESS,
         timeout: float | None = None,
+        standby: str | Callable[[], object] | None = None,
     ) -> None:
         if max_processes < 1:
             raise ValueError(f"max_processes must be >= 1, got {max_processes}")
@@ -379,7 +413,11 @@ class WeightsProcesses:
         self._waiting = 0
         self._closed = False
         self.last_exit_code: int | None = None
-        """Exit status of the most recently reaped child (0 when it finished cleanly)."""
+        """Exit status of the most recently reaped job's child (0 when it finished cleanly)."""
+        self.warm_up = None if standby is None else _target(standby)
+        self._standby: _Child | None = None
+        with self._cond:
+            self._refill_standby()
 
     @property
     def closed(self) -> bool:
@@ -391,9 +429,15 @@ class WeightsProcesses:
         return self._waiting
 
     def pids(self) -> list[int]:
-        """Process ids of the running children."""
+        """Process ids of the children running jobs."""
         with self._cond:
             return [p.pid for p in self._running.values()]
+
+    @property
+    def standby_pid(self) -> int | None:
+        """Process id of the standby child, if one is waiting for a job."""
+        with self._cond:
+            return None if self._standby is None else self._standby.proc.pid
 
     def run(
         self,
@@ -418,7 +462,6 @@ class WeightsProcesses:
             "kwargs": kwargs,
             "progress": progress is not None,
             "log_level": logging.getLogger().getEffectiveLevel(),
-            "niceness": self.niceness,
             "sys_path": [p for p in sys.path if isinstance(p, str)],
         }
         with self._cond:
@@ -440,27 +483,56 @@ class WeightsProcesses:
                 self._slots -= 1
                 self._cond.notify_all()
 
-    def _run(self, spec: dict[str, Any], progress: ProgressFn | None) -> bytes:
+    def _spawn(self, warm_up: str | None) -> _Child:
+        """A new child (caller holds ``_cond``); with ``warm_up`` it warms up, then waits."""
         read_fd, write_fd = os.pipe()
         messages = os.fdopen(read_fd, "rb")
+        # -P: the server's working directory is not on the child's path (a folder named
+        # "server" or a stray numpy.py there would shadow ours)
+        argv = [sys.executable, "-P", "-c", _CHILD_COMMAND, str(write_fd), str(self.niceness)]
         try:
-            with self._cond:
-                if self._closed:  # close() ran while this job took its slot
-                    raise WeightsProcessError("the server is shutting down; the job did not run")
-                proc = subprocess.Popen(
-                    # -P: the server's working directory is not on the child's path (a
-                    # folder named "server" or a stray numpy.py there would shadow ours)
-                    [sys.executable, "-P", "-c", _CHILD_COMMAND, str(write_fd)],
-                    stdin=subprocess.PIPE,
-                    pass_fds=(write_fd,),
-                    env=_child_env(),
-                )
-                self._running[id(proc)] = proc
+            proc = subprocess.Popen(
+                argv if warm_up is None else [*argv, warm_up],
+                stdin=subprocess.PIPE,
+                pass_fds=(write_fd,),
+                env=_child_env(),
+            )
         except BaseException:
             messages.close()
             raise
         finally:
             os.close(write_fd)  # only the child holds it now: its exit shows as EOF
+        return _Child(proc, messages)
+
+    def _take_standby(self) -> _Child | None:
+        """The standby child for a job (caller holds ``_cond``), unless it has died."""
+        child, self._standby = self._standby, None
+        if child is None or child.proc.poll() is None:
+            return child
+        log.warning(
+            "standby weights process %s had exited (%s); starting a new one",
+            child.proc.pid,
+            exit_description(child.proc.returncode),
+        )
+        _discard(child)
+        return None
+
+    def _refill_standby(self) -> None:
+        """Start a standby child if one is wanted and missing (caller holds ``_cond``)."""
+        if self.warm_up is None or self._closed or self._standby is not None:
+            return
+        try:
+            self._standby = self._spawn(self.warm_up)
+        except OSError as exc:  # out of processes or memory: jobs still start their own
+            log.warning("cannot start a standby weights process: %s", exc)
+
+    def _run(self, spec: dict[str, Any], progress: ProgressFn | None) -> bytes:
+        with self._cond:
+            if self._closed:  # close() ran while this job took its slot
+                raise WeightsProcessError("the server is shutting down; the job did not run")
+            child = self._take_standby() or self._spawn(None)
+            proc, messages = child.proc, child.messages
+            self._running[id(proc)] = proc
         timer = None
         if self.timeout is not None:
             timer = threading.Timer(self.timeout, _kill_quietly, args=(proc,))
@@ -489,6 +561,7 @@ class WeightsProcesses:
             with self._cond:
                 del self._running[id(proc)]
                 self._cond.notify_all()
+                self._refill_standby()
 
     def _collect(
         self, proc: subprocess.Popen[bytes], messages: IO[bytes], progress: ProgressFn | None
@@ -538,6 +611,10 @@ class WeightsProcesses:
             self._closed = True
             self._cond.notify_all()
             running = list(self._running.values())
+            standby, self._standby = self._standby, None
+        if standby is not None:
+            _signal(standby.proc, signal.SIGTERM)
+            _discard(standby)
         if running:
             log.info("stopping %d weights process(es)", len(running))
         for proc in running:
@@ -560,6 +637,19 @@ class WeightsProcesses:
 
 
 _CHILD_COMMAND = "from server.weights_process import child_main; child_main()"
+
+
+def _discard(child: _Child) -> None:
+    """Close an idle child's pipes and reap it (it exits on its lifeline's EOF)."""
+    child.messages.close()
+    if child.proc.stdin is not None:
+        with contextlib.suppress(OSError):
+            child.proc.stdin.close()
+    try:
+        child.proc.wait(EXIT_WAIT)
+    except subprocess.TimeoutExpired:
+        child.proc.kill()
+        child.proc.wait()
 
 
 def _signal(proc: subprocess.Popen[bytes], sig: int) -> None:
@@ -652,6 +742,27 @@ def quiet_logger(name: str, level: int = logging.ERROR) -> Iterator[None]:
         yield
     finally:
         logger.setLevel(before)
+
+
+_TINY_OBJ = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nf 1/1 2/2 3/3\n"
+
+
+def warm_face_job() -> None:
+    """A standby child's warm-up for :func:`face_job`: the imports, trimesh's OBJ reader, and
+    the weights of the demo face, so numba's compiled functions are loaded and scipy's
+    graph code has run once. ~0.8 s of one core, while no upload is waiting."""
+    import io
+
+    import trimesh
+
+    from . import cache  # noqa: F401 (face_job encodes with it)
+    from .demo import demo_fdp, demo_mesh
+    from .face import face_weights
+    from .weights import Mode, WeightParams
+
+    trimesh.load(io.BytesIO(_TINY_OBJ), file_type="obj", process=False, maintain_order=True)
+    mesh = demo_mesh()
+    face_weights(mesh, demo_fdp(mesh), WeightParams(Mode.ROBUST), cache_dir=None, use_cache=False)
 
 
 def face_job(

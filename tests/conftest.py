@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -11,6 +12,18 @@ ROOT = Path(__file__).resolve().parent.parent
 SHARED = Path(os.environ.get("FACECAST_SHARED", ROOT.parent / "shared"))
 REALDATA = SHARED / "realdata"
 SPEC = SHARED / "spec"
+
+
+@pytest.fixture(scope="session", autouse=True)
+def no_standby_weights_process() -> Iterator[None]:
+    """Servers the tests start keep no standby upload child (``weights_standby``) unless a
+    test asks for one: each costs ~0.8 s of a core and ~190 MB while it idles, and the suite
+    starts about a hundred servers. Its own tests set FACECAST_WEIGHTS_STANDBY=1."""
+    before = os.environ.get("FACECAST_WEIGHTS_STANDBY")
+    os.environ.setdefault("FACECAST_WEIGHTS_STANDBY", "0")
+    yield
+    if before is None:
+        os.environ.pop("FACECAST_WEIGHTS_STANDBY", None)
 
 
 @pytest.fixture(scope="session")

@@ -1,4 +1,4 @@
-"""``facecast bench upload``: its smallest real run (two servers, one tiny upload each), the
+"""``facecast bench upload``: its smallest real run (three servers, one tiny upload each), the
 report's structure, and the helpers that turn samples into figures. No timing asserts: the
 figures are the benchmark's to report, not the test's to judge."""
 
@@ -31,7 +31,7 @@ def _parse(argv: list[str]) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
-def test_bench_upload_runs_both_modes_to_ready(
+def test_bench_upload_runs_every_mode_to_ready(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "upload.json"
@@ -55,11 +55,12 @@ def test_bench_upload_runs_both_modes_to_ready(
     assert report["all_ready"] is True
     assert report["config"]["rounds"] == 1
     assert report["config"]["modes"] == {
-        "thread": {"weights_processes": 0},
-        "process": {"weights_processes": 1},
+        "thread": {"weights_processes": 0, "weights_standby": False},
+        "process": {"weights_processes": 1, "weights_standby": False},
+        "standby": {"weights_processes": 1, "weights_standby": True},
     }
     assert report["face"]["vertices"] >= 1000
-    for mode in ("thread", "process"):
+    for mode in ("thread", "process", "standby"):
         summary = report["modes"][mode]["summary"]
         assert summary["uploads"] == summary["ready"] == 1
         for name in FIGURES:
@@ -82,15 +83,14 @@ def test_bench_upload_runs_both_modes_to_ready(
         assert len(row["loop_lag_ms"]["worst"]) == min(3, row["loop_lag_ms"]["n"])
         assert report["server_loop_lag_max_ms"][mode] is not None
         assert report["modes"][mode]["warmup"]["state"] == "ready"
-    # The modes took their own paths: only the child reports the "parse" stage.
-    assert "parse" in report["modes"]["process"]["rounds"][0]["stages"]
-    assert "parse" not in report["modes"]["thread"]["rounds"][0]["stages"]
-    assert (
-        report["modes"]["thread"]["rounds"][0]["face_id"]
-        != (report["modes"]["process"]["rounds"][0]["face_id"])
-    )
-    assert set(report["ratios_process_over_thread"]) == set(FIGURES)
-    assert all(v is None or v > 0 for v in report["ratios_process_over_thread"].values())
+    # The modes took their own paths: only a child reports the "parse" stage.
+    rounds = {mode: report["modes"][mode]["rounds"][0] for mode in report["modes"]}
+    assert "parse" in rounds["process"]["stages"]  # (a warm standby parses between polls)
+    assert "parse" not in rounds["thread"]["stages"]
+    assert len({row["face_id"] for row in rounds.values()}) == 3
+    for key in ("ratios_process_over_thread", "ratios_standby_over_thread"):
+        assert set(report[key]) == set(FIGURES)
+        assert all(v is None or v > 0 for v in report[key].values())
 
 
 @pytest.mark.parametrize(
@@ -154,7 +154,7 @@ def test_gaps_summary_and_ratios() -> None:
     assert r["ready_s"] == pytest.approx(3.1 / 1.1, abs=1e-3)
 
 
-def test_both_servers_stop_when_the_run_fails(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_every_server_stops_when_the_run_fails(monkeypatch: pytest.MonkeyPatch) -> None:
     started: list[bench_upload.BenchServer] = []
     start = bench_upload.BenchServer.start
 
@@ -169,7 +169,11 @@ def test_both_servers_stop_when_the_run_fails(monkeypatch: pytest.MonkeyPatch) -
     monkeypatch.setattr(bench_upload, "upload_round", failing_round)
     with pytest.raises(RuntimeError, match="the viewer fell over"):
         bench_upload.run(_parse(["bench", "upload", "--vertices", "600"]))
-    assert [s.mode for s in sorted(started, key=lambda s: s.mode)] == ["process", "thread"]
+    assert [s.mode for s in sorted(started, key=lambda s: s.mode)] == [
+        "process",
+        "standby",
+        "thread",
+    ]
     for server in started:
         assert server.proc is not None
         assert server.proc.returncode == 0  # stopped by SIGINT, not killed

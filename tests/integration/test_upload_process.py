@@ -1,7 +1,8 @@
 """Uploads load in child processes on a real server: progress, errors, the bound, shutdown.
 
-One server, three uploads: a broken mesh (fails with the in-process message), then two big
-faces back to back with ``weights_processes = 1``: the second waits (stage ``queued``) while
+One server with a standby child, three uploads: a broken mesh (fails with the in-process
+message, in the standby, which is then replaced), then two big faces back to back with
+``weights_processes = 1``: the second waits (stage ``queued``) while
 the first computes, and is still computing when the server is stopped, which must take its
 child process with it.
 """
@@ -91,10 +92,16 @@ def _gone(proc: psutil.Process) -> bool:
 
 def test_uploads_load_in_child_processes(spawn: Any, faces: dict[str, Path]) -> None:
     server: ServerProcess = spawn(
-        env={"FACECAST_MAX_UPLOAD_BYTES": str(32 * 2**20), "FACECAST_WEIGHTS_PROCESSES": "1"}
+        env={
+            "FACECAST_MAX_UPLOAD_BYTES": str(32 * 2**20),
+            "FACECAST_WEIGHTS_PROCESSES": "1",
+            "FACECAST_WEIGHTS_STANDBY": "1",
+        }
     )
     assert server.proc is not None
     pause = threading.Event()
+    # The standby child, started with the server, waits for the first upload.
+    (standby,) = _weights_children(server)
     with httpx.Client(base_url=server.base, trust_env=False, timeout=30) as http:
         # A broken mesh fails with the message the in-process loader gives (its path aside).
         with pytest.raises(MeshError) as local:
@@ -107,6 +114,13 @@ def test_uploads_load_in_child_processes(spawn: Any, faces: dict[str, Path]) -> 
         assert failed["state"] == "failed"
         assert failed["error"].endswith(str(local.value).replace(str(faces["junk"]), "", 1))
         assert "mesh.obj" in failed["error"]
+        # The standby took that job and ended with it; a new standby waits for the next.
+        deadline = time.monotonic() + WAIT
+        while not ((now := _weights_children(server)) and now[0].pid != standby.pid):
+            assert time.monotonic() < deadline, now
+            pause.wait(0.02)
+        assert _gone(standby)
+        assert len(now) == 1
 
         # Two faces back to back: one child at a time, the second queued meanwhile.
         _upload(http, faces["medium"], faces["fdp"], "medium")
@@ -179,5 +193,17 @@ def test_with_no_weights_processes_uploads_load_in_a_thread(
         assert w["done"] == w["total"] > 0
         assert "parse" not in stages
         assert most_children == 0
+        # One load at a time in the server's threads too: the second upload waits, queued.
+        _upload(http, faces["big"], faces["fdp"], "big")
+        _upload(http, faces["medium"], faces["fdp"], "again")
+        again = _details(http, "again")
+        assert _details(http, "big")["state"] == "loading"
+        assert again["state"] == "loading"
+        assert again["weights"]["stage"] == "queued", again
+        deadline = time.monotonic() + WAIT
+        while "loading" in {_details(http, i)["state"] for i in ("big", "again")}:
+            assert time.monotonic() < deadline
+            pause.wait(0.05)
+        assert _details(http, "big")["state"] == _details(http, "again")["state"] == "ready"
     assert server.logged("face built in-thread id=medium")
     assert server.stop() == 0

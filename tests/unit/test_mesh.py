@@ -9,7 +9,7 @@ import pytest
 import trimesh
 
 from server.errors import MeshError
-from server.mesh import Mesh, load_mesh
+from server.mesh import Mesh, load_mesh, write_obj
 
 
 def _tetra() -> Mesh:
@@ -60,6 +60,26 @@ def test_round_trip_formats(tmp_path: Path, suffix: str) -> None:
         assert mesh.vertex_count == 4
         assert np.allclose(mesh.vertices, src.vertices)
     assert mesh.source == str(path)
+
+
+@pytest.mark.parametrize("with_uvs", [False, True])
+def test_write_obj_round_trips_in_one_file(tmp_path: Path, with_uvs: bool) -> None:
+    src = _tetra()
+    if with_uvs:
+        src.uvs = np.array([[0, 0], [1, 0], [0, 1], [0.25, 0.75]], dtype=np.float32)
+    path = tmp_path / "t.obj"
+    write_obj(src, path)
+    back = load_mesh(path)
+    np.testing.assert_allclose(back.vertices, src.vertices, atol=1e-8)
+    np.testing.assert_array_equal(back.faces, src.faces)
+    if with_uvs:
+        assert back.uvs is not None
+        assert src.uvs is not None
+        np.testing.assert_array_equal(back.uvs, src.uvs)
+    else:
+        assert back.uvs is None
+    assert [p.name for p in tmp_path.iterdir()] == ["t.obj"]
+    assert "mtllib" not in path.read_text(encoding="utf-8")
 
 
 def test_glb_scene_records_submesh_ranges(tmp_path: Path) -> None:

@@ -110,6 +110,11 @@ def test_cli_morph_writes_a_mesh(demo: tuple[Mesh, Fdp], tmp_path: Path) -> None
     assert new.vertex_count == mesh.vertex_count
     for fp, pos in targets.items():
         np.testing.assert_allclose(new.vertices[fdp.points[fp].vertex], pos, atol=1e-5)
+    # the demo face has UVs: they come back, and nothing but the asked-for file is written
+    assert mesh.uvs is not None
+    assert new.uvs is not None
+    np.testing.assert_array_equal(new.uvs, mesh.uvs)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["new.obj", "target.fdp.json"]
 
 
 def test_cli_weights_writes_cache_and_out(

@@ -38,6 +38,7 @@ from server.weights_process import (
     pack_arrays,
     rebuild_error,
     unpack_arrays,
+    warm_face_job,
 )
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -255,6 +256,69 @@ def test_jobs_wait_for_a_slot_and_close_stops_every_one() -> None:
         processes.run(parse_int, "1")
 
 
+WARMED = "FACECAST_TEST_WARMED_UP"
+
+
+def mark_warm() -> None:
+    """A warm-up that leaves a mark in its process for :func:`pid_and_warmth` to see."""
+    os.environ[WARMED] = "yes"
+
+
+def failing_warm_up() -> None:
+    raise RuntimeError("no demo face here")
+
+
+def pid_and_warmth() -> bytes:
+    return f"{os.getpid()} {os.environ.get(WARMED, 'no')}".encode()
+
+
+def _standby(processes: WeightsProcesses) -> int:
+    pid = processes.standby_pid
+    assert pid is not None, "no standby child"
+    return pid
+
+
+def test_a_standby_child_takes_the_next_job_and_is_replaced() -> None:
+    with WeightsProcesses(1, standby=mark_warm) as processes:
+        first = _standby(processes)
+        assert processes.run(pid_and_warmth) == f"{first} yes".encode()
+        assert processes.last_exit_code == 0
+        second = _standby(processes)  # a new one, started when the job ended
+        assert second != first
+        assert _gone(first)
+        assert processes.run(pid_and_warmth) == f"{second} yes".encode()
+        third = _standby(processes)
+    assert processes.standby_pid is None
+    _wait_for(lambda: _gone(third), "close() to stop the standby child")
+    with WeightsProcesses(1) as plain:  # no standby: each job in a fresh, cold child
+        assert plain.standby_pid is None
+        assert plain.run(pid_and_warmth).endswith(b" no")
+
+
+def test_a_dead_standby_is_replaced_by_a_fresh_child(caplog: pytest.LogCaptureFixture) -> None:
+    with WeightsProcesses(1, standby=mark_warm) as processes:
+        dead = _standby(processes)
+        os.kill(dead, signal.SIGKILL)
+        _wait_for(lambda: psutil.Process(dead).status() == psutil.STATUS_ZOMBIE, "the kill")
+        pid, warmth = processes.run(pid_and_warmth).split()
+        assert int(pid) != dead
+        assert warmth == b"no"
+        assert "standby weights process" in caplog.text
+        assert "SIGKILL" in caplog.text
+        assert _standby(processes) not in (dead, int(pid))
+
+
+def test_a_failed_warm_up_only_means_a_cold_start(caplog: pytest.LogCaptureFixture) -> None:
+    with WeightsProcesses(1, standby=failing_warm_up) as processes:
+        assert processes.run(parse_int, "5") == b"5"
+    assert "warm-up tests.unit.test_weights_process:failing_warm_up failed" in caplog.text
+    assert "RuntimeError: no demo face here" in caplog.text
+
+
+def test_the_upload_warm_up_runs() -> None:
+    warm_face_job()  # the standby's real warm-up: no exception, nothing to return
+
+
 CHILD_OF_A_DYING_PARENT = """
 import os, threading
 from server.weights_process import WeightsProcesses
@@ -273,9 +337,19 @@ os._exit(0)  # no close(): as if the server were killed
 """
 
 
-def test_a_child_exits_when_its_parent_dies() -> None:
+STANDBY_OF_A_DYING_PARENT = """
+import os
+from server.weights_process import WeightsProcesses
+from tests.unit.test_weights_process import mark_warm
+print(WeightsProcesses(1, standby=mark_warm).standby_pid, flush=True)
+os._exit(0)
+"""
+
+
+@pytest.mark.parametrize("script", [CHILD_OF_A_DYING_PARENT, STANDBY_OF_A_DYING_PARENT])
+def test_a_child_exits_when_its_parent_dies(script: str) -> None:
     out = subprocess.run(
-        [sys.executable, "-c", CHILD_OF_A_DYING_PARENT],
+        [sys.executable, "-c", script],
         cwd=ROOT,
         capture_output=True,
         text=True,
