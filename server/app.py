@@ -18,7 +18,7 @@ import socket
 import tempfile
 import threading
 import time
-from collections.abc import AsyncIterator, Awaitable, Callable, Mapping
+from collections.abc import AsyncIterator, Awaitable, Callable, Coroutine, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -359,28 +359,63 @@ async def _start(
             "dev mode: listening on loopback with no token configured; loopback peers may "
             "publish and upload without a token (set tokens before exposing this server)"
         )
-    st.tasks.append(asyncio.create_task(watch_loop(st), name="loop-watch"))
+    st.tasks.append(_supervised(watch_loop(st), "loop-watch"))
     if config.demo and registry.ready_face(DEMO_FACE) is not None:
         from .demo_animation import DemoAnimation, drive
 
-        st.tasks.append(
-            asyncio.create_task(drive(hub, DEMO_SESSION, DemoAnimation()), name="demo-animation")
-        )
+        hub.pin(DEMO_SESSION)
+        st.tasks.append(_supervised(drive(hub, DEMO_SESSION, DemoAnimation()), "demo-animation"))
     return st
 
 
+def _supervised(coro: Coroutine[Any, Any, None], name: str) -> asyncio.Task[None]:
+    """A task of the app's life: if it ever ends on its own, the log says so at once."""
+    task = asyncio.create_task(coro, name=name)
+    task.add_done_callback(_report_task_end)
+    return task
+
+
+def _report_task_end(task: asyncio.Task[None]) -> None:
+    if task.cancelled():
+        return
+    exc = task.exception()
+    if exc is not None:
+        log.error("task %s died", task.get_name(), exc_info=exc)
+    else:
+        log.error("task %s ended early", task.get_name())
+
+
 async def _stop(st: AppState) -> None:
-    # First: a child computing a big face's weights would otherwise outlive the server.
-    if st.weights_processes is not None:
-        await asyncio.to_thread(st.weights_processes.close)
-    for task in st.tasks:
-        task.cancel()
-    for task in st.tasks:
-        with contextlib.suppress(asyncio.CancelledError):
-            await task
-    await st.hub.close()
-    if st.recorder is not None:
-        await asyncio.to_thread(st.recorder.close)
+    """Each step runs even when one before it fails: recordings are closed whatever else
+    went wrong (their headers get their frame counts only here)."""
+
+    async def cancel_tasks() -> None:
+        for task in st.tasks:
+            task.cancel()
+        for task in st.tasks:
+            with contextlib.suppress(asyncio.CancelledError, Exception):  # logged when it died
+                await task
+
+    async def close_recorder() -> None:
+        if st.recorder is not None:
+            await asyncio.to_thread(st.recorder.close)
+
+    async def close_upload_children() -> None:
+        # First: a child computing a big face's weights would otherwise outlive the server.
+        if st.weights_processes is not None:
+            await asyncio.to_thread(st.weights_processes.close)
+
+    steps: list[tuple[str, Callable[[], Awaitable[None]]]] = [
+        ("stopping upload processes", close_upload_children),
+        ("stopping the app's tasks", cancel_tasks),
+        ("closing the sessions", st.hub.close),
+        ("closing the recordings", close_recorder),
+    ]
+    for what, step in steps:
+        try:
+            await step()
+        except Exception:
+            log.exception("shutdown: %s failed; going on", what)
     if st._own_upload_dir:
         shutil.rmtree(st.upload_dir, ignore_errors=True)
 

@@ -269,7 +269,12 @@ class RedisBackend(HubBackend):
                 while True:
                     message = await pubsub.get_message(timeout=RECONCILE_SECONDS)
                     if message is not None and message.get("type") == "message":
-                        self._on_message(message["channel"], message["data"])
+                        try:
+                            self._on_message(message["channel"], message["data"])
+                        except Exception:  # a bug must cost one message, not the reader
+                            log.exception(
+                                "redis: message on %r failed; dropped", message["channel"]
+                            )
                     if time.monotonic() - checked >= RECONCILE_SECONDS:
                         checked = time.monotonic()
                         await self._reconcile(pubsub)
@@ -306,10 +311,14 @@ class RedisBackend(HubBackend):
             return
         session = name[len(head) :]
         try:
+            # The whole envelope is checked here: anyone who can publish to the Redis server
+            # (a buggy or newer node) may send anything, and the reader must outlive it.
             envelope = _unpack(data)
             kind, node = envelope["k"], envelope["n"]
-        except (ValueError, TypeError, KeyError, msgpack.UnpackException) as exc:
-            log.warning("redis: bad message on %s dropped: %s", name, exc)
+            raw = envelope.get("src") if kind == "s" else None
+            source = None if raw is None else SourceInfo.from_dict(raw)
+        except (ValueError, TypeError, KeyError, AttributeError, msgpack.UnpackException) as exc:
+            log.warning("redis: bad message on %s dropped: %r", name, exc)
             return
         if node == self.node_id or session not in self._watched:
             return  # our own frames come back on channels we watch
@@ -319,12 +328,9 @@ class RedisBackend(HubBackend):
                 self.received += 1
                 self._count("received")
                 self.listener.remote_frame(session, frame)
-        elif kind == "s":
-            raw = envelope.get("src")
-            source = None if raw is None else SourceInfo.from_dict(raw)
-            if self._remote.get(session) != source:
-                self._remote[session] = source
-                self.listener.remote_source(session, source)
+        elif kind == "s" and self._remote.get(session) != source:
+            self._remote[session] = source
+            self.listener.remote_source(session, source)
 
     # -- the publisher ------------------------------------------------------------------------
     def publish(self, session: str, fap: bytes) -> None:

@@ -259,12 +259,13 @@ async def drive(hub: Hub, session: str, animation: DemoAnimation) -> None:
     The demo holds a preemptible lease: a live source for the same session takes over, and the
     demo resumes when that source leaves.
     """
-    from .hub import SessionBusyError
+    from .hub import HubFullError, SessionBusyError
 
     period = 1.0 / animation.fps
     start = time.monotonic()
     lease = None
     number = -1
+    full = False
     while True:
         now = time.monotonic()
         # A timer may fire a little before its deadline (uvloop rounds to whole milliseconds):
@@ -275,6 +276,16 @@ async def drive(hub: Hub, session: str, animation: DemoAnimation) -> None:
                 lease = hub.attach_source(session, animation.fps, peer="builtin", preemptible=True)
             except SessionBusyError:
                 lease = None
+            except HubFullError as exc:
+                # Every slot holds a busy session: wait for one to free up, on every tick.
+                lease = None
+                if not full:
+                    log.warning("demo paused in session %s: %s", session, exc)
+                full = True
+            else:
+                if full:
+                    log.info("demo resumed in session %s", session)
+                full = False
         if lease is not None and lease.active:
             frame = animation.frame(number)
             # Stamp the capture time on the wall clock, as a live source does, so that viewers

@@ -476,12 +476,14 @@ class Session:
         self._m_latency.observe(now - arrival)
 
     def status_bytes(self, message: str | None = None) -> bytes:
+        """The ``status`` message, encoded once for every viewer: so its ``fps_out`` is the
+        session's output rate per viewer (PROTOCOL.md §3.7), not one viewer's own."""
         now = time.monotonic()
         return encode(
             Status(
                 source_present=self.source_present,
                 fps=self.fps_in.rate(now),
-                fps_out=self.fps_out.rate(now),
+                fps_out=self.fps_out.rate(now) / max(1, len(self.viewers)),
                 viewers=len(self.viewers),
                 message=message,
             )
@@ -732,6 +734,7 @@ class Session:
             m.frames_rate_dropped,
             m.fps_in,
             m.fps_out,
+            m.recorded,
         ):
             with contextlib.suppress(KeyError):
                 metric.remove(self.name)
@@ -773,8 +776,23 @@ class Hub:
         self.max_sessions = max_sessions
         self.executor = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="deform")
         self.sessions: dict[str, Session] = {}
+        self._claiming: set[str] = set()
+        """Sessions whose live source's claim is in flight (see :meth:`claim_source`)."""
+        self.pinned: set[str] = set()
+        """Sessions never evicted however idle (the built-in demo: between a live source
+        leaving and the demo taking over again the session is idle for a tick, and a new
+        session arriving then must not take its place)."""
         self.closing = False
+        self.shutdown_started = asyncio.Event()
+        """Set with :attr:`closing`: connections still in their handshake wait on it."""
+        self.handshakes = 0
+        """Connections accepted and not yet joined (waiting for their hello): drain waits
+        for them too, so they are closed with 1001 and an ``error``, not cut off."""
         self._drained = asyncio.Event()
+
+    def pin(self, name: str) -> None:
+        """Never evict session ``name`` to make room (see :attr:`pinned`)."""
+        self.pinned.add(name)
 
     async def start(self) -> None:
         """Connect the backend (other nodes); a single node needs nothing."""
@@ -789,7 +807,11 @@ class Hub:
         return session
 
     def _evict(self) -> None:
-        idle = [s for s in self.sessions.values() if s.source is None and not s.viewers]
+        idle = [
+            s
+            for s in self.sessions.values()
+            if s.source is None and not s.viewers and s.name not in self.pinned
+        ]
         if not idle:
             raise HubFullError(f"the server already runs {len(self.sessions)} sessions")
         victim = min(idle, key=lambda s: s.last_activity)
@@ -830,19 +852,29 @@ class Hub:
         """
         session = self.session(name)
         assert session is not None
-        if session.source is not None and not session.source.preemptible:
+        if name in self._claiming or (
+            session.source is not None and not session.source.preemptible
+        ):
             raise SessionBusyError(f"session {name!r} already has a source")
-        if self.backend.shared:
-            holder = await self.backend.claim_source(name, SourceInfo(self.node_id, fps, peer))
-            if holder is not None:
-                raise SessionBusyError(
-                    f"session {name!r} already has a source (on node {holder.node})"
-                )
+        # One claim per session at a time on this node: two hellos racing through the await
+        # below would both find the shared claim "ours", and the loser's rollback would
+        # delete the winner's claim, letting another node take a second live source.
+        self._claiming.add(name)
         try:
-            return self.attach_source(name, fps, peer=peer)
-        except (SessionBusyError, HubFullError):
-            self.backend.release_source(name)
-            raise
+            if self.backend.shared:
+                info = SourceInfo(self.node_id, fps, peer)
+                holder = await self.backend.claim_source(name, info)
+                if holder is not None:
+                    raise SessionBusyError(
+                        f"session {name!r} already has a source (on node {holder.node})"
+                    )
+            try:
+                return self.attach_source(name, fps, peer=peer)
+            except (SessionBusyError, HubFullError):
+                self.backend.release_source(name)
+                raise
+        finally:
+            self._claiming.discard(name)
 
     def detach_source(self, lease: SourceLease, reason: str = "source gone") -> None:
         session = lease.session
@@ -916,6 +948,7 @@ class Hub:
     def begin_shutdown(self, code: int = 1001, reason: str = "server shutting down") -> None:
         """Ask every connection to finish: viewers drain their mailbox, then close with ``code``."""
         self.closing = True
+        self.shutdown_started.set()
         for session in self.sessions.values():
             if session.source is not None:
                 if not session.source.preemptible:
@@ -930,6 +963,11 @@ class Hub:
         if self.closing and not self.connections():
             self._drained.set()
 
+    def handshake_ended(self) -> None:
+        """A connection left its handshake (joined, refused or gone)."""
+        self.handshakes -= 1
+        self._check_drained()
+
     async def drain(self, seconds: float) -> int:
         """After :meth:`begin_shutdown`: wait for every connection to leave; returns those left."""
         self._check_drained()
@@ -939,8 +977,9 @@ class Hub:
         return self.connections()
 
     def connections(self) -> int:
-        """Open viewer and source connections (the built-in demo source is not one)."""
-        return sum(
+        """Open viewer and source connections, joined or in their handshake (the built-in
+        demo source is not one)."""
+        return self.handshakes + sum(
             len(s.viewers) + (s.source is not None and not s.source.preemptible)
             for s in self.sessions.values()
         )

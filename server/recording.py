@@ -1,7 +1,8 @@
-"""``--record DIR``: every accepted source frame appended to a standard ``.fap`` file per session.
+"""``--record DIR``: every accepted source frame appended to a standard ``.fap`` file per source.
 
-Each session gets ``<DIR>/<session>-<UTC start>.fap`` (readable by :func:`protocol.fapfile.read_fap`
-and by Xface/Greta) and a sidecar ``.jsonl`` with one line per frame::
+Each source connection (one lease of a session) gets ``<DIR>/<session>-<UTC start>.fap``
+(readable by :func:`protocol.fapfile.read_fap` and by Xface/Greta) and a sidecar ``.jsonl``
+with one line per frame::
 
     {"i": 0, "n": 17, "t_src": 1734080000.0123, "t_arr": 1734080000.0150}
 
@@ -9,7 +10,10 @@ and by Xface/Greta) and a sidecar ``.jsonl`` with one line per frame::
 ``t_src`` the source's capture time (null when it sent none) and ``t_arr`` the server's arrival
 time (Unix seconds). The event loop only enqueues; one writer thread formats, writes and
 flushes after every frame, so a crash loses at most the frames still queued and a normal
-shutdown (:meth:`Recorder.close`) loses nothing.
+shutdown (:meth:`Recorder.close`) loses nothing. When its source leaves, a recording is
+finished (:meth:`Recorder.finish`: header frame count final, files closed), so a server
+that sees many sources over its life holds open only the files of the sources still live,
+and a source that comes back starts a new file at its own fps.
 """
 
 from __future__ import annotations
@@ -37,10 +41,16 @@ BACKLOG_WARNING = 1000
 
 @dataclass(slots=True)
 class _Entry:
+    key: int
     session: str
     fps: float
     frame: FapFrame
     arrival: float
+
+
+@dataclass(slots=True)
+class _Finish:
+    key: int
 
 
 @dataclass(slots=True)
@@ -63,8 +73,9 @@ class Recorder:
             ) from None
         self.directory = directory
         self._metrics = metrics
-        self._queue: queue.SimpleQueue[_Entry | None] = queue.SimpleQueue()
-        self._tracks: dict[str, _Track] = {}
+        self._queue: queue.SimpleQueue[_Entry | _Finish | None] = queue.SimpleQueue()
+        self._tracks: dict[int, _Track] = {}
+        """Open recordings by their source's key (writer thread only)."""
         self._written = 0
         self._enqueued = 0
         self._failed: str | None = None
@@ -76,8 +87,14 @@ class Recorder:
     def written(self) -> int:
         return self._written
 
-    def record(self, session: str, fps: float, frame: FapFrame, arrival: float) -> None:
-        """Queue one accepted frame (``arrival``: Unix seconds). Never blocks."""
+    @property
+    def open_recordings(self) -> int:
+        """Recordings whose source has not finished yet (and that got a frame)."""
+        return len(self._tracks)
+
+    def record(self, key: int, session: str, fps: float, frame: FapFrame, arrival: float) -> None:
+        """Queue one accepted frame of the source ``key`` (its lease id) in ``session``
+        (``arrival``: Unix seconds). Never blocks."""
         self._enqueued += 1
         backlog = self._enqueued - self._written
         if backlog > BACKLOG_WARNING and not self._warned:
@@ -85,7 +102,12 @@ class Recorder:
             log.warning("recording falls behind backlog=%d dir=%s", backlog, self.directory)
         elif backlog < BACKLOG_WARNING // 2:
             self._warned = False
-        self._queue.put(_Entry(session, fps, frame, arrival))
+        self._queue.put(_Entry(key, session, fps, frame, arrival))
+
+    def finish(self, key: int) -> None:
+        """The source ``key`` has left: once its queued frames are written, make its
+        recording's header final and close its files. Never blocks."""
+        self._queue.put(_Finish(key))
 
     def _open(self, entry: _Entry) -> _Track:
         stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime(entry.arrival))
@@ -102,9 +124,9 @@ class Recorder:
         return _Track(fap, sidecar, writer, path)
 
     def _write(self, entry: _Entry) -> None:
-        track = self._tracks.get(entry.session)
+        track = self._tracks.get(entry.key)
         if track is None:
-            track = self._tracks[entry.session] = self._open(entry)
+            track = self._tracks[entry.key] = self._open(entry)
         index = track.writer.frames_written
         track.writer.write(entry.frame)  # flushes
         line = {
@@ -123,6 +145,11 @@ class Recorder:
             entry = self._queue.get()
             if entry is None:
                 break
+            if isinstance(entry, _Finish):
+                track = self._tracks.pop(entry.key, None)
+                if track is not None:
+                    _close_track(track)
+                continue
             if self._failed is None:
                 try:
                     self._write(entry)
@@ -130,16 +157,24 @@ class Recorder:
                     self._failed = str(exc)
                     log.error("recording stopped dir=%s error=%s", self.directory, exc)
             self._written += 1
-        for name, track in self._tracks.items():
-            try:
-                track.writer.close()
-                track.fap.close()
-                track.sidecar.close()
-            except OSError as exc:
-                log.error("closing recording failed session=%s error=%s", name, exc)
+        for track in self._tracks.values():
+            _close_track(track)
+        self._tracks.clear()
 
     def close(self) -> None:
         """Write everything still queued, make the headers final, stop the thread (blocking)."""
         if self._thread.is_alive():
             self._queue.put(None)
             self._thread.join()
+
+
+def _close_track(track: _Track) -> None:
+    """Make the header's frame count final and close both files."""
+    try:
+        track.writer.close()
+        track.fap.close()
+        track.sidecar.close()
+    except OSError as exc:
+        log.error("closing recording failed file=%s error=%s", track.path, exc)
+    else:
+        log.info("recording finished file=%s frames=%d", track.path, track.writer.frames_written)

@@ -190,8 +190,42 @@ class Endpoints:
     async def _hello(
         self, ws: WebSocket, conn: ServerConnection, role: str
     ) -> SourceHello | ViewerHello | None:
+        """The connection's hello, or None once it was refused and closed (no hello in time,
+        a protocol fault, the server shutting down: 1001 and an ``error``)."""
+        hub = self.state.hub
+        hub.handshakes += 1
         try:
-            if not await self._receive(ws, conn, self.state.config.hello_timeout, role):
+            hello = await self._wait_hello(ws, conn, role)
+        finally:
+            hub.handshake_ended()
+        if hello is not None and hub.closing:  # the hello crossed the shutdown
+            conn.fail(CloseCode.GOING_AWAY, "server shutting down")
+            await self._close(ws, conn, role)
+            return None
+        return hello
+
+    async def _wait_hello(
+        self, ws: WebSocket, conn: ServerConnection, role: str
+    ) -> SourceHello | ViewerHello | None:
+        hub = self.state.hub
+        receive = asyncio.ensure_future(
+            self._receive(ws, conn, self.state.config.hello_timeout, role)
+        )
+        closing = asyncio.ensure_future(hub.shutdown_started.wait())
+        try:
+            await asyncio.wait({receive, closing}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            closing.cancel()
+            if not receive.done():
+                receive.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await receive
+        if receive.cancelled():
+            conn.fail(CloseCode.GOING_AWAY, "server shutting down")
+            await self._close(ws, conn, role)
+            return None
+        try:
+            if not receive.result():
                 return None
         except TimeoutError:
             conn.fail(CloseCode.POLICY_VIOLATION, "no hello within the hello timeout")
@@ -303,6 +337,8 @@ class Endpoints:
             pass
         finally:
             st.hub.detach_source(lease)
+            if st.recorder is not None:
+                st.recorder.finish(lease.id)
 
     async def _source_reader(
         self, ws: WebSocket, conn: ServerConnection, lease: SourceLease, budget: float
@@ -368,7 +404,7 @@ class Endpoints:
                     if not hub.publish(lease, event.frame, now, event.wire):
                         return "superseded"
                     if recorder is not None:
-                        recorder.record(session.name, lease.fps, event.frame, time.time())
+                        recorder.record(lease.id, session.name, lease.fps, event.frame, time.time())
                 elif isinstance(event, Bye):
                     return "bye"
             return None

@@ -21,7 +21,17 @@ from websockets.exceptions import ConnectionClosed
 
 from protocol.fapfile import read_fap
 from protocol.frame import FapFrame
-from protocol.messages import Codec, FapMessage, MeshInfo, SourceHello, ViewerHello, Welcome, encode
+from protocol.messages import (
+    Codec,
+    ErrorMessage,
+    FapMessage,
+    MeshInfo,
+    SourceHello,
+    ViewerHello,
+    Welcome,
+    decode,
+    encode,
+)
 from tests.integration.conftest import ServerProcess, recv_until, ws_connect
 
 from .conftest import Spawn
@@ -178,3 +188,30 @@ async def test_a_second_ctrl_c_still_completes_the_recording(spawn: Spawn, tmp_p
     assert [f.get(3) for f in fap.frames] == [_value(n) for n in range(frames)]
     assert "Traceback" not in log, log[-3000:]
     assert server.logged("forced exit"), log[-3000:]
+
+
+@pytest.mark.timeout(60)
+async def test_connections_still_in_their_handshake_get_1001_and_an_error(spawn: Spawn) -> None:
+    # Drain counted joined connections only: one that had not sent its hello yet was cut off
+    # by uvicorn with 1012 and no error message, and a hello landing during the drain was
+    # welcomed into a server that was going away.
+    server = spawn()
+    async with (
+        ws_connect(f"{server.ws}/ws/source") as quiet_source,
+        ws_connect(f"{server.ws}/ws/viewer") as quiet_viewer,
+        ws_connect(f"{server.ws}/ws/viewer") as joined,
+    ):
+        await joined.send(encode(ViewerHello(SESSION, None, Codec.Q16Z)))
+        await recv_until(joined, MeshInfo)
+        assert server.proc is not None
+        server.proc.send_signal(signal.SIGTERM)
+        for ws in (quiet_source, quiet_viewer):
+            error = decode(await asyncio.wait_for(ws.recv(), 10))
+            assert isinstance(error, ErrorMessage)
+            assert (error.code, error.message) == (1001, "server shutting down")
+            with pytest.raises(ConnectionClosed) as closed:
+                await asyncio.wait_for(ws.recv(), 10)
+            assert closed.value.rcvd is not None
+            assert closed.value.rcvd.code == 1001
+    assert await asyncio.to_thread(server.proc.wait, 30) in (0, -signal.SIGTERM)
+    assert server.logged("Application shutdown complete"), "\n".join(server.log[-30:])

@@ -9,6 +9,7 @@ from typing import Any
 
 import httpx
 import numpy as np
+import psutil
 
 from protocol.fapfile import read_fap
 from protocol.messages import Codec
@@ -70,3 +71,40 @@ async def test_recording_holds_every_accepted_frame_and_shutdown_closes_1001(
     arrivals = np.array([row["t_arr"] for row in sidecar])
     assert np.all(np.diff(arrivals) >= 0)
     assert all(row["t_src"] is not None for row in sidecar)
+
+
+def _open_recordings(server: Any, folder: Path) -> list[str]:
+    assert server.proc is not None
+    return [
+        f.path
+        for f in psutil.Process(server.proc.pid).open_files()
+        if Path(f.path).parent == folder
+    ]
+
+
+async def test_a_recording_is_finished_when_its_source_leaves(spawn: Any, tmp_path: Path) -> None:
+    # Each source connection gets its own file, final (header frame count, files closed) as
+    # soon as it leaves: a long-running server used to keep two descriptors per session name
+    # ever recorded, until it ran out, and every header said 0 frames until shutdown.
+    record = tmp_path / "rec"
+    server = spawn("--record", str(record))
+    seen: set[Path] = set()
+    for fps, count in ((50, 12), (25, 7)):
+        async with source(server, "again", fps=fps) as src:
+            await send_frames(src, range(1, count + 1), fps=fps)
+        for _ in range(100):  # the writer thread finishes it just after the source left
+            new = set(record.glob("again-*.fap")) - seen
+            fap = read_fap(next(iter(new)).read_bytes(), "new") if len(new) == 1 else None
+            finished = fap is not None and fap.header.declared_frames == count
+            if finished and not _open_recordings(server, record):
+                break
+            await asyncio.sleep(0.05)
+        else:
+            raise AssertionError(f"recording of {count} frames at {fps} fps not finished")
+        assert fap is not None
+        assert fap.header.fps == fps
+        assert len(fap.frames) == count
+        seen |= new
+    assert len(list(record.glob("again-*.fap"))) == 2
+    assert len(list(record.glob("again-*.jsonl"))) == 2
+    assert server.stop() == 0

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from protocol.frame import FapFrame
 from protocol.messages import Codec, DeltaFrame, Status, decode
-from server.backend import MemoryBackend, MemoryBroker
+from server.backend import MemoryBackend, MemoryBroker, SourceInfo
 from server.config import load_config
 from server.errors import ConfigError
 from server.hub import Hub, Packet, SessionBusyError, Viewer
@@ -242,3 +242,83 @@ async def test_a_node_whose_redis_never_answers_says_so_at_once(
         finally:
             await hub.close()
     assert caplog.text.count("redis down") == 1  # said once, not on every retry
+
+
+class SlowClaims(MemoryBackend):
+    """A backend whose claim takes a network round trip, as Redis's does."""
+
+    async def claim_source(self, session: str, source: SourceInfo) -> SourceInfo | None:
+        await asyncio.sleep(0.01)
+        return await super().claim_source(session, source)
+
+
+async def test_two_sources_racing_for_a_session_leave_the_winner_its_claim() -> None:
+    # Both hellos used to pass the "already has a source" check before the claim's await;
+    # the loser's rollback then released the shared claim that the winner still needed, and
+    # another node could take a second live source for the session.
+    broker = MemoryBroker()
+    a = Hub(Faces(), Metrics(), backend=SlowClaims("a", broker))
+    b = Hub(Faces(), Metrics(), backend=MemoryBackend("b", broker))
+    await a.start()
+    await b.start()
+    try:
+        results = await asyncio.gather(
+            a.claim_source("race", 30.0, peer="one"),
+            a.claim_source("race", 30.0, peer="two"),
+            return_exceptions=True,
+        )
+        (winner,) = [r for r in results if not isinstance(r, BaseException)]
+        (loser,) = [r for r in results if isinstance(r, BaseException)]
+        assert isinstance(loser, SessionBusyError)
+        assert winner.active
+        assert broker.sources["race"].node == "a"  # the claim is still the winner's
+        with pytest.raises(SessionBusyError, match="on node a"):
+            await b.claim_source("race", 30.0)
+        a.detach_source(winner)  # and once it leaves, the session is free again
+        assert (await a.claim_source("race", 30.0)).active
+    finally:
+        await a.close()
+        await b.close()
+
+
+class Listener:
+    def __init__(self) -> None:
+        self.sources: list[tuple[str, SourceInfo | None]] = []
+
+    def remote_frame(self, session: str, frame: FapFrame) -> None:
+        pass
+
+    def remote_source(self, session: str, source: SourceInfo | None) -> None:
+        self.sources.append((session, source))
+
+
+@pytest.mark.parametrize(
+    "envelope",
+    [
+        {"k": "s", "n": "x", "src": {"node": "x"}},  # fields missing
+        {"k": "s", "n": "x", "src": "a string"},
+        {"k": "s", "n": "x", "src": {"node": "x", "fps": "fast", "peer": ""}},
+        {"k": "s"},
+        [1, 2, 3],
+    ],
+)
+def test_a_malformed_redis_message_is_dropped_not_fatal(
+    envelope: object, caplog: pytest.LogCaptureFixture
+) -> None:
+    # A bad source announcement used to raise out of the pub/sub reader and end it for
+    # good, while the node went on reporting Redis as up.
+    import msgpack
+
+    from server.backend_redis import RedisBackend
+
+    backend = RedisBackend("redis://127.0.0.1:9/0", "me")
+    listener = Listener()
+    backend.listener = listener  # type: ignore[assignment]
+    backend._watched.add("s")
+    channel = f"{backend.prefix}frames:s".encode()
+    backend._on_message(channel, msgpack.packb(envelope))
+    assert listener.sources == []
+    assert "bad message" in caplog.text
+    good = {"k": "s", "n": "x", "src": SourceInfo("x", 30.0, "p").to_dict()}
+    backend._on_message(channel, msgpack.packb(good))
+    assert listener.sources == [("s", SourceInfo("x", 30.0, "p"))]

@@ -280,3 +280,17 @@ async def test_redis_backend_forget_drops_this_nodes_state_only() -> None:
         await asyncio.gather(*backend._pending)  # the release is a no-op while Redis is down
     finally:
         await backend.close()
+
+
+async def test_a_pinned_session_is_never_evicted() -> None:
+    # The demo session is idle for a tick whenever a live source leaves it: a session
+    # arriving then used to evict it, and the demo could never come back into a full hub.
+    hub = Hub(_NoFaces(), Metrics(), max_sessions=2)
+    try:
+        hub.pin("demo")
+        hub.session("demo")
+        for name in ("a", "b", "c"):
+            hub.session(name)
+        assert sorted(hub.sessions) == ["c", "demo"]
+    finally:
+        await hub.close()

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import asyncio
+import logging
 from typing import Any
 
 import pytest
 
 from server import demo_animation
 from server.demo_animation import DemoAnimation, drive
+from server.hub import HubFullError
 
 
 class _Lease:
@@ -47,3 +49,38 @@ async def test_a_timer_that_fires_early_never_repeats_a_frame(
         await drive(hub, "demo", DemoAnimation(30.0))  # type: ignore[arg-type]
     assert hub.numbers == list(range(90))
     assert clock[0] - 100.0 == pytest.approx(89 / 30.0, abs=0.002)
+
+
+class _FullHub(_Hub):
+    """Full for the first ``full_ticks`` attaches (every slot busy), then room again."""
+
+    def __init__(self, limit: int, full_ticks: int) -> None:
+        super().__init__(limit)
+        self.full_ticks = full_ticks
+        self.attaches = 0
+
+    def attach_source(self, *args: Any, **kwargs: Any) -> _Lease:
+        self.attaches += 1
+        if self.attaches <= self.full_ticks:
+            raise HubFullError("the server already runs 2 sessions")
+        return _Lease()
+
+
+async def test_a_full_hub_pauses_the_demo_and_it_resumes(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    caplog.set_level(logging.INFO, logger=demo_animation.__name__)
+    clock = [0.0]
+
+    async def sleep(seconds: float) -> None:
+        clock[0] += seconds
+
+    monkeypatch.setattr(f"{demo_animation.__name__}.time.monotonic", lambda: clock[0])
+    monkeypatch.setattr(f"{demo_animation.__name__}.asyncio.sleep", sleep)
+    hub = _FullHub(limit=10, full_ticks=5)
+    with pytest.raises(asyncio.CancelledError):
+        await drive(hub, "demo", DemoAnimation(30.0))  # type: ignore[arg-type]
+    assert hub.attaches == 6  # tried on every tick, then kept its lease
+    assert hub.numbers == list(range(5, 15))  # it went on with the clock's frames
+    assert caplog.text.count("demo paused in session demo") == 1
+    assert "demo resumed in session demo" in caplog.text
