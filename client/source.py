@@ -68,7 +68,26 @@ FATAL_CLOSE_CODES: frozenset[int] = frozenset(
         CloseCode.MESSAGE_TOO_BIG,
     }
 )
-"""Close codes that mean "you did something wrong": reconnecting would fail the same way."""
+"""Close codes that mean "you did something wrong": reconnecting would fail the same way
+(with the application range 4000-4999, see :func:`is_fatal`)."""
+
+STABLE_CONNECTION = 3.0
+"""Seconds a connection must have lasted (or, for a viewer, carried a frame) before its loss
+starts the back-off again from its first delay: a server that accepts and at once closes
+(full, restarting) must see the delays grow, not a retry every 0.1 s."""
+
+
+def is_fatal(code: int | None) -> bool:
+    """A close or ``error`` code after which retrying cannot help (PROTOCOL.md §5: the
+    4000-4999 range is treated like 1008)."""
+    return code is not None and (code in FATAL_CLOSE_CODES or 4000 <= code <= 4999)
+
+
+RETRYABLE_HTTP = frozenset({403, 429, 502, 503, 504})
+"""Upgrade refusals worth retrying on a reconnect: a server draining for shutdown refuses new
+upgrades (403), as do proxies in front of a restarting server (502-504). This client always
+offers the subprotocol and sends its credentials in ``hello``, not in the upgrade, so a 403
+here cannot mean a bad token."""
 
 RELATIVE_TIME_LIMIT = 1e9
 """Timestamps below this (before September 2001 as Unix time) are stream-relative (a ``.fap``
@@ -167,9 +186,23 @@ def _closed_error(url: str, exc: ConnectionClosed) -> ConnectError:
     frame = exc.rcvd
     if frame is None:
         return ConnectError(f"{url}: connection lost before the server replied to hello")
-    if frame.code in FATAL_CLOSE_CODES:
+    if is_fatal(frame.code):
         return ServerRefused(url, frame.reason or "no reason given", close_code=frame.code)
     return ConnectError(f"{url}: server closed the connection ({frame.code}: {frame.reason})")
+
+
+def refusal_error(url: str, reply: ErrorMessage) -> ConnectError:
+    """The error for an ``error`` reply: :class:`ServerRefused` when retrying cannot help,
+    else a :class:`ConnectError` the back-off retries (1013 "try again later": the session
+    has a source, the mesh is loading, the server is full)."""
+    if is_fatal(reply.code):
+        return ServerRefused(url, reply.message, close_code=reply.code)
+    return ConnectError(f"{url}: server refused for now ({reply.code}): {reply.message}")
+
+
+def retryable_on_reconnect(exc: ServerRefused) -> bool:
+    """A refusal met while reconnecting that is worth another attempt (see RETRYABLE_HTTP)."""
+    return exc.http_status in RETRYABLE_HTTP
 
 
 async def open_websocket(
@@ -230,7 +263,7 @@ async def open_websocket(
                         url, f"unreadable reply to hello: {exc}", close_code=exc.close_code
                     ) from exc
                 if isinstance(reply, ErrorMessage):
-                    raise ServerRefused(url, reply.message, close_code=reply.code)
+                    raise refusal_error(url, reply)
                 if not isinstance(reply, Status):
                     return ws, reply
         except BaseException:
@@ -315,6 +348,7 @@ class SourceClient:
         self._reader: asyncio.Task[None] | None = None
         self._closing = False
         self._number = 0
+        self._connected_at = 0.0
 
     @property
     def connected(self) -> bool:
@@ -347,6 +381,7 @@ class SourceClient:
                 self.fps,
             )
         self._ws = ws
+        self._connected_at = time.monotonic()
         self._reader = asyncio.create_task(self._read(ws), name=f"source-reader-{self.session}")
 
     async def _read(self, ws: ClientConnection) -> None:
@@ -377,13 +412,15 @@ class SourceClient:
             await asyncio.sleep(delay)
             try:
                 await self.connect()
-            except ServerRefused:
-                raise
+            except ServerRefused as exc:
+                if not retryable_on_reconnect(exc):
+                    raise
+                log.info("%s: reconnect refused for now: %s", self.url, exc)
+                continue
             except ConnectError as exc:
                 log.info("%s: reconnect failed: %s", self.url, exc)
                 continue
             self.counters.reconnects += 1
-            self._backoff.reset()
             return
         raise ConnectError(f"{self.url}: client is closed")
 
@@ -395,10 +432,12 @@ class SourceClient:
                 await self._reader
             self._reader = None
         frame = exc.rcvd
-        if frame is not None and frame.code in FATAL_CLOSE_CODES:
+        if frame is not None and is_fatal(frame.code):
             raise ServerRefused(self.url, frame.reason or "no reason", close_code=frame.code)
         if not self.reconnect:
             raise _closed_error(self.url, exc) from exc
+        if time.monotonic() - self._connected_at >= STABLE_CONNECTION:
+            self._backoff.reset()  # it was a working link: start the delays over
         log.warning("%s: connection lost (%s)", self.url, exc)
 
     async def send(self, frame: FapFrame) -> bool:
@@ -411,6 +450,11 @@ class SourceClient:
         """
         if self._closing:
             raise ConnectError(f"{self.url}: send() after close()")
+        ws = self._ws
+        if ws is not None and self._reader is not None and self._reader.done():
+            # The server already closed it (idle timeout, restart): the reader saw it end.
+            # Handle the loss now, or this frame would go into a dead socket and be lost.
+            await self._lost(ws, ws.protocol.close_exc)
         if self._ws is None:
             await self._reconnect()
         ws = self._ws

@@ -79,13 +79,16 @@ from .backoff import Backoff, BackoffPolicy
 from .compact import CompactDeformer
 from .errors import ConnectError
 from .source import (
-    FATAL_CLOSE_CODES,
     INITIAL_ATTEMPTS,
+    STABLE_CONNECTION,
     ServerRefused,
     connect_with_retry,
     endpoint_url,
     http_base,
+    is_fatal,
     open_websocket,
+    refusal_error,
+    retryable_on_reconnect,
 )
 
 log = logging.getLogger(__name__)
@@ -119,7 +122,9 @@ class ViewerUpdate:
         number: the source's frame number.
         deltas: (V, 3) float32 displacements from the neutral face, mesh units; None only when
             the client was created with ``decode=False`` (load testing).
-        latency: seconds from the source timestamp to receipt (None if the source sent none).
+        latency: seconds from the source timestamp to receipt (None if the source sent none,
+            and for the first frame of each connection: the session's held pose, as old
+            as the source's last frame).
         server_latency: seconds from the server's deform stamp to receipt (None for compact
             frames, which carry the source's stamp only).
         received_at: ``time.time()`` at receipt.
@@ -291,6 +296,13 @@ class ViewerClient:
         self._backoff = Backoff(backoff or BackoffPolicy())
         self._ws: ClientConnection | None = None
         self._last_number: int | None = None
+        self._before_reconnect: int | None = None
+        """The last frame number of the previous connection (its held pose comes again)."""
+        self._held_pose_next = False
+        """The next frame is the session's held pose, sent on join: an old frame."""
+        self._connected_at = 0.0
+        self._carried = False
+        """The current connection has delivered a frame (a working link)."""
         self._closing = False
         self._geometry: Geometry | None = None
         self._deformer: CompactDeformer | None = None
@@ -345,7 +357,12 @@ class ViewerClient:
                 raise
         self.mesh_info = reply
         self._ws = ws
+        if self._last_number is not None:
+            self._before_reconnect = self._last_number
         self._last_number = None
+        self._held_pose_next = True
+        self._connected_at = time.monotonic()
+        self._carried = False
         return reply
 
     async def _compact_setup(self, ws: ClientConnection, info: MeshInfo) -> CompactDeformer:
@@ -398,7 +415,7 @@ class ViewerClient:
                         self.status = msg
                     elif isinstance(msg, ErrorMessage):
                         self.last_error = msg
-                        raise ServerRefused(self.url, msg.message, close_code=msg.code)
+                        raise refusal_error(self.url, msg)
                     elif isinstance(msg, Bye):
                         raise ConnectError(f"{self.url}: server said bye ({msg.reason})")
                     else:
@@ -416,7 +433,7 @@ class ViewerClient:
 
     def _closed(self, exc: ConnectionClosed, when: str) -> ConnectError:
         frame = exc.rcvd
-        if frame is not None and frame.code in FATAL_CLOSE_CODES:
+        if frame is not None and is_fatal(frame.code):
             return ServerRefused(self.url, frame.reason or "no reason", close_code=frame.code)
         detail = f"{frame.code}: {frame.reason}" if frame is not None else "no close frame"
         return ConnectError(f"{self.url}: connection closed {when} ({detail})")
@@ -462,12 +479,14 @@ class ViewerClient:
             except ConnectionClosed as exc:
                 self._ws = None
                 frame = exc.rcvd
-                if frame is not None and frame.code in FATAL_CLOSE_CODES:
+                if frame is not None and is_fatal(frame.code):
                     raise ServerRefused(
                         self.url, frame.reason or "no reason", close_code=frame.code
                     ) from exc
                 if self._closing:
                     return
+                if self._carried or time.monotonic() - self._connected_at >= STABLE_CONNECTION:
+                    self._backoff.reset()  # it was a working link: start the delays over
                 log.info("%s: connection lost (%s)", self.url, exc)
                 continue
             if isinstance(data, str):
@@ -571,14 +590,24 @@ class ViewerClient:
         deltas: NDArray[np.float32] | None,
         now: float,
         data: bytes,
-    ) -> ViewerUpdate:
+    ) -> ViewerUpdate | None:
+        held_pose, self._held_pose_next = self._held_pose_next, False
+        if held_pose and number == self._before_reconnect:
+            self._last_number = number
+            return None  # the frame this viewer showed last, again: not a new frame
         last = self._last_number
         if last is not None and number > last + 1:
             self.counters.gaps += number - last - 1
         self._last_number = number
         self.counters.received += 1
+        self._carried = True
         latency = None
-        if source_time is not None and abs(now - source_time) < PLAUSIBLE_CLOCK_SKEW:
+        # The held pose is as old as the source's last frame: its age is not a latency.
+        if (
+            not held_pose
+            and source_time is not None
+            and abs(now - source_time) < PLAUSIBLE_CLOCK_SKEW
+        ):
             latency = now - source_time
             self.counters.add_latency(latency)
         return ViewerUpdate(
@@ -601,13 +630,15 @@ class ViewerClient:
                 return False
             try:
                 await self.connect()
-            except ServerRefused:
-                raise
+            except ServerRefused as exc:
+                if not retryable_on_reconnect(exc):
+                    raise
+                log.info("%s: reconnect refused for now: %s", self.url, exc)
+                continue
             except ConnectError as exc:
                 log.info("%s: reconnect failed: %s", self.url, exc)
                 continue
             self.counters.reconnects += 1
-            self._backoff.reset()
             return True
         return False
 

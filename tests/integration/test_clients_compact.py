@@ -116,10 +116,11 @@ async def test_compact_and_q16z_viewers_agree_frame_by_frame(dev_server: ServerP
     span = np.linalg.norm(posed.max(axis=0) - posed.min(axis=0))
     assert float(span) == pytest.approx(info.bbox_diagonal, rel=0.15)
     # Compact frames are small and carry only the source's stamp.
-    for u in by_compact.values():
+    first = min(by_compact)  # the connection's first frame: no latency (maybe the held pose)
+    for n, u in by_compact.items():
         assert u.server_latency is None
-        assert u.latency is not None
-        assert 0.0 <= u.latency < 2.0
+        assert (u.latency is None) == (n == first)
+        assert u.latency is None or 0.0 <= u.latency < 2.0
         assert u.nbytes < 200
     assert min(u.nbytes for u in by_delta.values()) > 2 * max(u.nbytes for u in by_compact.values())
     assert all(u.server_latency is not None for u in by_delta.values())

@@ -10,15 +10,17 @@ import asyncio
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 from contextlib import asynccontextmanager
+from http import HTTPStatus
 
 import numpy as np
 import pytest
 from websockets.asyncio.server import ServerConnection, serve
+from websockets.http11 import Request, Response
 from websockets.typing import Subprotocol
 
 from client.backoff import BackoffPolicy
 from client.errors import ConnectError
-from client.source import ServerRefused, SourceClient, endpoint_url, http_base
+from client.source import ServerRefused, SourceClient, endpoint_url, http_base, is_fatal
 from client.viewer import ViewerClient
 from protocol.codecs import encode_deltas
 from protocol.frame import FapFrame
@@ -44,7 +46,11 @@ Handler = Callable[[ServerConnection], Awaitable[None]]
 
 
 @asynccontextmanager
-async def scripted(handler: Handler, subprotocol: str | None = SUBPROTOCOL) -> AsyncIterator[str]:
+async def scripted(
+    handler: Handler,
+    subprotocol: str | None = SUBPROTOCOL,
+    process_request: Callable[[ServerConnection, Request], Response | None] | None = None,
+) -> AsyncIterator[str]:
     """A loopback server running ``handler`` per connection; yields its ws:// base URL."""
     protocols = [Subprotocol(subprotocol)] if subprotocol else None
 
@@ -52,7 +58,12 @@ async def scripted(handler: Handler, subprotocol: str | None = SUBPROTOCOL) -> A
         return Subprotocol(subprotocol) if subprotocol else None
 
     async with serve(
-        handler, "127.0.0.1", 0, subprotocols=protocols, select_subprotocol=select
+        handler,
+        "127.0.0.1",
+        0,
+        subprotocols=protocols,
+        select_subprotocol=select,
+        process_request=process_request,
     ) as server:
         port = next(iter(server.sockets)).getsockname()[1]
         yield f"ws://127.0.0.1:{port}"
@@ -87,11 +98,13 @@ async def test_source_reconnects_after_a_drop_and_counts_it() -> None:
             await asyncio.sleep(0.02)
         counters = source.counters
     assert counters.reconnects == 1
-    assert counters.sent + counters.dropped == 10
-    assert counters.dropped >= 1
-    assert sent.count(False) == counters.dropped
+    # The reader saw the close before the next send: that frame went on the new connection
+    # (it used to be written into the dead socket and lost).
+    assert counters.dropped == 0
+    assert sent == [True] * 10
     assert len(connections) == 2
     assert [f.number for f in connections[0]] == [1, 2, 3]
+    assert [f.number for f in connections[1]] == list(range(4, 11))
     # Frames carry a Unix timestamp stamped at send time.
     for frame in connections[0] + connections[1]:
         assert frame.timestamp is not None
@@ -117,6 +130,97 @@ async def test_source_refused_by_error_message_is_not_retried() -> None:
     assert attempts == 1
 
 
+async def test_try_again_later_is_retried_not_a_refusal() -> None:
+    # 1013 means "not now" (the session has a source, the mesh is loading, the server is
+    # full): a source must retry, as after a network blip its own stale lease answers so.
+    attempts = 0
+
+    async def handler(ws: ServerConnection) -> None:
+        nonlocal attempts
+        attempts += 1
+        hello = decode(await ws.recv())  # type: ignore[arg-type]
+        assert isinstance(hello, SourceHello)
+        if attempts <= 2:
+            await ws.send(encode(ErrorMessage(1013, "session 's1' already has a source")))
+            await ws.close(1013, "try again later")
+            return
+        await ws.send(encode(Welcome(hello.session, 60.0)))
+        await ws.wait_closed()
+
+    async with scripted(handler) as url, SourceClient(url, "s1", backoff=FAST) as source:
+        assert source.connected
+    assert attempts == 3
+
+
+async def test_a_draining_servers_refused_upgrade_is_retried_on_reconnect() -> None:
+    # A server draining for shutdown answers new upgrades with 403 for a second or two: a
+    # reconnecting viewer used to give up for good ("check --token").
+    connections = 0
+
+    def gate(conn: ServerConnection, request: Request) -> Response | None:
+        nonlocal connections
+        connections += 1
+        if connections in (2, 3):
+            return conn.respond(HTTPStatus.FORBIDDEN, "draining\n")
+        return None
+
+    async def handler(ws: ServerConnection) -> None:
+        hello = decode(await ws.recv())  # type: ignore[arg-type]
+        assert isinstance(hello, ViewerHello)
+        await ws.send(encode(MeshInfo("m", V, hello.codec, STEP, 1.0)))
+        n = connections
+        payload = encode_deltas(hello.codec, np.zeros((V, 3), np.float32), STEP)
+        await ws.send(encode(DeltaFrame(n, time.time(), time.time(), hello.codec, payload)))
+        if n == 1:
+            await ws.close(1001, "restarting")
+        else:
+            await ws.wait_closed()
+
+    async with (
+        scripted(handler, process_request=gate) as url,
+        ViewerClient(url, "s1", codec="q16", backoff=FAST) as viewer,
+    ):
+        numbers = []
+        async with asyncio.timeout(10):
+            async for update in viewer:
+                numbers.append(update.number)
+                if len(numbers) == 2:
+                    break
+    assert numbers == [1, 4]
+    assert connections == 4
+    assert viewer.counters.reconnects == 1
+
+
+async def test_a_server_that_accepts_then_closes_sees_the_back_off_grow() -> None:
+    # A full server sends mesh_info, then 1013 and closes. The viewer used to count that as
+    # a working connection and retry at the first delay forever (~60 connections in 5 s).
+    policy = BackoffPolicy(initial=0.01, maximum=1.0, factor=2.0, jitter=0.0, max_attempts=6)
+    connections = 0
+
+    async def handler(ws: ServerConnection) -> None:
+        nonlocal connections
+        connections += 1
+        hello = decode(await ws.recv())  # type: ignore[arg-type]
+        assert isinstance(hello, ViewerHello)
+        await ws.send(encode(MeshInfo("m", V, hello.codec, STEP, 1.0)))
+        await ws.send(encode(ErrorMessage(1013, "the server already runs 1 sessions")))
+        await ws.close(1013, "try again later")
+
+    started = time.monotonic()
+    async with scripted(handler) as url:
+        viewer = ViewerClient(url, "s1", codec="q16", backoff=policy)
+
+        async def watch() -> None:
+            async with asyncio.timeout(10), viewer:
+                async for _ in viewer:
+                    pass
+
+        with pytest.raises(ConnectError, match="gave up after 6 reconnect attempts"):
+            await watch()
+    assert connections == 7  # the first, then one per delay: 0.01, 0.02, ... 0.32 s
+    assert time.monotonic() - started >= 0.6
+
+
 async def test_wrong_subprotocol_is_a_clear_connect_error() -> None:
     async def handler(ws: ServerConnection) -> None:
         await ws.recv()
@@ -138,7 +242,9 @@ async def test_nothing_listening_is_a_connect_error() -> None:
 
 async def test_viewer_counts_gaps_decodes_and_reconnects() -> None:
     deltas = np.arange(V * 3, dtype=np.float32).reshape(V, 3) * 1e-3
-    plans = [[1, 2, 5, 6], [7, 8]]  # frame numbers sent on the first and second connection
+    # Frame numbers sent on the first and second connection; the second starts, as a server
+    # does, with the session's held pose: frame 6 again, already seen.
+    plans = [[1, 2, 5, 6], [6, 7, 8]]
 
     async def handler(ws: ServerConnection) -> None:
         hello = decode(await ws.recv())  # type: ignore[arg-type]
@@ -160,10 +266,11 @@ async def test_viewer_counts_gaps_decodes_and_reconnects() -> None:
             if update.number == 8:
                 break
         counters = v.counters
-    assert [u.number for u in got] == [1, 2, 5, 6, 7, 8]
+    assert [u.number for u in got] == [1, 2, 5, 6, 7, 8]  # the held pose 6 not twice
+    assert counters.received == 6
     assert counters.gaps == 2  # 3 and 4
     assert counters.reconnects == 1
-    assert counters.latency_count == 6
+    assert counters.latency_count == 5  # every frame but the first connection's first
     assert counters.latency_mean is not None
     assert 0 <= counters.latency_mean <= counters.latency_max < 5
     for u in got:
@@ -171,6 +278,9 @@ async def test_viewer_counts_gaps_decodes_and_reconnects() -> None:
         assert u.deltas.shape == (V, 3)
         assert u.deltas.dtype == np.float32
         np.testing.assert_allclose(u.deltas, deltas * u.number, atol=STEP / 2 + 1e-7)
+        if u.number == 1:
+            assert u.latency is None
+            continue
         assert u.latency is not None
         assert 0 <= u.latency < 5
 
@@ -205,3 +315,23 @@ def test_http_base_and_bad_urls() -> None:
     assert http_base("ws://127.0.0.1:9/ws/viewer") == "http://127.0.0.1:9"
     with pytest.raises(ConnectError, match="not a ws"):
         endpoint_url("ftp://x", "source")
+
+
+@pytest.mark.parametrize(
+    ("code", "fatal"),
+    [
+        (1008, True),
+        (1002, True),
+        (1009, True),
+        (4000, True),
+        (4999, True),
+        (1013, False),
+        (1001, False),
+        (1011, False),
+        (1012, False),
+        (5000, False),
+        (None, False),
+    ],
+)
+def test_which_codes_end_a_client_for_good(code: int | None, fatal: bool) -> None:
+    assert is_fatal(code) is fatal  # PROTOCOL.md §5: 4000-4999 are treated like 1008

@@ -51,11 +51,14 @@ async def test_replayer_streams_a_real_fap_file_to_a_viewer(
     assert numbers[-1] == last
     assert viewer.counters.received == len(updates)
     assert viewer.counters.gaps == last - numbers[0] - (len(numbers) - 1)
-    for u in updates:
+    for i, u in enumerate(updates):
         assert u.deltas is not None
         assert u.deltas.shape == (info.vertices, 3)
         assert u.deltas.dtype == np.float32
         assert np.isfinite(u.deltas).all()
+        if i == 0:  # a connection's first frame may be the held pose: its age is no latency
+            assert u.latency is None
+            continue
         assert u.latency is not None
         assert 0.0 <= u.latency < 2.0
     # joy.fap moves the face: some frame is far from neutral.
