@@ -76,7 +76,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="many viewers over several processes: fps and latency against viewer count",
         description="Load-test a server on this machine (loopback only). Without --url, "
         "starts 'facecast serve --port 0' itself. A step is held at 30 fps when the median "
-        "delivered fps >= 29.5, p99 latency <= --max-p99-ms and >= 99% of viewers connected.",
+        "delivered fps >= 29.5, p99 latency <= --max-p99-ms and >= 99% of viewers still "
+        "connected and receiving at the end of the window.",
     )
     load.add_argument(
         "--url",
@@ -302,11 +303,17 @@ def _loadtest(args: argparse.Namespace) -> int:
     )
     report = asyncio.run(run_loadtest(cfg, progress))
     held = report["max_viewers_held"]
-    failures = [
-        f"{s['viewers'] - s['connected']} of {s['viewers']} viewers failed to connect"
-        for s in report["steps"]
-        if s["connected"] < s["viewers"]
-    ]
+    failures = []
+    for s in report["steps"]:
+        n, ended = s["viewers"], s.get("ended_early", 0)
+        never = s.get("failed", n - s["connected"])
+        if never:
+            failures.append(f"{never} of {n} viewers failed to connect")
+        if ended:
+            failures.append(
+                f"{ended} of {n} viewers ended early ({s['dropped_connections']} closed, "
+                f"{s['stalled']} stalled)"
+            )
     failed = f" ({'; '.join(failures)})" if failures else ""
     print(
         f"{', '.join(report['config']['urls'])}: most viewers held at 30 fps: "

@@ -6,17 +6,23 @@ process saturates long before the server does (performance notes: at 500 viewers
 process was the bottleneck). The parent connects the workers' viewers, waits for a warm-up
 second, opens the measuring window on every worker at once, and closes it after S seconds.
 
-Per step it reports: per-viewer delivered fps (median, p5, min), source → viewer latency
-p50/p95/p99 (from the source's timestamp; for the built-in demo, whose frames carry animation
-time, from the server's deform time instead: ``latency_basis`` says which), frame gaps (drops
-the viewers saw), bytes per frame, the generator's own CPU (parent and each worker; a worker
-above 80 % is flagged because then the *client* limits the figures), and the server's CPU and
-memory (psutil on the pid when self-hosted, else ``/metrics``).
+Per step it reports: per-viewer delivered fps (median, p5, min), which is the frames received
+in the measuring window divided by the window (a viewer the server dropped or stopped feeding
+half-way counts at its real, lower rate); how many viewers were still connected *and receiving*
+at the window's end (``connected``) and how many ended early (``ended_early``: the
+``dropped_connections`` closed before the end plus the ``stalled``, still open but without a
+frame for a second); source → viewer latency p50/p95/p99 (from the source's timestamp; for the
+built-in demo, whose frames carry animation time, from the server's deform time instead:
+``latency_basis`` says which), frame gaps (drops the viewers saw), bytes per frame, the
+generator's own CPU (parent and each worker; a worker above 80 % is flagged because then the
+*client* limits the figures), and the server's CPU and memory (psutil on the pid when
+self-hosted, else ``/metrics``).
 
 ``--ramp 100,500,1000`` runs one step per count and reports the largest count *held at 30 fps*:
 median delivered fps >= 29.5, p99 latency <= ``--max-p99-ms`` (default 100 ms) and at least 99 %
-of the viewers connected. The ramp stops after two consecutive steps that are not held (one
-miss may be noise on a shared machine); the report's ``max_viewers_held`` is the largest held.
+of the viewers still connected and receiving at the window's end. The ramp stops after two
+consecutive steps that are not held (one miss may be noise on a shared machine); the report's
+``max_viewers_held`` is the largest held.
 A first step in which no viewer connects (:class:`ConnectError`) or no frame arrives
 (:class:`ClientError`) ends the test: its figures would all be zeros, which read like a server
 too slow rather than the setup error they are.
@@ -65,6 +71,7 @@ import numpy as np
 
 from .errors import ClientError, ConnectError
 from .loadtest_worker import (
+    HIST_BINS,
     MAX_VIEWERS_PER_WORKER,
     WorkerConfig,
     percentile_from_histogram,
@@ -343,11 +350,19 @@ async def _drive_source(
 def _step_summary(
     viewers: int, results: list[dict[str, Any]], cfg: LoadtestConfig, extra: dict[str, Any]
 ) -> dict[str, Any]:
+    """One step's figures from its workers' results (see :mod:`client.loadtest_worker`).
+
+    ``connected`` counts the viewers still connected and receiving at the window's end, which
+    is what ``held`` requires; ``ever_connected`` those whose connection opened at all.
+    """
     fps = np.array([f for r in results for f in r["fps"]], dtype=np.float64)
     frames = int(sum(sum(r["frames"]) for r in results))
     gaps = int(sum(sum(r["gaps"]) for r in results))
-    hist = np.sum([np.asarray(r["latency_hist"], dtype=np.int64) for r in results], axis=0)
+    hist = np.zeros(HIST_BINS, dtype=np.int64)
+    for r in results:
+        hist += np.asarray(r["latency_hist"], dtype=np.int64)
     connected = int(sum(r["connected"] for r in results))
+    measured = int(sum(len(r["fps"]) for r in results))
     no_source_time = int(sum(r["no_source_time"] for r in results))
 
     def pct(q: float) -> float | None:
@@ -365,8 +380,12 @@ def _step_summary(
     return {
         "viewers": viewers,
         "connected": connected,
+        "ever_connected": int(sum(r["ever_connected"] for r in results)),
         "failed": int(sum(r["failed"] for r in results)),
+        "ended_early": int(sum(r["ended_early"] for r in results)),
         "dropped_connections": int(sum(r["dropped_connections"] for r in results)),
+        "stalled": int(sum(r["stalled"] for r in results)),
+        "fps_basis": "frames received / measuring window, per viewer whose connection opened",
         "fps_median": median_fps,
         "fps_p5": float(np.percentile(fps, 5)) if len(fps) else 0.0,
         "fps_min": float(fps.min()) if len(fps) else 0.0,
@@ -378,7 +397,7 @@ def _step_summary(
         "latency_basis": ("server" if frames and no_source_time > frames // 2 else "source"),
         "frames": frames,
         "gaps": gaps,
-        "gaps_per_viewer": gaps / connected if connected else 0.0,
+        "gaps_per_viewer": gaps / measured if measured else 0.0,
         "bytes_per_frame": (sum(r["bytes"] for r in results) / frames) if frames else 0.0,
         "window_s": max((r["window_s"] for r in results), default=0.0),
         "workers": [
@@ -504,13 +523,14 @@ async def run_step(
                     raise ClientError(f"the load-test source failed: {task.exception()}")
             connected = sum(p["connected"] for p in latest.values())
             failed = sum(p["failed"] for p in latest.values())
+            ended = sum(p["ended"] for p in latest.values())
             if phase == "connecting" and failed >= viewers:
                 # Nobody connected: nothing to warm up or measure, collect the reasons now.
                 phase = "collecting"
                 stop.set()
                 final_deadline = now + 30.0
             elif phase == "connecting" and (
-                connected + failed >= viewers or now > connect_deadline or len(errors)
+                connected + failed + ended >= viewers or now > connect_deadline or len(errors)
             ):
                 phase = "warmup"
                 measure_at = now + cfg.warmup
@@ -544,7 +564,8 @@ async def run_step(
                 worker_cpu = [p["cpu"] for p in latest.values()]
                 progress(
                     f"[{viewers:>5} viewers] {phase:<10} connected {connected}/{viewers}"
-                    f"{f' failed {failed}' if failed else ''}  "
+                    f"{f' failed {failed}' if failed else ''}"
+                    f"{f' ended {ended}' if ended else ''}  "
                     f"fps/viewer {fps_total / max(connected, 1):5.1f}  "
                     f"cpu: self {mine:3.0f}% workers "
                     f"{'/'.join(f'{c:.0f}' for c in worker_cpu) or '-'}%  server "
@@ -618,18 +639,22 @@ def _probe_summary(probe: ServerProbe) -> dict[str, Any]:
 
 
 def _empty_result(worker: int) -> dict[str, Any]:
+    """The result of a worker that crashed: nothing measured, with every key a real one has."""
     return {
         "kind": "result",
         "worker": worker,
         "viewers": 0,
         "connected": 0,
+        "ever_connected": 0,
         "failed": 0,
         "dropped_connections": 0,
+        "stalled": 0,
+        "ended_early": 0,
         "fps": [],
         "frames": [],
         "gaps": [],
         "bytes": 0,
-        "latency_hist": [0],
+        "latency_hist": [0] * HIST_BINS,
         "no_source_time": 0,
         "window_s": 0.0,
         "cpu_mean": 0.0,
@@ -663,14 +688,7 @@ async def run_loadtest(cfg: LoadtestConfig, progress: Callable[[str], None]) -> 
                 # a later one is a result (the server gave out) and stays in the report.
                 _check_step(step, cfg, server.url)
             steps.append(step)
-            lat = step["latency_ms"]
-            progress(
-                f"[{viewers:>5} viewers] {'HELD' if step['held'] else 'not held'}: "
-                f"fps median {step['fps_median']:.2f} p5 {step['fps_p5']:.2f}, latency "
-                f"p50 {_ms(lat['p50'])} p95 {_ms(lat['p95'])} p99 {_ms(lat['p99'])} "
-                f"({step['latency_basis']}), gaps/viewer {step['gaps_per_viewer']:.2f}, "
-                f"{step['bytes_per_frame']:.0f} B/frame"
-            )
+            progress(step_line(step))
             for text in step["warnings"]:
                 if text.startswith("the machine was"):
                     progress("warning: " + text)
@@ -694,12 +712,35 @@ async def run_loadtest(cfg: LoadtestConfig, progress: Callable[[str], None]) -> 
             "fps_median_min": HELD_FPS,
             "latency_p99_max_ms": cfg.max_p99_ms,
             "connected_min_fraction": HELD_CONNECTED,
+            "connected_means": "still connected and receiving at the end of the window",
             "target_fps": TARGET_FPS,
         },
         "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0]},
         "steps": steps,
         "max_viewers_held": max(held) if held else None,
     }
+
+
+def step_line(step: dict[str, Any]) -> str:
+    """The human summary of one step: held or not, who was still there at the end, figures."""
+    lat = step["latency_ms"]
+    viewers = step["viewers"]
+    ended = step["ended_early"]
+    who = f"{step['connected']}/{viewers} viewers receiving at the end"
+    if ended:
+        who += (
+            f", {ended} ended early ({step['dropped_connections']} closed, "
+            f"{step['stalled']} stalled)"
+        )
+    if step["failed"]:
+        who += f", {step['failed']} failed to connect"
+    return (
+        f"[{viewers:>5} viewers] {'HELD' if step['held'] else 'not held'}: {who}; "
+        f"fps median {step['fps_median']:.2f} p5 {step['fps_p5']:.2f}, latency "
+        f"p50 {_ms(lat['p50'])} p95 {_ms(lat['p95'])} p99 {_ms(lat['p99'])} "
+        f"({step['latency_basis']}), gaps/viewer {step['gaps_per_viewer']:.2f}, "
+        f"{step['bytes_per_frame']:.0f} B/frame"
+    )
 
 
 def first_failure(step: dict[str, Any]) -> str:
@@ -720,7 +761,9 @@ def _check_step(step: dict[str, Any], cfg: LoadtestConfig, url: str) -> None:
     """
     viewers = step["viewers"]
     where = ", ".join(cfg.urls) if cfg.urls else url
-    if step["connected"] == 0:
+    # Viewers that connected and were then dropped are a result, not a setup error.
+    opened = step.get("ever_connected", step["connected"])
+    if opened == 0:
         raise ConnectError(f"0/{viewers} viewers connected to {where}: {first_failure(step)}")
     if step["frames"] == 0:
         hint = (
@@ -729,7 +772,7 @@ def _check_step(step: dict[str, Any], cfg: LoadtestConfig, url: str) -> None:
             else "check the server log"
         )
         raise ClientError(
-            f"{step['connected']}/{viewers} viewers connected to {where} but no frame of "
+            f"{opened}/{viewers} viewers connected to {where} but no frame of "
             f"session {cfg.session!r} arrived in {cfg.seconds:g} s: {hint}"
         )
 

@@ -4,10 +4,22 @@ Started by :mod:`client.loadtest` with the ``spawn`` start method. The parent co
 two events: ``measure`` (start counting: every viewer is connected and warmed up) and ``stop``.
 The worker reports through a queue, as plain dicts (nothing but builtins crosses processes):
 
-* ``{"kind": "progress", ...}`` about once a second (connected, failed, frames in the last
-  second, the worker's own CPU %);
+* ``{"kind": "progress", ...}`` about once a second (connected, failed, ended, frames in the
+  last second, the worker's own CPU %);
 * ``{"kind": "result", ...}`` once at the end: per-viewer delivered fps, gaps and bytes in the
   measuring window, a latency histogram (see :class:`LatencyHistogram`), CPU and errors.
+
+Delivered fps is *frames received in the window / the window's length*, for every viewer whose
+connection opened: a viewer the server closed or stopped feeding half-way shows half the fps,
+not the rate of the frames it did get. At the window's end each viewer that opened is in one
+of three states, counted in the result:
+
+* ``connected`` — still open and a frame arrived within :data:`STALL_SECONDS` of the end;
+* ``dropped_connections`` — closed before the end (by the server, cleanly or not, or an error);
+* ``stalled`` — still open but no frame for :data:`STALL_SECONDS` (or none at all).
+
+``ended_early`` is the last two together; ``ever_connected`` is all three; ``failed`` counts the
+viewers whose connection never opened.
 
 Viewers run with ``decode=False`` (header fields only): decoding every payload would make the
 generator, not the server, the bottleneck, and the viewer library's decode path is tested
@@ -43,6 +55,8 @@ HIST_BINS_PER_DECADE = 60
 HIST_DECADES = 7
 HIST_BINS = HIST_BINS_PER_DECADE * HIST_DECADES
 """1e-5 .. 100 s on a log scale: each bin is 3.9 % wide."""
+STALL_SECONDS = 1.0
+"""An open viewer without a frame for this long at the window's end is stalled (30 frames due)."""
 
 
 class EventLike(Protocol):
@@ -101,18 +115,30 @@ def percentile_from_histogram(counts: np.typing.ArrayLike, q: float) -> float | 
 @dataclass(slots=True)
 class _ViewerStats:
     frames: int = 0
-    first: float = 0.0
-    last: float = 0.0
+    """Frames received inside the measuring window."""
     gaps: int = 0
     bytes: int = 0
     last_number: int | None = None
+    last_seen: float | None = None
+    """``time.time()`` of the latest frame in any phase (warm-up included), for the stall test."""
     connected: bool = False
+    """The connection opened (stays True after it closes)."""
+    ended: bool = False
+    """The connection closed, or the iteration ended, before the step's stop."""
     error: str | None = None
 
-    def fps(self) -> float:
-        if self.frames < 2 or self.last <= self.first:
-            return 0.0
-        return (self.frames - 1) / (self.last - self.first)
+    def fps(self, window_s: float) -> float:
+        """Delivered fps over the whole measuring window (0 for an empty window)."""
+        return self.frames / window_s if window_s > 0 else 0.0
+
+    def stalled(self, at: float) -> bool:
+        """Open at ``at`` (``time.time()``) but without a frame for :data:`STALL_SECONDS`."""
+        if not self.connected or self.ended:
+            return False
+        return self.last_seen is None or at - self.last_seen > STALL_SECONDS
+
+    def receiving(self, at: float) -> bool:
+        return self.connected and not self.ended and not self.stalled(at)
 
 
 @dataclass(slots=True)
@@ -151,14 +177,15 @@ async def _run_viewer(
         stats.connected = True
         async for update in client:
             state.frames_tick += 1
+            stats.last_seen = update.received_at
             if not state.measuring:
                 continue
-            now = update.received_at
-            if stats.frames == 0:
-                stats.first = now
-            elif stats.last_number is not None and update.number > stats.last_number + 1:
+            if (
+                stats.frames
+                and stats.last_number is not None
+                and update.number > stats.last_number + 1
+            ):
                 stats.gaps += update.number - stats.last_number - 1
-            stats.last = now
             stats.last_number = update.number
             stats.frames += 1
             stats.bytes += update.nbytes
@@ -168,10 +195,19 @@ async def _run_viewer(
                 state.no_source_time += 1
                 if update.server_latency is not None:
                     state.hist.add(update.server_latency)
+        # Only the parent's stop cancels this task; an iteration that ends by itself means the
+        # server closed a non-fatal way (reconnect is off), which must not pass for a viewer
+        # that stayed to the end.
+        stats.ended = True
+        stats.error = "connection closed by the server before the step's stop"
     except asyncio.CancelledError:
         raise
     except (ClientError, OSError) as exc:
+        stats.ended = stats.connected
         stats.error = str(exc)[:200]
+    except Exception as exc:  # any other failure still loses this viewer: count it, say why
+        stats.ended = stats.connected
+        stats.error = f"{type(exc).__name__}: {exc}"[:200]
     finally:
         with contextlib.suppress(Exception):
             await client.close()
@@ -228,8 +264,9 @@ async def _worker_main(
                     {
                         "kind": "progress",
                         "worker": cfg.worker,
-                        "connected": sum(1 for s in stats if s.connected and s.error is None),
-                        "failed": sum(1 for s in stats if s.error is not None),
+                        "connected": sum(1 for s in stats if s.connected and not s.ended),
+                        "failed": sum(1 for s in stats if s.error is not None and not s.connected),
+                        "ended": sum(1 for s in stats if s.ended),
                         "fps_total": state.frames_tick / (now - last_report),
                         "cpu": cpu,
                         "measuring": state.measuring,
@@ -240,27 +277,41 @@ async def _worker_main(
             last_report = now
     state.measuring = False
     state.window_end = time.time()
+    # A stop before the window opened (nobody connected) measured nothing.
+    window_s = state.window_end - state.window_start if state.window_start > 0 else 0.0
+    # Judged before the cancellation below, which would otherwise look like every viewer ending.
+    end = state.window_end
+    stalled = sum(1 for s in stats if s.stalled(end))
+    receiving = sum(1 for s in stats if s.receiving(end))
     for task in tasks:
         task.cancel()
     await asyncio.gather(*tasks, return_exceptions=True)
     errors: dict[str, int] = {}
     for s in stats:
-        if s.error is not None:
-            errors[s.error] = errors.get(s.error, 0) + 1
+        reason = s.error
+        if reason is None and not s.connected:
+            reason = "not connected by the step's stop"
+        elif reason is None and s.stalled(end):
+            reason = f"stalled: no frame in the last {STALL_SECONDS:g} s of the window"
+        if reason is not None:
+            errors[reason] = errors.get(reason, 0) + 1
     return {
         "kind": "result",
         "worker": cfg.worker,
         "viewers": cfg.viewers,
-        "connected": sum(1 for s in stats if s.connected),
-        "failed": sum(1 for s in stats if s.error is not None and not s.connected),
-        "dropped_connections": sum(1 for s in stats if s.error is not None and s.connected),
-        "fps": [s.fps() for s in stats if s.connected],
+        "connected": receiving,
+        "ever_connected": sum(1 for s in stats if s.connected),
+        "failed": sum(1 for s in stats if not s.connected),
+        "dropped_connections": sum(1 for s in stats if s.ended),
+        "stalled": stalled,
+        "ended_early": sum(1 for s in stats if s.ended) + stalled,
+        "fps": [s.fps(window_s) for s in stats if s.connected],
         "frames": [s.frames for s in stats if s.connected],
         "gaps": [s.gaps for s in stats if s.connected],
         "bytes": int(sum(s.bytes for s in stats)),
         "latency_hist": state.hist.counts.tolist(),
         "no_source_time": state.no_source_time,
-        "window_s": max(0.0, state.window_end - state.window_start),
+        "window_s": max(0.0, window_s),
         "cpu_mean": float(np.mean(cpu_window)) if cpu_window else proc.cpu_percent(None),
         "cpu_max": float(max(cpu_window)) if cpu_window else 0.0,
         "errors": dict(sorted(errors.items(), key=lambda kv: -kv[1])[:5]),

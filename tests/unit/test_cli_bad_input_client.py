@@ -242,7 +242,18 @@ def test_loadtest_summary_counts_failed_viewers_and_names_the_plot(
                 "fps_median": 30.0,
                 "fps_p5": 29.0,
                 "latency_ms": {"p50": 1.0, "p95": 2.0, "p99": 3.0},
-            }
+            },
+            {
+                "viewers": 10,
+                "connected": 6,
+                "failed": 1,
+                "ended_early": 3,
+                "dropped_connections": 2,
+                "stalled": 1,
+                "fps_median": 30.0,
+                "fps_p5": 29.0,
+                "latency_ms": {"p50": 1.0, "p95": 2.0, "p99": 3.0},
+            },
         ],
         "max_viewers_held": None,
     }
@@ -254,7 +265,10 @@ def test_loadtest_summary_counts_failed_viewers_and_names_the_plot(
     plot = tmp_path / "adir"
     code, err = _run(capsys, "loadtest", "--url", "ws://127.0.0.1:1", "--plot", str(plot))
     assert code == 0
-    assert "most viewers held at 30 fps: none (3 of 10 viewers failed to connect)" in err
+    assert (
+        "most viewers held at 30 fps: none (3 of 10 viewers failed to connect; 1 of 10 viewers "
+        "failed to connect; 3 of 10 viewers ended early (2 closed, 1 stalled))"
+    ) in err
     assert f"wrote {plot}.png" in err.splitlines()[-1]
     assert (tmp_path / "adir.png").read_bytes()[:4] == b"\x89PNG"
 

@@ -1,9 +1,8 @@
 // facecast in the browser: watch a session, puppeteer it, inspect weights, capture a webcam.
 
 import { api } from './api.js';
-import { CompactDeformer } from './compact.js';
 import { ControlPanel } from './control.js';
-import { DeltaDecoder } from './delta_codec.js';
+import { ErrorLog, FaceLink, sameGeometry } from './face_link.js';
 import { loadFapTable } from './faps.js';
 import { fillUniform, weightsToColors } from './heatmap.js';
 import { hudText } from './hud.js';
@@ -13,7 +12,6 @@ import { FaceModel, Viewer } from './viewer.js';
 
 const SOURCE_FPS = 30;
 const SOURCE_HEARTBEAT_MS = 1000;
-const MAX_PENDING_DECODES = 3;
 const SESSION_REFRESH_MS = 5000;
 
 const $ = (id) => document.getElementById(id);
@@ -35,29 +33,34 @@ class App {
     this.viewer = new Viewer($('view'));
     this.stats = new FrameStats();
     this.viewer.onRender = (t) => this.stats.render(t);
-    this.face = null;
-    this.meshId = null;
     this.meshMeta = null;
-    this.decoder = null;
-    this.deformer = null;
-    this.scratch = null;
+    this.link = new FaceLink({
+      load: (id, current) => this.loadMesh(id, current),
+      report: (text) => this.reportError(text),
+      onInfo: (msg) => this.onMeshInfo(msg),
+      onUpdate: (ms, number) => this.noteUpdate(ms, number),
+    });
     this.stream = null;
     this.source = null;
-    this.mode = 'deltas';
     this.connState = 'offline';
     this.lastFrame = null;
     this.lastStatus = null;
-    this.pendingDecodes = 0;
-    this.skipped = 0;
-    this.decodeChain = Promise.resolve();
     this.updateMs = null;
-    this.errors = [];
+    this.errors = new ErrorLog();
     this.heatmap = { fp: null, nonZero: 0, max: 0 };
     this.findings = null;
     this.sendTimer = null;
     this.lastSend = 0;
-    this.ready = false;
     this.capture = null;
+  }
+
+  /** The face on screen (a FaceModel) and its id; the link decides when they change. */
+  get face() {
+    return this.link.face;
+  }
+
+  get meshId() {
+    return this.link.meshId;
   }
 
   async init() {
@@ -137,19 +140,21 @@ class App {
 
   /** (Re)start watching the selected session with the selected face. */
   async watch() {
-    this.ready = false;
     if (this.stream) this.stream.stop();
+    this.stream = null;
     const session = $('session').value;
     const mesh = $('mesh').value || null;
-    if (mesh && mesh !== this.meshId) await this.loadMesh(mesh);
     this.stats.resetSequence();
-    this.deformer = null;
+    const loading = this.link.watch(mesh);
+    const generation = this.link.generation;
+    await loading;
+    if (generation !== this.link.generation) return; // another change superseded this one
     this.stream = new ViewerStream(
       wsUrl('/ws/viewer'),
       { session, mesh, codec: $('codec').value, compact: $('compact').checked, token: $('token').value || null },
       {
-        onMeshInfo: (msg) => this.onMeshInfo(msg).catch((err) => this.reportError(`face ${msg.mesh}: ${err.message}`)),
-        onOperator: (msg) => this.onOperator(msg),
+        onMeshInfo: (msg) => this.link.meshInfo(msg),
+        onOperator: (msg) => this.link.operator(msg),
         onDelta: (msg, bytes) => this.onDelta(msg, bytes),
         onFap: (msg, bytes) => this.onFap(msg, bytes),
         onStatus: (msg) => this.onStatus(msg),
@@ -161,16 +166,27 @@ class App {
     if (this.source) this.restartSource(this.sourceKind);
   }
 
-  async loadMesh(id) {
-    const [geometry, meta] = await Promise.all([api.geometry(id), api.mesh(id)]);
-    this.face = new FaceModel(geometry);
-    this.meshId = id;
+  /**
+   * Fetch face `id` and show it; resolves to its FaceModel. Given `current` (the face of that id
+   * on screen), only the geometry is fetched, and `current` is kept when it is unchanged.
+   */
+  async loadMesh(id, current = null) {
+    let geometry;
+    let meta;
+    if (current) {
+      geometry = await api.geometry(id);
+      if (sameGeometry(current, geometry)) return current;
+      meta = await api.mesh(id);
+    } else {
+      [geometry, meta] = await Promise.all([api.geometry(id), api.mesh(id)]);
+    }
+    const face = new FaceModel(geometry);
     this.meshMeta = meta;
-    this.viewer.setFace(this.face);
-    this.scratch = new Float32Array(this.face.vertexCount * 3);
+    this.viewer.setFace(face);
     this.heatmap = { fp: null, nonZero: 0, max: 0 };
     this.fillFeaturePoints(meta, geometry);
     this.loadFindings(id);
+    return face;
   }
 
   fillFeaturePoints(meta, geometry) {
@@ -235,32 +251,11 @@ class App {
     this.viewer.requestRender();
   }
 
-  async onMeshInfo(msg) {
-    this.decoder = null; // frames for the previous face must not reach the new one
-    if (msg.mesh !== this.meshId) {
-      await this.loadMesh(msg.mesh);
-      if ($('mesh').value !== msg.mesh) $('mesh').value = msg.mesh;
-    }
-    if (msg.vertices !== this.face.vertexCount) {
-      this.reportError(`mesh_info says ${msg.vertices} vertices, the loaded face ${msg.mesh} has ${this.face.vertexCount}`);
-      return;
-    }
-    this.info = msg;
-    this.decoder = new DeltaDecoder(msg.vertices, msg.step);
-    this.mode = msg.compact ? 'compact' : 'deltas';
+  /** mesh_info was applied (the right face is loaded, the decoder built): frames may follow. */
+  onMeshInfo(msg) {
+    if ($('mesh').value !== msg.mesh) $('mesh').value = msg.mesh;
     this.stats.codec = msg.compact ? 'compact (fap)' : msg.codec;
     this.stats.resetSequence();
-    this.ready = true;
-  }
-
-  onOperator(msg) {
-    try {
-      this.deformer = new CompactDeformer(msg, this.face.neutral);
-      this.mode = 'compact';
-      this.stats.codec = 'compact (fap)';
-    } catch (err) {
-      this.reportError(`compact operator: ${err.message}`);
-    }
   }
 
   /** Server-send → page latency (delta frames); compact fap frames only carry the source's
@@ -271,47 +266,16 @@ class App {
   }
 
   onDelta(msg, bytes) {
-    if (!this.decoder) return;
     const received = performance.now();
-    this.stats.frame(received, msg.n, bytes.byteLength, this.latencyOf(msg));
-    const codec = msg.codec;
-    if (codec === 'q16z') {
-      if (this.pendingDecodes >= MAX_PENDING_DECODES) {
-        this.skipped += 1; // frames decode independently: the next one supersedes this one
-        return;
-      }
-      this.pendingDecodes += 1;
-      const decoder = this.decoder;
-      this.decodeChain = this.decodeChain
-        .then(() => decoder.inflate(msg.d))
-        .then((raw) => {
-          if (decoder === this.decoder) this.applyPayload('q16', raw, msg.n);
-        })
-        .catch((err) => this.reportError(`frame ${msg.n}: ${err.message}`))
-        .finally(() => { this.pendingDecodes -= 1; });
-      return;
-    }
-    try {
-      this.applyPayload(codec, msg.d, msg.n);
-    } catch (err) {
-      this.reportError(`frame ${msg.n}: ${err.message}`);
-    }
-  }
-
-  applyPayload(codec, bytes, number) {
-    const t0 = performance.now();
-    const deltas = this.decoder.decode(codec, bytes);
-    this.face.applyDeltas(deltas);
-    this.noteUpdate(performance.now() - t0, number);
+    const latency = this.latencyOf(msg);
+    if (this.link.delta(msg)) this.stats.frame(received, msg.n, bytes.byteLength, latency);
   }
 
   onFap(msg, bytes) {
-    if (!this.deformer) return; // fap frames before the operator mean nothing yet
-    this.stats.frame(performance.now(), msg.n, bytes.byteLength, this.latencyOf(msg));
-    const t0 = performance.now();
-    this.deformer.deformInto(msg.f, this.scratch, msg.vis ?? null, msg.exp ?? null);
-    this.face.applyDeltas(this.scratch);
-    this.noteUpdate(performance.now() - t0, msg.n);
+    const received = performance.now();
+    const latency = this.latencyOf(msg);
+    // fap frames before the operator mean nothing yet
+    if (this.link.fap(msg)) this.stats.frame(received, msg.n, bytes.byteLength, latency);
   }
 
   noteUpdate(ms, number) {
@@ -334,7 +298,7 @@ class App {
     pill.textContent = state;
     pill.className = `pill ${state}`;
     if (state === 'retrying' || state === 'failed') {
-      this.ready = false;
+      this.link.lost();
       this.stats.resetSequence();
       this.banner(`viewer ${state}: ${detail}`);
     } else if (state === 'live') {
@@ -421,27 +385,28 @@ class App {
 
   updateHud() {
     const s = this.stats.snapshot(performance.now());
-    const extra = { state: this.connState, mode: this.mode, updateMs: this.updateMs };
+    const extra = { state: this.connState, mode: this.link.mode, updateMs: this.updateMs };
     $('hud').textContent = hudText(s, extra);
   }
 
   /** State for the browser tests (window.__facecast). */
   snapshot() {
+    const info = this.link.info;
     return {
-      ready: this.ready,
+      ready: this.link.ready,
       session: $('session').value,
-      mesh: this.meshId,
-      mode: this.mode,
+      mesh: this.link.meshId,
+      mode: this.link.mode,
       connection: this.connState,
-      info: this.info ? { vertices: this.info.vertices, codec: this.info.codec, step: this.info.step, compact: this.info.compact } : null,
+      info: info ? { vertices: info.vertices, codec: info.codec, step: info.step, compact: info.compact } : null,
       lastFrame: this.lastFrame,
       stats: this.stats.snapshot(performance.now()),
-      skipped: this.skipped,
+      skipped: this.link.skipped,
       source: this.source ? { state: this.source.state, ready: this.source.ready, kind: this.sourceKind } : null,
       status: this.lastStatus,
       heatmap: this.heatmap,
       findings: this.findings ? this.findings.length : null,
-      errors: this.errors.slice(),
+      errors: this.errors.list(),
       capture: this.capture ? this.capture.snapshot() : null,
       updateMs: this.updateMs,
       camera: this.viewer.camera.position.toArray(),

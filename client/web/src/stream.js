@@ -10,18 +10,45 @@ export function wsUrl(path, base = window.location) {
   return `${scheme}//${base.host}${path}`;
 }
 
-/** Close codes after which reconnecting with the same hello cannot help. */
-const FATAL_CLOSE_CODES = new Set([1002, 1003, 1007, 1008]);
+/**
+ * Close codes after which reconnecting with the same hello cannot help (PROTOCOL.md §5):
+ * protocol, data and policy faults, a message over the limit, and the 4000–4999 application
+ * codes, which clients treat like 1008.
+ */
+const FATAL_CLOSE_CODES = new Set([1002, 1003, 1007, 1008, 1009]);
+
+export function isFatalClose(code) {
+  return FATAL_CLOSE_CODES.has(code) || (code >= 4000 && code <= 4999);
+}
 
 /**
- * One logical connection kept alive across losses.
- * Subclasses provide hello() and handle(msg, bytes).
+ * How long an accepted link must hold before its loss counts as a fresh failure rather than
+ * one more refused attempt. A full server accepts the hello (mesh_info) and then closes with
+ * 1013 within milliseconds, so acceptance alone must not reset the back-off.
  */
+export const STABLE_LINK_MS = 5000;
+
+/** WebSocket.OPEN, spelled out so that the module also loads where WebSocket is not global. */
+const OPEN = 1;
+
 class ReconnectingSocket {
-  constructor(url, { backoff = new Backoff(), onState = () => {} } = {}) {
+  /**
+   * @param {string} url
+   * @param {{backoff?: Backoff, onState?: (state: string, detail: string) => void,
+   *          connect?: (url: string, protocol: string) => WebSocket, now?: () => number}} options
+   *   `connect` and `now` (milliseconds) are injectable for tests
+   */
+  constructor(
+    url,
+    { backoff = new Backoff(), onState = () => {}, connect = (u, p) => new WebSocket(u, p), now = () => performance.now() } = {},
+  ) {
     this.url = url;
     this.backoff = backoff;
     this.onState = onState;
+    this.connect = connect;
+    this.now = now;
+    this.acceptedAt = null; // when the server accepted the current connection's hello
+    this.carried = false; // whether the current connection delivered a frame
     this.ws = null;
     this.timer = null;
     this.stopped = true;
@@ -42,7 +69,7 @@ class ReconnectingSocket {
       const ws = this.ws;
       this.ws = null;
       try {
-        if (ws.readyState === WebSocket.OPEN) ws.send(encodeMessage({ type: 'bye', reason: 'page closed the stream' }));
+        if (ws.readyState === OPEN) ws.send(encodeMessage({ type: 'bye', reason: 'page closed the stream' }));
       } catch { /* the socket is going anyway */ }
       ws.close(1000);
     }
@@ -55,9 +82,11 @@ class ReconnectingSocket {
   }
 
   open() {
-    const ws = new WebSocket(this.url, SUBPROTOCOL);
+    const ws = this.connect(this.url, SUBPROTOCOL);
     ws.binaryType = 'arraybuffer';
     this.ws = ws;
+    this.acceptedAt = null;
+    this.carried = false;
     this.setState('connecting');
     ws.onopen = () => {
       if (ws.protocol !== SUBPROTOCOL) {
@@ -67,6 +96,7 @@ class ReconnectingSocket {
       ws.send(encodeMessage(this.hello()));
     };
     ws.onmessage = (event) => {
+      if (this.ws !== ws) return; // stopped or replaced: its late messages belong to nobody
       if (typeof event.data === 'string') return; // v1 is binary-only; the server never sends text
       const bytes = new Uint8Array(event.data);
       let msg;
@@ -83,9 +113,10 @@ class ReconnectingSocket {
       if (this.ws !== ws) return; // stopped or replaced
       this.ws = null;
       this.lastClose = { code: event.code, reason: event.reason };
+      if (this.proven()) this.backoff.reset();
       this.closed(event);
       if (this.stopped) return;
-      if (FATAL_CLOSE_CODES.has(event.code)) {
+      if (isFatalClose(event.code)) {
         this.setState('failed', `${event.code} ${event.reason}`);
         return;
       }
@@ -97,15 +128,26 @@ class ReconnectingSocket {
   }
 
   send(msg) {
-    if (!this.ws || this.ws.readyState !== WebSocket.OPEN) return false;
+    if (!this.ws || this.ws.readyState !== OPEN) return false;
     this.ws.send(encodeMessage(msg));
     return true;
   }
 
-  /** The server accepted the hello: the link is up, so the next loss starts the back-off afresh. */
+  /** The server accepted the hello. Whether the back-off starts afresh is decided at the loss. */
   established() {
-    this.backoff.reset();
+    this.acceptedAt = this.now();
     this.setState('live');
+  }
+
+  /** The connection delivered a frame: the server is really serving us. */
+  carriedFrame() {
+    this.carried = true;
+  }
+
+  /** The link that just ended was a working one (frames, or accepted and held for a while). */
+  proven() {
+    if (this.acceptedAt === null) return false;
+    return this.carried || this.now() - this.acceptedAt >= STABLE_LINK_MS;
   }
 
   closed() {}
@@ -123,8 +165,8 @@ export class ViewerStream extends ReconnectingSocket {
    * @param {object} handlers onMeshInfo, onOperator, onDelta(msg, bytes), onFap(msg, bytes),
    *   onStatus, onError, onState(state, detail)
    */
-  constructor(url, hello, handlers) {
-    super(url, { onState: handlers.onState });
+  constructor(url, hello, handlers, options = {}) {
+    super(url, { ...options, onState: handlers.onState });
     this.params = hello;
     this.handlers = handlers;
     this.info = null;
@@ -150,9 +192,11 @@ export class ViewerStream extends ReconnectingSocket {
         h.onOperator?.(msg);
         break;
       case 'delta':
+        this.carriedFrame();
         h.onDelta?.(msg, bytes);
         break;
       case 'fap':
+        this.carriedFrame();
         h.onFap?.(msg, bytes);
         break;
       case 'status':
@@ -176,8 +220,8 @@ export class SourceStream extends ReconnectingSocket {
    * @param {{session: string, fps: number, token?: string|null}} hello
    * @param {object} handlers onWelcome, onStatus, onError, onState
    */
-  constructor(url, hello, handlers) {
-    super(url, { onState: handlers.onState });
+  constructor(url, hello, handlers, options = {}) {
+    super(url, { ...options, onState: handlers.onState });
     this.params = hello;
     this.handlers = handlers;
     this.welcome = null;
@@ -191,7 +235,7 @@ export class SourceStream extends ReconnectingSocket {
   }
 
   get ready() {
-    return this.welcome !== null && this.ws !== null && this.ws.readyState === WebSocket.OPEN;
+    return this.welcome !== null && this.ws !== null && this.ws.readyState === OPEN;
   }
 
   handle(msg) {
