@@ -12,12 +12,15 @@ Frames are stamped with ``time.time()`` (Unix seconds) when they carry no Unix t
 viewer on the same machine measures source → viewer latency as ``time.time() - source_time``;
 across machines that figure includes the clock offset between them.
 
-Failures: a server that refuses the handshake (HTTP status, wrong subprotocol, an ``error``
-message or a policy/protocol close after ``hello``) raises :class:`ServerRefused` at once and is
-never retried, because retrying a bad token or a protocol bug only hammers the server. A lost
-connection (server restart, network) is retried with :class:`~client.backoff.Backoff`; the frame
-that found the connection dead is dropped (counted in ``dropped``), since a live stream has no
-use for stale frames.
+Failures: a server that refuses the handshake for a reason retrying cannot fix (HTTP status,
+wrong subprotocol, an ``error`` or close with a fatal code: see :func:`is_fatal`) raises
+:class:`ServerRefused` at once and is never retried, because retrying a bad token or a
+protocol bug only hammers the server. "Try again later" (1013) and a lost connection (server
+restart, network) are retried with :class:`~client.backoff.Backoff`, and so, while
+reconnecting, is an upgrade a draining server refuses (:data:`RETRYABLE_HTTP`). A frame that
+finds the connection dead is dropped (counted in ``dropped``), since a live stream has no use
+for stale frames; when the server had already closed the connection (idle timeout) and the
+reconnect is quick (:data:`STALE_FRAME_SECONDS`), the frame goes out on the new one.
 
 This module also holds :func:`open_websocket`, the handshake both clients share.
 """
@@ -82,6 +85,9 @@ def is_fatal(code: int | None) -> bool:
     4000-4999 range is treated like 1008)."""
     return code is not None and (code in FATAL_CLOSE_CODES or 4000 <= code <= 4999)
 
+
+STALE_FRAME_SECONDS = 0.5
+"""A frame whose send had to wait longer than this for a reconnect is stale: dropped."""
 
 RETRYABLE_HTTP = frozenset({403, 429, 502, 503, 504})
 """Upgrade refusals worth retrying on a reconnect: a server draining for shutdown refuses new
@@ -456,7 +462,11 @@ class SourceClient:
             # Handle the loss now, or this frame would go into a dead socket and be lost.
             await self._lost(ws, ws.protocol.close_exc)
         if self._ws is None:
+            waited = time.monotonic()
             await self._reconnect()
+            if time.monotonic() - waited > STALE_FRAME_SECONDS:
+                self.counters.dropped += 1  # the pose is as old as the outage: skip it
+                return False
         ws = self._ws
         assert ws is not None
         relative = frame.timestamp is None or frame.timestamp < RELATIVE_TIME_LIMIT

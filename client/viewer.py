@@ -33,8 +33,12 @@ than counting a gap, and so does a reconnect (the outage shows in ``reconnects``
 
 On a lost connection the client reconnects with back-off and continues the iteration (a fresh
 ``mesh_info`` replaces :attr:`ViewerClient.mesh_info`; a compact client asks for, and waits for,
-a fresh ``operator``); refused handshakes raise :class:`~client.source.ServerRefused` and are
-never retried.
+a fresh ``operator``); handshakes refused for a reason retrying cannot fix raise
+:class:`~client.source.ServerRefused` and are never retried (see
+:func:`~client.source.is_fatal`); "try again later" (1013) is retried. The delays start over
+only once a connection has carried a frame or lasted :data:`~client.source.STABLE_CONNECTION`
+seconds. The first frame of a connection (the session's held pose) gives no latency sample,
+and is not yielded again when it is the frame last seen before a reconnect.
 """
 
 from __future__ import annotations

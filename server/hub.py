@@ -382,6 +382,11 @@ class Session:
         self._renderers: dict[str, _Renderer] = {}
         self.fps_in = RateMeter()
         self.fps_out = RateMeter()
+        """Messages sent to viewers, all viewers together (``/api/sessions``, ``/metrics``)."""
+        self.fps_per_viewer = RateMeter()
+        """Frames fanned out to the viewers, each counted once: what a viewer that keeps up
+        gets per second (``status.fps_out``)."""
+        self._fanned_seq = -1
         self.frames_in = 0
         self.frames_out = 0
         self.frames_direct = 0
@@ -477,13 +482,13 @@ class Session:
 
     def status_bytes(self, message: str | None = None) -> bytes:
         """The ``status`` message, encoded once for every viewer: so its ``fps_out`` is the
-        session's output rate per viewer (PROTOCOL.md §3.7), not one viewer's own."""
+        rate of frames fanned out to each viewer (PROTOCOL.md §3.7), not one viewer's own."""
         now = time.monotonic()
         return encode(
             Status(
                 source_present=self.source_present,
                 fps=self.fps_in.rate(now),
-                fps_out=self.fps_out.rate(now) / max(1, len(self.viewers)),
+                fps_out=self.fps_per_viewer.rate(now),
                 viewers=len(self.viewers),
                 message=message,
             )
@@ -630,6 +635,7 @@ class Session:
         drops = 0
         written = 0
         direct = 0
+        reached = False
         for key, group in self.groups.items():
             data = outputs.get(key)
             if data is None:
@@ -640,6 +646,7 @@ class Session:
                 if viewer.last_seq >= seq:
                     continue
                 viewer.last_seq = seq
+                reached = True
                 box = viewer.mailbox
                 if box.write_framed(framed):
                     viewer.sent += 1
@@ -654,6 +661,9 @@ class Session:
         if direct:
             self.frames_direct += direct
             written += direct
+        if reached and seq > self._fanned_seq:
+            self._fanned_seq = seq  # a re-render for joiners is the same frame, not another
+            self.fps_per_viewer.tick(time.monotonic())
         if written:
             self._count_written(written, item.arrival)
         if drops:

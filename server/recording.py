@@ -169,12 +169,14 @@ class Recorder:
 
 
 def _close_track(track: _Track) -> None:
-    """Make the header's frame count final and close both files."""
-    try:
-        track.writer.close()
-        track.fap.close()
-        track.sidecar.close()
-    except OSError as exc:
-        log.error("closing recording failed file=%s error=%s", track.path, exc)
-    else:
+    """Make the header's frame count final and close both files (each step on its own: a
+    full disk failing the header rewrite must not keep the files open)."""
+    failed = False
+    for step in (track.writer.close, track.fap.close, track.sidecar.close):
+        try:
+            step()
+        except OSError as exc:
+            failed = True
+            log.error("closing recording failed file=%s error=%s", track.path, exc)
+    if not failed:
         log.info("recording finished file=%s frames=%d", track.path, track.writer.frames_written)

@@ -45,7 +45,7 @@ from protocol.messages import (
 
 from .config import SESSION_NAME
 from .errors import AuthError
-from .hub import HubFullError, Packet, SessionBusyError, SourceLease, Viewer
+from .hub import Hub, HubFullError, Packet, SessionBusyError, SourceLease, Viewer
 from .uploads import operator_bytes
 from .uvicorn_ws import DIRECT_WRITER, DirectWriter
 
@@ -115,6 +115,24 @@ class RateLimiter:
     @property
     def abusive(self) -> bool:
         return self._score > 2.0 * self.rate + 10.0
+
+
+class _Joining:
+    """A connection between its accept and its joining a session (a viewer added, a source's
+    lease granted): counted in :attr:`Hub.handshakes`, so the shutdown's drain waits for it
+    to be refused or to join (and then be closed with the others) instead of losing it."""
+
+    __slots__ = ("_hub", "_open")
+
+    def __init__(self, hub: Hub) -> None:
+        self._hub = hub
+        self._open = True
+        hub.handshakes += 1
+
+    def done(self) -> None:
+        if self._open:
+            self._open = False
+            self._hub.handshake_ended()
 
 
 class Endpoints:
@@ -193,11 +211,7 @@ class Endpoints:
         """The connection's hello, or None once it was refused and closed (no hello in time,
         a protocol fault, the server shutting down: 1001 and an ``error``)."""
         hub = self.state.hub
-        hub.handshakes += 1
-        try:
-            hello = await self._wait_hello(ws, conn, role)
-        finally:
-            hub.handshake_ended()
+        hello = await self._wait_hello(ws, conn, role)
         if hello is not None and hub.closing:  # the hello crossed the shutdown
             conn.fail(CloseCode.GOING_AWAY, "server shutting down")
             await self._close(ws, conn, role)
@@ -264,18 +278,22 @@ class Endpoints:
         host = await self._limited(ws, "source")
         if host is None:
             return
+        joining = _Joining(self.state.hub)
         try:
-            await self._source(ws)
+            await self._source(ws, joining)
         finally:
+            joining.done()
             self.state.limits.release(host)
 
     async def viewer(self, ws: WebSocket) -> None:
         host = await self._limited(ws, "viewer")
         if host is None:
             return
+        joining = _Joining(self.state.hub)
         try:
-            await self._viewer(ws)
+            await self._viewer(ws, joining)
         finally:
+            joining.done()
             self.state.limits.release(host)
 
     def _bad_id(self, conn: ServerConnection, session: str) -> bool:
@@ -289,7 +307,7 @@ class Endpoints:
         return True
 
     # -- sources ------------------------------------------------------------------------------
-    async def _source(self, ws: WebSocket) -> None:
+    async def _source(self, ws: WebSocket, joining: _Joining) -> None:
         st = self.state
         conn = ServerConnection(Role.SOURCE, max_size=st.config.max_message_bytes)
         hello = await self._hello(ws, conn, "source")
@@ -314,6 +332,9 @@ class Endpoints:
             conn.fail(CloseCode.TRY_AGAIN_LATER, str(exc))
             await self._close(ws, conn, "source")
             return
+        joining.done()  # the session counts it now
+        if st.hub.closing:  # the shutdown began during the claim: it missed this lease
+            lease.end(CloseCode.GOING_AWAY, "server shutting down")
         try:
             conn.send(Welcome(hello.session, budget))
             # If the source left right after its hello, what it sent before leaving is queued
@@ -515,7 +536,7 @@ class Endpoints:
                 return reason
 
     # -- viewers ------------------------------------------------------------------------------
-    async def _viewer(self, ws: WebSocket) -> None:
+    async def _viewer(self, ws: WebSocket, joining: _Joining) -> None:
         st = self.state
         conn = ServerConnection(Role.VIEWER, max_size=st.config.max_message_bytes)
         hello = await self._hello(ws, conn, "viewer")
@@ -563,6 +584,9 @@ class Endpoints:
             viewer = st.hub.add_viewer(
                 hello.session, face_id, hello.codec, hello.compact, _peer(ws)
             )
+            joining.done()  # the session counts it now
+            if st.hub.closing:  # the shutdown began while the operator was built
+                viewer.mailbox.close(CloseCode.GOING_AWAY, "server shutting down")
         except HubFullError as exc:
             conn.fail(CloseCode.TRY_AGAIN_LATER, str(exc))
             await self._close(ws, conn, "viewer")

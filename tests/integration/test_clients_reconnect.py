@@ -130,6 +130,38 @@ async def test_source_refused_by_error_message_is_not_retried() -> None:
     assert attempts == 1
 
 
+async def test_a_frame_that_waited_out_a_slow_reconnect_is_dropped_as_stale() -> None:
+    # The server closed (1001) after one frame and answers the reconnect only 0.8 s later:
+    # the frame handed to send() meanwhile is a pose that old, and must not go out as new.
+    connections: list[list[int]] = []
+
+    async def handler(ws: ServerConnection) -> None:
+        hello = decode(await ws.recv())  # type: ignore[arg-type]
+        assert isinstance(hello, SourceHello)
+        if connections:
+            await asyncio.sleep(0.8)
+        await ws.send(encode(Welcome(hello.session, 60.0)))
+        numbers: list[int] = []
+        connections.append(numbers)
+        async for data in ws:
+            msg = decode(data)  # type: ignore[arg-type]
+            if isinstance(msg, FapMessage):
+                numbers.append(msg.frame.number)
+                if len(connections) == 1:
+                    await ws.close(1001, "going away")
+                    return
+
+    async with scripted(handler) as url, SourceClient(url, "s1", backoff=FAST) as source:
+        assert await source.send(FapFrame.from_mapping({3: 1.0}, number=1))
+        await asyncio.sleep(0.1)  # the close reaches the client's reader
+        assert not await source.send(FapFrame.from_mapping({3: 2.0}, number=2))
+        assert await source.send(FapFrame.from_mapping({3: 3.0}, number=3))
+        await asyncio.sleep(0.1)
+        counters = source.counters
+    assert (counters.sent, counters.dropped, counters.reconnects) == (2, 1, 1)
+    assert connections == [[1], [3]]
+
+
 async def test_try_again_later_is_retried_not_a_refusal() -> None:
     # 1013 means "not now" (the session has a source, the mesh is loading, the server is
     # full): a source must retry, as after a network blip its own stale lease answers so.

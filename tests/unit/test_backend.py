@@ -322,3 +322,27 @@ def test_a_malformed_redis_message_is_dropped_not_fatal(
     good = {"k": "s", "n": "x", "src": SourceInfo("x", 30.0, "p").to_dict()}
     backend._on_message(channel, msgpack.packb(good))
     assert listener.sources == [("s", SourceInfo("x", 30.0, "p"))]
+
+
+async def test_status_fps_out_is_what_each_viewer_gets(monkeypatch: pytest.MonkeyPatch) -> None:
+    # One status goes to every viewer, so fps_out is the session's per-viewer rate: 30 with
+    # three viewers on a 30 fps source (it once said 90, then 10 to the third viewer joining).
+    clock = [1000.0]
+    monkeypatch.setattr("server.hub.time.monotonic", lambda: clock[0])
+    hub = Hub(Faces(), Metrics())
+    try:
+        viewers = [hub.add_viewer("rate", "tiny", Codec.F32, False) for _ in range(3)]
+        lease = await hub.claim_source("rate", 30.0)
+        for n in range(1, 61):  # two seconds at 30 fps
+            clock[0] = 1000.0 + n / 30.0
+            assert hub.publish(lease, fap(n), clock[0])
+            await asyncio.sleep(0)
+        for _ in range(20):
+            await asyncio.sleep(0)  # let the session's processor fan the last frames out
+        late = hub.add_viewer("rate", "tiny", Codec.F32, False)
+        status = await next_status(late, True)
+        assert status.fps_out == 30.0
+        assert status.viewers == 4
+        assert all(v.last_seq > 0 for v in viewers)  # the three got the frames
+    finally:
+        await hub.close()

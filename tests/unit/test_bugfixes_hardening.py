@@ -294,3 +294,23 @@ async def test_a_pinned_session_is_never_evicted() -> None:
         assert sorted(hub.sessions) == ["c", "demo"]
     finally:
         await hub.close()
+
+
+def test_a_recording_whose_header_cannot_be_rewritten_still_closes_its_files(
+    tmp_path: Path,
+) -> None:
+    # A full disk failing the header rewrite used to leave both files open (the descriptor
+    # leak that finishing recordings per source removes).
+    from server.recording import _close_track, _Track
+
+    class FullDisk:
+        frames_written = 3
+
+        def close(self) -> None:
+            raise OSError(28, "No space left on device")
+
+    fap = (tmp_path / "r.fap").open("w", encoding="utf-8")
+    sidecar = (tmp_path / "r.jsonl").open("w", encoding="utf-8")
+    _close_track(_Track(fap, sidecar, FullDisk(), tmp_path / "r.fap"))  # type: ignore[arg-type]
+    assert fap.closed
+    assert sidecar.closed
