@@ -67,6 +67,16 @@ async function nth(h, i) {
   return h.loads[i];
 }
 
+/** The link watching face `id` (`vertices` long) and live on it: the common first steps. */
+async function liveOn(h, id, vertices, extra = {}) {
+  const loading = h.link.watch(id);
+  const face = fakeFace(id, vertices);
+  (await nth(h, 0)).done.resolve(face);
+  await loading;
+  await h.link.meshInfo(info(id, vertices, extra));
+  return face;
+}
+
 const info = (mesh, vertices, extra = {}) => ({ type: 'mesh_info', mesh, vertices, codec: 'f32', step: 0.001, bbox_diagonal: 1, ...extra });
 const operator = (vertices) => ({ type: 'operator', vertices });
 const fap = (n, v) => ({ type: 'fap', n, f: new Map([[3, v]]) });
@@ -107,11 +117,7 @@ test('delta frames before their mesh_info has loaded the face are dropped, later
 
 test('same face id with a new vertex count (a restarted server) is reloaded, not refused', async () => {
   const h = harness();
-  const loading = h.link.watch('demo');
-  const old = fakeFace('demo', 4);
-  (await nth(h, 0)).done.resolve(old);
-  await loading;
-  await h.link.meshInfo(info('demo', 4));
+  const old = await liveOn(h, 'demo', 4);
   assert.equal(h.loads.length, 1, 'the first mesh_info of a stream matches what watch() loaded');
   const reconnected = h.link.meshInfo(info('demo', 6));
 
@@ -128,11 +134,7 @@ test('same face id with a new vertex count (a restarted server) is reloaded, not
 
 test('after a reconnect the geometry is re-checked: same count but new neutral positions', async () => {
   const h = harness();
-  const loading = h.link.watch('demo');
-  const old = fakeFace('demo', 4);
-  (await nth(h, 0)).done.resolve(old);
-  await loading;
-  await h.link.meshInfo(info('demo', 4));
+  const old = await liveOn(h, 'demo', 4);
   // reconnect 1: the server kept the face; load() hands the current one back
   const again = h.link.meshInfo(info('demo', 4));
   assert.equal((await nth(h, 1)).current, old);
@@ -153,11 +155,7 @@ test('after a reconnect the geometry is re-checked: same count but new neutral p
 
 test('a failed re-check after a reconnect keeps streaming onto the face on screen', async () => {
   const h = harness();
-  const loading = h.link.watch('demo');
-  const face = fakeFace('demo', 4);
-  (await nth(h, 0)).done.resolve(face);
-  await loading;
-  await h.link.meshInfo(info('demo', 4));
+  const face = await liveOn(h, 'demo', 4);
   const again = h.link.meshInfo(info('demo', 4));
   (await nth(h, 1)).done.reject(new Error('HTTP 503'));
   await again;
@@ -225,11 +223,7 @@ test('a mesh_info of an abandoned stream does not run after the switch', async (
 
 test('q16z frames beyond the decode limit are skipped, not queued', async () => {
   const h = harness();
-  const loading = h.link.watch('a');
-  const a = fakeFace('a', 2);
-  (await nth(h, 0)).done.resolve(a);
-  await loading;
-  await h.link.meshInfo(info('a', 2, { codec: 'q16z' }));
+  const a = await liveOn(h, 'a', 2, { codec: 'q16z' });
   for (let n = 0; n < 5; n += 1) h.link.delta(delta(n, n, 'q16z'));
   assert.equal(h.link.skipped, 2);
   for (let i = 0; i < 3; i += 1) {
