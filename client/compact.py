@@ -11,10 +11,11 @@ same (V, 3) displacements a ``delta`` frame would carry:
 3. unidirectional FAPs clamped at 0 when the operator lists them;
 4. ``fp = (A · f)`` reshaped (K, 3);
 5. ``d[v] = Σ_j w[v, j] · fp[indices[v, j]]`` (ELL rows, shared or per-axis weights);
-6. each rigid part (eyes, then the head) first shifted (an eyeball's thrust:
-   ``d[i, axis] += sign·f[fap]·unit``), then turned about its pivot:
+6. each rigid part (eyes, then the head) first turned about its pivot:
    ``d[i] = c + R·(p + d[i] − c) − p`` with ``R`` the product of the part's rotations, the
-   first listed acting first.
+   first listed acting first, then shifted (an eyeball's thrust:
+   ``d[i, axis] += sign·f[fap]·unit``), so that an eyeball turns about its own moved centre
+   ``c + shift`` and the head, turning last, carries it along its forward axis.
 
 The facecast server relays frames unfolded (a source's own bytes, ``vis``/``exp`` included)
 and its operators carry the profiles and the clamp flags, so steps 2–3 are this viewer's job,
@@ -52,7 +53,7 @@ class _RigidPart:
         offset: (N, 3) float32 neutral positions of the part minus the pivot, mesh units.
         rotations: ((0-based FAP index, axis 0/1/2, sign ±1), ...) in application order.
         shifts: ((0-based FAP index, axis 0/1/2, sign × unit mesh units per FAP unit), ...),
-            applied before the rotations.
+            applied after the rotations (the part turns about its pivot, then moves with it).
     """
 
     name: str
@@ -162,8 +163,9 @@ class CompactDeformer:
             np.take(fp[axis], self._indices, out=gather)  # fp of every ELL slot, (V, W)
             np.einsum("vw,vw->v", self._weights[axis], gather, out=out[:, axis])
         for part in self._rigid:
-            self._shift(part, values, out)
+            # Turn, then thrust: the eyeball turns about its own moved centre (PROTOCOL.md §7).
             self._rotate(part, values, out)
+            self._shift(part, values, out)
 
     def _fill_values(self, frame: FapFrame) -> NDArray[np.float32]:
         values = self._values

@@ -456,12 +456,12 @@ def _rigid_steps(
 class RigidPivot:
     """A rigid part (eyeball, teeth, tongue, or the whole head) rotated about a pivot.
 
-    First, for each ``(fap, axis, sign, unit)`` in ``shifts``, the part's vertices move by
+    First, for each ``(fap, axis, sign)`` in ``rotations``, in order, the part's vertices turn
+    by ``sign × value(fap) × 1e-5`` rad about ``axis`` (0 = x, 1 = y, 2 = z) through ``pivot``,
+    right-hand rule. Then, for each ``(fap, axis, sign, unit)`` in ``shifts``, they move by
     ``sign × value(fap) × unit`` mesh units along ``axis`` (an eyeball's thrust, FAPs 27/28:
-    unit = ES / 1024). Then, for each ``(fap, axis, sign)`` in ``rotations``, in order, they
-    turn by ``sign × value(fap) × 1e-5`` rad about ``axis`` (0 = x, 1 = y, 2 = z) through
-    ``pivot`` (which does not move), right-hand rule. Both apply after the ELL operator
-    displacement.
+    unit = ES / 1024): so a thrust eyeball turns about its own, moved centre. Both apply after
+    the ELL operator displacement.
 
     Attributes:
         name: "left_eye", "right_eye", "upper_teeth", "lower_teeth", "tongue", "head", ...

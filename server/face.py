@@ -311,8 +311,9 @@ class Face:
         """(name, vertices, pivot, rotations, shifts) in application order: eyes, then the head.
 
         ``rotations`` are (fap, axis, sign) triples applied in order (see :mod:`server.rigid`);
-        ``shifts`` are (fap, axis, sign, unit) moves applied before them: an eyeball's thrust,
-        ``value × ES`` along +z (unit = the ES FAPU in mesh units).
+        ``shifts`` are (fap, axis, sign, unit) moves applied after them (the part turns about
+        its unmoved pivot, then moves with it): an eyeball's thrust, ``value × ES`` along +z
+        (unit = the ES FAPU in mesh units).
         """
         parts: list[RigidPartSpec] = []
         es_unit = float(self.fapu.get(Fapu.ES, 0.0))
@@ -354,8 +355,8 @@ class Face:
             int64 into rigid_vertices (N,) uint32; rigid_rotations: (R, 3, 3) int32 rows of
             (fap, axis, sign), fap = 0 for an unused row; rigid_shifts: (R, 3, 4) float32 rows
             of (fap, axis, sign, unit mesh units per FAP unit), fap = 0 for an unused row,
-            applied before the part's rotations (eyeball thrust, FAPs 27/28). Parts apply in
-            order, the head last.
+            applied after the part's rotations (eyeball thrust, FAPs 27/28: the eyeball turns
+            about its pivot, then moves forward with it). Parts apply in order, the head last.
         """
         from .operator import UNIDIRECTIONAL
 

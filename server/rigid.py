@@ -7,8 +7,12 @@ compact operator tells viewers):
   (``Fdp.head_pivot``, else FP 7.1), after the local deformation:
   ``v' = pivot + R_head (v + delta - pivot)``;
 * eyes (in the head's frame, before the head turns): ``R_eye = R_yaw @ R_pitch`` about the
-  eye's pivot, after a thrust of ``value x ES`` along +z (FAPs 27/28):
-  ``v_eye = pivot_e + R_eye (v + thrust - pivot_e)``. Left eye = FAPs 23/25/27, right = 24/26/28.
+  eye's pivot, then a thrust of ``value x ES`` along +z (FAPs 27/28):
+  ``v_eye = pivot_e + R_eye (v - pivot_e) + thrust``. Left eye = FAPs 23/25/27, right = 24/26/28.
+  The thrust comes after the turn so that the eyeball turns about its own, moved centre
+  (``pivot_e + thrust``): thrusting first would swing the centre sideways by
+  ``thrust x sin(yaw)``. The head turns last, carrying every eyeball in its socket, so the
+  thrust ends up along the head's forward axis.
 
 Angles are ``sign x value x 1e-5`` rad about the FAP's axis (``Fap.axis``/``Fap.sign``), right-hand
 rule on +x = face's left, +y up, +z out of the face. Displacements returned are always
@@ -128,9 +132,10 @@ class RigidMotion:
             for eye in self.eyes:
                 pitch, yaw, thrust = eye.faps
                 rot = compose((pitch, yaw), values)
+                rotate_displacements(self.neutral, out, rot, eye.pivot, eye.vertices)
+                # After the turn: the pivot moves with the thrust (module docstring).
                 shift = fap(thrust).sign * float(values[fap_index(thrust)]) * self.es_unit
                 if shift:
                     out[eye.vertices, 2] += np.float32(shift)
-                rotate_displacements(self.neutral, out, rot, eye.pivot, eye.vertices)
         if any_nonzero(values, _HEAD_FAP_INDICES):
             rotate_displacements(self.neutral, out, head_rotation(values), self.head_pivot)

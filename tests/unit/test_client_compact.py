@@ -18,7 +18,7 @@ import pytest
 from client.compact import CompactDeformer
 from client.errors import ConnectError
 from protocol.codecs import DeltaEncoder, decode_deltas, step_for
-from protocol.faps import NUM_FAPS, fap_index
+from protocol.faps import NUM_FAPS, Fapu, fap_index
 from protocol.frame import Expression, FapFrame, Viseme
 from protocol.messages import (
     Codec,
@@ -28,6 +28,7 @@ from protocol.messages import (
     decode,
     encode,
 )
+from protocol.rotations import axis_rotation
 from server.errors import MeshError
 from server.face import Face
 from server.hub import compact_relay
@@ -163,6 +164,29 @@ def test_eyeballs_then_head_turn_like_the_server(eyed: Face) -> None:
     after = np.linalg.norm(posed[:, None] - posed[None], axis=2)
     np.testing.assert_allclose(after, before, atol=1e-4)
     assert float(np.abs(got[left]).max()) > 0.05
+
+
+def test_thrust_and_yaw_move_the_eyeball_centre_by_the_thrust_alone(eyed: Face) -> None:
+    # Checked against geometry, not the server: the eyeball turns about its own moved centre,
+    # so the centre moves by exactly the thrust (along +z, then along the turned head's +z).
+    deformer = CompactDeformer(_operator(eyed), eyed.neutral)
+    part = eyed.fdp.rigid_part("left_eye")
+    assert part is not None
+    left = part.vertices
+    es = eyed.fapu[Fapu.ES]
+    thrust = np.array([0.0, 0.0, 400.0 * es])
+    got = deformer.deform(_relayed(FapFrame.from_mapping({27: 400.0, 23: 30000.0}, number=1)))
+    centre = (eyed.neutral[left] + got[left]).astype(np.float64).mean(axis=0)
+    np.testing.assert_allclose(centre, part.pivot + thrust, atol=1e-5)
+    front = eyed.neutral[left[4]] + got[left[4]] - centre  # the +z vertex, turned by the yaw
+    np.testing.assert_allclose(front, 0.8 * axis_rotation(1, 0.3)[:, 2], atol=1e-5)
+    # with the head turning too, the eye stays in its socket and thrusts along head-forward
+    frame = FapFrame.from_mapping({27: 400.0, 23: 30000.0, 49: 9000.0, 48: 6000.0}, number=2)
+    got = deformer.deform(_relayed(frame))
+    r_head = axis_rotation(1, 0.09) @ axis_rotation(0, 0.06)
+    centre = (eyed.neutral[left] + got[left]).astype(np.float64).mean(axis=0)
+    socket = eyed.head_pivot + r_head @ (part.pivot - eyed.head_pivot)
+    np.testing.assert_allclose(centre, socket + r_head @ thrust, atol=1e-5)
 
 
 def test_per_axis_weights_match_shared_ones_and_a_naive_sum(demo: Face) -> None:

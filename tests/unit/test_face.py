@@ -16,6 +16,7 @@ from protocol.rotations import axis_rotation
 from server.errors import FdpError, MeshError, WeightsError
 from server.face import Face
 from server.mesh import Mesh
+from tests.unit.test_rigid import synthetic_face
 
 
 @pytest.fixture(scope="module")
@@ -159,15 +160,37 @@ def _client_deform(
     for r, _name in enumerate(op["rigid_names"]):
         verts = op["rigid_vertices"][op["rigid_offsets"][r] : op["rigid_offsets"][r + 1]]
         pivot = op["rigid_pivots"][r].astype(np.float64)
-        for number, axis, sign, unit in op["rigid_shifts"][r]:
-            if number:
-                pos[verts, int(axis)] += sign * vals[int(number) - 1] * unit
         rot = np.eye(3)
         for number, axis, sign in op["rigid_rotations"][r]:
             if number:
                 rot = axis_rotation(int(axis), sign * vals[number - 1] * 1e-5) @ rot
         pos[verts] = (pos[verts] - pivot) @ rot.T + pivot
+        # shifts after the turn (PROTOCOL.md §7): the part turns about its moved pivot
+        for number, axis, sign, unit in op["rigid_shifts"][r]:
+            if number:
+                pos[verts, int(axis)] += sign * vals[int(number) - 1] * unit
     return np.asarray(pos - neutral)
+
+
+def test_compact_operator_reproduces_eyeball_thrust_turns_and_head() -> None:
+    face = synthetic_face(eyes=True)
+    op = face.compact_operator()
+    assert list(op["rigid_names"]) == ["left_eye", "right_eye", "head"]
+    values = np.zeros(NUM_FAPS, dtype=np.float32)
+    for n, v in {27: 400, 28: -250, 23: 30000, 26: 12000, 48: 6000, 49: 9000}.items():
+        values[fap_index(n)] = v
+    got = face.deform(values)
+    np.testing.assert_allclose(
+        _client_deform(op, values, face.neutral), got, atol=1e-5 * face.bbox_diagonal
+    )
+    # The thrust moves the eyeball centre along the head's forward axis, by exactly the thrust.
+    part = face.fdp.rigid_part("left_eye")
+    assert part is not None
+    r_head = axis_rotation(1, 0.09) @ axis_rotation(0, 0.06)
+    centre = (face.neutral[part.vertices] + got[part.vertices]).astype(np.float64).mean(axis=0)
+    socket = face.head_pivot + r_head @ (part.pivot - face.head_pivot)
+    thrust = np.array([0.0, 0.0, 400 * face.fapu[Fapu.ES]])
+    np.testing.assert_allclose(centre, socket + r_head @ thrust, atol=1e-5)
 
 
 def test_compact_operator_reproduces_deform(demo: Face) -> None:

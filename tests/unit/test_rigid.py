@@ -140,6 +140,38 @@ def test_eyeball_thrust_moves_along_z_by_es(face: Face) -> None:
     )
 
 
+def test_thrust_then_yaw_turns_the_eyeball_about_its_moved_centre(face: Face) -> None:
+    # A thrust-forward eyeball that also turns: its centre moves by exactly the thrust along
+    # +z (the turn is about the moved centre), and the front vertex looks along R_eye @ +z.
+    left = face.fdp.rigid_part("left_eye")
+    assert left is not None
+    thrust = np.array([0.0, 0.0, 400 * face.fapu[Fapu.ES]])
+    d = face.deform({27: 400, 23: 30000, 25: -12000}).astype(np.float64)
+    posed = face.neutral[left.vertices] + d[left.vertices]
+    np.testing.assert_allclose(posed.mean(axis=0), left.pivot + thrust, atol=1e-5)
+    vals = np.zeros(68)
+    vals[22], vals[24] = 30000, -12000
+    rel = face.neutral[left.vertices] - left.pivot
+    np.testing.assert_allclose(
+        posed - (left.pivot + thrust), rel @ compose((25, 23), vals).T, atol=1e-5
+    )
+
+
+def test_head_turn_carries_the_thrust_eyeball_in_its_socket(face: Face) -> None:
+    # With the head turning too, the eyeball centre is where the head takes the thrust-moved
+    # centre: the thrust ends up along the head's forward axis, the eye stays in its socket.
+    left = face.fdp.rigid_part("left_eye")
+    assert left is not None
+    thrust = np.array([0.0, 0.0, 400 * face.fapu[Fapu.ES]])
+    d = face.deform({27: 400, 23: 30000, 48: 9000, 49: -15000}).astype(np.float64)
+    vals = np.zeros(68)
+    vals[47], vals[48] = 9000, -15000
+    r_head = head_rotation(vals)
+    centre = (face.neutral[left.vertices] + d[left.vertices]).mean(axis=0)
+    socket = face.head_pivot + r_head @ (left.pivot - face.head_pivot)
+    np.testing.assert_allclose(centre, socket + r_head @ thrust, atol=1e-5)
+
+
 def test_eyes_and_teeth_are_not_skin(face: Face) -> None:
     left = face.fdp.rigid_part("left_eye")
     teeth = face.fdp.rigid_part("lower_teeth")

@@ -4,8 +4,8 @@
 //   f = low-level FAPs + FAP 1/2 profiles (visemes, expressions), unidirectional FAPs >= 0
 //   fp = (A @ f).reshape(K, 3)                      feature-point displacements, mesh units
 //   d[v] = sum_j weights[v, j] * fp[indices[v, j]]  ELL rows, width W, weights (V,W) or (V,W,3)
-//   then each rigid part shifts (an eyeball's thrust) and turns about its pivot, rotation by
-//   rotation, in order.
+//   then each rigid part turns about its pivot, rotation by rotation, in order, and then
+//   shifts (an eyeball's thrust): the eyeball turns about its own moved centre, pivot + shift.
 //
 // All buffers are allocated in the constructor; deformInto() allocates nothing.
 
@@ -154,8 +154,10 @@ export class CompactDeformer {
       out[o + 2] = z;
     }
     for (const part of this.rigid) {
-      this.shiftPart(part, out);
+      // Turn, then thrust (PROTOCOL.md section 7): thrusting first would swing the eyeball's
+      // centre sideways by thrust × sin(yaw).
       this.rotatePart(part, out);
+      this.shiftPart(part, out);
     }
   }
 

@@ -53,10 +53,11 @@ test('a rigid part turns about its pivot by value × 1e-5 rad, right-handed', ()
   assert.equal(out[0], 0, 'vertices outside the part do not turn');
 });
 
-test('a rigid part shifts (eyeball thrust) before it turns about its unmoved pivot', () => {
+test('a rigid part turns about its pivot, then shifts: the eyeball turns about its moved centre', () => {
+  // vertex 0 at the origin is the eyeball centre (and pivot), vertex 1 at (1, 0, 0) on its rim
   const rigid = [{
     name: 'left_eye',
-    vertices: Uint32Array.from([1]),
+    vertices: Uint32Array.from([0, 1]),
     pivot: [0, 0, 0],
     rot: [[23, 1, 1]],
     shift: [[27, 2, 1, 0.5]],
@@ -64,13 +65,30 @@ test('a rigid part shifts (eyeball thrust) before it turns about its unmoved piv
   const d = new CompactDeformer(operator({ rigid }), neutral);
   const out = new Float32Array(9);
   d.deformInto(new Map([[27, 2]]), out);
-  // thrust alone: vertex 1 at (1, 0, 0) moves 2 × 0.5 along +z
-  assert.deepEqual(Array.from(out.slice(3, 6)), [0, 0, 1]);
-  d.deformInto(new Map([[27, 2], [23, (Math.PI / 2) / 1e-5]]), out);
-  // (1, 0, 1) turned +90° about +y through the origin lands on (1, 0, -1)
-  const got = Array.from(out.slice(3, 6));
-  [0, 0, -1].forEach((v, i) => assert.ok(Math.abs(got[i] - v) < 1e-5, `got ${got}`));
-  assert.deepEqual(Array.from(out.slice(0, 3)), [0, 0, 0], 'vertices outside the part stay');
+  // thrust alone: both move 2 × 0.5 along +z
+  assert.deepEqual(Array.from(out.slice(0, 6)), [0, 0, 1, 0, 0, 1]);
+  d.deformInto(new Map([[27, 2], [23, 0.3 / 1e-5]]), out);
+  // thrust + yaw: the centre moves by exactly the thrust, not sideways by thrust × sin(yaw)
+  const centre = Array.from(out.slice(0, 3));
+  [0, 0, 1].forEach((v, i) => assert.ok(Math.abs(centre[i] - v) < 1e-6, `centre moved by ${centre}`));
+  // the rim turns +0.3 rad about +y through the centre: (cos, 0, -sin) + thrust - neutral
+  const rim = Array.from(out.slice(3, 6));
+  [Math.cos(0.3) - 1, 0, 1 - Math.sin(0.3)].forEach((v, i) => assert.ok(Math.abs(rim[i] - v) < 1e-6, `rim moved by ${rim}`));
+  assert.deepEqual(Array.from(out.slice(6, 9)), [0, 0, 0], 'vertices outside the part stay');
+});
+
+test('a later head part carries the thrust eyeball, in its socket, along the head forward axis', () => {
+  const rigid = [
+    { name: 'left_eye', vertices: Uint32Array.from([0]), pivot: [0, 0, 0], rot: [[23, 1, 1]], shift: [[27, 2, 1, 0.5]] },
+    { name: 'head', vertices: Uint32Array.from([0, 1, 2]), pivot: [0, -1, 0], rot: [[49, 1, 1]] },
+  ];
+  const d = new CompactDeformer(operator({ rigid }), neutral);
+  const out = new Float32Array(9);
+  d.deformInto(new Map([[27, 2], [23, 0.3 / 1e-5], [49, 0.2 / 1e-5]]), out);
+  // eyeball centre: (0, 0, 1) after the thrust, then turned 0.2 rad about +y through the head pivot
+  const expected = [Math.sin(0.2), 0, Math.cos(0.2)];
+  const centre = Array.from(out.slice(0, 3));
+  expected.forEach((v, i) => assert.ok(Math.abs(centre[i] - v) < 1e-6, `centre moved by ${centre}`));
 });
 
 test('an operator for another vertex count is refused', () => {
