@@ -13,6 +13,7 @@ import asyncio
 import contextlib
 import gc
 import logging
+import os
 import shutil
 import socket
 import tempfile
@@ -34,6 +35,7 @@ from protocol.feature_points import FeaturePoint
 
 from .auth import Authenticator, bearer
 from .backend import HubBackend, MemoryBackend, default_node_id
+from .cache import sweep_stale_temporaries
 from .config import SESSION_NAME, FaceSpec, ServerConfig
 from .errors import AuthError, ConfigError, ServerError
 from .hub import Hub
@@ -220,6 +222,12 @@ def _host(request: Request) -> str | None:
     return request.client.host if request.client is not None else None
 
 
+def _check_reader(request: Request) -> None:
+    """The faces' data (a customer's face scan, possibly) is the viewers' to read."""
+    token = bearer(request.headers.get("authorization"))
+    _state(request).auth.check_reader(token, _host(request))
+
+
 def _entry(st: AppState, mesh_id: str) -> FaceEntry:
     entry = st.faces.get(mesh_id)
     if entry is None:
@@ -312,16 +320,22 @@ async def _start(
     # Folders before the hub: a failure here leaves no hub or backend running.
     recorder = Recorder(config.record_dir, metrics) if config.record_dir is not None else None
     if config.cache_dir is not None:
-        upload_dir, own = config.cache_dir / "uploads", False
+        # A folder of this server's own under the cache's "uploads" (on the cache's disk,
+        # not a small /tmp), removed at shutdown: servers sharing a cache folder never
+        # share an upload folder, and uploads are not kept across runs (not reloaded).
+        parent = config.cache_dir / "uploads"
         try:
-            upload_dir.mkdir(parents=True, exist_ok=True)
+            parent.mkdir(parents=True, exist_ok=True)
+            upload_dir = Path(tempfile.mkdtemp(prefix="server-", dir=parent))
         except OSError as exc:
             raise ConfigError(
-                f"cache_dir {config.cache_dir}: cannot create {upload_dir} ({exc.strerror}); "
-                "point cache_dir at a writable directory"
+                f"cache_dir {config.cache_dir}: cannot create a folder in {parent} "
+                f"({exc.strerror}); point cache_dir at a writable directory"
             ) from None
+        await asyncio.to_thread(sweep_stale_temporaries, config.cache_dir)
     else:
-        upload_dir, own = Path(tempfile.mkdtemp(prefix="facecast-uploads-")), True
+        upload_dir = Path(tempfile.mkdtemp(prefix="facecast-uploads-"))
+    own = True
     hub = Hub(
         registry,
         metrics,
@@ -431,7 +445,7 @@ def _routes(app: FastAPI, config: ServerConfig) -> None:
     async def upload_error(request: Request, exc: UploadError) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status_code=exc.status)
 
-    @app.get("/healthz", tags=["ops"])
+    @app.api_route("/healthz", methods=["GET", "HEAD"], tags=["ops"])
     async def healthz(request: Request) -> dict[str, Any]:
         st = _state(request)
         backend = st.hub.backend
@@ -441,29 +455,39 @@ def _routes(app: FastAPI, config: ServerConfig) -> None:
             **backend.health(),
             "uptime": round(time.time() - st.started, 3),
             "faces": len(st.faces),
+            "faces_ready": len(st.faces.ready_ids()),
             "sessions": len(st.hub.sessions),
             "connections": st.hub.connections(),
             "loop_lag_max_ms": round(st.loop_lag_max * 1e3, 3),
-            "recording": None if st.recorder is None else str(st.recorder.directory),
+            # the folder's name only: /healthz is open to anyone, this machine's paths are not
+            "recording": None if st.recorder is None else st.recorder.directory.name,
         }
 
-    @app.get("/metrics", tags=["ops"], response_class=Response)
+    @app.api_route("/metrics", methods=["GET", "HEAD"], tags=["ops"], response_class=Response)
     async def metrics(request: Request) -> Response:
         st = _state(request)
         st.hub.refresh_gauges()
         return Response(st.metrics.render(), media_type=st.metrics.content_type)
 
-    @app.get("/api/meshes", tags=["meshes"])
+    @app.api_route("/api/meshes", methods=["GET", "HEAD"], tags=["meshes"])
     async def list_meshes(request: Request) -> list[dict[str, Any]]:
+        _check_reader(request)
         return [entry.summary() for entry in _state(request).faces]
 
-    @app.get("/api/meshes/{mesh_id}", tags=["meshes"])
+    @app.api_route("/api/meshes/{mesh_id}", methods=["GET", "HEAD"], tags=["meshes"])
     async def mesh_details(request: Request, mesh_id: str) -> dict[str, Any]:
+        _check_reader(request)
         return _entry(_state(request), mesh_id).details()
 
-    @app.get("/api/meshes/{mesh_id}/geometry", tags=["meshes"], response_class=Response)
+    @app.api_route(
+        "/api/meshes/{mesh_id}/geometry",
+        methods=["GET", "HEAD"],
+        tags=["meshes"],
+        response_class=Response,
+    )
     async def geometry(request: Request, mesh_id: str) -> Response:
         """Neutral geometry as one msgpack map (see ``server.uploads.geometry_bytes``)."""
+        _check_reader(request)
         entry = _entry(_state(request), mesh_id)
         _ready(entry)
         data, etag = await asyncio.to_thread(entry.cached, "geometry", geometry_bytes)
@@ -472,9 +496,15 @@ def _routes(app: FastAPI, config: ServerConfig) -> None:
             return Response(status_code=304, headers=headers)
         return Response(data, media_type="application/msgpack", headers=headers)
 
-    @app.get("/api/meshes/{mesh_id}/weights/{label}", tags=["meshes"], response_class=Response)
+    @app.api_route(
+        "/api/meshes/{mesh_id}/weights/{label}",
+        methods=["GET", "HEAD"],
+        tags=["meshes"],
+        response_class=Response,
+    )
     async def weights(request: Request, mesh_id: str, label: str) -> Response:
         """The heat-map of one feature point: (V,) float32 little-endian, one per vertex."""
+        _check_reader(request)
         face = _ready(_entry(_state(request), mesh_id))
         try:
             fp = FeaturePoint.parse(label)
@@ -493,9 +523,10 @@ def _routes(app: FastAPI, config: ServerConfig) -> None:
             headers={"X-Vertex-Count": str(len(values)), "X-Dtype": "float32"},
         )
 
-    @app.get("/api/meshes/{mesh_id}/check", tags=["meshes"])
+    @app.api_route("/api/meshes/{mesh_id}/check", methods=["GET", "HEAD"], tags=["meshes"])
     async def check(request: Request, mesh_id: str) -> dict[str, Any]:
         """FDP check findings for a loaded face (see ``facecast fdp check``)."""
+        _check_reader(request)
         face = _ready(_entry(_state(request), mesh_id))
         findings = await asyncio.to_thread(_check_findings, face)
         return {"mesh": mesh_id, "findings": findings}
@@ -507,7 +538,7 @@ def _routes(app: FastAPI, config: ServerConfig) -> None:
         st.auth.check_admin(bearer(request.headers.get("authorization")), _host(request))
         return await _upload(st, request)
 
-    @app.get("/api/sessions", tags=["sessions"])
+    @app.api_route("/api/sessions", methods=["GET", "HEAD"], tags=["sessions"])
     async def list_sessions(request: Request) -> list[dict[str, Any]]:
         """Every session of this node; with ``--redis``, of every node (``nodes`` per node)."""
         st = _state(request)
@@ -525,7 +556,7 @@ def _routes(app: FastAPI, config: ServerConfig) -> None:
         out.extend(_cluster_view(name, entry) for name, entry in sorted(cluster.items()))
         return out
 
-    @app.get("/api/sessions/{session_id}", tags=["sessions"])
+    @app.api_route("/api/sessions/{session_id}", methods=["GET", "HEAD"], tags=["sessions"])
     async def session_details(request: Request, session_id: str) -> dict[str, Any]:
         st = _state(request)
         session = st.hub.session(session_id, create=False)
@@ -573,7 +604,17 @@ async def _upload(st: AppState, request: Request) -> JSONResponse:
         if not isinstance(mesh, UploadFile) or not isinstance(fdp, UploadFile):
             raise UploadError("send multipart form files 'mesh' and 'fdp'")
         given = form.get("id")
-        face_id = safe_id(given if isinstance(given, str) and given else mesh.filename or "")
+        if isinstance(given, str) and given:
+            # An id the client chose is used as given, or refused: made "safe" it could
+            # collide with another (scan.1 and scan.2 would both become scan).
+            if not SESSION_NAME.match(given):
+                raise UploadError(
+                    f"id {given[:80]!r}: use 1..64 of [A-Za-z0-9_.-], starting with a letter "
+                    "or digit"
+                )
+            face_id = given
+        else:
+            face_id = safe_id(mesh.filename or "")
         mesh_suffix = suffix_of(mesh.filename or "", MESH_SUFFIXES, "mesh")
         fdp_suffix = suffix_of(fdp.filename or "", FDP_SUFFIXES, "fdp")
         existing = st.faces.get(face_id)
@@ -584,6 +625,7 @@ async def _upload(st: AppState, request: Request) -> JSONResponse:
         # Reserved before the first await, so two uploads of one id cannot share its folder.
         entry = st.faces.reserve(face_id, "upload")
         folder = st.upload_dir / face_id
+        entry.hide = f"{folder}{os.sep}"
         mesh_path = folder / f"mesh{mesh_suffix}"
         fdp_path = folder / f"fdp{fdp_suffix}"
 
@@ -604,7 +646,7 @@ async def _upload(st: AppState, request: Request) -> JSONResponse:
             raise UploadError(entry.error, 507) from None
     job = FaceJob(mesh_path, fdp_path, st.config.weights_mode, st.config.cache_dir)
 
-    def loader(progress: Callable[[str, int, int], None]) -> ServedFace:
+    def load(progress: Callable[[str, int, int], None]) -> ServedFace:
         # Parsing and weights run in a child process (they hold the GIL for ~1 s per 100k
         # vertices); this loading thread relays progress and builds the operator. With
         # weights_processes = 0 they run here, in this thread.
@@ -617,6 +659,15 @@ async def _upload(st: AppState, request: Request) -> JSONResponse:
             return load_face(None, job, face_id=face_id, progress=progress)
         finally:
             st.inline_loads.release()
+
+    def loader(progress: Callable[[str, int, int], None]) -> ServedFace:
+        try:
+            return load(progress)
+        except Exception:
+            # Its files serve nothing now (a retry uploads them again): never let failed
+            # uploads pile up in the cache folder.
+            shutil.rmtree(folder, ignore_errors=True)
+            raise
 
     st.faces.load_in_background(entry, loader)
     log.info("upload accepted id=%s bytes=%d", face_id, size)
@@ -645,7 +696,7 @@ class RevalidatedStaticFiles(StaticFiles):
 def _static(app: FastAPI, web: Path) -> None:
     index = web / "index.html"
 
-    @app.get("/", include_in_schema=False, response_model=None)
+    @app.api_route("/", methods=["GET", "HEAD"], include_in_schema=False, response_model=None)
     async def root() -> Response:
         if index.is_file():
             return FileResponse(index, headers={"Cache-Control": "no-cache"})

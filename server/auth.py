@@ -83,6 +83,17 @@ class Authenticator:
         if not _matches(token, self._viewer):
             raise AuthError(f"watching session {session!r} needs the viewer token")
 
+    def check_reader(self, token: str | None, peer_host: str | None) -> None:
+        """Raise :class:`AuthError` unless ``token`` may read the faces (geometry, heat-maps,
+        FDP checks): with a viewer token configured, it or the admin token."""
+        if self._viewer is None or self._dev_peer(peer_host):
+            return
+        if _matches(token, self._viewer) or (
+            self._admin is not None and _matches(token, self._admin)
+        ):
+            return
+        raise AuthError("reading faces needs the viewer token (Authorization: Bearer ...)")
+
     def check_admin(self, token: str | None, peer_host: str | None) -> None:
         if self._dev_peer(peer_host):
             return

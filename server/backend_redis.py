@@ -30,7 +30,7 @@ import time
 import uuid
 from collections import deque
 from typing import Any
-from urllib.parse import urlsplit, urlunsplit
+from urllib.parse import parse_qsl, urlencode, urlsplit, urlunsplit
 
 import msgpack
 from redis.asyncio import Redis
@@ -78,14 +78,26 @@ return 0
 """
 
 
+_SECRET_QUERY_KEYS = frozenset({"password", "username", "user"})
+"""Query parameters redis-py reads credentials from (the usual form for ``unix://``)."""
+
+
 def redacted(url: str) -> str:
-    """``url`` without its password (for logs and /healthz)."""
+    """``url`` without its credentials (for logs and /healthz): the password of ``user:pass@``
+    and any ``password=`` / ``username=`` query parameter are shown as ``***``."""
     parts = urlsplit(url)
-    if parts.password is None:
-        return url
-    host = parts.hostname or ""
-    netloc = f"{parts.username or ''}:***@{host}" + (f":{parts.port}" if parts.port else "")
-    return urlunsplit(parts._replace(netloc=netloc))
+    if parts.password is not None:
+        host = parts.hostname or ""
+        netloc = f"{parts.username or ''}:***@{host}" + (f":{parts.port}" if parts.port else "")
+        parts = parts._replace(netloc=netloc)
+    if parts.query:
+        pairs = parse_qsl(parts.query, keep_blank_values=True)
+        hidden = [(k, "***" if k.lower() in _SECRET_QUERY_KEYS else v) for k, v in pairs]
+        parts = parts._replace(query=urlencode(hidden, safe="*"))
+    shown = urlunsplit(parts)
+    if not parts.netloc and url.startswith(f"{parts.scheme}://"):  # unix:///path keeps its //
+        shown = f"{parts.scheme}://{shown[len(parts.scheme) + 1 :]}"
+    return shown
 
 
 def _bytes(value: bytes | str) -> bytes:

@@ -12,11 +12,12 @@ Location: ``cache_dir`` argument, else ``$FACECAST_CACHE_DIR``, else ``./.faceca
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import logging
 import os
 import tempfile
-import zipfile
+import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -133,6 +134,25 @@ def weights_from_arrays(arrays: Mapping[str, NDArray[Any]]) -> Weights:
     )
 
 
+STALE_TEMPORARY_SECONDS = 3600.0
+"""A ``weights-*.tmp`` file older than this is what a writer killed mid-write left behind
+(a younger one may be another server's write in progress)."""
+
+
+def sweep_stale_temporaries(directory: Path, older_than: float = STALE_TEMPORARY_SECONDS) -> int:
+    """Remove the stale temporary files of interrupted writes in ``directory``; their count."""
+    removed = 0
+    cutoff = time.time() - older_than
+    for tmp in directory.glob("weights-*.tmp"):
+        with contextlib.suppress(OSError):
+            if tmp.stat().st_mtime < cutoff:
+                tmp.unlink()
+                removed += 1
+    if removed:
+        log.info("weights cache %s: removed %d unfinished write(s)", directory, removed)
+    return removed
+
+
 def save_weights(path: Path, key: str, weights: Weights) -> None:
     """Write ``weights`` atomically to ``path``."""
     arrays = weights_arrays(weights, key)
@@ -141,6 +161,10 @@ def save_weights(path: Path, key: str, weights: Weights) -> None:
     try:
         with os.fdopen(fd, "wb") as fh:
             np.savez(fh, **arrays)  # type: ignore[arg-type]
+            fh.flush()
+            # On disk before the rename: after a power loss the entry is then either the
+            # old one, absent, or whole, never a new name over empty blocks.
+            os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -157,8 +181,10 @@ def load_weights(path: Path, key: str) -> Weights | None:
                 log.warning("weights cache %s does not match its key; recomputing", path)
                 return None
             return weights_from_arrays(z)
-    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as exc:
-        log.warning("weights cache %s is unreadable (%s); recomputing", path, exc)
+    except Exception as exc:
+        # Whatever is wrong with the file, the weights can be computed again and the entry
+        # rewritten; a damaged cache must never keep a face from loading.
+        log.warning("weights cache %s is unreadable (%r); recomputing", path, exc)
         return None
 
 

@@ -12,8 +12,10 @@ names the setting, where it came from and what is allowed.
 from __future__ import annotations
 
 import ipaddress
+import math
 import os
 import re
+import threading
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
@@ -219,8 +221,10 @@ def _check(cfg: ServerConfig) -> None:
         "shutdown_drain",
         "weights_timeout",
     ):
-        if not getattr(cfg, name) > 0:
-            raise bad(name, "must be a positive number of seconds (or fps)")
+        value = getattr(cfg, name)
+        # finite and within what a timer can wait for (inf would end in an OverflowError)
+        if not (value > 0 and math.isfinite(value) and value <= threading.TIMEOUT_MAX):
+            raise bad(name, "must be a positive, finite number of seconds (or fps)")
     if not cfg.rate_slack >= 1.0:
         raise bad("rate_slack", "must be >= 1.0")
     if cfg.redis is not None and not cfg.redis.startswith(REDIS_SCHEMES):
@@ -273,7 +277,11 @@ def _coerce(name: str, value: Any, origin: str) -> Any:
                 raise ValueError("expected a number")
             return float(value)
         if name in _PATHS:
-            return None if value in (None, "") else Path(str(value))
+            if value is None or value == "":
+                return None
+            if not isinstance(value, str | os.PathLike):  # record_dir = false: no ./False
+                raise ValueError("expected a folder path (a string)")
+            return Path(value)
         if value is None:
             return None
         if not isinstance(value, str):

@@ -122,6 +122,9 @@ class FaceEntry:
     total: int = 0
     error: str | None = None
     face: ServedFace | None = None
+    hide: str | None = None
+    """A path prefix cut from error messages (an upload's folder: the API is readable by
+    every viewer, and this machine's paths are not theirs to see)."""
     started: float = field(default_factory=time.time)
     finished: float | None = None
     _cache: dict[str, tuple[bytes, str]] = field(default_factory=dict)
@@ -318,12 +321,15 @@ class FaceRegistry:
         t0 = time.perf_counter()
         try:
             face = loader(entry.progress)
+            warm_up(face)  # it can fail too (memory, a compile): then the face failed
         except Exception as exc:
-            entry.state, entry.error = "failed", str(exc)
+            message = str(exc) or type(exc).__name__
+            if entry.hide:
+                message = message.replace(entry.hide, "")
+            entry.state, entry.error = "failed", message
             entry.finished = time.time()
             log.error("face failed id=%s error=%s", entry.id, exc)
             raise
-        warm_up(face)
         entry.face = face
         entry.state = "ready"
         entry.finished = time.time()

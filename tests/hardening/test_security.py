@@ -142,6 +142,29 @@ async def test_authentication_matrix(secure: tuple[ServerProcess, Path]) -> None
                 files={"mesh": ("t.obj", TETRA_OBJ), "fdp": ("t.json", TETRA_FDP)},
             )
             assert upload.status_code == 401, (header, upload.status_code)
+        # The faces (geometry, heat-maps, FDP checks) are the viewers' (and the admin's) to read.
+        readings = [
+            "/api/meshes",
+            "/api/meshes/demo",
+            "/api/meshes/demo/geometry",
+            "/api/meshes/demo/weights/2.1",
+            "/api/meshes/demo/check",
+        ]
+        for path in readings:
+            for header, want in (
+                (None, 401),
+                (f"Bearer {WRONG}", 401),
+                (f"Bearer {FALLBACK}", 401),
+                (f"Bearer {ALPHA}", 401),
+                (f"Bearer {VIEWER}", 200),
+                (f"Bearer {ADMIN}", 200),
+            ):
+                headers = {} if header is None else {"Authorization": header}
+                got = client.get(path, headers=headers).status_code
+                assert got == want, (path, header, got)
+            assert (
+                client.head(path, headers={"Authorization": f"Bearer {VIEWER}"}).status_code == 200
+            )
         issued = client.post(
             "/api/sessions/gamma/token", headers={"Authorization": f"Bearer {ADMIN}"}
         )
@@ -201,9 +224,10 @@ def test_path_traversal_in_http_paths_is_refused(secure: tuple[ServerProcess, Pa
         "/node_modules/..%2F..%2Fpyproject.toml",
         "/api/sessions/..%2F..%2Fx",
     ]
+    reader = {"Authorization": f"Bearer {VIEWER}"}  # past the token check: the path is refused
     with http(server) as client:
         for path in paths:
-            response = client.get(path)
+            response = client.get(path, headers=reader)
             assert response.status_code in (400, 404, 405), (path, response.status_code)
             assert "[project]" not in response.text
             assert "compare_digest" not in response.text
@@ -296,16 +320,26 @@ def test_upload_names_cannot_escape_the_upload_folder(
                 if response.status_code == 202:
                     face_id = response.json()["id"]
                     assert SAFE_ID.fullmatch(face_id), face_id
-                    assert (uploads / face_id).is_dir()
+                    # the server's own folder under uploads/, one folder per face id
+                    (own,) = uploads.glob("server-*")
+                    assert (own / face_id).is_dir() or _details_failed(client, face_id)
                 else:
                     assert 400 <= response.status_code < 500, (name, response.status_code)
     after = _tree(secure_dir) - _tree(uploads)
     assert after == before, f"files written outside the upload folder: {sorted(after - before)}"
     for path in _tree(uploads):
         rel = path.relative_to(uploads)
-        assert SAFE_ID.fullmatch(rel.parts[0]), rel
+        assert rel.parts[0].startswith("server-"), rel
+        if len(rel.parts) > 1:
+            assert SAFE_ID.fullmatch(rel.parts[1]), rel
     print(f"\nupload names: {outcomes}")
     assert alive(server)
+
+
+def _details_failed(client: Any, face_id: str) -> bool:
+    """True once the upload ``face_id`` failed (its folder is then removed: nothing to keep)."""
+    details = client.get(f"/api/meshes/{face_id}", headers={"Authorization": f"Bearer {VIEWER}"})
+    return bool(details.json()["state"] == "failed")
 
 
 def _raw_post(port: int, headers: list[str], body: bytes = b"", read: float = 5.0) -> str:

@@ -66,6 +66,12 @@ def test_file_then_environment_then_command_line(tmp_path: Path) -> None:
         ("", {"FACECAST_DEMO": "maybe"}, {}, "FACECAST_DEMO"),
         ("", {"FACECAST_FACES": "only-a-mesh.obj"}, {}, "FACECAST_FACES"),
         ("[[faces]]\nmesh = 5\nfdp = 'a.json'\n", {}, {}, r"faces\[0\]\.mesh must be a string"),
+        # a boolean or a number is no folder (record_dir = false used to record into ./False)
+        ("record_dir = false\n", {}, {}, "record_dir .*expected a folder path"),
+        ("cache_dir = 0\n", {}, {}, "cache_dir .*expected a folder path"),
+        # infinite or beyond what a timer can wait: the upload timeout silently stopped working
+        ("weights_timeout = inf\n", {}, {}, "weights_timeout = inf: must be a positive, finite"),
+        ("", {"FACECAST_HELLO_TIMEOUT": "1e12"}, {}, "hello_timeout"),
     ],
 )
 def test_bad_values_are_config_errors_naming_the_setting(

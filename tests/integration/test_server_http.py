@@ -28,7 +28,12 @@ async def http(dev_server: ServerProcess) -> Any:
 async def test_health_and_openapi(http: httpx.AsyncClient) -> None:
     health = (await http.get("/healthz")).json()
     assert health["status"] == "ok"
-    assert health["faces"] >= 1
+    assert health["faces"] >= health["faces_ready"] >= 1
+    # probes that ask with HEAD (load balancers) see the server up, on every GET route
+    for path in ("/healthz", "/metrics", "/api/meshes", "/api/meshes/demo/geometry"):
+        head = await http.head(path)
+        assert head.status_code == 200, path
+        assert head.content == b""
     spec = (await http.get("/openapi.json")).json()
     assert "/api/meshes/{mesh_id}/geometry" in spec["paths"]
     assert (await http.get("/docs")).status_code == 200
@@ -165,15 +170,20 @@ def _wait_state(http: httpx.Client, face_id: str, timeout: float = 30.0) -> dict
 
 
 def test_upload_computes_weights_in_the_background(
-    dev_server: ServerProcess, realdata: Path, tmp_path: Path
+    dev_server: ServerProcess, realdata: Path, tmp_path: Path, weights_cache: Path
 ) -> None:
     mesh = realdata / "meshes" / "greta_head" / "greta_head.obj"
     fdp = realdata / "meshes" / "greta_head" / "greta_FDPs.txt"
     with httpx.Client(base_url=dev_server.base, trust_env=False, timeout=30) as http:
-        response = _upload(http, mesh, fdp, id="../../etc/greta up")
+        # An id the client chose is used as it is, or refused: never quietly rewritten (two
+        # ids could then become one).
+        refused = _upload(http, mesh, fdp, id="../../etc/greta up")
+        assert refused.status_code == 400
+        assert "use 1..64 of [A-Za-z0-9_.-]" in refused.json()["detail"]
+        response = _upload(http, mesh, fdp, id="greta.1")
         assert response.status_code == 202, response.text
         face_id = response.json()["id"]
-        assert face_id == "greta_up"  # base name only, unsafe characters replaced
+        assert face_id == "greta.1"  # its dot kept
         details = _wait_state(http, face_id)
         assert details["state"] == "ready", details
         assert details["vertex_count"] == 4631
@@ -187,9 +197,16 @@ def test_upload_computes_weights_in_the_background(
         junk.write_text("this is not a mesh\n")
         bad = _upload(http, junk, fdp)
         assert bad.status_code == 202
-        failed = _wait_state(http, bad.json()["id"])
+        failed_id = bad.json()["id"]
+        failed = _wait_state(http, failed_id)
         assert failed["state"] == "failed"
-        assert failed["error"]
+        # The error names the uploaded file, not where this machine keeps it...
+        assert failed["error"].startswith("mesh.obj: "), failed["error"]
+        assert str(weights_cache) not in failed["error"]
+        # ...its files are gone, and /healthz counts it among the faces but not the ready ones.
+        assert not list((weights_cache / "uploads").glob(f"server-*/{failed_id}"))
+        health = http.get("/healthz").json()
+        assert health["faces_ready"] < health["faces"]
         # Wrong file kinds are refused at once, and so is anything over the size limit.
         assert _upload(http, fdp, fdp).status_code == 400
         huge = tmp_path / "huge.obj"

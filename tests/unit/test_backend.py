@@ -346,3 +346,21 @@ async def test_status_fps_out_is_what_each_viewer_gets(monkeypatch: pytest.Monke
         assert all(v.last_seq > 0 for v in viewers)  # the three got the frames
     finally:
         await hub.close()
+
+
+@pytest.mark.parametrize(
+    ("url", "shown"),
+    [
+        ("redis://127.0.0.1:6379/0", "redis://127.0.0.1:6379/0"),
+        ("redis://u:pw@h:6379/0", "redis://u:***@h:6379/0"),
+        ("redis://h:6379/0?password=s3cret", "redis://h:6379/0?password=***"),
+        ("unix:///run/redis.sock?db=0&password=pw", "unix:///run/redis.sock?db=0&password=***"),
+        ("rediss://h/1?username=bob&password=x", "rediss://h/1?username=***&password=***"),
+    ],
+)
+def test_redis_credentials_never_show(url: str, shown: str) -> None:
+    # /healthz (unauthenticated) and the log show the URL: redis-py also reads the password
+    # from the query string, the usual form for unix sockets, which used to show as given.
+    from server.backend_redis import redacted
+
+    assert redacted(url) == shown

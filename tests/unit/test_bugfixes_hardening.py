@@ -314,3 +314,58 @@ def test_a_recording_whose_header_cannot_be_rewritten_still_closes_its_files(
     _close_track(_Track(fap, sidecar, FullDisk(), tmp_path / "r.fap"))  # type: ignore[arg-type]
     assert fap.closed
     assert sidecar.closed
+
+
+def test_a_face_whose_warm_up_fails_is_failed_not_loading_forever() -> None:
+    # The warm-up (first deforms: compiled kernels) ran outside the error handling: a face
+    # that failed there stayed "loading" for ever and its id could never be retried.
+    from server.uploads import FaceRegistry
+
+    class Broken:
+        vertex_count = 3
+
+        def deform_into(self, frame: object, out: object) -> object:
+            raise MemoryError
+
+    registry = FaceRegistry()
+    entry = registry.reserve("broken", "upload")
+    entry.hide = "/srv/facecast/uploads/broken/"
+    with pytest.raises(MemoryError):
+        registry.load_now(entry, lambda progress: Broken())  # type: ignore[arg-type,return-value]
+    assert entry.state == "failed"
+    assert entry.error == "MemoryError"
+    assert registry.ready_face("broken") is None
+
+
+def test_load_errors_hide_the_upload_folder() -> None:
+    from server.errors import MeshError
+    from server.uploads import FaceRegistry
+
+    def fails(progress: object) -> object:
+        raise MeshError("/srv/facecast/uploads/scan/mesh.obj: no triangle geometry found")
+
+    registry = FaceRegistry()
+    entry = registry.reserve("scan", "upload")
+    entry.hide = "/srv/facecast/uploads/scan/"
+    with pytest.raises(MeshError):
+        registry.load_now(entry, fails)  # type: ignore[arg-type]
+    assert entry.error == "mesh.obj: no triangle geometry found"
+
+
+def test_stale_unfinished_cache_writes_are_swept(tmp_path: Path) -> None:
+    import os
+
+    from server.cache import sweep_stale_temporaries
+
+    old, fresh, entry = (
+        tmp_path / n for n in ("weights-a1.tmp", "weights-b2.tmp", "weights-c.npz")
+    )
+    for path in (old, fresh, entry):
+        path.write_bytes(b"x")
+    hours_ago = time.time() - 7200
+    os.utime(old, (hours_ago, hours_ago))
+    os.utime(entry, (hours_ago, hours_ago))
+    assert sweep_stale_temporaries(tmp_path) == 1
+    assert not old.exists()
+    assert fresh.exists()  # maybe another server's write in progress
+    assert entry.exists()  # a finished entry is never touched

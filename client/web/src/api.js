@@ -3,7 +3,10 @@
 import { decode } from '@msgpack/msgpack';
 
 async function get(path, what) {
-  const response = await fetch(path, { cache: 'no-store' });
+  // With a viewer token configured, the server lets only viewers (and the admin) read faces.
+  const token = api.token();
+  const headers = token ? { Authorization: `Bearer ${token}` } : {};
+  const response = await fetch(path, { cache: 'no-store', headers });
   if (!response.ok) {
     let detail = '';
     try {
@@ -30,6 +33,8 @@ function typed(bytes, Type, what) {
 }
 
 export const api = {
+  /** The credential sent with every request (the page sets it: its token field). */
+  token: () => null,
   sessions: () => getJson('/api/sessions', 'session list'),
   meshes: () => getJson('/api/meshes', 'face list'),
   mesh: (id) => getJson(`/api/meshes/${encodeURIComponent(id)}`, `face ${id}`),

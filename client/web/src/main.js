@@ -86,6 +86,7 @@ class App {
     }
     const token = this.params.get('token');
     if (token) $('token').value = token;
+    api.token = () => $('token').value || null;
     $('codec').value = this.params.get('codec') ?? 'q16z';
     $('compact').checked = this.params.get('compact') === '1';
     setInterval(() => this.updateHud(), 250);
