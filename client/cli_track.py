@@ -12,7 +12,8 @@ mouth and, among those, the most open eyes is used (see ``client.tracking.pipeli
 track without lip or eyelid points falls back to its first fully tracked frame.
 
 Output: ``--out FILE.fap`` writes integer FAPs with ``protocol.fapfile.write_fap`` (``-`` for
-stdout); ``--url`` streams the float FAPs live to a session at the capture's timing through
+stdout; the header's frame rate is an integer, so a rate such as 29.97 is written as 30, with a
+note); ``--url`` streams the float FAPs live to a session at the capture's timing through
 ``client.source.SourceClient``. Progress and the tracking summary go to stderr.
 """
 
@@ -95,10 +96,13 @@ def track_command(args: argparse.Namespace) -> int:
         print(line, file=sys.stderr)
     fps = float(args.fps or track.fps)
     if args.out is not None:
-        from protocol.fapfile import write_fap
+        from protocol.fapfile import FapWarning, write_fap
 
         name = args.name or Path(args.input).stem
-        text = write_fap(rounded(result.frames), fps, name)
+        notes: list[FapWarning] = []
+        text = write_fap(rounded(result.frames), fps, name, notes=notes)
+        for note in notes:
+            print(f"note: {note.message}", file=sys.stderr)
         if args.out == "-":
             sys.stdout.write(text)
         else:

@@ -91,7 +91,8 @@ STALE_FRAME_SECONDS = 0.5
 
 RETRYABLE_HTTP = frozenset({403, 429, 502, 503, 504})
 """Upgrade refusals worth retrying on a reconnect: a server draining for shutdown refuses new
-upgrades (403), as do proxies in front of a restarting server (502-504). This client always
+upgrades (503 with ``Retry-After``; older facecast servers said 403), as do proxies in front
+of a restarting server (502-504). This client always
 offers the subprotocol and sends its credentials in ``hello``, not in the upgrade, so a 403
 here cannot mean a bad token."""
 
@@ -103,6 +104,10 @@ latency."""
 HANDSHAKE_TIMEOUT = 10.0
 """Seconds allowed for TCP connect + WebSocket upgrade + the server's reply to ``hello``."""
 
+CLOSE_TIMEOUT = 2.0
+"""Seconds a closing connection waits for the server's close frame before dropping the TCP
+connection (websockets waits 10 s by default: a refusal would be reported that late)."""
+
 
 class ServerRefused(ConnectError):
     """The server refused this client: bad token, wrong subprotocol, or a protocol violation.
@@ -112,6 +117,8 @@ class ServerRefused(ConnectError):
         close_code: WebSocket close code (1008 = auth/policy, 1002 = protocol ...), or None.
         reason: the close reason or the server's ``error`` message.
         http_status: the HTTP status when the upgrade itself was refused, else None.
+        retry_after: seconds the refusal's ``Retry-After`` asked the client to wait (capped at
+            :data:`RETRY_AFTER_CAP`), else None.
     """
 
     def __init__(
@@ -121,11 +128,13 @@ class ServerRefused(ConnectError):
         *,
         close_code: int | None = None,
         http_status: int | None = None,
+        retry_after: float | None = None,
     ) -> None:
         self.url = url
         self.close_code = close_code
         self.reason = reason
         self.http_status = http_status
+        self.retry_after = retry_after
         what = (
             f"HTTP {http_status}"
             if http_status is not None
@@ -206,6 +215,19 @@ def refusal_error(url: str, reply: ErrorMessage) -> ConnectError:
     return ConnectError(f"{url}: server refused for now ({reply.code}): {reply.message}")
 
 
+RETRY_AFTER_CAP = 30.0
+"""The longest ``Retry-After`` this client honours: a larger one is the cap (the back-off
+keeps retrying; it never waits minutes on one header)."""
+
+
+def parse_retry_after(value: str | None) -> float | None:
+    """``Retry-After`` in delay-seconds form, capped at :data:`RETRY_AFTER_CAP`; None when
+    absent or in the HTTP-date form (the back-off's own delay then applies)."""
+    if value is None or not value.strip().isdigit():
+        return None
+    return min(float(value.strip()), RETRY_AFTER_CAP)
+
+
 def retryable_on_reconnect(exc: ServerRefused) -> bool:
     """A refusal met while reconnecting that is worth another attempt (see RETRYABLE_HTTP)."""
     return exc.http_status in RETRYABLE_HTTP
@@ -229,57 +251,69 @@ async def open_websocket(
         ConnectError: the server is unreachable, timed out or dropped the connection.
     """
 
-    async def handshake() -> tuple[ClientConnection, Message]:
-        try:
+    # One deadline for connect + hello + reply. Closing after a refusal runs outside it, so a
+    # slow closing handshake cannot turn "refused: bad token" into "no reply to hello".
+    deadline = asyncio.get_running_loop().time() + open_timeout
+    try:
+        async with asyncio.timeout_at(deadline):
             ws = await connect(
                 url,
                 subprotocols=[Subprotocol(SUBPROTOCOL)],
                 compression=None,
                 open_timeout=open_timeout,
+                close_timeout=CLOSE_TIMEOUT,
                 max_size=max_size if max_size is not None else 64 * 1024 * 1024,
                 proxy=None,
             )
-        except InvalidStatus as exc:
-            status = exc.response.status_code
-            body = exc.response.body.decode("utf-8", "replace")[:200] if exc.response.body else ""
-            raise ServerRefused(url, body or "upgrade refused", http_status=status) from exc
-        except InvalidHandshake as exc:
-            raise ServerRefused(url, f"WebSocket handshake failed: {exc}") from exc
-        except (OSError, TimeoutError) as exc:
-            raise ConnectError(f"{url}: cannot connect ({exc})") from exc
-        try:
-            if ws.subprotocol != SUBPROTOCOL:
-                raise ServerRefused(
-                    url,
-                    f"server did not accept subprotocol {SUBPROTOCOL!r} "
-                    f"(it answered {ws.subprotocol!r})",
-                )
-            await ws.send(encode(hello))
-            while True:
-                try:
-                    data = await ws.recv()
-                except ConnectionClosed as exc:
-                    raise _closed_error(url, exc) from exc
-                if isinstance(data, str):
-                    raise ServerRefused(url, "server sent a text frame; protocol v1 is binary")
-                try:
-                    reply = decode(data)
-                except WireError as exc:
-                    raise ServerRefused(
-                        url, f"unreadable reply to hello: {exc}", close_code=exc.close_code
-                    ) from exc
-                if isinstance(reply, ErrorMessage):
-                    raise refusal_error(url, reply)
-                if not isinstance(reply, Status):
-                    return ws, reply
-        except BaseException:
-            await ws.close()
-            raise
-
+    except InvalidStatus as exc:
+        status = exc.response.status_code
+        body = exc.response.body.decode("utf-8", "replace")[:200] if exc.response.body else ""
+        raise ServerRefused(
+            url,
+            body or "upgrade refused",
+            http_status=status,
+            retry_after=parse_retry_after(exc.response.headers.get("Retry-After")),
+        ) from exc
+    except InvalidHandshake as exc:
+        raise ServerRefused(url, f"WebSocket handshake failed: {exc}") from exc
+    except (OSError, TimeoutError) as exc:
+        raise ConnectError(f"{url}: cannot connect ({exc})") from exc
     try:
-        return await asyncio.wait_for(handshake(), open_timeout)
+        async with asyncio.timeout_at(deadline):
+            return ws, await _reply_to_hello(url, ws, hello)
     except TimeoutError as exc:
+        await ws.close()
         raise ConnectError(f"{url}: no reply to hello within {open_timeout:g} s") from exc
+    except BaseException:
+        await ws.close()
+        raise
+
+
+async def _reply_to_hello(url: str, ws: ClientConnection, hello: Message) -> Message:
+    """Send ``hello`` and return the server's first message other than ``status``."""
+    if ws.subprotocol != SUBPROTOCOL:
+        raise ServerRefused(
+            url,
+            f"server did not accept subprotocol {SUBPROTOCOL!r} (it answered {ws.subprotocol!r})",
+        )
+    await ws.send(encode(hello))
+    while True:
+        try:
+            data = await ws.recv()
+        except ConnectionClosed as exc:
+            raise _closed_error(url, exc) from exc
+        if isinstance(data, str):
+            raise ServerRefused(url, "server sent a text frame; protocol v1 is binary")
+        try:
+            reply = decode(data)
+        except WireError as exc:
+            raise ServerRefused(
+                url, f"unreadable reply to hello: {exc}", close_code=exc.close_code
+            ) from exc
+        if isinstance(reply, ErrorMessage):
+            raise refusal_error(url, reply)
+        if not isinstance(reply, Status):
+            return reply
 
 
 INITIAL_ATTEMPTS = 3
@@ -408,12 +442,13 @@ class SourceClient:
                     log.warning("%s: server error %d: %s", self.url, msg.code, msg.message)
 
     async def _reconnect(self) -> None:
+        asked = 0.0  # the server's Retry-After, when its last refusal gave one
         while not self._closing:
             if self._backoff.exhausted:
                 raise ConnectError(
                     f"{self.url}: gave up after {self._backoff.attempt} reconnect attempts"
                 )
-            delay = self._backoff.next_delay()
+            delay = max(self._backoff.next_delay(), asked)
             log.info("%s: reconnecting in %.2f s", self.url, delay)
             await asyncio.sleep(delay)
             try:
@@ -421,6 +456,7 @@ class SourceClient:
             except ServerRefused as exc:
                 if not retryable_on_reconnect(exc):
                     raise
+                asked = exc.retry_after or 0.0
                 log.info("%s: reconnect refused for now: %s", self.url, exc)
                 continue
             except ConnectError as exc:

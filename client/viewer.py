@@ -624,12 +624,13 @@ class ViewerClient:
         )
 
     async def _reconnect(self) -> bool:
+        asked = 0.0  # the server's Retry-After, when its last refusal gave one
         while not self._closing:
             if self._backoff.exhausted:
                 raise ConnectError(
                     f"{self.url}: gave up after {self._backoff.attempt} reconnect attempts"
                 )
-            await asyncio.sleep(self._backoff.next_delay())
+            await asyncio.sleep(max(self._backoff.next_delay(), asked))
             if self._closing:
                 return False
             try:
@@ -637,6 +638,7 @@ class ViewerClient:
             except ServerRefused as exc:
                 if not retryable_on_reconnect(exc):
                     raise
+                asked = exc.retry_after or 0.0
                 log.info("%s: reconnect refused for now: %s", self.url, exc)
                 continue
             except ConnectError as exc:

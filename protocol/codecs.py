@@ -35,7 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .errors import CodecError
-from .messages import Codec
+from .messages import STEP_RANGE, Codec
 
 Q16_MAX: Final = 32767
 """Largest |code|; -32768 is never produced (the range stays symmetric)."""
@@ -85,8 +85,16 @@ def _check_codec(codec: Codec | str) -> Codec:
 
 
 def _check_step(step: float) -> float:
-    if not (isinstance(step, float | int) and np.isfinite(step) and step > 0):
-        raise CodecError(f"step {step!r} must be a positive finite number", field="step")
+    if not (
+        isinstance(step, float | int)
+        and not isinstance(step, bool)
+        and STEP_RANGE[0] <= step <= STEP_RANGE[1]
+    ):
+        raise CodecError(
+            f"step {step!r} must be a number from {STEP_RANGE[0]:g} to {STEP_RANGE[1]:g} "
+            "(mesh units)",
+            field="step",
+        )
     return float(step)
 
 

@@ -28,7 +28,7 @@ States and transitions are data (:data:`TRANSITIONS`, drawn in PROTOCOL.md)::
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from enum import IntEnum, StrEnum
 from typing import Final, NoReturn, TypeAlias
 
@@ -135,6 +135,26 @@ def _local(message: str) -> WireError:
 
 def _peer(message: str, fault: str = "wrong_state", fld: str | None = None) -> WireError:
     return WireError(message, CLOSE_CODES[fault], field=fld)
+
+
+def _check_answer(
+    info: MeshInfo, hello: ViewerHello, fault: Callable[[str, str, str | None], WireError]
+) -> None:
+    """``mesh_info`` answers the viewer's hello: the same compact flag and, for a delta viewer,
+    the codec it asked for (§3.4, §4; a compact viewer receives no deltas to decode)."""
+    if info.compact != hello.compact:
+        raise fault(
+            f"mesh_info.compact {info.compact} does not answer hello.compact {hello.compact}",
+            "wrong_state",
+            "compact",
+        )
+    if not info.compact and info.codec != hello.codec:
+        raise fault(
+            f"mesh_info codec {info.codec.value} is not the {hello.codec.value} the viewer "
+            "asked for",
+            "bad_field",
+            "codec",
+        )
 
 
 class Connection:
@@ -331,6 +351,8 @@ class Connection:
         if self.hello is None:
             raise _peer(f"server sent '{_type_name(msg)}' before the client's hello")
         if self.role is Role.VIEWER:
+            if isinstance(msg, MeshInfo) and isinstance(self.hello, ViewerHello):
+                _check_answer(msg, self.hello, _peer)
             self._check_viewer_stream(msg, peer=True)
 
     def _check_send(self, msg: Message) -> None:
@@ -347,12 +369,8 @@ class Connection:
         if self.role is Role.VIEWER:
             if isinstance(msg, MeshInfo) and self.mesh_info is not None:
                 raise _local("mesh_info was already sent")
-            if (
-                isinstance(msg, MeshInfo)
-                and isinstance(self.hello, ViewerHello)
-                and msg.compact != self.hello.compact
-            ):
-                raise _local("mesh_info.compact must answer the viewer's hello.compact")
+            if isinstance(msg, MeshInfo) and isinstance(self.hello, ViewerHello):
+                _check_answer(msg, self.hello, lambda text, _kind, _fld: _local(text))
             self._check_viewer_stream(msg, peer=False)
 
     def _check_viewer_stream(self, msg: Message, *, peer: bool) -> None:

@@ -47,7 +47,9 @@ value is accepted only on the last value line of the file.
 
 from __future__ import annotations
 
+import contextlib
 import io
+import logging
 import math
 import re
 from collections.abc import Iterable, Iterator
@@ -61,11 +63,13 @@ from numpy.typing import NDArray
 from .errors import FapFileError, TableError
 from .faps import NUM_FAPS
 from .frame import Expression, FapFrame, Viseme
+from .messages import MAX_FRAME_NUMBER
 
 __all__ = [
     "DEFAULT_FPS",
     "STANDARD_VERSION",
     "VRENG_V20_DIVISOR",
+    "WRITER_FPS_ROUNDED",
     "FapFile",
     "FapHeader",
     "FapReader",
@@ -74,6 +78,7 @@ __all__ = [
     "Quirk",
     "format_frame",
     "format_header",
+    "header_fps",
     "read_fap",
     "sanitize_name",
     "write_fap",
@@ -88,6 +93,12 @@ DEFAULT_FPS = 25.0
 VRENG_V20_DIVISOR = 20.0
 """VREng divides version-2.0 FAP values by this (``FAPV20_DIV``); no other tool does."""
 
+WRITER_FPS_ROUNDED = "fps_rounded"
+"""``code`` of the writer's note when it rounded the frame rate to an integer."""
+
+HEADER_FPS_RANGE = (1e-3, 1e6)
+"""Frame rates a header may give: beyond them ``index / fps`` timestamps overflow or collapse."""
+
 VISEME_FIELDS = 4
 EXPRESSION_FIELDS = 6
 _MASK_TOKENS_GRETA_JAVA = NUM_FAPS + 1
@@ -100,6 +111,9 @@ _NONFINITE_RE = re.compile(r"[+-]?(?:nan|inf|infinity)", re.IGNORECASE)
 # GC's reader skips any *token* that starts with '#', to the end of the line.
 _COMMENT_RE = re.compile(r"(?:^|\s)#")
 _NAME_UNSAFE_RE = re.compile(r"[\s#]+")
+
+# Where the writer reports a rounded frame rate when its caller collects no notes.
+_log = logging.getLogger(__name__)
 
 
 class Quirk(StrEnum):
@@ -426,11 +440,11 @@ class FapReader:
                 "(header 'version name fps nframes')",
             )
         fps = _finite_float(fps_token)
-        if fps is None or fps <= 0:
+        if fps is None or not HEADER_FPS_RANGE[0] <= fps <= HEADER_FPS_RANGE[1]:
             raise self._error(
                 first.number,
-                f"header frame rate {fps_token!r} (second-to-last token): expected a "
-                "positive number of frames per second",
+                f"header frame rate {fps_token!r} (second-to-last token): expected "
+                f"{HEADER_FPS_RANGE[0]:g} to {HEADER_FPS_RANGE[1]:g} frames per second",
             )
         if not re.fullmatch(r"[+]?[0-9]{1,18}", count_token):
             raise self._error(
@@ -537,7 +551,15 @@ class FapReader:
     ) -> FapFrame:
         tokens = line.tokens
         number = self._parse_int(line.number, tokens[0], "the frame number")
-        if number != index:
+        if not 0 <= number <= MAX_FRAME_NUMBER:
+            self._quirk(
+                line.number,
+                Quirk.FRAME_NUMBERING,
+                f"frame number {number} is outside 0..2^53-1 (what the wire and JavaScript "
+                f"carry); numbered {index}, its position in the file",
+            )
+            number = index
+        elif number != index:
             self._quirk(
                 line.number,
                 Quirk.FRAME_NUMBERING,
@@ -718,19 +740,52 @@ def sanitize_name(name: str) -> str:
     return cleaned or "facecast"
 
 
-def _format_fps(fps: float) -> str:
+def header_fps(fps: float) -> int:
+    """The frame rate as the header carries it: ``fps`` rounded half up, at least 1.
+
+    Old Greta reads the header with ``fscanf("%s %d %d")``: a fraction such as ``29.97`` stops
+    the scan at the ``.``, leaving a frame count of 0, so the writer only writes integers.
+    Raises :class:`FapFileError` unless ``fps`` is a positive finite number.
+    """
     if not (math.isfinite(fps) and fps > 0):
         raise FapFileError(f"the frame rate must be a positive number, got {fps!r}")
-    value = float(fps)
-    return str(int(value)) if value.is_integer() else repr(value)
+    return max(1, math.floor(float(fps) + 0.5))
+
+
+def _fps_note(fps: float, name: str) -> FapWarning | None:
+    """The note for a frame rate the header cannot carry exactly, or None."""
+    written = header_fps(fps)
+    if float(fps) == written:
+        return None
+    return FapWarning(
+        sanitize_name(name),
+        1,
+        WRITER_FPS_ROUNDED,
+        f"frame rate {float(fps):.6g} written as {written} in the header (old Greta reads it "
+        f"as an integer, and a fraction would leave it 0 frames); players run the file at "
+        f"{written} fps",
+    )
+
+
+def _report(note: FapWarning | None, notes: list[FapWarning] | None) -> None:
+    if note is None:
+        return
+    if notes is not None:
+        notes.append(note)
+    else:
+        _log.warning("%s", note)
 
 
 def format_header(name: str, fps: float, nframes: int, *, width: int = 0) -> str:
-    """``"2.1 <name> <fps> <nframes>\\n"``; ``width`` zero-pads the count (for rewriting)."""
+    """``"2.1 <name> <fps> <nframes>\\n"``; ``width`` zero-pads the count (for rewriting).
+
+    ``fps`` is written as :func:`header_fps` rounds it, silently; :func:`write_fap` and
+    :class:`FapWriter` report when that changes it.
+    """
     if nframes < 0:
         raise FapFileError(f"the frame count must not be negative, got {nframes}")
     count = f"{nframes:0{width}d}"
-    return f"{STANDARD_VERSION} {sanitize_name(name)} {_format_fps(fps)} {count}\n"
+    return f"{STANDARD_VERSION} {sanitize_name(name)} {header_fps(fps)} {count}\n"
 
 
 def _round_half_away(value: float) -> int:
@@ -751,11 +806,19 @@ def format_frame(frame: FapFrame, number: int) -> str:
         parts.extend(str(v) for v in frame.expression.fields())
     values = frame.values
     parts.extend(str(_round_half_away(float(values[i]))) for i in np.flatnonzero(mask) if i >= 2)
-    mask_line = " ".join("1" if bit else "0" for bit in mask)
+    # bits 1-2 from the fields actually written (a viseme set after the frame was built)
+    bits = [frame.viseme is not None, frame.expression is not None, *(bool(b) for b in mask[2:])]
+    mask_line = " ".join("1" if bit else "0" for bit in bits)
     return f"{mask_line}\n{' '.join(parts)}\n"
 
 
-def write_fap(frames: Iterable[FapFrame], fps: float, name: str = "facecast") -> str:
+def write_fap(
+    frames: Iterable[FapFrame],
+    fps: float,
+    name: str = "facecast",
+    *,
+    notes: list[FapWarning] | None = None,
+) -> str:
     """The standard form of ``frames`` as text.
 
     The output is what Xface (``FAPFile::open``) and old Greta (``ReadFapFile``) read
@@ -763,6 +826,11 @@ def write_fap(frames: Iterable[FapFrame], fps: float, name: str = "facecast") ->
 
     * a 4-token header ``2.1 <name> <fps> <nframes>`` with no spaces in the name (both
       read the header token by token, so a name with spaces shifts fps and count);
+    * an integer frame rate: old Greta reads the header with ``%s %d %d``, so ``29.97`` would
+      end its scan at the ``.`` and leave it 0 frames. A fractional ``fps`` is rounded
+      (:func:`header_fps`) and a :class:`FapWarning` with code :data:`WRITER_FPS_ROUNDED`
+      says so: appended to ``notes`` when given, otherwise logged as a warning on this
+      module's logger;
     * exactly 68 mask tokens per frame (Xface reads 68 and would take a 69th as the frame
       number);
     * FAP 1 as four integers and FAP 2 as six (both parsers read these field counts; a single
@@ -775,6 +843,7 @@ def write_fap(frames: Iterable[FapFrame], fps: float, name: str = "facecast") ->
     """
     frame_list = list(frames)
     out = [format_header(name, fps, len(frame_list))]
+    _report(_fps_note(fps, name), notes)
     out.extend(format_frame(frame, i) for i, frame in enumerate(frame_list))
     return "".join(out)
 
@@ -796,6 +865,9 @@ class FapWriter:
     Open files with ``newline="\\n"`` (so LF stays LF on every OS) and in ``"w"`` mode: in
     append mode writes ignore seeks, so the header could not be rewritten.
 
+    A fractional ``fps`` is written rounded to an integer, with a note, as :func:`write_fap`
+    does (``notes`` collects it; otherwise it is logged).
+
     The writer does not close the stream (the caller opened it).
     """
 
@@ -806,7 +878,9 @@ class FapWriter:
         name: str = "facecast",
         *,
         nframes: int | None = None,
+        notes: list[FapWarning] | None = None,
     ) -> None:
+        header_fps(fps)  # refuse a bad rate before anything reaches the stream
         self._stream = stream
         self._fps = fps
         self._name = name
@@ -827,6 +901,7 @@ class FapWriter:
         else:
             stream.write(format_header(name, fps, nframes))
         stream.flush()
+        _report(_fps_note(fps, name), notes)
 
     @property
     def frames_written(self) -> int:
@@ -865,8 +940,14 @@ class FapWriter:
     def __enter__(self) -> FapWriter:
         return self
 
-    def __exit__(self, *exc_info: object) -> None:
-        self.close()
+    def __exit__(self, exc_type: type[BaseException] | None, *exc_info: object) -> None:
+        if exc_type is None:
+            self.close()
+            return
+        # already failing: the header is still made final where it can be, but a frame count
+        # short of the declared one must not replace the error that cut the writing short
+        with contextlib.suppress(FapFileError):
+            self.close()
 
 
 def _can_rewrite(stream: TextIO) -> bool:

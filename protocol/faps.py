@@ -11,6 +11,7 @@ FAPU = FAPU0 / 1024 in model units; rotations use AU = 1e-5 rad.
 
 from __future__ import annotations
 
+import operator
 from dataclasses import dataclass
 from enum import Enum, IntEnum
 
@@ -267,8 +268,19 @@ _BY_NAME: dict[str, Fap] = {f.name: f for f in FAPS}
 
 
 def fap_index(number: int) -> int:
-    """The 0-based array index of FAP ``number`` (1..68); raises :class:`TableError`."""
-    if isinstance(number, bool) or not isinstance(number, int) or not 1 <= number <= NUM_FAPS:
+    """The 0-based array index of FAP ``number`` (1..68); raises :class:`TableError`.
+
+    Any integer type is taken (``np.flatnonzero(mask) + 1`` gives numpy integers); booleans,
+    floats and strings are not numbers of FAPs.
+    """
+    if type(number) is not int:
+        if isinstance(number, bool):
+            raise TableError(f"FAP number {number!r}: expected an integer 1..68")
+        try:
+            number = operator.index(number)
+        except TypeError:
+            raise TableError(f"FAP number {number!r}: expected an integer 1..68") from None
+    if not 1 <= number <= NUM_FAPS:
         raise TableError(f"FAP number {number!r} is out of range: FAPs are numbered 1..68")
     return number - 1
 
@@ -276,7 +288,7 @@ def fap_index(number: int) -> int:
 def fap(key: int | str) -> Fap:
     """Look up a FAP by number (1-based) or by its standard name (e.g. ``"open_jaw"``)."""
     if isinstance(key, str):
-        if key.isdigit():
+        if key.isascii() and key.isdecimal():
             return FAPS[fap_index(int(key))]
         try:
             return _BY_NAME[key]

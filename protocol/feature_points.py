@@ -7,9 +7,15 @@ Left and right are the face's own: +x is the face's left.
 
 from __future__ import annotations
 
+import operator
 from dataclasses import dataclass
 
 from .errors import TableError
+
+
+def _is_number(text: str) -> bool:
+    """ASCII digits only: ``str.isdigit`` also takes '²', which ``int`` refuses."""
+    return text.isascii() and text.isdecimal()
 
 
 @dataclass(frozen=True, order=True, slots=True)
@@ -27,16 +33,30 @@ class FeaturePoint:
         """Parse ``"2.10"`` (or pass through a tuple); raise :class:`TableError` if unknown."""
         if isinstance(label, FeaturePoint):
             fp = label
-        elif isinstance(label, tuple):
-            fp = cls(int(label[0]), int(label[1]))
-        else:
-            text = str(label).strip()
+        elif isinstance(label, tuple | list):
+            try:
+                if len(label) != 2 or any(isinstance(x, bool) for x in label):
+                    raise TypeError
+                group_number, index_number = (operator.index(x) for x in label)
+            except TypeError:
+                raise TableError(
+                    f"feature point {label!r}: expected (group, index) as two integers"
+                ) from None
+            fp = cls(group_number, index_number)
+        elif isinstance(label, str):
+            text = label.strip()
             group, sep, index = text.partition(".")
-            if not sep or not group.isdigit() or not index.isdigit():
+            if not sep or not _is_number(group) or not _is_number(index):
                 raise TableError(
                     f"feature point {text!r} is not of the form GROUP.INDEX (e.g. '2.10')"
                 )
             fp = cls(int(group), int(index))
+        else:
+            # a float cannot tell 2.1 from 2.10: labels are text
+            raise TableError(
+                f"feature point {label!r}: expected a label such as '2.10' (text, not a "
+                f"{type(label).__name__})"
+            )
         if fp not in _DESCRIPTIONS:
             raise TableError(
                 f"feature point {fp} is not one of the 84 MPEG-4 feature points (2.1 .. 11.6)"

@@ -207,9 +207,14 @@ class FapFrame:
         if not math.isfinite(np.dot(wide, wide)) and not np.all(np.isfinite(self.values)):
             bad = [int(i) + 1 for i in np.flatnonzero(~np.isfinite(self.values))]
             raise TableError(f"FAP values must be finite numbers; FAPs {bad} are not")
-        self.values[:2] = 0.0
         self.mask[0] = self.viseme is not None
         self.mask[1] = self.expression is not None
+        # "0 where unmasked" is what the wire and .fap files carry: a stray value here would
+        # deform the server's face but vanish from every recording and compact viewer.
+        stray = ~self.mask
+        stray[:2] = True
+        if self.values[stray].any():
+            self.values = np.where(stray, np.float32(0.0), self.values).astype(np.float32)
 
     @classmethod
     def from_checked(

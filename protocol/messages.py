@@ -47,6 +47,11 @@ MAX_FAP_VALUE: Final = float(2**20)
 """Largest |value| accepted for a low-level FAP (FAP units); real streams stay below ~2^11."""
 
 MAX_FPS: Final = 240.0
+MAX_MESH_UNITS: Final = 1e12
+"""Bound on every mesh-unit number on the wire (step, bbox diagonal, pivots)."""
+STEP_RANGE: Final = (1e-30, MAX_MESH_UNITS)
+"""Quantisation steps (mesh units) ``mesh_info`` and the codecs take: outside it ``1 / step``
+or ``32767 · step`` leaves float32, so a decoded delta could be infinite."""
 MAX_TOKEN_CHARS: Final = 256
 MAX_TEXT_CHARS: Final = 1024
 """Bound on free text fields (``bye.reason``, ``status.message``, ``error.message``)."""
@@ -133,6 +138,12 @@ def _float(
         left = "(" if open_lo else "["
         raise _bad(f"{number} is out of range {left}{lo}, {hi}]", fld)
     return number
+
+
+def _optional_bool(obj: Mapping[str, Any], key: str) -> Any:
+    """An optional flag as sent: False when absent or nil (§2: both mean "not given")."""
+    value = obj.get(key)
+    return False if value is None else value
 
 
 def _bool(value: object, fld: str) -> bool:
@@ -326,11 +337,11 @@ class MeshInfo:
         _ident(self.mesh, "mesh")
         _int(self.vertices, "vertices", 1, MAX_VERTICES)
         _set(self, "codec", _codec(self.codec))
-        _set(self, "step", _float(self.step, "step", 0.0, 1e12, open_lo=True))
+        _set(self, "step", _float(self.step, "step", *STEP_RANGE))
         _set(
             self,
             "bbox_diagonal",
-            _float(self.bbox_diagonal, "bbox_diagonal", 0.0, 1e12, open_lo=True),
+            _float(self.bbox_diagonal, "bbox_diagonal", 0.0, MAX_MESH_UNITS, open_lo=True),
         )
         _bool(self.compact, "compact")
         if self.faces is not None:
@@ -489,7 +500,13 @@ class RigidPivot:
             raise _bad("expected (N,) vertex indices", "rigid.v")
         pivot = self.pivot
         if isinstance(pivot, list | tuple):
-            pivot = np.asarray([_float(p, "rigid.pivot") for p in pivot], dtype=np.float32)
+            # mesh units, bounded like every other mesh-unit field (a float32 must hold it)
+            pivot = np.asarray(
+                [_float(p, "rigid.pivot", -MAX_MESH_UNITS, MAX_MESH_UNITS) for p in pivot],
+                dtype=np.float32,
+            )
+        elif not isinstance(pivot, np.ndarray):  # the wire form is [x, y, z], never bin
+            raise _bad(f"expected [x, y, z], got {type(pivot).__name__}", "rigid.pivot")
         _set(self, "pivot", _array(pivot, "rigid.pivot", np.float32, (3,)))
         rotations = _rigid_steps(self.rotations, "rigid.rot", "[fap, axis, sign]", 8)
         _set(self, "rotations", tuple(r[:3] for r in rotations))
@@ -1154,7 +1171,9 @@ def _operator(obj: Mapping[str, Any]) -> CompactOperator:
     index_array = _array(_bytes(_need(obj, "indices"), "indices"), "indices", np.uint8, ell)
     weight_array = _array(_bytes(_need(obj, "weights"), "weights"), "weights", np.float32, wshape)
     fap_matrix = _array(_bytes(_need(obj, "A"), "A"), "A", np.float32, (3 * k, NUM_FAPS))
-    raw_rigid = obj.get("rigid", [])
+    raw_rigid = obj.get("rigid")
+    if raw_rigid is None:  # absent and nil both mean "not given" (§2)
+        raw_rigid = []
     if not isinstance(raw_rigid, list):
         raise _bad("expected a list of rigid parts", "rigid")
     rigid = []
@@ -1214,7 +1233,7 @@ def _from_wire(kind: str, obj: Mapping[str, Any]) -> Message:
                     obj.get("mesh"),
                     _need(obj, "codec"),
                     obj.get("token"),
-                    obj.get("compact", False),
+                    _optional_bool(obj, "compact"),
                     version,
                 )
             raise _bad(f"{role!r} is not a role (source, viewer)", "role")
@@ -1231,7 +1250,7 @@ def _from_wire(kind: str, obj: Mapping[str, Any]) -> Message:
                 _need(obj, "codec"),
                 _need(obj, "step"),
                 _need(obj, "bbox_diagonal"),
-                obj.get("compact", False),
+                _optional_bool(obj, "compact"),
                 _faces(obj.get("faces")),
             )
         case "delta":
@@ -1345,11 +1364,13 @@ __all__ = [
     "CLOSE_CODES",
     "MAX_FAP_VALUE",
     "MAX_FPS",
+    "MAX_MESH_UNITS",
     "MAX_TOKEN_CHARS",
     "MAX_VERTICES",
     "MESSAGE_TYPES",
     "RELAY_MAX_BYTES",
     "SESSION_RE",
+    "STEP_RANGE",
     "SUBPROTOCOL",
     "VERSION",
     "Bye",

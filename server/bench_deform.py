@@ -14,6 +14,10 @@ Per mesh:
   by the copy bandwidth measured in the same run (a large ``np.copyto``, read + write bytes);
 * ``ratio`` = frame_us_median / bound_us.
 
+``bound_us`` and the ratios of every row use ``copy_bandwidth_gb_s``, the best bandwidth of the
+whole run (re-measured after each mesh: the machine is shared). ``goals`` lists each goal with
+its figure and ``met``.
+
 The figures are for this machine at this moment: read the ratios, not the absolute times.
 """
 
@@ -197,6 +201,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         for name, mesh in meshes:
             results.append(_measure(name, mesh, fdp, mode, bandwidth, Path(tmp)))
             bandwidth = max(bandwidth, copy_bandwidth())  # re-measure: the machine is shared
+    # Every row against the best bandwidth of the whole run, the one the report gives: a row
+    # measured before a quieter moment would otherwise look closer to the bound than it is.
+    for row in results:
+        row["bound_us"] = round(row["bytes_per_frame"] / bandwidth * 1e6, 3)
+        row["ratio"] = round(row["frame_us_median"] / row["bound_us"], 2)
+        row["kernel_ratio"] = round(row["kernel_us_median"] / row["bound_us"], 2)
     return {
         "benchmark": "deform",
         "mode": mode,
@@ -205,4 +215,34 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "first_face_in_process_ms": round(first_face_ms, 1),
         "frame": {str(k): v for k, v in FRAME.items()},
         "results": results,
+        "goals": deform_goals(results),
     }
+
+
+GOALS = (
+    # (row, key, limit, what)
+    ("demo", "init_ms", 50.0, "weights init of the demo face ≤ 50 ms"),
+    ("demo", "cached_load_ms", 50.0, "cached load of the demo face ≤ 50 ms"),
+    ("demo_100k", "init_ms", 2000.0, "weights init at 100k vertices ≤ 2 s"),
+    ("demo_100k", "ratio", 3.0, "frame ≤ 3 × the memory bound at 100k vertices"),
+    ("demo_1000k", "ratio", 3.0, "frame ≤ 3 × the memory bound at 1M vertices"),
+)
+
+
+def deform_goals(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Each goal of this benchmark with its figure and whether it is met (None: not run)."""
+    rows = {row["mesh"]: row for row in results}
+    out = []
+    for mesh, key, limit, what in GOALS:
+        value = rows[mesh][key] if mesh in rows else None
+        out.append(
+            {
+                "goal": what,
+                "mesh": mesh,
+                "key": key,
+                "limit": limit,
+                "value": value,
+                "met": None if value is None else bool(value <= limit),
+            }
+        )
+    return out

@@ -2,12 +2,15 @@
 
 What the fastest plain Python fan-out costs on this machine, to set facecast's figures beside:
 ``websockets.asyncio.server.serve`` with ``compression=None`` (per-message deflate off, as
-facecast runs), the ``facecast.v1`` subprotocol so the same viewers connect, and a 30 fps loop
-that wraps the next recorded payload in a ``delta`` message (the same msgpack map facecast
-sends: frame number, timestamps, codec, payload) and hands it to ``broadcast()``, which writes
-the one bytes object to every connection without awaiting any of them. A viewer's first message
-(its ``hello``) is read and ignored; the reference does no deformation, no encoding beyond the
-one ``packb`` per frame, no per-viewer bookkeeping.
+facecast runs) and the ``facecast.v1`` subprotocol, so the same viewers and the same paced
+source connect. Each frame the source sends is unpacked for its number ``n`` and stamp ``t``,
+and answered with a ``delta`` message (the same msgpack map facecast sends: frame number,
+server time, codec, the source's stamp, payload) around ``payloads[n % len(payloads)]``, the
+payload facecast sent for that frame of the source's cycle, handed to ``broadcast()``, which
+writes the one bytes object to every viewer without awaiting any of them. So both servers send
+the same bytes in the same order, and the latency is source → viewer for both. A viewer's first
+message (its ``hello``) is read for its role only; the reference does no validation, no deformation,
+no encoding beyond the one ``unpackb``/``packb`` per frame, no per-viewer bookkeeping.
 
 It runs as its own ``spawn`` process (:func:`raw_server_main`) so its CPU can be read from its
 pid, and reports its port on a queue.
@@ -70,65 +73,87 @@ async def _listen(handler: Handler, out: QueueLike) -> AsyncIterator[None]:
 async def _serve(
     payloads: list[bytes],
     codec: str,
-    fps: float,
     out: QueueLike,
     stop: EventLike,
     max_seconds: float,
 ) -> None:
-    clients: set[ServerConnection] = set()
+    viewers: set[ServerConnection] = set()
+
+    async def from_source(ws: ServerConnection) -> None:
+        await ws.send(WELCOME)
+        cycle = len(payloads)
+        try:
+            async for data in ws:
+                if not isinstance(data, bytes):  # the protocol is binary only
+                    continue
+                frame = msgpack.unpackb(data, strict_map_key=False)  # FAP maps: int keys
+                number = frame["n"]
+                message = msgpack.packb(
+                    {
+                        "type": "delta",
+                        "n": number,
+                        "t_srv": time.time(),
+                        "codec": codec,
+                        "t_src": frame["t"],
+                        "d": payloads[number % cycle],
+                    },
+                    use_bin_type=True,
+                )
+                broadcast(viewers, message)
+        except ConnectionClosed:
+            pass
 
     async def handler(ws: ServerConnection) -> None:
-        try:
-            await ws.recv()  # the viewer's hello
-        except ConnectionClosed:
+        hello = await _hello(ws)
+        if hello is None:
             return
-        await _member_until_closed(ws, clients)
+        if hello.get("role") == "source":
+            await from_source(ws)
+        else:
+            await _member_until_closed(ws, viewers)
 
     async with _listen(handler, out):
-        loop = asyncio.get_running_loop()
-        period = 1.0 / fps
-        start = loop.time()
-        deadline = start + min(max_seconds, MAX_SECONDS)
-        number = 0
-        while not stop.is_set() and loop.time() < deadline:
-            number += 1
-            await asyncio.sleep(max(0.0, start + number * period - loop.time()))
-            now = time.time()
-            message = msgpack.packb(
-                {
-                    "type": "delta",
-                    "n": number,
-                    "t_srv": now,
-                    "codec": codec,
-                    "t_src": now,
-                    "d": payloads[number % len(payloads)],
-                },
-                use_bin_type=True,
-            )
-            broadcast(clients, message)
+        await _until_stopped(stop, max_seconds)
         with contextlib.suppress(TimeoutError):
             async with asyncio.timeout(3.0):
                 await asyncio.gather(
-                    *(ws.close(1001, "benchmark over") for ws in list(clients)),
+                    *(ws.close(1001, "benchmark over") for ws in list(viewers)),
                     return_exceptions=True,
                 )
 
 
+WELCOME = msgpack.packb({"type": "welcome", "v": 1, "session": "", "fps_budget": 45.0})
+"""What both references answer a source's hello with (the load sources only wait for it)."""
+
+
+async def _hello(ws: ServerConnection) -> dict[Any, Any] | None:
+    """A connection's first message, unpacked; None when it closed or sent no map."""
+    try:
+        first = await ws.recv()
+        hello = msgpack.unpackb(first if isinstance(first, bytes) else first.encode())
+    except (ConnectionClosed, ValueError, TypeError):
+        return None
+    return hello if isinstance(hello, dict) else None
+
+
+async def _until_stopped(stop: EventLike, max_seconds: float) -> None:
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + min(max_seconds, MAX_SECONDS)
+    # ``stop`` is a multiprocessing event (set by the parent): it can only be polled.
+    while not stop.is_set() and loop.time() < deadline:  # noqa: ASYNC110
+        await asyncio.sleep(0.1)
+
+
 async def _relay(out: QueueLike, stop: EventLike, max_seconds: float) -> None:
     viewers: dict[str, set[ServerConnection]] = {}
-    welcome = msgpack.packb({"type": "welcome", "v": 1, "session": "", "fps_budget": 45.0})
 
     async def handler(ws: ServerConnection) -> None:
-        try:
-            first = await ws.recv()
-            hello = msgpack.unpackb(first if isinstance(first, bytes) else first.encode())
-        except (ConnectionClosed, ValueError, TypeError):
-            return
-        if not isinstance(hello, dict):
+        hello = await _hello(ws)
+        if hello is None:
             return
         session = str(hello.get("session"))
         if hello.get("role") == "source":
-            await ws.send(welcome)
+            await ws.send(WELCOME)
             try:
                 async for message in ws:
                     broadcast(viewers.get(session, ()), message)
@@ -138,11 +163,7 @@ async def _relay(out: QueueLike, stop: EventLike, max_seconds: float) -> None:
         await _member_until_closed(ws, viewers.setdefault(session, set()))
 
     async with _listen(handler, out):
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + min(max_seconds, MAX_SECONDS)
-        # ``stop`` is a multiprocessing event (set by the parent): it can only be polled.
-        while not stop.is_set() and loop.time() < deadline:  # noqa: ASYNC110
-            await asyncio.sleep(0.1)
+        await _until_stopped(stop, max_seconds)
 
 
 def _run_on_servers_loop(main: Coroutine[Any, Any, None]) -> None:
@@ -184,11 +205,16 @@ def raw_server_main(
     stop: EventLike,
     max_seconds: float = 600.0,
 ) -> None:
-    """Process entry point (importable for ``spawn``): serve until ``stop`` or the deadline."""
+    """Process entry point (importable for ``spawn``): serve until ``stop`` or the deadline.
+
+    ``payloads[k]`` answers a source frame numbered ``n`` with ``n % len(payloads) == k``;
+    ``fps`` is unused (the source sets the pace).
+    """
+    del fps
     if not payloads:
         out.put({"kind": "error", "error": "no payloads to broadcast"})
         return
     try:
-        _run_on_servers_loop(_serve(payloads, codec, fps, out, stop, max_seconds))
+        _run_on_servers_loop(_serve(payloads, codec, out, stop, max_seconds))
     except Exception as exc:  # the parent waits for the port: tell it what went wrong
         out.put({"kind": "error", "error": f"{type(exc).__name__}: {exc}"})

@@ -14,12 +14,26 @@ the payload as it is. The key exists to stop cache poisoning through proxies tha
 understand WebSocket, which cannot happen on loopback, and the servers under test accept it.
 
 One worker is one ``spawn`` process (:func:`worker_main`). The parent shares a two-slot
-``window`` (Unix seconds: start, end) and a ``stop`` event; frames received inside the window
-are counted. The worker reports on a queue, as builtins only:
+``window`` (Unix seconds: start, end; a lock-free shared array) and a ``stop`` event. Every
+viewer reads the window's bounds from the shared array for each message, so no frame is missed
+however late the worker's own 0.25 s poll loop runs; the loop only times the worker's CPU and
+reports when it first saw the window (``armed_at``), which the parent checks.
+
+Delivered fps is *frames received inside the window / the window's length* (as in
+:mod:`client.loadtest_worker`): a viewer the server closed or stopped feeding half-way shows
+half the fps, not the rate of the frames it did get. A viewer was *receiving for the whole
+window* when its connection was open before the window and still open at its end, its first
+and last frames in the window fall within :data:`STALL_SECONDS` of the window's edges, and no
+two of its frames in the window are further apart than that. Every close the worker did not
+ask for (any code, 1000 and 1001 included, or a connection lost without a close) is recorded
+as an error with the time it happened.
+
+The worker reports on a queue, as builtins only:
 
 * ``{"kind": "progress", ...}`` about four times a second (connected, streaming, CPU %);
-* ``{"kind": "result", ...}`` once: per-viewer frames, fps and gaps in the window, latencies
-  (``float64`` bytes, seconds, source stamp → receipt), and the worker's CPU in the window.
+* ``{"kind": "result", ...}`` once: per-viewer frames, fps and gaps in the window, how many
+  viewers were receiving at the window's end and for all of it, latencies (``float64`` bytes,
+  seconds, source stamp → receipt), and the worker's CPU in the window.
 
 Every loop is bounded: connections by the configuration, time by ``max_seconds``.
 """
@@ -30,6 +44,7 @@ import asyncio
 import base64
 import contextlib
 import hashlib
+import math
 import os
 import resource
 import struct
@@ -48,6 +63,9 @@ MAX_LATENCIES = 4_000_000
 """Latency samples kept per worker (32 MB); beyond it the rest are counted, not stored."""
 MAX_SECONDS = 900.0
 PROGRESS_PERIOD = 0.25
+STALL_SECONDS = 1.0
+"""A viewer without a frame for this long inside the window was not receiving all of it (30
+frames due); the same threshold as ``client.loadtest_worker.STALL_SECONDS``."""
 HANDSHAKE_LIMIT = 16 * 1024
 """Largest HTTP response head accepted from the server."""
 
@@ -112,12 +130,22 @@ def _mask_frame(opcode: int, payload: bytes) -> bytes:
     return head + b"\0\0\0\0" + payload
 
 
+def _never() -> list[float]:
+    return [math.inf, math.inf]
+
+
 @dataclass(slots=True)
 class Shared:
-    """State shared by every connection of one worker (one event loop, no locking)."""
+    """State shared by every connection of one worker (one event loop, no locking).
 
-    t0: float = float("inf")
-    t1: float = float("inf")
+    Attributes:
+        window: the measuring window, Unix seconds [start, end); the parent's shared array
+            (written by the parent, read by every viewer per message), inf until armed.
+        stopping: set when the worker closes its own connections (those closes are no error).
+    """
+
+    window: WindowLike = field(default_factory=_never)
+    stopping: bool = False
     latencies: array[float] = field(default_factory=lambda: array("d"))
     latencies_lost: int = 0
     errors: dict[str, int] = field(default_factory=dict)
@@ -130,6 +158,8 @@ class Shared:
 class _Conn(asyncio.Protocol):
     """One client WebSocket connection: handshake, then whole server messages to ``on_message``."""
 
+    role = "connection"
+
     def __init__(self, shared: Shared, host: str, port: int, path: str) -> None:
         self.shared = shared
         self.transport: asyncio.Transport | None = None
@@ -137,6 +167,8 @@ class _Conn(asyncio.Protocol):
         self.fragments: bytearray | None = None
         self.open = False
         self.closed = False
+        self.closed_at: float | None = None
+        """``time.time()`` when the connection closed (by either side), None while open."""
         self.done: asyncio.Future[None] = asyncio.get_running_loop().create_future()
         self._key = base64.b64encode(os.urandom(16))
         self._request = (
@@ -157,6 +189,9 @@ class _Conn(asyncio.Protocol):
         transport.write(self._request)
 
     def connection_lost(self, exc: Exception | None) -> None:
+        if self.closed_at is None:  # no close frame first: the server went away
+            why = f"{type(exc).__name__}: {exc}" if exc is not None else "no close frame"
+            self._ended(f"connection lost ({why})")
         self.closed = True
         if not self.done.done():
             self.done.set_result(None)
@@ -230,10 +265,8 @@ class _Conn(asyncio.Protocol):
                 self.send(_OP_CLOSE, payload[:2])
                 self.closed = True
                 code = struct.unpack("!H", payload[:2])[0] if len(payload) >= 2 else 1005
-                if code not in (1000, 1001):
-                    self.shared.error(
-                        f"closed by server: {code} {payload[2:].decode(errors='replace')}"
-                    )
+                # 1000/1001 too: a viewer the server let go mid-run stopped receiving.
+                self._ended(f"closed by server: {code} {payload[2:].decode(errors='replace')}")
                 assert self.transport is not None
                 self.transport.close()
         elif opcode in (_OP_BINARY, _OP_CONT):  # a fragmented message
@@ -251,8 +284,18 @@ class _Conn(asyncio.Protocol):
         if transport is not None and not transport.is_closing():
             transport.write(_mask_frame(opcode, payload))
 
+    def _ended(self, why: str) -> None:
+        """The connection is over at ``time.time()``; an error unless the worker is stopping."""
+        if self.closed_at is not None:
+            return
+        self.closed_at = time.time()
+        if not self.shared.stopping:
+            self.shared.error(f"{self.role} {why}")
+
     def fail(self, why: str) -> None:
         self.shared.error(why)
+        if self.closed_at is None:
+            self.closed_at = time.time()
         self.closed = True
         if self.transport is not None:
             self.transport.close()
@@ -262,6 +305,8 @@ class _Conn(asyncio.Protocol):
     def close(self) -> None:
         if not self.closed and self.open:
             self.send(_OP_CLOSE, struct.pack("!H", 1000))
+        if self.closed_at is None:
+            self.closed_at = time.time()
         self.closed = True
         if self.transport is not None:
             self.transport.close()
@@ -273,7 +318,13 @@ class _Conn(asyncio.Protocol):
 
 
 class Viewer(_Conn):
-    """A viewer: counts frames (``delta``, or ``fap`` when compact) inside the shared window."""
+    """A viewer: counts frames (``delta``, or ``fap`` when compact) inside the shared window.
+
+    ``first``/``last`` are the ``time.time()`` of its first and last frames inside the window,
+    ``max_interval`` the longest time between two of them (s); ``bytes`` the whole messages'.
+    """
+
+    role = "viewer"
 
     def __init__(
         self,
@@ -302,11 +353,14 @@ class Viewer(_Conn):
         self.frames = 0
         self.first = 0.0
         self.last = 0.0
+        self.max_interval = 0.0
         self.gaps = 0
         self.last_number = -1
         self.bytes = 0
+        self.opened_at: float | None = None
 
     def on_open(self) -> None:
+        self.opened_at = time.time()
         self.send(_OP_BINARY, self._hello)
 
     def on_message(self, data: bytes) -> None:
@@ -323,14 +377,18 @@ class Viewer(_Conn):
             return
         self.streaming = True
         shared = self.shared
-        if not shared.t0 <= now < shared.t1:
+        window = shared.window  # read per message: see the module docstring
+        if not window[0] <= now < window[1]:
             self.last_number = msg["n"]
             return
         number = msg["n"]
         if self.frames == 0:
             self.first = now
-        elif number > self.last_number + 1:
-            self.gaps += number - self.last_number - 1
+        else:
+            if number > self.last_number + 1:
+                self.gaps += number - self.last_number - 1
+            if now - self.last > self.max_interval:
+                self.max_interval = now - self.last
         self.last_number = number
         self.last = now
         self.frames += 1
@@ -341,14 +399,33 @@ class Viewer(_Conn):
             else:
                 shared.latencies_lost += 1
 
-    def fps(self) -> float:
-        if self.frames < 2 or self.last <= self.first:
-            return 0.0
-        return (self.frames - 1) / (self.last - self.first)
+    def fps(self, window_s: float) -> float:
+        """Delivered fps: frames inside the window / its length ``window_s`` (0 if empty)."""
+        return self.frames / window_s if window_s > 0 else 0.0
+
+    def receiving_at(self, t1: float) -> bool:
+        """Open at the window's end ``t1`` and a window frame within :data:`STALL_SECONDS` of it."""
+        if self.opened_at is None or self.frames == 0:
+            return False
+        if self.closed_at is not None and self.closed_at < t1:
+            return False
+        return self.last >= t1 - STALL_SECONDS
+
+    def whole_window(self, t0: float, t1: float) -> bool:
+        """Connected and receiving from ``t0`` to ``t1`` (see the module docstring)."""
+        return (
+            self.receiving_at(t1)
+            and self.opened_at is not None
+            and self.opened_at <= t0
+            and self.first <= t0 + STALL_SECONDS
+            and self.max_interval <= STALL_SECONDS
+        )
 
 
 class Source(_Conn):
     """A source: hello, wait for ``welcome``, then frames from :meth:`send_frame`."""
+
+    role = "source"
 
     def __init__(self, shared: Shared, host: str, port: int, session: str, fps: float) -> None:
         super().__init__(shared, host, port, "/ws/source")
@@ -430,7 +507,7 @@ async def _main(
     cfg: WorkerConfig, out: QueueLike, window: WindowLike, stop: EventLike
 ) -> dict[str, Any]:
     loop = asyncio.get_running_loop()
-    shared = Shared()
+    shared = Shared(window=window)
     started = loop.time()
     deadline = started + min(cfg.max_seconds, MAX_SECONDS)
     late: list[float] = []
@@ -473,14 +550,17 @@ async def _main(
     cpu_t0: float | None = None
     cpu_t1: float | None = None
     wall_t0 = wall_t1 = 0.0
+    armed_at: float | None = None
     last_cpu, last_wall = time.process_time(), time.monotonic()
     cpu_max = 0.0
     while loop.time() < deadline:
-        shared.t0, shared.t1 = float(window[0]), float(window[1])
+        t0, t1 = float(window[0]), float(window[1])
         now = time.time()
-        if cpu_t0 is None and now >= shared.t0:
+        if armed_at is None and math.isfinite(t0):
+            armed_at = now
+        if cpu_t0 is None and now >= t0:
             cpu_t0, wall_t0 = time.process_time(), now
-        if cpu_t0 is not None and cpu_t1 is None and now >= shared.t1:
+        if cpu_t0 is not None and cpu_t1 is None and now >= t1:
             cpu_t1, wall_t1 = time.process_time(), now
         if stop.is_set():
             break
@@ -509,21 +589,49 @@ async def _main(
     for pending in list(connecting):
         pending.cancel()
     await asyncio.gather(*pacers, *connecting, return_exceptions=True)
+    shared.stopping = True
     for conn in [*viewers, *sources]:
         conn.close()
     await asyncio.sleep(0.05)  # let the close frames go out
     cpu_window = 0.0
     if cpu_t0 is not None and cpu_t1 is not None and wall_t1 > wall_t0:
         cpu_window = 100.0 * (cpu_t1 - cpu_t0) / (wall_t1 - wall_t0)
+    return _result(cfg, viewers, sources, shared, late, (float(window[0]), float(window[1]))) | {
+        "armed_at": armed_at,
+        "cpu_pct": cpu_window,
+        "cpu_max_pct": max(cpu_max, cpu_window),
+    }
+
+
+def _result(
+    cfg: WorkerConfig,
+    viewers: Sequence[Viewer],
+    sources: Sequence[Source],
+    shared: Shared,
+    late: Sequence[float],
+    window: tuple[float, float],
+) -> dict[str, Any]:
+    """The figures of one worker's viewers and sources over ``window`` (Unix s, [t0, t1))."""
+    t0, t1 = window
+    window_s = t1 - t0 if math.isfinite(t0) and math.isfinite(t1) and t1 > t0 else 0.0
+    opened = [v for v in viewers if v.opened_at is not None]
     return {
         "kind": "result",
         "worker": cfg.worker,
         "viewers": len(cfg.viewers),
-        "connected": sum(1 for v in viewers if v.open),
+        "window": [t0, t1],
+        "window_s": window_s,
+        # as client.loadtest: connected = still connected and receiving at the window's end
+        "connected": sum(1 for v in viewers if v.receiving_at(t1)),
+        "ever_connected": len(opened),
+        "whole_window": sum(1 for v in viewers if v.whole_window(t0, t1)),
+        "closed_early": sum(1 for v in opened if v.closed_at is not None and v.closed_at < t1),
+        "ended_early": sum(1 for v in opened if not v.receiving_at(t1)),
+        "interval_max_s": max((v.max_interval for v in viewers), default=0.0),
         "streaming": sum(1 for v in viewers if v.streaming),
         "sessions": [v.session for v in viewers],
         "frames": [v.frames for v in viewers],
-        "fps": [v.fps() for v in viewers],
+        "fps": [v.fps(window_s) for v in viewers],
         "gaps": [v.gaps for v in viewers],
         "bytes": sum(v.bytes for v in viewers),
         "latencies": shared.latencies.tobytes(),
@@ -532,8 +640,6 @@ async def _main(
         "source_frames": sum(s.sent for s in sources),
         "source_late": len(late),
         "source_late_max_ms": 1e3 * max(late, default=0.0),
-        "cpu_pct": cpu_window,
-        "cpu_max_pct": max(cpu_max, cpu_window),
         "errors": dict(sorted(shared.errors.items(), key=lambda kv: -kv[1])[:5]),
     }
 

@@ -508,8 +508,9 @@ async def upload_round(
             "vertex_count": details.get("vertex_count"),
             "stages": stages,
             "ready_s": round(wall, 3) if details.get("state") == "ready" else None,
-            "loop_lag_ms": _lag_stats(server.lags(t0, t1), t0),
-            "frame_gap_ms": _stats_ms(_gaps(frames, t0, t1)),
+            # a stall that the face's install ends is seen just after "ready": TAIL counts it
+            "loop_lag_ms": _lag_stats(server.lags(t0, t1 + TAIL), t0),
+            "frame_gap_ms": _stats_ms(_gaps(frames, t0, t1 + TAIL)),
             "baseline": {
                 "seconds": baseline,
                 "loop_lag_ms": _lag_stats(server.lags(t0 - baseline, t0), t0),

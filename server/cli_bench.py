@@ -13,8 +13,12 @@ import json
 import platform
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+
+from .cli_paths import check_output
+from .errors import BenchError
 
 BENCH_MODULES: tuple[tuple[str, str], ...] = (
     ("deform", "server.bench_deform"),
@@ -47,12 +51,35 @@ def machine_info() -> dict[str, Any]:
 
 
 def write_report(report: dict[str, Any], out: str | None) -> None:
-    """Print the JSON report to stdout, and to ``out`` when given."""
+    """Print the JSON report to stdout, and to ``out`` when given.
+
+    stdout first: should the file fail after all (disk full), the run's figures are not lost.
+    """
     text = json.dumps(report, indent=2, sort_keys=False)
+    print(text, flush=True)
     if out:
         Path(out).write_text(text + "\n", encoding="utf-8")
         print(f"wrote {out}", file=sys.stderr)
-    print(text)
+
+
+OUTPUT_OPTIONS = (("json", "--json"), ("plot", "--plot"))
+"""The files a benchmark may write: checked before it runs (a typo must not cost a run)."""
+
+
+def check_outputs(args: argparse.Namespace) -> None:
+    """Raise BenchError when ``--json``/``--plot`` could not be written (checked up front)."""
+    for attr, option in OUTPUT_OPTIONS:
+        out = getattr(args, attr, None)
+        if out:
+            check_output(option, out, (), BenchError)
+
+
+def _checked(handler: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+    def run_checked(args: argparse.Namespace) -> int:
+        check_outputs(args)  # cli.main turns the BenchError into one line, status 1
+        return handler(args)
+
+    return run_checked
 
 
 def _run_all(args: argparse.Namespace) -> int:
@@ -64,6 +91,8 @@ def _run_all(args: argparse.Namespace) -> int:
         module.register_bench(sub)
     for name, module in modules:
         if name in args.skip:
+            continue
+        if args.only and name not in args.only:
             continue
         argv = [name, *(["--quick"] if args.quick else [])]
         sub_args = parser.parse_args(argv)
@@ -79,13 +108,21 @@ def _run_all(args: argparse.Namespace) -> int:
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     bench = subparsers.add_parser("bench", help="run benchmarks (JSON on stdout)")
     sub = bench.add_subparsers(dest="bench", metavar="BENCH")
+    names = [name for name, _ in BENCH_MODULES]
     for _, module in _available():
         module.register_bench(sub)
     every = sub.add_parser("all", help="run every benchmark side by side and collate the JSON")
     every.add_argument("--json", metavar="OUT", help="also write the report to OUT")
     every.add_argument("--quick", action="store_true", help="CI-sized runs")
-    every.add_argument("--skip", action="append", default=[], help="skip a benchmark by name")
+    every.add_argument(
+        "--skip", action="append", default=[], choices=names, help="skip a benchmark by name"
+    )
+    every.add_argument(
+        "--only", action="append", default=[], choices=names, help="run only these benchmarks"
+    )
     every.set_defaults(func=_run_all)
+    for parser in sub.choices.values():
+        parser.set_defaults(func=_checked(parser.get_default("func")))
 
     def _usage(_args: argparse.Namespace) -> int:
         bench.print_help()

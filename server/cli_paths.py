@@ -21,7 +21,8 @@ def check_output(
     inputs: Iterable[tuple[str, str | os.PathLike[str] | None]],
     error: type[ServerError] = ServerError,
 ) -> Path:
-    """``out`` as a :class:`Path`, once it is known not to be a directory or one of ``inputs``.
+    """``out`` as a :class:`Path`, once it is known to be writable (its folder exists and
+    takes files), not a directory and not one of ``inputs``.
 
     ``option`` names the argument in messages (``"--out"``); ``inputs`` are (role, path) pairs,
     e.g. ``("the mesh", "face.obj")``; a ``None`` path (an input not given, or built in) is
@@ -30,6 +31,11 @@ def check_output(
     path = Path(out)
     if path.is_dir():
         raise error(f"{option} {path} is a directory; give a file name to write")
+    folder = path.parent
+    if not folder.is_dir():
+        raise error(f"{option} {path}: the folder {folder} does not exist; create it first")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise error(f"{option} {path}: cannot write in the folder {folder}")
     if not path.exists():
         return path  # a new file cannot be any input
     for role, given in inputs:

@@ -6,7 +6,9 @@ the hub. The handshake and control messages go through the connection object; th
 bytes a viewer receives are the hub's shared, pre-encoded messages, sent as they are.
 
 Close codes: no ``facecast.v1`` subprotocol -> the handshake is refused (HTTP 403, the
-pre-accept form of 1002); protocol faults -> the code the connection records (1002/1003/1007/
+pre-accept form of 1002); an upgrade while the server drains for shutdown -> HTTP 503 with
+``Retry-After`` (a restart is coming: retry); protocol faults -> the code the connection
+records (1002/1003/1007/
 1009), a session id with a leading dot -> 1007; bad credentials and rate abuse -> 1008; busy
 session, loading mesh, full server or too many connections from one address -> 1013; server
 shutdown -> 1001 after the viewer's mailbox is drained.
@@ -24,6 +26,7 @@ from collections.abc import Awaitable, Callable, Coroutine, Generator
 from types import CoroutineType
 from typing import TYPE_CHECKING, Any
 
+from starlette.responses import PlainTextResponse
 from starlette.types import Message, Send
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
@@ -117,6 +120,13 @@ class RateLimiter:
         return self._score > 2.0 * self.rate + 10.0
 
 
+DENIAL_EXTENSION = "websocket.http.response"
+"""The ASGI extension that lets an app answer an upgrade with a plain HTTP response."""
+
+DRAIN_RETRY_AFTER = 1
+"""Seconds a refused upgrade is told to wait (``Retry-After``) while the server drains."""
+
+
 class _Joining:
     """A connection between its accept and its joining a session (a viewer added, a source's
     lease granted): counted in :attr:`Hub.handshakes`, so the shutdown's drain waits for it
@@ -150,7 +160,20 @@ class Endpoints:
             await ws.close(code=CloseCode.PROTOCOL_ERROR)  # before accept: HTTP 403
             return False
         if self.state.hub.closing:
-            await ws.close(code=CloseCode.GOING_AWAY)
+            log.info("refused role=%s peer=%s reason=shutting-down", role, _peer(ws))
+            self.state.metrics.ws_closed.labels(role, "503").inc()
+            if DENIAL_EXTENSION in (ws.scope.get("extensions") or {}):
+                # 503 + Retry-After says "come back", where the bare pre-accept close (403)
+                # reads as "forbidden" to any client that does not know this server.
+                await ws.send_denial_response(
+                    PlainTextResponse(
+                        "server shutting down: retry shortly\n",
+                        status_code=503,
+                        headers={"Retry-After": str(DRAIN_RETRY_AFTER)},
+                    )
+                )
+            else:
+                await ws.close(code=CloseCode.GOING_AWAY)
             return False
         await ws.accept(subprotocol=SUBPROTOCOL)
         return True

@@ -120,6 +120,96 @@ def head_faps(rotation: Array) -> dict[int, float]:
 
 
 # ---------------------------------------------------------------------------------------------
+# Eyeball rotation <-> FAPs 23-26
+
+GAZE_FAPS: tuple[int, int, int, int] = (23, 24, 25, 26)
+"""yaw_l_eyeball, yaw_r_eyeball, pitch_l_eyeball, pitch_r_eyeball."""
+
+EYE_RADIUS_PER_WIDTH = 0.35
+"""Radius on which the iris centre turns, as a fraction of the eye's corner-to-corner width.
+
+The eyeball turns about a centre ~13.5 mm behind the corneal apex and the iris lies ~3.5 mm
+behind the apex, so the iris centre moves on a ~10 mm radius; the adult palpebral fissure
+(3.7 to 3.11) is 28-30 mm wide. An error in this ratio scales the gaze angles, not their sign.
+"""
+
+EYE_CLOSED_FRACTION = 0.4
+"""An eye whose lid gap is below this fraction of the neutral gap counts as closed: the tracker
+then guesses the iris under the lid, so that eye's FAPs 23-26 hold their last value."""
+
+
+@dataclass(frozen=True, slots=True)
+class EyeFps:
+    """The feature points one eye's gaze is measured from, and its FAPs."""
+
+    yaw_fap: int
+    pitch_fap: int
+    pupil: FeaturePoint
+    corners: tuple[FeaturePoint, FeaturePoint]
+    lids: tuple[FeaturePoint, FeaturePoint]  # upper, lower
+
+
+EYES: tuple[EyeFps, EyeFps] = (
+    EyeFps(23, 25, _FP("3.5"), (_FP("3.7"), _FP("3.11")), (_FP("3.1"), _FP("3.3"))),
+    EyeFps(24, 26, _FP("3.6"), (_FP("3.12"), _FP("3.8")), (_FP("3.2"), _FP("3.4"))),
+)
+"""Left eye, right eye."""
+
+
+def gaze_direction(yaw: float, pitch: float, eye: EyeFps = EYES[0]) -> Array:
+    """(3,) unit gaze in face axes for eyeball angles in radians: ``Ry(yaw) @ Rx(pitch) @ +z``.
+
+    Axis and sign come from :data:`protocol.faps.FAPS` (yaw about +y, positive towards the
+    face's own left for BOTH eyes; pitch about +x, positive looking down). Pitch is applied
+    first, as for the head (FAPs 48-50).
+    """
+    (ax_y, s_y), (ax_p, s_p) = _signed(eye.yaw_fap), _signed(eye.pitch_fap)
+    rotation = axis_rotation(int(ax_y), s_y * yaw) @ axis_rotation(int(ax_p), s_p * pitch)
+    return np.asarray(rotation @ np.array([0.0, 0.0, 1.0]), dtype=np.float64)
+
+
+def gaze_angles(direction: Array, eye: EyeFps = EYES[0]) -> tuple[float, float]:
+    """(yaw, pitch) in radians with ``gaze_direction(yaw, pitch) ∥ direction`` (z > 0 assumed).
+
+    ``Ry(a) Rx(b) ẑ = (sin a cos b, −sin b, cos a cos b)``.
+    """
+    d = np.asarray(direction, dtype=np.float64)
+    d = d / np.linalg.norm(d)
+    (_, s_y), (_, s_p) = _signed(eye.yaw_fap), _signed(eye.pitch_fap)
+    yaw = math.atan2(float(d[0]), float(d[2]))
+    pitch = math.asin(max(-1.0, min(1.0, -float(d[1]))))
+    return s_y * yaw, s_p * pitch
+
+
+def gaze_from_offset(offset: Array, eye: EyeFps = EYES[0]) -> tuple[float, float]:
+    """(yaw, pitch) in radians from the iris's (x, y) shift in face axes, in eyeball radii.
+
+    The iris centre sits on a sphere about the eyeball centre, so an in-plane shift ``(x, y)``
+    is the gaze's (x, y) and ``z = √(1 − x² − y²)``; a shift beyond one radius (a mistracked
+    iris) is clipped to the sphere's rim.
+    """
+    xy = np.asarray(offset, dtype=np.float64)[:2]
+    r = float(np.linalg.norm(xy))
+    if r > 1.0:
+        xy = xy / r
+        r = 1.0
+    return gaze_angles(np.array([xy[0], xy[1], math.sqrt(max(0.0, 1.0 - r * r))]), eye)
+
+
+@dataclass(frozen=True, slots=True)
+class _EyePlan:
+    spec: EyeFps
+    yaw_idx: int
+    pitch_idx: int
+    pupil: int  # rows of the points arrays
+    corners: tuple[int, int]
+    lids: tuple[int, int] | None
+    offset0: Array  # (2,) neutral iris (x, y) relative to the corners' midpoint
+    radius: float  # capture units
+    gap0: float  # neutral lid gap (capture units), when ``lids``
+
+
+# ---------------------------------------------------------------------------------------------
 # Face axes and FAPU of the neutral frame
 
 
@@ -313,9 +403,13 @@ class FapExtractor:
         use_depth: also produce FAPs along z (thrust/push); off for monocular trackers whose
             depth is a model guess.
         derive_inner_lip: copy outer-lip FAPs to untracked inner-lip FAPs (module doc).
+        gaze: the pupil FPs 3.5/3.6 are tracked irises (MediaPipe's refined iris landmarks),
+            so eyeball FAPs 23-26 are measured from them (module doc). Off for markers and
+            for pupils placed between the eye corners, which do not follow the gaze.
 
     Attributes:
         measured: FAP numbers read directly from an FP.
+        gaze_faps: eyeball FAPs (23-26) measured from the irises.
         derived: inner FAP -> outer FAP copied from.
         skipped: FAP number -> why it is not produced (only for FAPs whose FP is tracked or
             that are derivable; the rest of the 66 simply have no point).
@@ -326,10 +420,13 @@ class FapExtractor:
     fapu0: Mapping[Fapu, float]
     use_depth: bool = True
     derive_inner_lip: bool = True
+    gaze: bool = False
     measured: tuple[int, ...] = field(init=False)
+    gaze_faps: tuple[int, ...] = field(init=False)
     derived: dict[int, int] = field(init=False)
     skipped: dict[int, str] = field(init=False)
     _plan: _Plan = field(init=False)
+    _eyes: tuple[_EyePlan, ...] = field(init=False)
     _unidirectional: NDArray[np.intp] = field(init=False)
 
     def __post_init__(self) -> None:
@@ -368,6 +465,10 @@ class FapExtractor:
                 if inner not in self.measured and outer in self.measured:
                     self.derived[inner] = outer
                     skipped.pop(inner, None)
+        self._eyes = self._plan_eyes(row_of, tracked, skipped) if self.gaze else ()
+        self.gaze_faps = tuple(
+            sorted(FAPS[i].number for e in self._eyes for i in (e.yaw_idx, e.pitch_idx))
+        )
         self.skipped = skipped
         self._plan = _Plan(
             np.array(fap_idx, dtype=np.intp),
@@ -377,15 +478,58 @@ class FapExtractor:
         )
         self._unidirectional = np.array([f.index for f in FAPS if f.unidirectional], dtype=np.intp)
 
+    def _plan_eyes(
+        self,
+        row_of: Mapping[FeaturePoint, int],
+        tracked: set[FeaturePoint],
+        skipped: dict[int, str],
+    ) -> tuple[_EyePlan, ...]:
+        plans: list[_EyePlan] = []
+        for eye in EYES:
+            if eye.pupil not in tracked:
+                continue
+            missing = [str(c) for c in eye.corners if c not in tracked]
+            if missing:
+                for n in (eye.yaw_fap, eye.pitch_fap):
+                    skipped[n] = f"eye corner(s) {', '.join(missing)} not tracked"
+                continue
+            pupil, a, b = (self.neutral[row_of[fp_], :2] for fp_ in (eye.pupil, *eye.corners))
+            width = float(np.linalg.norm(a - b))
+            if not width > 0.0:
+                for n in (eye.yaw_fap, eye.pitch_fap):
+                    skipped[n] = f"eye corners {eye.corners[0]}/{eye.corners[1]} coincide"
+                continue
+            lids: tuple[int, int] | None = None
+            gap0 = math.nan
+            if all(fp_ in tracked for fp_ in eye.lids):
+                top, bottom = row_of[eye.lids[0]], row_of[eye.lids[1]]
+                gap0 = float(self.neutral[top, 1] - self.neutral[bottom, 1])
+                lids = (top, bottom) if gap0 > 0.0 else None
+            plans.append(
+                _EyePlan(
+                    spec=eye,
+                    yaw_idx=fap_index(eye.yaw_fap),
+                    pitch_idx=fap_index(eye.pitch_fap),
+                    pupil=row_of[eye.pupil],
+                    corners=(row_of[eye.corners[0]], row_of[eye.corners[1]]),
+                    lids=lids,
+                    offset0=pupil - (a + b) / 2.0,
+                    radius=EYE_RADIUS_PER_WIDTH * width,
+                    gap0=gap0,
+                )
+            )
+        return tuple(plans)
+
     @property
     def rows_used(self) -> tuple[int, ...]:
         """Rows of the points arrays (FPs) that some produced FAP reads."""
-        return tuple(sorted({int(r) for r in self._plan.row}))
+        eye_rows = {r for e in self._eyes for r in (e.pupil, *e.corners)}
+        return tuple(sorted({int(r) for r in self._plan.row} | eye_rows))
 
     @property
     def produced(self) -> tuple[int, ...]:
-        """Every translational FAP number this extractor outputs (measured + derived)."""
-        return tuple(sorted((*self.measured, *self.derived)))
+        """Every FAP number this extractor outputs except 48-50 (measured, derived, gaze)."""
+        return tuple(sorted((*self.measured, *self.derived, *self.gaze_faps)))
 
     def extract(
         self, points: Array, head: Array | None = None
@@ -417,8 +561,27 @@ class FapExtractor:
                 mask[fap_index(inner)] = True
         uni = self._unidirectional
         values[uni] = np.maximum(values[uni], 0.0)
+        pts = np.asarray(points, dtype=np.float64)
+        for eye in self._eyes:
+            angles = self._eye_angles(eye, pts)
+            if angles is not None:
+                values[[eye.yaw_idx, eye.pitch_idx]] = np.array(angles) / AU_RADIANS
+                mask[[eye.yaw_idx, eye.pitch_idx]] = True
         if head is not None:
             for number, value in head_faps(head).items():
                 values[fap_index(number)] = value
                 mask[fap_index(number)] = True
         return values, mask
+
+    @staticmethod
+    def _eye_angles(eye: _EyePlan, points: Array) -> tuple[float, float] | None:
+        """(yaw, pitch) rad of one eye, or None while it is lost or closed (FAPs held)."""
+        pupil, a, b = points[eye.pupil, :2], points[eye.corners[0], :2], points[eye.corners[1], :2]
+        if not bool(np.all(np.isfinite(pupil)) and np.all(np.isfinite(a + b))):
+            return None
+        if eye.lids is not None:
+            gap = float(points[eye.lids[0], 1] - points[eye.lids[1], 1])
+            if math.isfinite(gap) and gap < EYE_CLOSED_FRACTION * eye.gap0:
+                return None
+        offset = pupil - (a + b) / 2.0 - eye.offset0
+        return gaze_from_offset(offset / eye.radius, eye.spec)

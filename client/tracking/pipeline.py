@@ -5,8 +5,9 @@ Per frame ``f`` (tracking.md §2):
 1. pose ``(s, R, t)`` of the head points relative to the neutral frame
    (:class:`~client.tracking.headmotion.HeadTracker`);
 2. compensation ``p̃ = R0 · Rᵀ (p' − t) / s`` into face axes;
-3. FAPs from ``p̃ − p̃(f0)`` (:class:`~client.tracking.faps_from_points.FapExtractor`) and head
-   FAPs 48-50 from ``R0 R R0ᵀ``.
+3. FAPs from ``p̃ − p̃(f0)`` (:class:`~client.tracking.faps_from_points.FapExtractor`), eyeball
+   FAPs 23-26 from the irises when the track has them (``Track.gaze``), and head FAPs 48-50
+   from ``R0 R R0ᵀ``.
 
 Nothing in a track makes this crash: a frame with no face at all repeats the previous frame's
 FAPs; a frame whose head markers cannot fix a pose (< 3 visible, collinear) keeps the last pose;
@@ -277,7 +278,9 @@ def track_faps(
     r0 = face_axes(present, track.up)
     neutral_face = neutral_points @ r0.T
     fapu = measure_fapu({fp: neutral_face[i] for i, fp in enumerate(track.labels)})
-    extractor = FapExtractor(track.labels, neutral_face, fapu.fapu0, use_depth=track.use_depth)
+    extractor = FapExtractor(
+        track.labels, neutral_face, fapu.fapu0, use_depth=track.use_depth, gaze=track.gaze
+    )
     if not extractor.produced:
         raise TrackingError(
             f"{track.source}: no FAP can be measured from the tracked points "

@@ -80,6 +80,10 @@ MEDIAPIPE_HEAD: tuple[int, ...] = (
 # iBUG-68: nose bridge 27-30 and the four eye corners (the jaw contour slides with the jaw).
 OPENFACE_HEAD: tuple[int, ...] = (27, 28, 29, 30, 36, 39, 42, 45)
 
+# MediaPipe's refined iris landmarks (refine_landmarks=True): 468-472 and 473-477, centre first.
+MEDIAPIPE_IRIS = range(468, 478)
+_PUPILS = (FeaturePoint.parse("3.5"), FeaturePoint.parse("3.6"))
+
 # Face axes from camera axes: (x, y, z) -> (x, -y, -z).
 _CAMERA_TO_FACE = np.array([1.0, -1.0, -1.0])
 # The image's up after that conversion: the neutral face is upright in the picture.
@@ -104,6 +108,8 @@ class Track:
         use_depth: produce FAPs along z.
         up: (3,) a capture-space direction known to be the face's up, or None to infer it
             from the neutral face (see ``faps_from_points.face_axes``).
+        gaze: the pupil FPs (3.5/3.6) are tracked irises that follow the eyeballs' rotation
+            (MediaPipe's refined iris landmarks 468-477), so eyeball FAPs 23-26 can be measured.
         notes: reader remarks for the summary (dropped map entries, unit mismatches).
     """
 
@@ -119,6 +125,7 @@ class Track:
     with_scale: bool = False
     use_depth: bool = True
     up: Array | None = None
+    gaze: bool = False
     notes: list[str] = field(default_factory=list)
 
     def __len__(self) -> int:
@@ -473,6 +480,10 @@ def read_mediapipe(path: str | Path, landmark_map: LandmarkMap | None = None) ->
     lmap = landmark_map or shipped_map("mediapipe")
     notes: list[str] = []
     labels, points, head, head_names = _gather(lm, lmap, notes)
+    # Only an iris landmark turns with the eyeball; a pupil placed between the eye corners
+    # (a custom map, or the canonical-mesh convention) would report a fixed gaze.
+    pupils = [fp for fp in _PUPILS if fp in labels]
+    gaze = bool(pupils) and all(all(i in MEDIAPIPE_IRIS for i in lmap.points[fp]) for fp in pupils)
     return Track(
         kind="mediapipe",
         source=str(p),
@@ -486,6 +497,7 @@ def read_mediapipe(path: str | Path, landmark_map: LandmarkMap | None = None) ->
         with_scale=True,
         use_depth=False,
         up=_IMAGE_UP.copy(),
+        gaze=gaze,
         notes=notes,
     )
 
@@ -536,9 +548,8 @@ def read_openface(path: str | Path, landmark_map: LandmarkMap | None = None) -> 
             raise TrackingError(f"{p}:{lineno}: not a number ({exc})") from None
         lm[f] = values
     notes: list[str] = []
-    dt = np.diff(times)
-    dt = dt[np.isfinite(dt) & (dt > 0)]
-    fps = float(1.0 / np.median(dt)) if dt.size else 30.0
+    measured = measured_fps(times)
+    fps = measured if measured is not None else 30.0
     if stamp is None or not np.all(np.isfinite(times)):
         times = np.arange(frames, dtype=np.float64) / fps
         notes.append("no usable timestamp column: frames spaced at 30 fps")
@@ -562,6 +573,50 @@ def read_openface(path: str | Path, landmark_map: LandmarkMap | None = None) -> 
         up=_IMAGE_UP.copy(),
         notes=notes,
     )
+
+
+FPS_SNAP_TOLERANCE = 5e-4
+"""Relative distance within which a measured rate is taken to be a nominal one (30, 29.97).
+
+Half the 0.1 % between 30 and 29.97, so the two stay apart; ms-rounded timestamps over a
+second or more are closer than that."""
+
+
+def nominal_fps(rate: float) -> float:
+    """A measured frame rate as the camera meant it.
+
+    ``1 / period`` of real timestamps is never exact (``1 / 0.001`` comes out as
+    999.9999999999991): within :data:`FPS_SNAP_TOLERANCE` of an integer rate, or of an NTSC
+    rate ``n · 1000/1001`` (29.97, 59.94, 23.976), the nominal rate is returned; anything else
+    is rounded to 3 decimals. The rate stays a float here (29.97 is a real rate); only the
+    ``.fap`` header needs an integer, which the writer rounds and reports.
+    """
+    if not (math.isfinite(rate) and rate > 0):
+        raise TrackingError(f"frame rate {rate!r} is not a positive number")
+    candidates = (float(round(rate)), round(rate * 1.001) / 1.001)
+    best = min(candidates, key=lambda c: abs(c - rate))
+    if best > 0 and abs(best - rate) <= FPS_SNAP_TOLERANCE * rate:
+        return best
+    return round(rate, 3) or rate
+
+
+def measured_fps(times: Array) -> float | None:
+    """The nominal frame rate of capture ``times`` (seconds), or None when they give none.
+
+    The period is the median frame interval, which ignores dropped frames. When no interval
+    is a gap (all within half a period of the median), the mean period over the whole take
+    is used instead: trackers print times rounded to the millisecond, so at 30 fps single
+    intervals read 0.033 or 0.034 s (30.3 or 29.4 fps) while the whole span is exact.
+    """
+    t = np.asarray(times, dtype=np.float64)
+    dt = np.diff(t)
+    ok = np.isfinite(dt) & (dt > 0)
+    if not ok.any():
+        return None
+    period = float(np.median(dt[ok]))
+    if bool(np.all(ok)) and bool(np.all(np.abs(dt - period) <= 0.5 * period)):
+        period = float((t[-1] - t[0]) / (t.size - 1))
+    return nominal_fps(1.0 / period)
 
 
 def read_track(kind: str, path: str | Path, map_path: str | Path | None = None) -> Track:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -31,18 +32,12 @@ TOLERANCE = 1e-6  # FAP units; both sides compute in float64
 
 
 def _slice(track: Track, frames: np.ndarray) -> Track:
-    return Track(
-        kind=track.kind,
-        source=track.source,
-        labels=track.labels,
+    # replace() keeps every reader field (up, gaze, ...) the pipeline reads.
+    return replace(
+        track,
         points=track.points[frames],
         head=track.head[frames],
-        head_names=track.head_names,
         times=track.times[frames],
-        fps=track.fps,
-        units=track.units,
-        with_scale=track.with_scale,
-        use_depth=track.use_depth,
         notes=list(track.notes),
     )
 

@@ -7,6 +7,9 @@ connection drops and with which close code, which the real server cannot be made
 from __future__ import annotations
 
 import asyncio
+import base64
+import contextlib
+import hashlib
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 from contextlib import asynccontextmanager
@@ -20,7 +23,17 @@ from websockets.typing import Subprotocol
 
 from client.backoff import BackoffPolicy
 from client.errors import ConnectError
-from client.source import ServerRefused, SourceClient, endpoint_url, http_base, is_fatal
+from client.source import (
+    CLOSE_TIMEOUT,
+    RETRY_AFTER_CAP,
+    ServerRefused,
+    SourceClient,
+    endpoint_url,
+    http_base,
+    is_fatal,
+    open_websocket,
+    parse_retry_after,
+)
 from client.viewer import ViewerClient
 from protocol.codecs import encode_deltas
 from protocol.frame import FapFrame
@@ -38,6 +51,7 @@ from protocol.messages import (
     encode,
 )
 
+WS_GUID = b"258EAFA5-E914-47DA-95CA-C5AB0DC85B11"  # RFC 6455 §1.3
 FAST = BackoffPolicy(initial=0.01, maximum=0.05, jitter=0.0, max_attempts=20)
 V = 5
 STEP = 1e-3
@@ -221,6 +235,107 @@ async def test_a_draining_servers_refused_upgrade_is_retried_on_reconnect() -> N
     assert numbers == [1, 4]
     assert connections == 4
     assert viewer.counters.reconnects == 1
+
+
+@pytest.mark.parametrize("role", ["viewer", "source"])
+async def test_a_503_retry_after_is_waited_out_before_the_next_attempt(role: str) -> None:
+    # facecast answers upgrades during its drain with 503 + Retry-After: 1. Both clients wait
+    # that long instead of spending their (here 10 ms) back-off steps against it.
+    attempts: list[float] = []
+
+    def gate(conn: ServerConnection, request: Request) -> Response | None:
+        attempts.append(time.monotonic())
+        if len(attempts) == 2:
+            response = conn.respond(HTTPStatus.SERVICE_UNAVAILABLE, "shutting down\n")
+            response.headers["Retry-After"] = "1"
+            return response
+        return None
+
+    async def handler(ws: ServerConnection) -> None:
+        hello = decode(await ws.recv())  # type: ignore[arg-type]
+        if isinstance(hello, ViewerHello):
+            await ws.send(encode(MeshInfo("m", V, hello.codec, STEP, 1.0)))
+            payload = encode_deltas(hello.codec, np.zeros((V, 3), np.float32), STEP)
+            n = len(attempts)
+            await ws.send(encode(DeltaFrame(n, time.time(), time.time(), hello.codec, payload)))
+        else:
+            assert isinstance(hello, SourceHello)
+            await ws.send(encode(Welcome(hello.session, 60.0)))
+        if len(attempts) == 1:
+            await ws.close(1001, "restarting")
+        else:
+            await ws.wait_closed()
+
+    async with scripted(handler, process_request=gate) as url, asyncio.timeout(15):
+        if role == "viewer":
+            async with ViewerClient(url, "s1", codec="q16", backoff=FAST) as viewer:
+                numbers = []
+                async for update in viewer:
+                    numbers.append(update.number)
+                    if len(numbers) == 2:
+                        break
+            assert numbers == [1, 3]
+        else:
+            async with SourceClient(url, "s1", backoff=FAST) as source:
+                await asyncio.sleep(0.2)  # the server's 1001 arrives
+                number = 0
+                while len(attempts) < 3:
+                    number += 1
+                    await source.send(FapFrame.from_mapping({3: 100.0}, number=number))
+                    await asyncio.sleep(0.05)
+    assert len(attempts) == 3
+    assert attempts[2] - attempts[1] >= 0.95
+
+
+async def test_a_refusal_stays_a_refusal_when_the_server_never_finishes_the_close() -> None:
+    # A server (or a proxy) that sends its `error` and then ignores the client's close frame:
+    # the close used to run inside the handshake's timeout, which fired first, so "bad token"
+    # came out as "no reply to hello" and was retried as if the server were slow.
+    async def silent_after_error(
+        reader: asyncio.StreamReader, writer: asyncio.StreamWriter
+    ) -> None:
+        request = await reader.readuntil(b"\r\n\r\n")
+        key = next(
+            line.split(b":", 1)[1].strip()
+            for line in request.split(b"\r\n")
+            if line.lower().startswith(b"sec-websocket-key:")
+        )
+        accept = base64.b64encode(hashlib.sha1(key + WS_GUID).digest())
+        writer.write(
+            b"HTTP/1.1 101 Switching Protocols\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+            b"Sec-WebSocket-Accept: " + accept + b"\r\n"
+            b"Sec-WebSocket-Protocol: " + SUBPROTOCOL.encode() + b"\r\n\r\n"
+        )
+        body = encode(ErrorMessage(1008, "bad token"))
+        writer.write(bytes([0x82, len(body)]) + body)  # one unmasked binary frame (< 126 B)
+        await writer.drain()
+        with contextlib.suppress(ConnectionError):
+            while await reader.read(1024):  # the client's hello and close frame: ignored
+                pass
+        writer.close()
+
+    server = await asyncio.start_server(silent_after_error, "127.0.0.1", 0)
+    port = server.sockets[0].getsockname()[1]
+    try:
+        started = time.monotonic()
+        with pytest.raises(ServerRefused, match="bad token") as refused:
+            await open_websocket(
+                f"ws://127.0.0.1:{port}/ws/source", SourceHello("s1", 30.0), open_timeout=0.5
+            )
+        assert refused.value.close_code == 1008
+        assert time.monotonic() - started < CLOSE_TIMEOUT + 2.0
+    finally:
+        server.close()
+        await server.wait_closed()
+
+
+def test_retry_after_is_read_in_seconds_and_capped() -> None:
+    assert parse_retry_after("1") == 1.0
+    assert parse_retry_after(" 7 ") == 7.0
+    assert parse_retry_after("86400") == RETRY_AFTER_CAP
+    assert parse_retry_after(None) is None
+    assert parse_retry_after("Wed, 21 Oct 2026 07:28:00 GMT") is None  # the back-off decides
+    assert parse_retry_after("-3") is None
 
 
 async def test_a_server_that_accepts_then_closes_sees_the_back_off_grow() -> None:

@@ -14,7 +14,7 @@ from typing import Any
 
 import pytest
 from websockets.asyncio.client import connect
-from websockets.exceptions import ConnectionClosed
+from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.typing import Subprotocol
 
 import server.ws as ws_module
@@ -60,6 +60,12 @@ async def test_a_viewer_joining_during_the_shutdown_is_closed_with_1001(
             assert await asyncio.to_thread(building.wait, 10)
             server.should_exit = True
             await asyncio.sleep(0.3)  # the drain is running: the viewer is not in a session yet
+            # meanwhile a newcomer is told to come back, not "forbidden"
+            with pytest.raises(InvalidStatus) as refused:
+                async with connect(url, subprotocols=[Subprotocol(SUBPROTOCOL)]):
+                    pass
+            assert refused.value.response.status_code == 503
+            assert refused.value.response.headers["Retry-After"] == "1"
             release.set()
             kinds: list[type] = []
 

@@ -5,13 +5,23 @@ from __future__ import annotations
 
 import contextlib
 import io
+from dataclasses import replace
 
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from protocol.errors import FapFileError
-from protocol.fapfile import FapReader, FapWriter, read_fap, sanitize_name, write_fap
+from protocol.fapfile import (
+    WRITER_FPS_ROUNDED,
+    FapReader,
+    FapWarning,
+    FapWriter,
+    header_fps,
+    read_fap,
+    sanitize_name,
+    write_fap,
+)
 from protocol.faps import BLEND_MAX, EXPRESSIONS, FAPS, LOW_LEVEL_FAPS, NUM_FAPS, VISEMES
 from protocol.frame import Expression, FapFrame, Viseme
 
@@ -60,7 +70,8 @@ def recordings(draw: st.DrawFn) -> tuple[list[FapFrame], float]:
             viseme=draw(st.none() | visemes),
             expression=draw(st.none() | expressions),
             number=index,
-            timestamp=index / fps,
+            # the header carries the rate as an integer, and the reader times frames by it
+            timestamp=index / header_fps(fps),
         )
         for index in range(count)
     ]
@@ -71,10 +82,13 @@ def recordings(draw: st.DrawFn) -> tuple[list[FapFrame], float]:
 @given(recordings(), st.text(max_size=20))
 def test_write_then_read_is_identity(recording: tuple[list[FapFrame], float], name: str) -> None:
     frames, fps = recording
-    text = write_fap(frames, fps, name)
+    notes: list[FapWarning] = []
+    text = write_fap(frames, fps, name, notes=notes)
+    assert [n.code for n in notes] == ([] if fps == header_fps(fps) else [WRITER_FPS_ROUNDED])
     fap_file = read_fap(text, source="prop", strict=True)
     assert fap_file.frames == frames
-    assert fap_file.header.fps == fps
+    assert fap_file.header.fps == header_fps(fps)
+    assert text.split("\n", 1)[0].split()[2] == str(header_fps(fps))
     assert fap_file.header.name == sanitize_name(name)
     assert fap_file.header.declared_frames == len(frames)
     assert fap_file.warnings == []
@@ -85,11 +99,11 @@ def test_write_then_read_is_identity(recording: tuple[list[FapFrame], float], na
 def test_incremental_writer_matches_write_fap(recording: tuple[list[FapFrame], float]) -> None:
     frames, fps = recording
     stream = io.StringIO()
-    with FapWriter(stream, fps, "rec") as writer:
+    with FapWriter(stream, fps, "rec", notes=[]) as writer:
         for frame in frames:
             writer.write(frame)
     text = stream.getvalue()
-    expected = write_fap(frames, fps, "rec")
+    expected = write_fap(frames, fps, "rec", notes=[])
     assert text.split("\n", 1)[1] == expected.split("\n", 1)[1]
     assert read_fap(text, strict=True).frames == frames
 
@@ -130,8 +144,10 @@ def test_quirky_renderings_read_like_the_standard_form(
     frames, fps = recording
     text = data.draw(quirky_rendering(frames, fps))
     fap_file = read_fap(text, source="quirky")
-    assert fap_file.frames == frames
-    normalised = write_fap(fap_file.frames, fap_file.fps, fap_file.header.name)
+    # Other tools' headers may carry a fractional rate; the reader times frames by it as is.
+    assert fap_file.fps == fps
+    assert fap_file.frames == [replace(f, timestamp=i / fps) for i, f in enumerate(frames)]
+    normalised = write_fap(fap_file.frames, fap_file.fps, fap_file.header.name, notes=[])
     assert read_fap(normalised, strict=True).frames == frames
 
 
@@ -158,7 +174,7 @@ def test_arbitrary_text_raises_only_fap_file_error(text: str, strict: bool) -> N
 def mutated_files(draw: st.DrawFn) -> str:
     """A valid file with a few characters replaced, inserted or deleted (reaches deep states)."""
     frames, fps = draw(recordings())
-    text = list(write_fap(frames, fps, "m"))
+    text = list(write_fap(frames, fps, "m", notes=[]))
     for _ in range(draw(st.integers(1, 4))):
         if not text:
             break

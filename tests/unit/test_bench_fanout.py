@@ -58,7 +58,7 @@ def _delta(n: int, t_src: float, size: int) -> bytes:
 
 
 async def test_viewer_parses_split_frames_counts_gaps_and_answers_pings() -> None:
-    shared = Shared(t0=0.0, t1=float("inf"))
+    shared = Shared(window=[0.0, float("inf")])
     viewer = Viewer(shared, "127.0.0.1", 1, "s", None, "q16z")
     transport = _Transport()
     viewer.transport = transport
@@ -91,7 +91,7 @@ async def test_viewer_parses_split_frames_counts_gaps_and_answers_pings() -> Non
 
 
 async def test_viewer_counts_only_inside_the_window() -> None:
-    shared = Shared(t0=0.0, t1=1.0)  # long over
+    shared = Shared(window=[0.0, 1.0])  # long over
     viewer = Viewer(shared, "127.0.0.1", 1, "s", None, "q16z")
     viewer.transport = _Transport()
     viewer.open = True
@@ -124,7 +124,7 @@ def test_subdivided_face_keeps_the_demo_fdp(tmp_path: Path) -> None:
     assert face.feature_point_vertex("2.1") < len(demo.vertices)
 
 
-@pytest.mark.timeout(60)
+@pytest.mark.timeout(120)  # about 45 s; a loaded box is slower
 def test_tiny_run_reports_every_figure() -> None:
     parser = argparse.ArgumentParser()
     register_bench(parser.add_subparsers(dest="bench"))
@@ -145,26 +145,39 @@ def test_tiny_run_reports_every_figure() -> None:
         ]
     )
     report: dict[str, Any] = run(args)
+    # the raw reference plays every payload of the demo cycle, not a prefix of it
+    assert report["payload"]["frames"] == report["payload"]["cycle_frames"] == 360
     cpu = report["cpu_per_frame"]
-    # psutil counts CPU in clock ticks (10 ms): 30 viewers for 2 s keep both servers above one
     assert cpu["facecast_us"] > 0
     assert cpu["raw_us"] > 0
     assert cpu["ratio"] == pytest.approx(cpu["facecast_us"] / cpu["raw_us"], rel=1e-2)
+    row = cpu["per_step"][-1]
+    # same payloads in the same phase: the same mean message size, to the window's alignment
+    assert row["bytes_ratio"] == pytest.approx(1.0, abs=0.05)
     step = report["viewers_held_30fps"]["steps"][0]
     assert step["viewers"] == 30
     assert step["connected"] == 30
     assert step["fps_median"] > 20.0  # 30 fps nominal; generous for a loaded CI box
+    assert step["server"]["cpu_resolution_s"] <= 0.01
+    assert {"other_processes_cores", "steal_cores"} <= set(step["machine"])
+    assert "source_late_ticks" in step
+    assert "warnings" in step
     lat = report["latency_100"]
     assert lat["viewers"] == 6
     assert 0.0 < lat["p50"] <= lat["p99"]
+    assert lat["raw"]["samples"] > 0
+    assert lat["raw_basis"].startswith("source")
     by_codec = report["sessions_10k_per_core"]
     assert set(by_codec) == {"q16z", "compact"}
     sessions = by_codec["q16z"]
     assert sessions["vertices"] == 10_000
+    assert sessions["per_core_extrapolated"] is True
+    assert sessions["session_cap"] == 256
     assert sessions["steps"][0]["sessions"] == 2
     assert sessions["steps"][0]["bytes_per_frame"] > 1000
     compact = by_codec["compact"]
     row = compact["steps"][0]
+    assert "machine" in row
     assert 0 < row["bytes_per_frame"] < 1000, "compact viewers get FAP frames, not deltas"
     # the plain relay reference ran beside it, on the same sessions
     assert row["raw_relay"]["server"]["cpu_s"] >= 0.0

@@ -231,9 +231,34 @@ def test_client_checks_the_stream_against_mesh_info() -> None:
     client = viewer()
     client.receive_data(encode(mesh_info()))
     _expect(client, encode(operator()), 1002)  # operator to a non-compact viewer
-    client = viewer()
-    client.receive_data(encode(mesh_info(compact=True)))
-    _expect(client, encode(frame(1)), 1002)  # fap before the operator
+    compact = ClientConnection(Role.VIEWER)
+    compact.send(ViewerHello("demo", codec=Codec.Q16, compact=True))
+    compact.receive_data(encode(mesh_info(compact=True)))
+    _expect(compact, encode(frame(1)), 1002)  # fap before the operator
+
+
+def test_client_checks_that_mesh_info_answers_its_hello() -> None:
+    # A delta viewer told "compact" would wait for deltas forever; one given another codec
+    # could not decode a frame. Both are the server's fault: 1002 / 1007 naming the field.
+    def viewer(compact: bool = False) -> ClientConnection:
+        client = ClientConnection(Role.VIEWER)
+        client.send(ViewerHello("demo", codec=Codec.Q16, compact=compact))
+        return client
+
+    assert _expect(viewer(), encode(mesh_info(compact=True)), 1002).field == "compact"
+    assert _expect(viewer(True), encode(mesh_info(compact=False)), 1002).field == "compact"
+    assert _expect(viewer(), encode(mesh_info(Codec.F32)), 1007).field == "codec"
+    ok = viewer(True)
+    ok.receive_data(encode(mesh_info(Codec.F32, compact=True)))  # no deltas: codec unused
+    assert ok.mesh_info is not None
+
+
+def test_server_refuses_to_send_a_mesh_info_that_does_not_answer_the_hello() -> None:
+    server = ServerConnection(Role.VIEWER)
+    server.receive_data(encode(ViewerHello("demo", codec=Codec.Q16)))
+    with pytest.raises(WireError, match="asked for") as err:
+        server.send(mesh_info(Codec.F32))
+    assert err.value.close_code == 1011
 
 
 def test_client_refuses_server_messages_before_its_hello() -> None:

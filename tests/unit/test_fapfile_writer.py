@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import io
+import logging
+import re
 from pathlib import Path
 
 import numpy as np
@@ -10,9 +12,12 @@ import pytest
 
 from protocol.errors import FapFileError
 from protocol.fapfile import (
+    WRITER_FPS_ROUNDED,
+    FapWarning,
     FapWriter,
     format_frame,
     format_header,
+    header_fps,
     read_fap,
     sanitize_name,
     write_fap,
@@ -113,11 +118,121 @@ def test_names_are_sanitised(name: str, clean: str) -> None:
 
 
 @pytest.mark.parametrize(
-    ("fps", "token"), [(25, "25"), (25.0, "25"), (29.97, "29.97"), (0.5, "0.5")]
+    ("fps", "token"),
+    [
+        (25, "25"),
+        (25.0, "25"),
+        (29.97, "30"),
+        (30000 / 1001, "30"),
+        (12.5, "13"),  # half up, not to even
+        (999.9999999999991, "1000"),  # 1 / median(dt) of a 1 ms OpenFace timestamp column
+        (0.5, "1"),  # never 0: that is not a frame rate
+        (0.01, "1"),
+    ],
 )
-def test_fps_format(fps: float, token: str) -> None:
+def test_header_fps_is_a_rounded_integer(fps: float, token: str) -> None:
     assert format_header("x", fps, 3) == f"2.1 x {token} 3\n"
-    assert read_fap(format_header("x", fps, 0)).header.fps == fps
+    assert header_fps(fps) == int(token)
+    assert read_fap(format_header("x", fps, 0)).header.fps == int(token)
+
+
+def _greta_header(text: str) -> tuple[int, str, int, int]:
+    """The header as old Greta's ReadFapFile scans it: ``fscanf("%s")``, then "%s %d %d".
+
+    Returns (conversions matched by the second fscanf, name, fps, frame count); like C, ``%d``
+    takes an optional sign and digits and stops at anything else (a '.'), and a failed
+    conversion leaves its variable at the initial 0.
+    """
+    pos = 0
+
+    def skip_space() -> None:
+        nonlocal pos
+        while pos < len(text) and text[pos].isspace():
+            pos += 1
+
+    def scan_string() -> str | None:
+        nonlocal pos
+        skip_space()
+        match = re.compile(r"\S+").match(text, pos)
+        if match is None:
+            return None
+        pos = match.end()
+        return match.group()
+
+    def scan_int() -> int | None:
+        nonlocal pos
+        skip_space()
+        match = re.compile(r"[+-]?[0-9]+").match(text, pos)
+        if match is None:
+            return None
+        pos = match.end()
+        return int(match.group())
+
+    scan_string()  # the version, read with "%s" and sscanf'd as a float
+    matched, fps, count = 0, 0, 0
+    name = scan_string()
+    if name is not None:
+        matched = 1
+        got = scan_int()
+        if got is not None:
+            matched, fps = 2, got
+            got = scan_int()
+            if got is not None:
+                matched, count = 3, got
+    return matched, name or "", fps, count
+
+
+@pytest.mark.parametrize("fps", [25, 29.97, 999.9999999999991, 12.5, 59.94, 0.5])
+def test_old_greta_reads_the_header_write_fap_writes(fps: float) -> None:
+    frames = [FRAMES[0]] * 3
+    notes: list[FapWarning] = []
+    text = write_fap(frames, fps, "take", notes=notes)
+    assert _greta_header(text) == (3, "take", header_fps(fps), 3)
+
+
+def test_greta_header_scan_is_the_c_one() -> None:
+    # What the reviewer's gc_header.c printed for the tracker's old output: fps 999, 0 frames.
+    assert _greta_header("2.1 OpenFace_Test 999.9999999999991 100\n") == (
+        2,
+        "OpenFace_Test",
+        999,
+        0,
+    )
+    assert _greta_header("2.1 x 25 0000000043\n") == (3, "x", 25, 43)
+
+
+def test_rounding_the_frame_rate_is_reported() -> None:
+    notes: list[FapWarning] = []
+    write_fap(FRAMES, 29.97, "take", notes=notes)
+    assert [n.code for n in notes] == [WRITER_FPS_ROUNDED]
+    assert notes[0].where == "take:1"
+    assert "29.97" in notes[0].message
+    assert "30" in notes[0].message
+    exact: list[FapWarning] = []
+    write_fap(FRAMES, 30.0, "take", notes=exact)
+    assert exact == []
+
+
+def test_rounding_without_a_notes_list_is_logged(caplog: pytest.LogCaptureFixture) -> None:
+    with caplog.at_level(logging.WARNING, logger="protocol.fapfile"):
+        write_fap(FRAMES, 23.976, "film")
+        write_fap(FRAMES, 24, "film")
+    messages = [r.getMessage() for r in caplog.records if r.name == "protocol.fapfile"]
+    assert len(messages) == 1
+    assert "23.976" in messages[0]
+    assert WRITER_FPS_ROUNDED in messages[0]
+
+
+def test_fap_writer_rounds_and_reports_once() -> None:
+    stream = io.StringIO()
+    notes: list[FapWarning] = []
+    with FapWriter(stream, 59.94, "rec", notes=notes) as writer:
+        writer.write(FRAMES[0])
+    assert stream.getvalue().splitlines()[0] == "2.1 rec 60 0000000001"
+    assert [n.code for n in notes] == [WRITER_FPS_ROUNDED]
+    assert _greta_header(stream.getvalue()) == (3, "rec", 60, 1)
+    with pytest.raises(FapFileError, match="frame rate"):
+        FapWriter(io.StringIO(), float("nan"))
 
 
 @pytest.mark.parametrize("fps", [0.0, -1.0, float("nan"), float("inf")])

@@ -200,7 +200,7 @@ export function validateMessage(obj) {
       m.mesh = ident(need(obj, 'mesh'), 'mesh');
       m.vertices = int(need(obj, 'vertices'), 'vertices', 1, 1 << 24);
       m.codec = codec(need(obj, 'codec'));
-      m.step = num(need(obj, 'step'), 'step', 0, 1e12, true);
+      m.step = num(need(obj, 'step'), 'step', 1e-30, 1e12); // messages.STEP_RANGE
       m.bbox_diagonal = num(need(obj, 'bbox_diagonal'), 'bbox_diagonal', 0, 1e12, true);
       m.compact = obj.compact === undefined || obj.compact === null ? false : bool(obj.compact, 'compact');
       const faces = obj.faces;

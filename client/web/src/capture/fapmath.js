@@ -9,6 +9,15 @@
 //     along z (a monocular tracker's depth is a guess); untracked inner-lip FAPs copy their
 //     outer-lip twins                                                  (faps_from_points.py)
 //  5. head FAPs 48–50 in AU from R0 R R0ᵀ = Ry(yaw) Rx(pitch) Rz(roll)
+//  6. eyeball FAPs 23–26 in AU from the refined iris landmarks (478-point frames): the iris's
+//     (x, y) shift against the eye corners' midpoint, relative to the neutral frame, in
+//     eyeball radii (0.35 × the corner-to-corner width) is the gaze's (x, y); gaze =
+//     Ry(yaw) Rx(pitch) ẑ; a closed eye (lid gap < 0.4 × neutral) holds its gaze
+//                                                                  (faps_from_points.py)
+//
+// R0's up is the image's up, as the Python reader gives it (sources.py, `Track.up`): camera
+// landmarks of an upright face. Inferring it from the face (eyes minus mouth) would lean with
+// the face's profile and tilt every axis by about a degree on a real clip.
 //
 // The node test replays tests/vectors/tracking/*.json (written by the Python tracker) through
 // this module and compares the FAPs.
@@ -17,6 +26,16 @@ import { fitKabsch, undoPose } from './kabsch.js';
 
 const AU_RADIANS = 1e-5;
 const HEAD_FAPS = [48, 49, 50];
+/** The image's up in face-axes pixels (toFaceAxes flips y): the Python reader's `Track.up`. */
+export const IMAGE_UP = [0, 1, 0];
+// Eyeball FAPs (faps_from_points.EYES, EYE_RADIUS_PER_WIDTH, EYE_CLOSED_FRACTION).
+const EYES = [
+  { yaw: 23, pitch: 25, pupil: '3.5', corners: ['3.7', '3.11'], lids: ['3.1', '3.3'] },
+  { yaw: 24, pitch: 26, pupil: '3.6', corners: ['3.12', '3.8'], lids: ['3.2', '3.4'] },
+];
+const EYE_RADIUS_PER_WIDTH = 0.35;
+const EYE_CLOSED_FRACTION = 0.4;
+const isIris = (i) => i >= 468 && i < 478;
 const INNER_FROM_OUTER = new Map([[4, 51], [5, 52], [6, 53], [7, 54], [8, 55], [9, 56], [10, 57], [11, 58], [12, 59], [13, 60]]);
 
 function fpKey(label) {
@@ -43,8 +62,10 @@ export function toFaceAxes(landmark, width, height) {
  * R0 (rows: the face's +x left, +y up, +z out, in capture axes) from neutral FP positions.
  * @param {Map<string, number[]>} neutral FP label → point
  * @param {Map<string, {side: number, mirror: string}>} info
+ * @param {number[] | null} up a capture direction known to be up (camera: IMAGE_UP), or null
+ *   to infer it as eye/brow minus mouth/chin points (faps_from_points.face_axes)
  */
-export function faceAxes(neutral, info) {
+export function faceAxes(neutral, info, up = null) {
   let lr = [0, 0, 0];
   let pairs = 0;
   const upper = [];
@@ -64,11 +85,14 @@ export function faceAxes(neutral, info) {
     else if (group === 2 || group === 8) lower.push(p);
   }
   if (pairs === 0 || norm(lr) === 0) throw new Error('no mirrored feature-point pair on the neutral face');
-  if (!upper.length || !lower.length) throw new Error('the neutral face lacks eye/brow or mouth points');
   const mean = (pts) => scale(pts.reduce((a, p) => [a[0] + p[0], a[1] + p[1], a[2] + p[2]], [0, 0, 0]), 1 / pts.length);
   const x = scale(lr, 1 / norm(lr));
-  const up = sub(mean(upper), mean(lower));
+  if (up === null) {
+    if (!upper.length || !lower.length) throw new Error('the neutral face lacks eye/brow or mouth points');
+    up = sub(mean(upper), mean(lower));
+  }
   let y = sub(up, scale(x, dot(up, x)));
+  if (!(norm(y) > 1e-6 * norm(up))) throw new Error('the up direction is parallel to the face\'s left-right axis');
   y = scale(y, 1 / norm(y));
   return [x, y, cross(x, y)];
 }
@@ -121,20 +145,40 @@ export function headFaps(rows, table) {
 }
 
 /**
+ * (yaw, pitch) FAPs 23/24 and 25/26 in AU from an iris shift (x, y) in eyeball radii
+ * (faps_from_points.gaze_from_offset): the gaze is (x, y, √(1 − x² − y²)) = Ry(yaw) Rx(pitch) ẑ.
+ */
+export function gazeFaps(x, y, eye, table) {
+  const r = Math.hypot(x, y);
+  if (r > 1) { x /= r; y /= r; }
+  const z = Math.sqrt(Math.max(0, 1 - x * x - y * y));
+  const yaw = Math.atan2(x, z);
+  const pitch = Math.asin(Math.max(-1, Math.min(1, -y)));
+  return [
+    (table.faps[eye.yaw - 1].sign * yaw) / AU_RADIANS,
+    (table.faps[eye.pitch - 1].sign * pitch) / AU_RADIANS,
+  ];
+}
+
+/**
  * Live landmark frames → FAP frames, relative to a neutral frame the user chose.
  */
 export class FapTracker {
   /**
    * @param {object} table fap_table.json
    * @param {object} map capture/mediapipe_map.json
-   * @param {{useDepth?: boolean}} options
+   * @param {{useDepth?: boolean, up?: number[] | null}} options `up`: see faceAxes
    */
-  constructor(table, map, { useDepth = false } = {}) {
+  constructor(table, map, { useDepth = false, up = IMAGE_UP } = {}) {
     this.table = table;
     this.points = map.points.slice().sort((a, b) => fpKey(a.fp) - fpKey(b.fp));
     this.info = new Map(this.points.map((p) => [p.fp, { side: p.side, mirror: p.mirror }]));
     this.headIndices = map.head;
     this.useDepth = useDepth;
+    this.up = up;
+    // Only iris landmarks follow the eyeball (sources.py, `Track.gaze`).
+    const pupils = this.points.filter((p) => EYES.some((e) => e.pupil === p.fp));
+    this.gaze = pupils.length > 0 && pupils.every((p) => p.landmarks.every(isIris));
     this.neutral = null;
   }
 
@@ -158,7 +202,7 @@ export class FapTracker {
   /** Take this frame as the neutral face: R0, FAPU0 and the FAP plan. Returns the FAPU0. */
   setNeutral(landmarks, width, height) {
     const { fps, head } = this.gather(landmarks, width, height);
-    const r0 = faceAxes(fps, this.info);
+    const r0 = faceAxes(fps, this.info, this.up);
     const face = new Map([...fps].map(([fp, p]) => [fp, mulRows(r0, p)]));
     const fapu0 = measureFapu(face);
     const plan = [];
@@ -174,15 +218,37 @@ export class FapTracker {
     const measured = new Set(plan.map((p) => p.number));
     const derived = [...INNER_FROM_OUTER].filter(([inner, outer]) => !measured.has(inner) && measured.has(outer));
     const unidirectional = this.table.faps.filter((f) => f.unidirectional).map((f) => f.number);
-    this.neutral = { head, face, r0, fapu0, plan, derived, unidirectional };
+    const eyes = [];
+    for (const eye of this.gaze ? EYES : []) {
+      const [pupil, a, b] = [eye.pupil, ...eye.corners].map((fp) => face.get(fp));
+      if (pupil === undefined || a === undefined || b === undefined) continue;
+      const width = Math.hypot(a[0] - b[0], a[1] - b[1]);
+      if (!(width > 0)) continue;
+      const [top, bottom] = eye.lids.map((fp) => face.get(fp));
+      const gap0 = top !== undefined && bottom !== undefined ? top[1] - bottom[1] : NaN;
+      eyes.push({
+        ...eye,
+        offset0: [pupil[0] - (a[0] + b[0]) / 2, pupil[1] - (a[1] + b[1]) / 2],
+        radius: EYE_RADIUS_PER_WIDTH * width,
+        gap0: gap0 > 0 ? gap0 : null,
+      });
+    }
+    // The gaze a closed eye holds (the Python pipeline holds a FAP it cannot measure).
+    const lastGaze = new Map(eyes.flatMap((e) => [[e.yaw, 0], [e.pitch, 0]]));
+    this.neutral = { head, face, r0, fapu0, plan, derived, unidirectional, eyes, lastGaze };
     return fapu0;
   }
 
-  /** The FAP numbers every frame carries (measured, derived, head). */
+  /** The FAP numbers every frame carries (measured, derived, gaze, head). */
   get produced() {
     if (!this.neutral) return [];
-    const { plan, derived } = this.neutral;
-    return [...plan.map((p) => p.number), ...derived.map(([inner]) => inner), ...HEAD_FAPS].sort((a, b) => a - b);
+    const { plan, derived, eyes } = this.neutral;
+    return [
+      ...plan.map((p) => p.number),
+      ...derived.map(([inner]) => inner),
+      ...eyes.flatMap((e) => [e.yaw, e.pitch]),
+      ...HEAD_FAPS,
+    ].sort((a, b) => a - b);
   }
 
   /**
@@ -192,21 +258,38 @@ export class FapTracker {
    */
   faps(landmarks, width, height) {
     if (!this.neutral) throw new Error('no neutral frame yet');
-    const { head: headNeutral, face: neutralFace, r0, plan, derived, unidirectional } = this.neutral;
+    const { head: headNeutral, face: neutralFace, r0, plan, derived, unidirectional, eyes, lastGaze } = this.neutral;
     const { fps, head } = this.gather(landmarks, width, height);
     const pose = fitKabsch(headNeutral, head, true);
     const values = new Map();
     const comp = new Map();
-    for (const { number, fp, axis, coef } of plan) {
+    const compensated = (fp) => {
       let p = comp.get(fp);
       if (p === undefined) {
         p = mulRows(r0, undoPose(pose, fps.get(fp)));
         comp.set(fp, p);
       }
-      values.set(number, coef * (p[axis] - neutralFace.get(fp)[axis]));
+      return p;
+    };
+    for (const { number, fp, axis, coef } of plan) {
+      values.set(number, coef * (compensated(fp)[axis] - neutralFace.get(fp)[axis]));
     }
     for (const [inner, outer] of derived) values.set(inner, values.get(outer));
     for (const n of unidirectional) if (values.has(n)) values.set(n, Math.max(0, values.get(n)));
+    for (const eye of eyes) {
+      // A closed eye's iris is the tracker's guess under the lid: its last gaze is held.
+      const gap = eye.gap0 === null ? NaN : compensated(eye.lids[0])[1] - compensated(eye.lids[1])[1];
+      if (!(gap < EYE_CLOSED_FRACTION * eye.gap0)) {
+        const [p, a, b] = [eye.pupil, ...eye.corners].map(compensated);
+        const x = (p[0] - (a[0] + b[0]) / 2 - eye.offset0[0]) / eye.radius;
+        const y = (p[1] - (a[1] + b[1]) / 2 - eye.offset0[1]) / eye.radius;
+        const [yaw, pitch] = gazeFaps(x, y, eye, this.table);
+        lastGaze.set(eye.yaw, yaw);
+        lastGaze.set(eye.pitch, pitch);
+      }
+      values.set(eye.yaw, lastGaze.get(eye.yaw));
+      values.set(eye.pitch, lastGaze.get(eye.pitch));
+    }
     // R0 · R · R0ᵀ: the head rotation expressed in face axes
     const R = pose.R;
     const rRows = [[R[0], R[1], R[2]], [R[3], R[4], R[5]], [R[6], R[7], R[8]]];
