@@ -723,12 +723,21 @@ async def run_step(step: Step, progress: Progress) -> dict[str, Any]:
             drain()
     finally:
         stop.set()
-        for proc in workers:
+        killed = []
+        for i, proc in enumerate(workers):
             await asyncio.to_thread(proc.join, 10.0)
             if proc.is_alive():
                 proc.terminate()
                 await asyncio.to_thread(proc.join, 5.0)
-        drain()
+                killed.append(i)
+        if killed:
+            # A worker killed mid-write leaves half a message in the queue's pipe, and reading
+            # it would wait forever (this process holds the write end too): what the others
+            # sent was drained above; the killed ones are errors.
+            errors.extend(f"worker {i}: did not stop within 10 s; terminated" for i in killed)
+            out.cancel_join_thread()
+        else:
+            drain()
         out.close()
     summary = _summary(step, [results[i] for i in sorted(results)], errors, (t0, t1))
     clients = sum(c["cpu_pct"] for c in summary["clients"]) / 100.0
@@ -1269,7 +1278,8 @@ def _sessions_report(
         "vertices": vertices,
         "codec": codec,
         "criterion": f"every session's viewer >= {HELD_FPS} fps and receiving for the whole "
-        f"window, frames >= {FRAMES_FRACTION:.0%} of sessions x {FPS:g} fps x window",
+        f"window, >= {HELD_FRACTION:.0%} of them without a frame-number gap, frames >= "
+        f"{FRAMES_FRACTION:.0%} of sessions x {FPS:g} fps x window",
         "max_sessions_held": top,
         "max_sessions_held_basis": "the largest S such that every step <= S held",
         "max_sessions_held_any": max(
@@ -1303,11 +1313,14 @@ def _sessions_report(
 
 def _sessions_held(step: dict[str, Any], count: int) -> bool:
     """Every one of the ``count`` sessions held: its viewer received >= HELD_FPS over the
-    window and all of it, and the frames due arrived (see the module docstring)."""
+    window and all of it, the frames due arrived, and (as for the viewer ramp) >= HELD_FRACTION
+    of the viewers saw no frame-number gap: a session whose frames the server dropped is not
+    one it carries (see the module docstring)."""
     return bool(
         step["whole_window"] >= count
         and step["sessions_below_held"] == 0
         and step["frames"] >= FRAMES_FRACTION * step["frames_expected"]
+        and step["viewers_without_gap"] >= HELD_FRACTION
     )
 
 

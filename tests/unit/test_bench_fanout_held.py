@@ -285,6 +285,20 @@ async def test_sessions_are_held_only_when_every_viewer_held_all_window(clock: _
     assert not _sessions_held(step, 2)
 
 
+def test_sessions_whose_frames_were_dropped_are_not_held() -> None:
+    # 32 server-side q16z sessions once "held" at 30 fps with 28 % of the viewers missing
+    # frame numbers (p99 291 ms): the server was dropping frames to keep up.
+    step = {
+        "whole_window": 32,
+        "sessions_below_held": 0,
+        "frames": 7680,
+        "frames_expected": 7680,
+        "viewers_without_gap": 0.719,
+    }
+    assert not _sessions_held(step, 32)
+    assert _sessions_held(step | {"viewers_without_gap": 1.0}, 32)
+
+
 def test_max_held_needs_every_smaller_step_held() -> None:
     steps = [{"viewers": v, "held": h} for v, h in [(500, False), (100, True), (300, True)]]
     assert held_up_to(steps, "viewers") == 300
