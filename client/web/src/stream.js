@@ -22,6 +22,15 @@ export function isFatalClose(code) {
 }
 
 /**
+ * Close a socket for a protocol fault the page found (1002, 1007 …). Browsers let a script
+ * send only 1000 or 3000–4999 (`close(1002)` throws), so the code goes as 4000 + (code − 1000):
+ * 4002, 4007 — application codes, fatal like the fault itself (PROTOCOL.md §5).
+ */
+export function closeForFault(ws, code, reason) {
+  if (ws) ws.close(4000 + (code - 1000), reason.slice(0, 120));
+}
+
+/**
  * How long an accepted link must hold before its loss counts as a fresh failure rather than
  * one more refused attempt. A full server accepts the hello (mesh_info) and then closes with
  * 1013 within milliseconds, so acceptance alone must not reset the back-off.
@@ -90,7 +99,7 @@ class ReconnectingSocket {
     this.setState('connecting');
     ws.onopen = () => {
       if (ws.protocol !== SUBPROTOCOL) {
-        ws.close(1002, 'subprotocol not agreed');
+        closeForFault(ws, 1002, 'subprotocol not agreed');
         return;
       }
       ws.send(encodeMessage(this.hello()));
@@ -104,7 +113,7 @@ class ReconnectingSocket {
         msg = decodeMessage(bytes);
       } catch (err) {
         console.warn(`facecast: undecodable message (${err.message})`);
-        ws.close(1007, 'bad msgpack');
+        closeForFault(ws, 1007, 'bad msgpack');
         return;
       }
       this.handle(msg, bytes);
@@ -183,11 +192,23 @@ export class ViewerStream extends ReconnectingSocket {
   handle(msg, bytes) {
     const h = this.handlers;
     switch (msg.type) {
-      case 'mesh_info':
+      case 'mesh_info': {
+        // mesh_info must answer the hello (PROTOCOL.md §4): a delta viewer told "compact"
+        // would wait for deltas forever, one given another codec could not decode a frame.
+        const { codec = 'q16z', compact = false } = this.params;
+        if (Boolean(msg.compact) !== compact) {
+          closeForFault(this.ws, 1002, `mesh_info.compact ${Boolean(msg.compact)} does not answer hello.compact ${compact}`);
+          return;
+        }
+        if (!compact && msg.codec !== codec) {
+          closeForFault(this.ws, 1007, `mesh_info codec ${msg.codec} is not the ${codec} asked for`);
+          return;
+        }
         this.info = msg;
         this.established();
         h.onMeshInfo?.(msg);
         break;
+      }
       case 'operator':
         h.onOperator?.(msg);
         break;

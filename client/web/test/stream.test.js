@@ -57,7 +57,7 @@ function viewer({ compact = false } = {}) {
   const received = [];
   const stream = new ViewerStream(
     'ws://test/ws/viewer',
-    { session: 'demo', compact },
+    { session: 'demo', codec: 'f32', compact },
     {
       onState: (state, detail) => states.push([state, detail]),
       onDelta: (msg) => received.push(msg),
@@ -242,4 +242,29 @@ test('stop() says bye and closes normally; a late close event is ignored', () =>
   assert.equal(ws.sent.length, 2, 'the bye');
   ws.drop(1000);
   assert.equal(v.stream.state, 'offline');
+});
+
+test('a mesh_info that does not answer the hello closes the link as a fault, with a code a browser may send', () => {
+  for (const [compact, info, code] of [
+    [false, { ...MESH_INFO, compact: true }, 4002], // deltas would never come
+    [true, MESH_INFO, 4002],
+    [false, { ...MESH_INFO, codec: 'q16' }, 4007], // frames it cannot decode
+  ]) {
+    const v = viewer({ compact });
+    v.stream.start();
+    const ws = v.sockets[0];
+    ws.accept();
+    ws.receive(info);
+    assert.equal(ws.closedWith, code);
+    assert.ok(isFatalClose(code), 'no retry against the same answer');
+    assert.equal(v.stream.info, null);
+    v.stream.stop();
+  }
+  // a compact viewer receives no deltas: its codec is not checked
+  const v = viewer({ compact: true });
+  v.stream.start();
+  v.sockets[0].accept();
+  v.sockets[0].receive({ ...MESH_INFO, codec: 'q16', compact: true });
+  assert.equal(v.sockets[0].closedWith, null);
+  v.stream.stop();
 });
