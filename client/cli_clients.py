@@ -63,7 +63,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "--frames", type=int, default=None, help="stop after N frames (headless default 1)"
     )
     view.add_argument("--seconds", type=float, default=0.0, help="window: close after S seconds")
-    view.add_argument("--snapshot", type=Path, default=None, help="save the last frame as PNG")
+    view.add_argument(
+        "--snapshot",
+        type=Path,
+        default=None,
+        help="save the last frame as PNG to this file (missing folders are created)",
+    )
     view.add_argument("--size", type=int, default=512, help="image size in pixels")
     view.add_argument(
         "--wait", type=float, default=30.0, help="headless: seconds to wait for the frames"
@@ -77,7 +82,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         description="Load-test a server on this machine (loopback only). Without --url, "
         "starts 'facecast serve --port 0' itself. A step is held at 30 fps when the median "
         "delivered fps >= 29.5, p99 latency <= --max-p99-ms and >= 99% of viewers still "
-        "connected and receiving at the end of the window.",
+        "connected and receiving at the end of the window. With --ramp, the result is the "
+        "largest N such that every step up to N was held.",
     )
     load.add_argument(
         "--url",
@@ -106,11 +112,27 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "frames without deforming them)",
     )
     counts.add_argument(
-        "--ramp", default=None, help="one step per viewer count, e.g. 100,500,1000,1500"
+        "--ramp",
+        default=None,
+        help="one step per viewer count, strictly ascending, e.g. 100,500,1000,1500; stops "
+        "after two steps in a row not held",
     )
     load.add_argument("--processes", type=int, default=None, help="worker processes")
     load.add_argument("--max-p99-ms", type=float, default=100.0, help="p99 latency bound (ms)")
-    load.add_argument("--token", default=None, help="source token for the synthetic sources")
+    load.add_argument(
+        "--source-token",
+        "--token",
+        dest="token",
+        default=None,
+        help="source token for the synthetic sources (--token is the same option)",
+    )
+    load.add_argument(
+        "--viewer-token",
+        default=None,
+        metavar="TOKEN",
+        help="viewer token every load viewer sends, if the server needs one "
+        "(facecast serve --viewer-token)",
+    )
     load.add_argument("--json", type=Path, default=None, help="write the report as JSON")
     load.add_argument("--plot", type=Path, default=None, help="write a PNG plot")
     load.set_defaults(func=_loadtest)
@@ -218,40 +240,91 @@ def _view(args: argparse.Namespace) -> int:
         raise ClientError(f"--seconds must be >= 0 (0 = until closed), got {args.seconds:g}")
     if args.frames is not None and not 0 <= args.frames <= MAX_HEADLESS_FRAMES:
         raise ClientError(f"--frames must be in 0..{MAX_HEADLESS_FRAMES}, got {args.frames}")
-    if args.headless:
-        frames = 1 if args.frames is None else args.frames
-        result = asyncio.run(
-            run_headless(
+    # The PNG is written only after every frame arrived: a path that cannot be written must
+    # fail now, not after the whole --wait.
+    if args.snapshot is not None:
+        check_snapshot(args.snapshot)
+    try:
+        if args.headless:
+            frames = 1 if args.frames is None else args.frames
+            result = asyncio.run(
+                run_headless(
+                    args.url,
+                    args.session,
+                    mesh=args.mesh,
+                    codec=args.codec,
+                    token=args.token,
+                    frames=frames,
+                    snapshot=args.snapshot,
+                    size=args.size,
+                    wait=args.wait,
+                    overlay=args.overlay,
+                    compact=args.compact,
+                    progress=lambda line: print(line, file=sys.stderr, flush=True),
+                )
+            )
+        else:
+            result = run_window(
                 args.url,
                 args.session,
                 mesh=args.mesh,
                 codec=args.codec,
                 token=args.token,
-                frames=frames,
-                snapshot=args.snapshot,
                 size=args.size,
-                wait=args.wait,
-                overlay=args.overlay,
+                frames=args.frames or 0,
+                snapshot=args.snapshot,
+                seconds=args.seconds,
                 compact=args.compact,
             )
-        )
-    else:
-        result = run_window(
-            args.url,
-            args.session,
-            mesh=args.mesh,
-            codec=args.codec,
-            token=args.token,
-            size=args.size,
-            frames=args.frames or 0,
-            snapshot=args.snapshot,
-            seconds=args.seconds,
-            compact=args.compact,
-        )
+    except OSError as exc:
+        # The check above cannot see everything (a full disk, the folder changed meanwhile):
+        # a failed write of the snapshot still names the option, in one line.
+        if args.snapshot is None or not _about_path(exc, args.snapshot):
+            raise
+        raise ClientError(
+            f"--snapshot {args.snapshot}: cannot write ({exc.strerror or exc})"
+        ) from exc
     print(result.summary(), file=sys.stderr)
     if result.snapshot:
         print(f"snapshot: {result.snapshot}", file=sys.stderr)
     return 0
+
+
+def check_snapshot(path: Path) -> None:
+    """Refuse a ``--snapshot`` path the PNG could not be written to, before any connection.
+
+    The file may exist (it is replaced); missing folders are created by the write, so the
+    nearest existing folder above it must be a folder this user may write in.
+
+    Raises:
+        ClientError: ``"--snapshot PATH: <what is wrong>; <what to give instead>"``.
+    """
+    import os
+
+    from .errors import ClientError
+
+    where = f"--snapshot {path}"
+    if path.is_dir():
+        raise ClientError(f"{where}: is a folder; give a file name such as {path / 'view.png'}")
+    if path.exists() and not os.access(path, os.W_OK):
+        raise ClientError(f"{where}: the file exists and is not writable")
+    # The nearest ancestor that exists: the write creates the rest below it.
+    parent = path.absolute().parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ClientError(
+            f"{where}: {parent} is a file, not a folder; the snapshot cannot be written under it"
+        )
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ClientError(f"{where}: the folder {parent} is not writable")
+
+
+def _about_path(exc: OSError, path: Path) -> bool:
+    """Whether ``exc`` is about ``path`` or a folder above it (a failed write or mkdir)."""
+    named = {str(name) for name in (exc.filename, exc.filename2) if name is not None}
+    spellings = {path, path.absolute(), *path.parents, *path.absolute().parents}
+    return bool(named & {str(p) for p in spellings})
 
 
 def _loadtest(args: argparse.Namespace) -> int:
@@ -300,9 +373,11 @@ def _loadtest(args: argparse.Namespace) -> int:
         processes=processes,
         max_p99_ms=args.max_p99_ms,
         token=args.token,
+        viewer_token=args.viewer_token,
     )
     report = asyncio.run(run_loadtest(cfg, progress))
     held = report["max_viewers_held"]
+    held_any = report.get("max_viewers_held_any")
     failures = []
     for s in report["steps"]:
         n, ended = s["viewers"], s.get("ended_early", 0)
@@ -315,9 +390,13 @@ def _loadtest(args: argparse.Namespace) -> int:
                 f"{s['stalled']} stalled)"
             )
     failed = f" ({'; '.join(failures)})" if failures else ""
+    # A step held after a miss is noise or luck, not capacity: said, but not the headline.
+    after_miss = (
+        f"; {held_any} also held, after a step that was not" if held_any not in (None, held) else ""
+    )
     print(
         f"{', '.join(report['config']['urls'])}: most viewers held at 30 fps: "
-        f"{held if held else 'none'}{failed}",
+        f"{held if held else 'none'}{after_miss}{failed}",
         file=sys.stderr,
     )
     if args.json is not None:

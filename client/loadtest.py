@@ -18,14 +18,21 @@ generator's own CPU (parent and each worker; a worker above 80 % is flagged beca
 *client* limits the figures), and the server's CPU and memory (psutil on the pid when
 self-hosted, else ``/metrics``).
 
-``--ramp 100,500,1000`` runs one step per count and reports the largest count *held at 30 fps*:
-median delivered fps >= 29.5, p99 latency <= ``--max-p99-ms`` (default 100 ms) and at least 99 %
-of the viewers still connected and receiving at the window's end. The ramp stops after two
-consecutive steps that are not held (one miss may be noise on a shared machine); the report's
-``max_viewers_held`` is the largest held.
+``--ramp 100,500,1000`` (strictly ascending) runs one step per count. A step is *held at 30 fps*
+when the median delivered fps >= 29.5, p99 latency <= ``--max-p99-ms`` (default 100 ms) and at
+least 99 % of the viewers are still connected and receiving at the window's end. The ramp stops
+after two consecutive steps that are not held (one miss may be noise on a shared machine). The
+report's ``max_viewers_held`` is the largest N such that *every* step up to N was held (the held
+prefix of the ramp: a server that failed at 500 is not reported as holding 1000 because the
+1000 step then passed); ``max_viewers_held_any`` is the largest step held at all, which is
+larger only when a step after a miss passed.
 A first step in which no viewer connects (:class:`ConnectError`) or no frame arrives
 (:class:`ClientError`) ends the test: its figures would all be zeros, which read like a server
 too slow rather than the setup error they are.
+
+Tokens: ``token`` is the synthetic sources' source token, ``viewer_token`` the one every load
+viewer sends (a server started with ``--viewer-token``). The JSON report never holds either: it
+writes ``"***"`` for a token that was given.
 
 Sessions other than the built-in demo (which the server animates itself at 30 fps) get
 ``--sources`` synthetic sources paced at 30 fps by this process; with M > 1 sources the sessions
@@ -50,6 +57,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import itertools
 import json
 import logging
 import math
@@ -60,7 +68,6 @@ import re
 import subprocess
 import sys
 import time
-import urllib.request
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -75,10 +82,12 @@ from .loadtest_worker import (
     MAX_VIEWERS_PER_WORKER,
     WorkerConfig,
     percentile_from_histogram,
+    refusal_text,
     run_worker,
 )
 from .pacing import Pacer
-from .source import SourceClient, check_url, http_base, synthetic_frame
+from .source import ServerRefused, SourceClient, check_url, http_base, synthetic_frame
+from .viewer import LOOPBACK_OPENER
 
 log = logging.getLogger(__name__)
 
@@ -110,6 +119,9 @@ class LoadtestConfig:
     processes: int = 2
     max_p99_ms: float = 100.0
     token: str | None = None
+    """Source token for the synthetic sources."""
+    viewer_token: str | None = None
+    """Viewer token every load viewer sends (a server with ``--viewer-token``)."""
     warmup: float = 1.0
     serve_args: tuple[str, ...] = ()
     extra_urls: tuple[str, ...] = ()
@@ -124,6 +136,13 @@ class LoadtestConfig:
             raise ClientError("several nodes need a --url for each (no self-hosted server)")
         if not self.steps or any(not 1 <= n <= MAX_VIEWERS for n in self.steps):
             raise ClientError(f"viewer counts must be in 1..{MAX_VIEWERS}, got {self.steps}")
+        # max_viewers_held is the held prefix of the ramp, which only means something when
+        # each step asks more of the server than the one before.
+        if any(later <= earlier for earlier, later in itertools.pairwise(self.steps)):
+            raise ClientError(
+                "--ramp must be strictly ascending viewer counts such as 100,500,1000; got "
+                + ",".join(str(n) for n in self.steps)
+            )
         if not 0.5 <= self.seconds <= MAX_SECONDS:
             raise ClientError(f"--seconds must be in 0.5..{MAX_SECONDS:g}, got {self.seconds}")
         if not 1 <= self.processes <= MAX_PROCESSES:
@@ -281,7 +300,8 @@ class ServerProbe:
 
     def _metrics(self) -> tuple[float | None, float | None]:
         try:
-            with urllib.request.urlopen(f"{self._base}/metrics", timeout=2.0) as response:
+            # no proxy, no redirects: the probe talks to the server under test only
+            with LOOPBACK_OPENER.open(f"{self._base}/metrics", timeout=2.0) as response:
                 text = response.read(8 * 1024 * 1024).decode("utf-8", "replace")
         except OSError:
             return None, None
@@ -450,7 +470,13 @@ async def run_step(
         if task.done():
             source_stop.set()
             await asyncio.gather(*source_tasks, return_exceptions=True)
-            raise ClientError(f"the load-test source for {session!r} failed: {task.exception()}")
+            exc = task.exception()
+            reason = (
+                refusal_text(exc, "--source-token", given=cfg.token is not None)
+                if isinstance(exc, ServerRefused)
+                else str(exc)
+            )
+            raise ClientError(f"the load-test source for {session!r} failed: {reason}")
 
     ctx = mp.get_context("spawn")
     out = ctx.Queue()
@@ -467,7 +493,7 @@ async def run_step(
             viewers=share,
             codec=cfg.codec,
             compact=cfg.compact,
-            token=None,
+            token=cfg.viewer_token,
             max_seconds=cfg.seconds + 120.0,
         )
         proc = ctx.Process(
@@ -698,12 +724,14 @@ async def run_loadtest(cfg: LoadtestConfig, progress: Callable[[str], None]) -> 
     finally:
         if cfg.url is None:
             await asyncio.to_thread(server.stop)
-    held = [s["viewers"] for s in steps if s["held"]]
     return {
         "kind": "facecast-loadtest/1",
         "started": started,
         "config": {
             **asdict(cfg),
+            # Reports get pasted and committed: never a credential, only whether one was given.
+            "token": redacted(cfg.token),
+            "viewer_token": redacted(cfg.viewer_token),
             "url": server.url,
             "urls": [server.url, *cfg.extra_urls],
             "self_hosted": cfg.url is None,
@@ -717,8 +745,25 @@ async def run_loadtest(cfg: LoadtestConfig, progress: Callable[[str], None]) -> 
         },
         "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0]},
         "steps": steps,
-        "max_viewers_held": max(held) if held else None,
+        "max_viewers_held": held_prefix(steps),
+        "max_viewers_held_any": max((s["viewers"] for s in steps if s["held"]), default=None),
     }
+
+
+def held_prefix(steps: Sequence[dict[str, Any]]) -> int | None:
+    """The largest viewer count N such that every step up to N was held (None: the first
+    step was not). ``steps`` are in ramp order, which :class:`LoadtestConfig` keeps ascending."""
+    best: int | None = None
+    for step in steps:
+        if not step["held"]:
+            break
+        best = int(step["viewers"])
+    return best
+
+
+def redacted(token: str | None) -> str | None:
+    """What a report shows for a token: ``"***"`` when one was given, else None."""
+    return "***" if token else None
 
 
 def step_line(step: dict[str, Any]) -> str:
@@ -844,9 +889,13 @@ def write_json(report: dict[str, Any], path: Path) -> None:
     path.write_text(json.dumps(report, indent=2, sort_keys=False) + "\n", encoding="utf-8")
 
 
-def stderr_progress(stream: TextIO = sys.stderr) -> Callable[[str], None]:
+def stderr_progress(stream: TextIO | None = None) -> Callable[[str], None]:
+    """Progress lines to ``stream``, by default whatever ``sys.stderr`` is when a line is
+    written (a default bound at import would keep writing to a stream replaced since)."""
+
     def emit(line: str) -> None:
-        stream.write(line + "\n")
-        stream.flush()
+        out = sys.stderr if stream is None else stream
+        out.write(line + "\n")
+        out.flush()
 
     return emit

@@ -21,6 +21,12 @@ of three states, counted in the result:
 ``ended_early`` is the last two together; ``ever_connected`` is all three; ``failed`` counts the
 viewers whose connection never opened.
 
+Every duration here (the measuring window, the stall test, the progress rate) is on
+``time.monotonic()``: an NTP step of the wall clock during a step would otherwise stretch or
+shrink the window and with it every viewer's fps and the held verdict. Only latency (the
+source's or server's Unix stamp against the receipt) uses the wall clock, which
+:class:`~client.viewer.ViewerClient` measures.
+
 Viewers run with ``decode=False`` (header fields only): decoding every payload would make the
 generator, not the server, the bottleneck, and the viewer library's decode path is tested
 elsewhere.
@@ -42,6 +48,7 @@ import numpy as np
 
 from .backoff import BackoffPolicy
 from .errors import ClientError
+from .source import ServerRefused
 from .viewer import ViewerClient
 
 log = logging.getLogger(__name__)
@@ -120,7 +127,8 @@ class _ViewerStats:
     bytes: int = 0
     last_number: int | None = None
     last_seen: float | None = None
-    """``time.time()`` of the latest frame in any phase (warm-up included), for the stall test."""
+    """``time.monotonic()`` of the latest frame in any phase (warm-up included), for the stall
+    test."""
     connected: bool = False
     """The connection opened (stays True after it closes)."""
     ended: bool = False
@@ -132,7 +140,7 @@ class _ViewerStats:
         return self.frames / window_s if window_s > 0 else 0.0
 
     def stalled(self, at: float) -> bool:
-        """Open at ``at`` (``time.time()``) but without a frame for :data:`STALL_SECONDS`."""
+        """Open at ``at`` (``time.monotonic()``) but without a frame for :data:`STALL_SECONDS`."""
         if not self.connected or self.ended:
             return False
         return self.last_seen is None or at - self.last_seen > STALL_SECONDS
@@ -145,8 +153,10 @@ class _ViewerStats:
 class _State:
     measuring: bool = False
     stopping: bool = False
-    window_start: float = 0.0
+    window_start: float | None = None
+    """``time.monotonic()`` when the measuring window opened (None: it never did)."""
     window_end: float = 0.0
+    """``time.monotonic()`` when it closed."""
     hist: LatencyHistogram = field(default_factory=LatencyHistogram)
     frames_tick: int = 0
     no_source_time: int = 0
@@ -177,7 +187,9 @@ async def _run_viewer(
         stats.connected = True
         async for update in client:
             state.frames_tick += 1
-            stats.last_seen = update.received_at
+            # Our own monotonic stamp, not ``received_at``: that one is wall-clock time, right
+            # for latency but moved by any clock step, which would fake or hide a stall.
+            stats.last_seen = time.monotonic()
             if not state.measuring:
                 continue
             if (
@@ -202,6 +214,9 @@ async def _run_viewer(
         stats.error = "connection closed by the server before the step's stop"
     except asyncio.CancelledError:
         raise
+    except ServerRefused as exc:
+        stats.ended = stats.connected
+        stats.error = refusal_text(exc, "--viewer-token", given=cfg.token is not None)[:300]
     except (ClientError, OSError) as exc:
         stats.ended = stats.connected
         stats.error = str(exc)[:200]
@@ -211,6 +226,28 @@ async def _run_viewer(
     finally:
         with contextlib.suppress(Exception):
             await client.close()
+
+
+def refusal_text(exc: ServerRefused, option: str, *, given: bool) -> str:
+    """A refusal in load-test terms: an auth refusal names the load test's own token option
+    (``--viewer-token`` for the viewers, ``--source-token`` for the sources), not ``--token``.
+    """
+    what = (
+        f"HTTP {exc.http_status}"
+        if exc.http_status is not None
+        else f"close code {exc.close_code}"
+        if exc.close_code is not None
+        else "refused"
+    )
+    text = f"{exc.url}: server refused the connection ({what}): {exc.reason}"
+    # The server's auth refusals all name the token; 1008 alone also means "no such mesh".
+    if exc.close_code == 1008 and "token" in exc.reason.lower():
+        text += (
+            f" ({option} is not the one the server expects)"
+            if given
+            else f" (give the server's token with {option})"
+        )
+    return text
 
 
 def _raise_fd_limit(needed: int) -> None:
@@ -252,7 +289,7 @@ async def _worker_main(
         await asyncio.sleep(0.1)
         if measure.is_set() and not state.measuring:
             state.measuring = True
-            state.window_start = time.time()
+            state.window_start = time.monotonic()
             proc.cpu_percent(None)
         now = time.monotonic()
         if now - last_report >= 1.0:
@@ -276,9 +313,9 @@ async def _worker_main(
             state.frames_tick = 0
             last_report = now
     state.measuring = False
-    state.window_end = time.time()
+    state.window_end = time.monotonic()
     # A stop before the window opened (nobody connected) measured nothing.
-    window_s = state.window_end - state.window_start if state.window_start > 0 else 0.0
+    window_s = 0.0 if state.window_start is None else state.window_end - state.window_start
     # Judged before the cancellation below, which would otherwise look like every viewer ending.
     end = state.window_end
     stalled = sum(1 for s in stats if s.stalled(end))
@@ -315,7 +352,7 @@ async def _worker_main(
         "cpu_mean": float(np.mean(cpu_window)) if cpu_window else proc.cpu_percent(None),
         "cpu_max": float(max(cpu_window)) if cpu_window else 0.0,
         "errors": dict(sorted(errors.items(), key=lambda kv: -kv[1])[:5]),
-        "config": asdict(cfg),
+        "config": {**asdict(cfg), "token": "***" if cfg.token else None},
     }
 
 

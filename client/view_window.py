@@ -22,6 +22,7 @@ import math
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -237,10 +238,12 @@ class RateMeter:
     _latency: deque[float] = field(default_factory=lambda: deque(maxlen=4096))
 
     def add(self, update: ViewerUpdate) -> None:
-        self._times.append(update.received_at)
+        # the monotonic receipt time: a wall-clock step must not empty or double the window
+        at = update.received_mono or update.received_at
+        self._times.append(at)
         latency = update.latency if update.latency is not None else update.server_latency
         self._latency.append(math.nan if latency is None else latency)
-        cutoff = update.received_at - self.window
+        cutoff = at - self.window
         while self._times and self._times[0] < cutoff:
             self._times.popleft()
             self._latency.popleft()
@@ -289,9 +292,26 @@ class ViewResult:
 
 
 def _pose(geometry: Geometry, update: ViewerUpdate | None) -> NDArray[np.float32]:
+    """(V, 3) float32 posed vertices, mesh units; ``update`` must be for ``geometry``'s face."""
     if update is None or update.deltas is None:
         return geometry.vertices
+    if update.deltas.shape != geometry.vertices.shape:
+        raise ClientError(
+            f"frame {update.number} is for {len(update.deltas)} vertices (face {update.mesh!r}) "
+            f"but the geometry is face {geometry.mesh!r} with {len(geometry.vertices)}"
+        )
     return geometry.vertices + update.deltas
+
+
+def _face_changed(geometry: Geometry, update: ViewerUpdate) -> bool:
+    """A reconnect brought another face (its mesh id or vertex count differs)."""
+    return bool(update.mesh and update.mesh != geometry.mesh) or (
+        update.deltas is not None and len(update.deltas) != len(geometry.vertices)
+    )
+
+
+PROGRESS_SECONDS = 2.0
+"""A headless view waiting longer than this prints its progress this often (stderr)."""
 
 
 def check_image_size(size: int) -> None:
@@ -313,8 +333,13 @@ async def run_headless(
     wait: float = 30.0,
     overlay: bool = False,
     compact: bool = False,
+    progress: Callable[[str], None] | None = None,
 ) -> ViewResult:
     """Receive ``frames`` frames (0 = none: the neutral face), then render the last one.
+
+    ``progress`` gets a line every :data:`PROGRESS_SECONDS` while frames are still awaited.
+    A reconnect that brings another face (another mesh id or vertex count) fetches its
+    geometry, so the snapshot is the new face's.
 
     The snapshot (if asked) is rendered without text unless ``overlay``, so two snapshots of the
     same pose are byte-identical. ``compact`` receives FAP frames and deforms them here
@@ -332,15 +357,26 @@ async def run_headless(
         geometry = await viewer.geometry()
         last: ViewerUpdate | None = None
         count = 0
+        started = time.monotonic()
+        next_note = started + PROGRESS_SECONDS
         if frames:
             try:
                 async with asyncio.timeout(wait):
                     async for update in viewer:
+                        if _face_changed(geometry, update):
+                            geometry = await viewer.geometry()  # the new face's neutral mesh
                         meter.add(update)
                         last = update
                         count += 1
                         if count >= frames:
                             break
+                        now = time.monotonic()
+                        if progress is not None and now >= next_note:
+                            next_note = now + PROGRESS_SECONDS
+                            progress(
+                                f"received {count}/{frames} frames in {now - started:.0f} s, "
+                                f"{meter.fps:.1f} fps, {viewer.counters.reconnects} reconnects"
+                            )
             except TimeoutError:
                 raise ClientError(
                     f"received {count} of {frames} frames from session {session!r} within "
@@ -402,6 +438,7 @@ class _Shared:
         self.error: BaseException | None = None
         self.meter = RateMeter()
         self.gaps = 0
+        self.reconnects = 0
         self.frames = 0
         self.compact = False
         self.done = threading.Event()
@@ -425,13 +462,18 @@ async def _pump(
                 shared.compact = viewer.compact
 
             async def receive() -> None:
+                current = geometry
                 async for update in viewer:
+                    if _face_changed(current, update):
+                        current = await viewer.geometry()  # the window rebuilds its renderer
                     with shared.lock:
+                        shared.geometry = current
                         shared.latest = update
                         shared.fresh = True
                         shared.meter.add(update)
                         shared.frames += 1
                         shared.gaps = viewer.counters.gaps
+                        shared.reconnects = viewer.counters.reconnects
 
             task = asyncio.create_task(receive())
             stopper = asyncio.create_task(stop.wait())
@@ -512,15 +554,22 @@ def run_window(
         label.draw()
         label2.draw()
 
+    face: Geometry = geometry
+
     def tick(dt: float) -> None:
+        nonlocal face, renderer
         with shared.lock:
             update, fresh = shared.latest, shared.fresh
             shared.fresh = False
             fps, p50 = shared.meter.fps, shared.meter.latency_ms(50)
             count, gaps, error = shared.frames, shared.gaps, shared.error
             compact = shared.compact
+            current = shared.geometry
+        if current is not None and current is not face:  # a reconnect brought another face
+            face = current
+            renderer = SoftwareRenderer(face.triangles, face.vertices, size, size)
         if fresh:
-            state["image"] = renderer.render(_pose(geometry, update))
+            state["image"] = renderer.render(_pose(face, update))
             state["texture"] = upload(state["image"])
         number = "—" if update is None else str(update.number)
         latency = "n/a" if math.isnan(p50) else f"{p50:.1f} ms"
@@ -559,7 +608,7 @@ def run_window(
         result = ViewResult(
             frames=shared.frames,
             gaps=shared.gaps,
-            reconnects=0,
+            reconnects=shared.reconnects,
             fps=shared.meter.fps,
             latency_p50_ms=shared.meter.latency_ms(50),
             latency_p95_ms=shared.meter.latency_ms(95),

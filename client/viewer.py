@@ -131,8 +131,13 @@ class ViewerUpdate:
             as the source's last frame).
         server_latency: seconds from the server's deform stamp to receipt (None for compact
             frames, which carry the source's stamp only).
-        received_at: ``time.time()`` at receipt.
+        received_at: ``time.time()`` at receipt (wall clock: for latencies).
         nbytes: size of the WebSocket message.
+        mesh: id of the face the deltas are for (``mesh_info.mesh`` of the connection that
+            carried the frame): after a reconnect it may be another face, with another V, so
+            a caller holding neutral geometry must check it (and fetch the new one).
+        received_mono: ``time.monotonic()`` at receipt (for rates and stalls: a wall-clock
+            step must not change them).
     """
 
     number: int
@@ -141,6 +146,8 @@ class ViewerUpdate:
     server_latency: float | None
     received_at: float
     nbytes: int
+    mesh: str = ""
+    received_mono: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -225,6 +232,23 @@ def parse_geometry(mesh: str, document: Any) -> Geometry:
     return Geometry(mesh, vertices, triangles.astype(np.int32))
 
 
+class _NoRedirect(urllib.request.HTTPRedirectHandler):
+    """Refuses redirects: the request carries the viewer token, which must go to the server
+    it was given for and nowhere a redirect points."""
+
+    def redirect_request(
+        self, req: Any, fp: Any, code: int, msg: str, headers: Any, newurl: str
+    ) -> None:
+        raise urllib.error.HTTPError(
+            req.full_url, code, f"redirected to {newurl}; not followed", headers, fp
+        )
+
+
+LOOPBACK_OPENER = urllib.request.build_opener(urllib.request.ProxyHandler({}), _NoRedirect())
+"""HTTP as the WebSocket side does it (``proxy=None``): straight to the server, whatever
+``http_proxy`` says, and no redirects."""
+
+
 def fetch_geometry_sync(base: str, mesh: str, token: str | None = None) -> Geometry:
     """Blocking GET of a mesh's neutral geometry (run it in a thread from async code)."""
     url = f"{base}/api/meshes/{quote(mesh, safe='')}/geometry"
@@ -234,7 +258,7 @@ def fetch_geometry_sync(base: str, mesh: str, token: str | None = None) -> Geome
     if token:
         request.add_header("Authorization", f"Bearer {token}")
     try:
-        with urllib.request.urlopen(request, timeout=GEOMETRY_TIMEOUT) as response:
+        with LOOPBACK_OPENER.open(request, timeout=GEOMETRY_TIMEOUT) as response:
             body = response.read(MAX_GEOMETRY_BYTES + 1)
             content_type = response.headers.get("Content-Type", "")
     except urllib.error.HTTPError as exc:
@@ -348,10 +372,19 @@ class ViewerClient:
                 close_code=CloseCode.PROTOCOL_ERROR,
             )
         if self.hello.compact and not reply.compact:
-            log.warning(
-                "%s: the server declined compact mode; receiving %s deltas",
+            await ws.close(CloseCode.PROTOCOL_ERROR, "compact mode was asked for")
+            raise ServerRefused(
                 self.url,
-                reply.codec.value,
+                "server answered delta mode to a compact hello (mesh_info must answer the "
+                "hello, PROTOCOL.md §4)",
+                close_code=CloseCode.PROTOCOL_ERROR,
+            )
+        if not reply.compact and reply.codec != self.hello.codec:
+            await ws.close(CloseCode.INVALID_PAYLOAD, "codec not the one asked for")
+            raise ServerRefused(
+                self.url,
+                f"server answered codec {reply.codec.value} to a {self.hello.codec.value} hello",
+                close_code=CloseCode.INVALID_PAYLOAD,
             )
         if reply.compact and self.decode:
             try:
@@ -621,6 +654,8 @@ class ViewerClient:
             server_latency=None if server_time is None else now - server_time,
             received_at=now,
             nbytes=len(data),
+            mesh=self.mesh_info.mesh if self.mesh_info is not None else "",
+            received_mono=time.monotonic(),
         )
 
     async def _reconnect(self) -> bool:

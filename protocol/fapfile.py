@@ -907,6 +907,26 @@ class FapWriter:
     def frames_written(self) -> int:
         return self._count
 
+    @property
+    def header_offset(self) -> int | None:
+        """Where the rewritable header starts in the stream (None: a declared count)."""
+        return self._header_pos
+
+    def header_text(self, count: int) -> str:
+        """The rewritable header for ``count`` frames (the same length for every count)."""
+        return format_header(self._name, self._fps, count, width=_COUNT_WIDTH)
+
+    def sync_header(self) -> None:
+        """Write the frame count so far into the header now, so that a file cut off by a
+        crash still says how many frames it holds (rewritable streams; else nothing)."""
+        if self._closed or self._header_pos is None:
+            return
+        end = self._stream.tell()
+        self._stream.seek(self._header_pos)
+        self._stream.write(self.header_text(self._count))
+        self._stream.seek(end)
+        self._stream.flush()
+
     def write(self, frame: FapFrame) -> None:
         """Append one frame (numbered by its position) and flush the stream."""
         if self._closed:
@@ -926,9 +946,7 @@ class FapWriter:
         if self._header_pos is not None:
             end = self._stream.tell()
             self._stream.seek(self._header_pos)
-            self._stream.write(
-                format_header(self._name, self._fps, self._count, width=_COUNT_WIDTH)
-            )
+            self._stream.write(self.header_text(self._count))
             self._stream.seek(end)
             self._stream.flush()
         elif self._declared != self._count:

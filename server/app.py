@@ -309,7 +309,7 @@ def _settle_garbage_collector() -> None:
 async def _start(
     config: ServerConfig, face_factory: FaceFactory, faces: Mapping[str, ServedFace] | None
 ) -> AppState:
-    metrics = Metrics()
+    metrics = Metrics(config.metrics_cache)
     registry = FaceRegistry()
     if faces is not None:
         for face_id, face in faces.items():
@@ -467,7 +467,8 @@ def _routes(app: FastAPI, config: ServerConfig) -> None:
     async def metrics(request: Request) -> Response:
         st = _state(request)
         st.hub.refresh_gauges()
-        return Response(st.metrics.render(), media_type=st.metrics.content_type)
+        body = await st.metrics.scrape(time.monotonic())
+        return Response(body, media_type=st.metrics.content_type)
 
     @app.api_route("/api/meshes", methods=["GET", "HEAD"], tags=["meshes"])
     async def list_meshes(request: Request) -> list[dict[str, Any]]:
@@ -577,7 +578,7 @@ def _routes(app: FastAPI, config: ServerConfig) -> None:
         """A new source token for one session (admin); it replaces the session's old one."""
         st = _state(request)
         st.auth.check_admin(bearer(request.headers.get("authorization")), _host(request))
-        if not SESSION_NAME.match(session_id):
+        if not SESSION_NAME.fullmatch(session_id):
             raise HTTPException(400, "session ids are 1..64 of [A-Za-z0-9_.-]")
         return {"session": session_id, "token": st.auth.issue_source_token(session_id)}
 
@@ -607,7 +608,7 @@ async def _upload(st: AppState, request: Request) -> JSONResponse:
         if isinstance(given, str) and given:
             # An id the client chose is used as given, or refused: made "safe" it could
             # collide with another (scan.1 and scan.2 would both become scan).
-            if not SESSION_NAME.match(given):
+            if not SESSION_NAME.fullmatch(given):
                 raise UploadError(
                     f"id {given[:80]!r}: use 1..64 of [A-Za-z0-9_.-], starting with a letter "
                     "or digit"

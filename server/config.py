@@ -105,6 +105,9 @@ class ServerConfig:
     """Faces with more vertices are deformed in a worker thread, off the event loop."""
     deform_threads: int = 2
     shutdown_drain: float = 2.0
+    metrics_cache: float = 1.0
+    """Seconds a rendered ``/metrics`` body is served again (0: render every scrape): a
+    flood of scrapes then costs one render per period."""
     max_connections_per_host: int = 256
     """Open WebSocket connections one peer address may hold (0: no limit). A load generator
     on this machine needs more: raise it (FACECAST_MAX_CONNECTIONS_PER_HOST)."""
@@ -172,6 +175,7 @@ _FLOATS = {
     "max_source_fps",
     "rate_slack",
     "shutdown_drain",
+    "metrics_cache",
     "redis_heartbeat",
     "weights_timeout",
 }
@@ -225,11 +229,13 @@ def _check(cfg: ServerConfig) -> None:
         # finite and within what a timer can wait for (inf would end in an OverflowError)
         if not (value > 0 and math.isfinite(value) and value <= threading.TIMEOUT_MAX):
             raise bad(name, "must be a positive, finite number of seconds (or fps)")
+    if not (0.0 <= cfg.metrics_cache <= 60.0):
+        raise bad("metrics_cache", "must be 0 to 60 seconds")
     if not cfg.rate_slack >= 1.0:
         raise bad("rate_slack", "must be >= 1.0")
     if cfg.redis is not None and not cfg.redis.startswith(REDIS_SCHEMES):
         raise bad("redis", "must be a redis://HOST:PORT/DB (or rediss://, unix://) URL")
-    if cfg.node_id is not None and not SESSION_NAME.match(cfg.node_id):
+    if cfg.node_id is not None and not SESSION_NAME.fullmatch(cfg.node_id):
         raise bad("node_id", "use 1..64 of [A-Za-z0-9_.-], starting with a letter or digit")
     if not 0.05 <= cfg.redis_heartbeat <= 60.0:
         raise bad("redis_heartbeat", "must be 0.05..60 seconds")
@@ -238,7 +244,7 @@ def _check(cfg: ServerConfig) -> None:
     if cfg.event_loop not in EVENT_LOOPS:
         raise bad("event_loop", f"must be one of {', '.join(EVENT_LOOPS)}")
     for name, session in cfg.sessions.items():
-        if not SESSION_NAME.match(name):
+        if not SESSION_NAME.fullmatch(name):
             raise ConfigError(
                 f"session name {name!r} is invalid: use letters, digits, '_', '-', '.' (max 64)"
             )
@@ -250,7 +256,7 @@ def _check(cfg: ServerConfig) -> None:
             raise ConfigError(f"setting {name} is too short: use at least 8 characters")
     ids = [f.face_id() for f in cfg.faces]
     for face_id in ids:
-        if not SESSION_NAME.match(face_id):
+        if not SESSION_NAME.fullmatch(face_id):
             raise ConfigError(f"face id {face_id!r} (from the mesh file name) is not a safe id")
     if len(set(ids)) != len(ids):
         raise ConfigError(f"two faces share an id: {sorted(ids)}; rename one mesh file")

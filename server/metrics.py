@@ -6,6 +6,8 @@ Labels are bounded: per session and per face or codec, never per viewer (per-vie
 
 from __future__ import annotations
 
+import asyncio
+
 from prometheus_client import (
     CollectorRegistry,
     Counter,
@@ -25,7 +27,11 @@ class Metrics:
 
     content_type = CONTENT_TYPE_LATEST
 
-    def __init__(self) -> None:
+    def __init__(self, scrape_cache: float = 0.0) -> None:
+        self.scrape_cache = scrape_cache
+        """Seconds a rendered body is served again (the ``metrics_cache`` setting)."""
+        self._scraped: tuple[float, bytes] | None = None
+        self._scrape_lock = asyncio.Lock()
         r = self.registry = CollectorRegistry(auto_describe=True)
         self.frames_in = Counter(
             "facecast_frames_in", "FAP frames accepted from sources", ["session"], registry=r
@@ -117,5 +123,21 @@ class Metrics:
         )
 
     def render(self) -> bytes:
-        """The Prometheus text exposition of this registry."""
+        """The Prometheus text exposition of this registry (≈ 0.1 s with 256 sessions: call
+        it off the event loop, see :meth:`scrape`)."""
         return generate_latest(self.registry)
+
+    async def scrape(self, now: float) -> bytes:
+        """The exposition for ``GET /metrics``: rendered in a worker thread, and at most once
+        per :attr:`scrape_cache` seconds however many scrapers ask (``now``: monotonic s), so
+        neither a big registry nor a flood of requests stalls the streams."""
+        cached = self._scraped
+        if cached is not None and now - cached[0] < self.scrape_cache:
+            return cached[1]
+        async with self._scrape_lock:  # concurrent scrapes share one render
+            cached = self._scraped
+            if cached is not None and now - cached[0] < self.scrape_cache:
+                return cached[1]
+            body = await asyncio.to_thread(self.render)
+            self._scraped = (now, body)
+            return body

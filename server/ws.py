@@ -321,7 +321,7 @@ class Endpoints:
 
     def _bad_id(self, conn: ServerConnection, session: str) -> bool:
         """Session ids are protocol ids that are also safe file names (no leading dot)."""
-        if SESSION_NAME.match(session):
+        if SESSION_NAME.fullmatch(session):
             return False
         conn.fail(
             CloseCode.INVALID_PAYLOAD,
@@ -416,6 +416,10 @@ class Endpoints:
         limiter = RateLimiter(budget, burst=max(5.0, budget))
         recorder = st.recorder
         hub = st.hub
+        # A recording carries the rate the source announced, not the server's capped budget:
+        # a 200 fps capture recorded "at 120" would replay 1.67 x too slow.
+        hello = conn.hello
+        source_fps = hello.fps if isinstance(hello, SourceHello) else lease.fps
 
         def handle(data: bytes) -> str | None:
             try:
@@ -448,7 +452,9 @@ class Endpoints:
                     if not hub.publish(lease, event.frame, now, event.wire):
                         return "superseded"
                     if recorder is not None:
-                        recorder.record(lease.id, session.name, lease.fps, event.frame, time.time())
+                        recorder.record(
+                            lease.id, session.name, source_fps, event.frame, time.time()
+                        )
                 elif isinstance(event, Bye):
                     return "bye"
             return None

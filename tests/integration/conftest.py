@@ -62,7 +62,8 @@ class ServerProcess:
     _reader: threading.Thread | None = None
 
     def start(self) -> ServerProcess:
-        env = {**os.environ, "PYTHONUNBUFFERED": "1", **self.env}
+        # /metrics rendered on every scrape: tests read counters before and after an action
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", "FACECAST_METRICS_CACHE": "0", **self.env}
         env.pop("FACECAST_CONFIG", None)
         self.proc = subprocess.Popen(
             [
