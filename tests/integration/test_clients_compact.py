@@ -30,14 +30,12 @@ from client.backoff import BackoffPolicy
 from client.source import ServerRefused, SourceClient
 from client.view_window import run_headless
 from client.viewer import ViewerClient, ViewerUpdate
-from protocol.codecs import encode_deltas
 from protocol.faps import NUM_FAPS, fap_index
 from protocol.frame import FapFrame
 from protocol.messages import (
     SUBPROTOCOL,
     Codec,
     CompactOperator,
-    DeltaFrame,
     FapMessage,
     MeshInfo,
     ViewerHello,
@@ -353,26 +351,19 @@ async def test_fap_before_the_operator_is_refused_as_a_protocol_error() -> None:
     assert info.value.close_code == 1002
 
 
-async def test_a_server_that_declines_compact_mode_streams_deltas() -> None:
-    expected = np.full((V, 3), 0.25, dtype=np.float32)
-
+async def test_a_server_that_answers_deltas_to_a_compact_hello_is_refused() -> None:
+    # mesh_info must answer the hello (PROTOCOL.md §4): a viewer set up for an operator and
+    # fap frames does not silently switch to deltas; the protocol layer and the web client
+    # refuse it too.
     async def handler(ws: ServerConnection, connection: int) -> None:
         hello = await _viewer_hello(ws)
         assert hello.compact
         await ws.send(encode(_info(compact=False)))
-        payload = encode_deltas(Codec.F32, expected, 1e-4)
-        await ws.send(encode(DeltaFrame(4, None, 1.0, Codec.F32, payload)))
         with contextlib.suppress(Exception):
             await ws.wait_closed()
 
-    async with (
-        scripted(handler) as (url, _),
-        ViewerClient(url, "s1", compact=True, backoff=FAST) as viewer,
-    ):
-        assert not viewer.compact
-        got: dict[int, ViewerUpdate] = {}
-        await asyncio.wait_for(_collect(viewer, got, 4), 10.0)
-    update = got[4]
-    assert update.deltas is not None
-    np.testing.assert_array_equal(update.deltas, expected)
-    assert update.server_latency is not None
+    async with scripted(handler) as (url, _):
+        with pytest.raises(ServerRefused, match="delta mode to a compact hello") as info:
+            async with ViewerClient(url, "s1", compact=True, backoff=FAST):
+                pass
+    assert info.value.close_code == 1002
