@@ -194,6 +194,15 @@ def _replay(args: argparse.Namespace) -> int:
                 progress=progress,
             )
         async with SourceClient(args.url, args.session, args.token, fps=rate) as source:
+            accepted = source.welcome.max_fps if source.welcome is not None else rate
+            if accepted < rate:
+                # the server drops what exceeds its budget, so the replay would claim every
+                # frame sent while viewers and recordings miss some
+                raise ClientError(
+                    f"the server accepts at most {accepted:g} fps on session {args.session!r}; "
+                    f"sending {rate:g} fps would lose frames there: use --speed "
+                    f"{accepted / fap.fps:.3g} or lower"
+                )
             return await replay(
                 fap.frames,
                 fap.fps,
