@@ -311,7 +311,7 @@ def _face_changed(geometry: Geometry, update: ViewerUpdate) -> bool:
 
 
 PROGRESS_SECONDS = 2.0
-"""A headless view waiting longer than this prints its progress this often (stderr)."""
+"""How often a headless view waiting for frames reports its progress (``progress``)."""
 
 
 def check_image_size(size: int) -> None:

@@ -91,11 +91,9 @@ async def test_a_reconnect_to_another_face_is_drawn_on_that_face(tmp_path: Path)
             await ws.wait_closed()
 
     snapshot = tmp_path / "b.png"
-    lines: list[str] = []
     async with scripted(handler) as url:
         result = await run_headless(
             url, "s", codec="f32", frames=6, snapshot=snapshot, size=64, wait=15,
-            progress=lines.append,
         )  # fmt: skip
     assert result.frames == 6
     assert result.reconnects == 1
