@@ -34,12 +34,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from client.errors import ConnectError
 from protocol.faps import AU_RADIANS, BLEND_MAX, NUM_FAPS
 from protocol.frame import FapFrame
 from protocol.messages import CompactOperator, RigidPivot
 from protocol.rotations import axis_rotation
-
-from .errors import ConnectError
 
 
 @dataclass(frozen=True, slots=True)

@@ -16,13 +16,12 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from client.errors import ClientError
+from client.pacing import Pacer, PacerStats
+from client.source import SourceClient
 from protocol.errors import FapFileError
 from protocol.fapfile import FapFile, read_fap
 from protocol.frame import FapFrame
-
-from .errors import ClientError
-from .pacing import Pacer, PacerStats
-from .source import SourceClient
 
 MAX_FAP_BYTES = 256 * 1024 * 1024
 MIN_SPEED = 0.01

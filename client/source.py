@@ -42,6 +42,8 @@ from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidStatus
 from websockets.typing import Subprotocol
 
+from client.backoff import Backoff, BackoffPolicy
+from client.errors import ConnectError
 from protocol.errors import CloseCode, WireError
 from protocol.frame import FapFrame
 from protocol.messages import (
@@ -56,9 +58,6 @@ from protocol.messages import (
     decode,
     encode,
 )
-
-from .backoff import Backoff, BackoffPolicy
-from .errors import ConnectError
 
 log = logging.getLogger(__name__)
 

@@ -62,6 +62,21 @@ from numpy.typing import NDArray
 from websockets.asyncio.client import ClientConnection
 from websockets.exceptions import ConnectionClosed
 
+from client.backoff import Backoff, BackoffPolicy
+from client.compact import CompactDeformer
+from client.errors import ConnectError
+from client.source import (
+    INITIAL_ATTEMPTS,
+    STABLE_CONNECTION,
+    ServerRefused,
+    connect_with_retry,
+    endpoint_url,
+    http_base,
+    is_fatal,
+    open_websocket,
+    refusal_error,
+    retryable_on_reconnect,
+)
 from protocol.codecs import decode_deltas
 from protocol.errors import CloseCode, WireError
 from protocol.messages import (
@@ -77,22 +92,6 @@ from protocol.messages import (
     decode,
     encode,
     unpack,
-)
-
-from .backoff import Backoff, BackoffPolicy
-from .compact import CompactDeformer
-from .errors import ConnectError
-from .source import (
-    INITIAL_ATTEMPTS,
-    STABLE_CONNECTION,
-    ServerRefused,
-    connect_with_retry,
-    endpoint_url,
-    http_base,
-    is_fatal,
-    open_websocket,
-    refusal_error,
-    retryable_on_reconnect,
 )
 
 log = logging.getLogger(__name__)

@@ -1,7 +1,7 @@
 """Write ``docker/animation.fap``: one 12-second loop of the built-in demo animation at 30 fps.
 
 The compose file's replayer streams it (``facecast replay --loop``) into the ``live`` session.
-Regenerate after changing :mod:`server.demo_animation`::
+Regenerate after changing :mod:`server.hub.demo_source`::
 
     .venv/bin/python docker/make_animation.py
 """
@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from protocol.fapfile import write_fap  # noqa: E402
-from server.demo_animation import PERIOD, DemoAnimation  # noqa: E402
+from server.hub.demo_source import PERIOD, DemoAnimation  # noqa: E402
 
 FPS = 30.0
 

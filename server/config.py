@@ -22,7 +22,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from .errors import ConfigError
+from server.errors import ConfigError
 
 DEFAULT_PORT = 8765
 SESSION_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
@@ -31,7 +31,7 @@ SESSION_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 CODECS = ("f32", "q16", "q16z")
 REDIS_SCHEMES = ("redis://", "rediss://", "unix://")
 WEIGHT_MODES = ("faithful", "robust", "continuous")
-"""The modes of ``server.weights.Mode`` (kept here so that reading a config stays light)."""
+"""The modes of ``server.core.weights.Mode`` (kept here so that reading a config stays light)."""
 EVENT_LOOPS = ("auto", "asyncio", "uvloop")
 
 

@@ -34,13 +34,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from client.errors import TrackingError
+from client.tracking.faps_from_points import HEAD_FAPS, FapExtractor, face_axes, measure_fapu
+from client.tracking.headmotion import DegenerateFrame, HeadTracker, Method, RigidPose
+from client.tracking.sources import Track
 from protocol.faps import FAPS, NUM_FAPS, Fapu, fap_index
 from protocol.feature_points import FeaturePoint
 from protocol.frame import FapFrame
-
-from .faps_from_points import HEAD_FAPS, FapExtractor, face_axes, measure_fapu
-from .headmotion import DegenerateFrame, HeadTracker, Method, RigidPose
-from .sources import Track
 
 Array = NDArray[np.float64]
 Progress = Callable[[int, int], None]

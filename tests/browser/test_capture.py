@@ -23,7 +23,8 @@ from typing import Any
 
 import pytest
 
-from .conftest import ROOT, Browser, Server, launch
+from tests.support.browser import Browser, Server, launch
+from tests.support.paths import ROOT
 
 pytestmark = [pytest.mark.browser]
 
@@ -153,7 +154,7 @@ def test_capture_opens_and_closes_the_mouth_with_the_video(
     # The page is also a viewer of its own session: the face the server deformed from the
     # streamed FAPs opens and closes its lips (FP 2.2 / 2.3) with the video.
     from protocol.faps import Fapu
-    from server.face import Face
+    from server.core.face import Face
 
     face = Face.demo()
     top, bottom = face.feature_point_vertex("2.2"), face.feature_point_vertex("2.3")

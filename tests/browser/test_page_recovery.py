@@ -10,8 +10,16 @@ from typing import Any
 
 import pytest
 
-from .conftest import Browser, FapSource, Server, start_server, stop_server
-from .test_viewer import JAW, expected_positions, wait_positions
+from tests.support.browser import (
+    JAW,
+    Browser,
+    FapSource,
+    Server,
+    expected_positions,
+    start_server,
+    stop_server,
+    wait_positions,
+)
 
 pytestmark = pytest.mark.browser
 

@@ -8,56 +8,27 @@ import io
 import json
 import os
 from collections.abc import Callable
-from functools import cache
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from .conftest import Browser, FapSource, Page, Server
+from tests.support.browser import (
+    JAW,
+    Browser,
+    FapSource,
+    Page,
+    Server,
+    demo_face,
+    expected_positions,
+    page_positions,
+    wait_positions,
+)
 
 pytestmark = pytest.mark.browser
 
-JAW = {3: 800.0}
 MIX = {3: 600.0, 6: 200.0, 12: 150.0, 19: 300.0, 31: 250.0, 49: 20000.0}
-
-
-@cache
-def demo_face() -> Any:
-    from server.face import Face
-
-    return Face.demo()
-
-
-def expected_positions(faps: dict[int, float]) -> NDArray[np.float32]:
-    """Neutral + the server's deformation of ``faps``: (V, 3) float32, mesh units."""
-    face = demo_face()
-    return np.asarray(face.neutral + face.deform(faps), dtype=np.float32)
-
-
-def page_positions(page: Page) -> NDArray[np.float32]:
-    values = page.page.evaluate("window.__facecast.positions()")
-    return np.asarray(values, dtype=np.float32).reshape(-1, 3)
-
-
-def wait_positions(
-    page: Page, expected: NDArray[np.float32], tolerance: float, timeout: float = 15.0
-) -> float:
-    """Poll until the page's positions match ``expected``; returns the max error."""
-    import time
-
-    deadline = time.monotonic() + timeout
-    error = float("inf")
-    while time.monotonic() < deadline:
-        got = page_positions(page)
-        if got.shape == expected.shape:
-            error = float(np.abs(got - expected).max())
-            if error <= tolerance:
-                return error
-        page.page.wait_for_timeout(100)
-    raise AssertionError(f"page positions never matched the server's: max error {error}")
 
 
 def screenshot(page: Page) -> NDArray[np.uint8]:
@@ -209,7 +180,7 @@ def test_update_cost_of_a_10k_vertex_face(server: Server, pages: Browser) -> Non
 def test_viewer_reconnects_after_a_server_restart(
     pages: Browser, tmp_path_factory: pytest.TempPathFactory
 ) -> None:
-    from .conftest import start_server, stop_server
+    from tests.support.browser import start_server, stop_server
 
     cache = tmp_path_factory.mktemp("restart-cache")
     first = start_server(cache)
@@ -237,7 +208,7 @@ def test_source_token_is_required_when_configured(
     pages: Browser, tmp_path_factory: pytest.TempPathFactory
 ) -> None:
     """With a source token configured (no dev mode), the panel is a source only with it."""
-    from .conftest import start_server, stop_server
+    from tests.support.browser import start_server, stop_server
 
     cache = tmp_path_factory.mktemp("token-cache")
     srv = start_server(cache, "--source-token", "browser-test-token")

@@ -12,9 +12,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from server import bench_upload, cli_bench
-from server.bench_upload import BigFace, big_face, ratios, summarise
-from server.mesh import load_mesh
+from server.bench import upload as bench_upload
+from server.bench.upload import BigFace, big_face, ratios, summarise
+from server.cli import bench as cli_bench
+from server.core.mesh import load_mesh
 
 FIGURES = (
     "loop_lag_max_ms",
@@ -104,7 +105,7 @@ def test_bench_upload_runs_every_mode_to_ready(
 def test_out_of_range_options_are_one_error_line(
     argv: list[str], expected: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from server.cli import main
+    from server.cli.main import main
 
     assert main(["bench", "upload", *argv]) == 1
     errors = [line for line in capsys.readouterr().err.splitlines() if "error:" in line]

@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from server.cli import main
-
-from .conftest import ServerProcess
+from server.cli.main import main
+from tests.support.live_server import ServerProcess
 
 
 def test_view_unknown_mesh_has_no_token_hint(

@@ -28,7 +28,7 @@ from websockets.typing import Subprotocol
 
 from client.backoff import BackoffPolicy
 from client.source import ServerRefused, SourceClient
-from client.view_window import run_headless
+from client.view.window import run_headless
 from client.viewer import ViewerClient, ViewerUpdate
 from protocol.faps import NUM_FAPS, fap_index
 from protocol.frame import FapFrame
@@ -42,10 +42,9 @@ from protocol.messages import (
     decode,
     encode,
 )
+from tests.support.live_server import ServerProcess
 
-from .conftest import ServerProcess
-
-CLI = "import sys; from server.cli import main; sys.exit(main(sys.argv[1:]))"
+CLI = "import sys; from server.cli.main import main; sys.exit(main(sys.argv[1:]))"
 
 
 async def _collect(viewer: ViewerClient, out: dict[int, ViewerUpdate], last: int) -> None:

@@ -11,10 +11,9 @@ import numpy as np
 import pytest
 
 from client.errors import ClientError
-from client.loadtest import LoadtestConfig, check_loopback
-from client.loadtest_worker import LatencyHistogram, percentile_from_histogram
-
-from .conftest import ServerProcess
+from client.load.runner import LoadtestConfig, check_loopback
+from client.load.worker import LatencyHistogram, percentile_from_histogram
+from tests.support.live_server import ServerProcess
 
 STEP_KEYS = {
     "viewers",
@@ -37,7 +36,7 @@ STEP_KEYS = {
 def test_small_loadtest_reports_every_figure(dev_server: ServerProcess, tmp_path: Path) -> None:
     report_path = tmp_path / "load.json"
     plot_path = tmp_path / "load.png"
-    code = "import sys; from server.cli import main; sys.exit(main(sys.argv[1:]))"
+    code = "import sys; from server.cli.main import main; sys.exit(main(sys.argv[1:]))"
     proc = subprocess.run(
         [
             sys.executable,

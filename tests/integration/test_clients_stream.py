@@ -14,8 +14,7 @@ from client.replay import load_fap, replay
 from client.source import ServerRefused, SourceClient
 from client.viewer import ViewerClient, ViewerUpdate
 from protocol.frame import FapFrame
-
-from .conftest import ServerProcess
+from tests.support.live_server import ServerProcess
 
 
 async def _collect(viewer: ViewerClient, out: list[ViewerUpdate], last: int) -> None:

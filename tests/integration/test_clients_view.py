@@ -15,10 +15,9 @@ import pytest
 from PIL import Image
 
 from client.source import SourceClient
-from client.view_window import SoftwareRenderer, run_headless
+from client.view.window import SoftwareRenderer, run_headless
 from protocol.frame import FapFrame
-
-from .conftest import ServerProcess
+from tests.support.live_server import ServerProcess
 
 BACKGROUND = (24, 26, 32)
 
@@ -119,7 +118,7 @@ async def test_snapshot_differs_when_the_jaw_opens(
 @pytest.mark.skipif(importlib.util.find_spec("pyglet") is None, reason="pyglet is not installed")
 def test_window_runs_under_xvfb(dev_server: ServerProcess, tmp_path: Path) -> None:
     out = tmp_path / "window.png"
-    code = "import sys; from server.cli import main; sys.exit(main(sys.argv[1:]))"
+    code = "import sys; from server.cli.main import main; sys.exit(main(sys.argv[1:]))"
     proc = subprocess.run(
         [
             "xvfb-run",

@@ -11,9 +11,8 @@ import asyncio
 
 import pytest
 
-from client.loadtest import LoadtestConfig, run_loadtest
-
-from .conftest import ServerProcess
+from client.load.runner import LoadtestConfig, run_loadtest
+from tests.support.live_server import ServerProcess
 
 
 @pytest.mark.timeout(120)

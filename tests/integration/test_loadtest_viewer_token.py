@@ -13,7 +13,7 @@ from typing import Any
 
 import pytest
 
-from server.cli import main
+from server.cli.main import main
 
 SOURCE_TOKEN = "S3CRET-src-tok"
 VIEWER_TOKEN = "V1EW-viewer-tok"

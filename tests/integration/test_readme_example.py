@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.integration.conftest import ServerProcess
+from tests.support.live_server import ServerProcess
 
 README = Path(__file__).resolve().parents[2] / "README.md"
 

@@ -24,8 +24,7 @@ import httpx
 import pytest
 
 from protocol.messages import Codec, DeltaFrame, FapMessage, SourceHello, Status, Welcome, encode
-
-from .conftest import (
+from tests.support.live_server import (
     ServerProcess,
     close_code,
     collect_deltas,
@@ -334,7 +333,7 @@ async def test_node_stopped_source_reconnects_to_b_and_session_goes_on(
 
 def test_two_node_loadtest_smoke(cluster: tuple[ServerProcess, ...]) -> None:
     """Viewers on both nodes at once, the source on the first: frames cross through Redis."""
-    from client.loadtest import LoadtestConfig, run_loadtest
+    from client.load.runner import LoadtestConfig, run_loadtest
 
     a, b = cluster
     cfg = LoadtestConfig(

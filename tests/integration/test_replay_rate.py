@@ -8,8 +8,8 @@ import pytest
 
 from protocol.fapfile import write_fap
 from protocol.frame import FapFrame
-from server.cli import main
-from tests.integration.conftest import ServerProcess
+from server.cli.main import main
+from tests.support.live_server import ServerProcess
 
 
 def _fap(tmp_path: Path, fps: float, frames: int = 20) -> Path:

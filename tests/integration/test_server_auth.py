@@ -11,9 +11,7 @@ import httpx
 import pytest
 
 from protocol.messages import Codec, DeltaFrame, ErrorMessage, SourceHello, ViewerHello, encode
-
-from .conftest import (
-    ROOT,
+from tests.support.live_server import (
     ServerProcess,
     close_code,
     recv_message,
@@ -23,6 +21,7 @@ from .conftest import (
     viewer,
     ws_connect,
 )
+from tests.support.paths import ROOT
 
 ADMIN = "admin-secret-0123"
 VIEWER = "viewer-secret-0123"
@@ -119,7 +118,7 @@ async def test_admin_endpoints_need_the_admin_token(secure: ServerProcess) -> No
 
 def test_refuses_to_run_open_on_a_public_address() -> None:
     result = subprocess.run(
-        [sys.executable, "-m", "server.cli_serve", "--host", "0.0.0.0", "--port", "0"],
+        [sys.executable, "-m", "server.cli.serve", "--host", "0.0.0.0", "--port", "0"],
         cwd=ROOT,
         capture_output=True,
         text=True,

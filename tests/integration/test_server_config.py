@@ -15,8 +15,8 @@ import pytest
 from protocol.messages import FapMessage, SourceHello, encode
 from server.config import FaceSpec, SessionConfig, load_config
 from server.errors import ConfigError
-
-from .conftest import ROOT, close_code, frame, source, ws_connect
+from tests.support.live_server import close_code, frame, source, ws_connect
+from tests.support.paths import ROOT
 
 
 def test_file_then_environment_then_command_line(tmp_path: Path) -> None:
@@ -93,7 +93,7 @@ def test_bad_values_are_config_errors_naming_the_setting(
 )
 def test_serve_reports_bad_settings_in_one_line(args: list[str], message: str) -> None:
     result = subprocess.run(
-        [sys.executable, "-m", "server.cli_serve", *args],
+        [sys.executable, "-m", "server.cli.serve", *args],
         cwd=ROOT,
         capture_output=True,
         text=True,
@@ -176,7 +176,7 @@ async def test_connections_per_address_are_limited(spawn: Any) -> None:
 
 def _serve(args: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "server.cli_serve", "--port", "0", *args],
+        [sys.executable, "-m", "server.cli.serve", "--port", "0", *args],
         cwd=cwd,
         env={**os.environ, "PYTHONPATH": str(ROOT)},
         capture_output=True,

@@ -8,9 +8,15 @@ import numpy as np
 
 from protocol.faps import fap
 from protocol.messages import Codec, DeltaFrame
-from server.demo_animation import FAPS_USED, PERIOD, DemoAnimation
-
-from .conftest import ServerProcess, collect_deltas, recv_until, send_frames, source, viewer
+from server.hub.demo_source import FAPS_USED, PERIOD, DemoAnimation
+from tests.support.live_server import (
+    ServerProcess,
+    collect_deltas,
+    recv_until,
+    send_frames,
+    source,
+    viewer,
+)
 
 FPS = 30.0
 

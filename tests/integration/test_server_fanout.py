@@ -11,8 +11,7 @@ import numpy as np
 
 from protocol.codecs import decode_deltas
 from protocol.messages import Codec, CompactOperator, DeltaFrame, FapMessage, Status, encode
-
-from .conftest import (
+from tests.support.live_server import (
     ServerProcess,
     collect_deltas,
     demo_face,
@@ -179,7 +178,7 @@ async def test_a_stalled_viewer_does_not_slow_the_others(dev_server: ServerProce
 
 
 async def test_fap_frames_from_a_viewer_are_refused(dev_server: ServerProcess) -> None:
-    from .conftest import close_code
+    from tests.support.live_server import close_code
 
     async with viewer(dev_server, "no-publish", Codec.F32) as (ws, _):
         await ws.send(encode(FapMessage(frame(1))))

@@ -14,8 +14,7 @@ import re
 import httpx
 
 from protocol.messages import Codec
-
-from .conftest import ServerProcess, collect_deltas, send_frames, source, viewer
+from tests.support.live_server import ServerProcess, collect_deltas, send_frames, source, viewer
 
 
 def frames_out_metric(text: str, session: str) -> float:

@@ -13,8 +13,15 @@ import numpy as np
 import pytest
 
 from protocol.messages import Codec, DeltaFrame
-
-from .conftest import ROOT, ServerProcess, demo_face, recv_until, send_frames, source, viewer
+from tests.support.live_server import (
+    ServerProcess,
+    demo_face,
+    recv_until,
+    send_frames,
+    source,
+    viewer,
+)
+from tests.support.paths import ROOT
 
 THREE = ROOT / "client" / "web" / "node_modules" / "three" / "package.json"
 

@@ -10,8 +10,7 @@ import pytest
 from websockets.exceptions import InvalidStatus
 
 from protocol.messages import Codec, DeltaFrame, FapMessage, SourceHello, encode
-
-from .conftest import (
+from tests.support.live_server import (
     ServerProcess,
     close_code,
     collect_deltas,

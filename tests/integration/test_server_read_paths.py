@@ -17,8 +17,7 @@ import msgpack
 import pytest
 
 from protocol.messages import Bye, Codec, FapMessage, SourceHello, Welcome, encode
-
-from .conftest import (
+from tests.support.live_server import (
     ServerProcess,
     close_code,
     collect_deltas,

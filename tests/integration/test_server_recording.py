@@ -13,8 +13,7 @@ import psutil
 
 from protocol.fapfile import read_fap
 from protocol.messages import Codec
-
-from .conftest import close_code, collect_deltas, frame, send_frames, source, viewer
+from tests.support.live_server import close_code, collect_deltas, frame, send_frames, source, viewer
 
 
 async def test_recording_holds_every_accepted_frame_and_shutdown_closes_1001(

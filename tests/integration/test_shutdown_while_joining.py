@@ -17,11 +17,11 @@ from websockets.asyncio.client import connect
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.typing import Subprotocol
 
-import server.ws as ws_module
+import server.web.ws as ws_module
 from protocol.messages import SUBPROTOCOL, Codec, CompactOperator, MeshInfo, ViewerHello, decode
 from protocol.messages import encode as encode_message
-from server.app import FacecastServer, bind_socket, create_app, uvicorn_config
 from server.config import load_config
+from server.web.app import FacecastServer, bind_socket, create_app, uvicorn_config
 
 
 @pytest.mark.timeout(60)

@@ -16,9 +16,8 @@ import time
 
 from protocol.frame import FapFrame
 from protocol.messages import Bye, CompactOperator, FapMessage, SourceHello, encode
-from tests.hardening.support import raw_ws, read_close_code, ws_frame
-
-from .conftest import ServerProcess, frame, recv_until, viewer
+from tests.support.faults import raw_ws, read_close_code, ws_frame
+from tests.support.live_server import ServerProcess, frame, recv_until, viewer
 
 PING, CONT, BINARY = 0x9, 0x0, 0x2
 

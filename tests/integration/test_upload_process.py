@@ -19,13 +19,12 @@ import numpy as np
 import psutil
 import pytest
 
-from server.bench_deform import subdivided
-from server.demo import demo_fdp, demo_mesh
+from server.bench.deform import subdivided
+from server.core.demo.face import demo_fdp, demo_mesh
+from server.core.fdp.model import save_fdp
+from server.core.mesh import Mesh, load_mesh
 from server.errors import MeshError
-from server.fdp import save_fdp
-from server.mesh import Mesh, load_mesh
-
-from .conftest import ServerProcess
+from tests.support.live_server import ServerProcess
 
 WAIT = 60.0
 
@@ -76,7 +75,7 @@ def _weights_children(server: ServerProcess) -> list[psutil.Process]:
     out = []
     for child in psutil.Process(server.proc.pid).children(recursive=True):
         try:
-            if "server.weights_process" in " ".join(child.cmdline()):
+            if "server.loading.weights_process" in " ".join(child.cmdline()):
                 out.append(child)
         except psutil.NoSuchProcess:
             pass

@@ -23,7 +23,7 @@ from websockets.typing import Subprotocol
 
 from client.errors import ClientError, ConnectError
 from client.source import ServerRefused
-from client.view_window import RateMeter, _face_changed, _pose, run_headless
+from client.view.window import RateMeter, _face_changed, _pose, run_headless
 from client.viewer import Geometry, ViewerClient, ViewerUpdate, fetch_geometry_sync
 from protocol.codecs import encode_deltas
 from protocol.messages import SUBPROTOCOL, Codec, DeltaFrame, MeshInfo, ViewerHello, decode, encode

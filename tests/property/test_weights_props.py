@@ -8,8 +8,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from server.weights import Mode, WeightParams, compute_weights
-from tests.unit.test_weights_meshes import SlitGrid, slit_grid
+from server.core.weights import Mode, WeightParams, compute_weights
+from tests.support.meshes import SlitGrid, slit_grid
 
 SETTINGS = settings(max_examples=40, deadline=None)
 

@@ -10,14 +10,14 @@ from __future__ import annotations
 
 import re
 import shlex
-from pathlib import Path
 from typing import Any
 
 import pytest
 
+from tests.support.paths import ROOT
+
 yaml = pytest.importorskip("yaml", reason="PyYAML (dev extra) parses compose.yaml")
 
-ROOT = Path(__file__).resolve().parents[2]
 DOCKER = ROOT / "docker"
 
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
+from tests.support.paths import ROOT
 
 
 def _imports(path: Path) -> set[str]:
@@ -58,6 +58,6 @@ def test_protocol_depends_on_numpy_and_msgpack_only(path: Path) -> None:
 def test_walker_sees_an_import_of_server(tmp_path: Path) -> None:
     probe = tmp_path / "probe.py"
     probe.write_text(
-        "from server.face import Face\nimport importlib\nimportlib.import_module('server')\n"
+        "from server.core.face import Face\nimport importlib\nimportlib.import_module('server')\n"
     )
     assert "server" in _imports(probe)

@@ -1,0 +1,146 @@
+"""``facecast track``: tracked points (C3D markers, MediaPipe, OpenFace) -> FAPs.
+
+Examples::
+
+    facecast track mediapipe take.npz --out take.fap
+    facecast track openface take.csv --method linear --neutral 12 --out take.fap
+    facecast track c3d take.c3d --map face_markers.json --out take.fap
+    facecast track mediapipe take.npz --url ws://127.0.0.1:8765 --session demo
+
+``--neutral N`` picks the neutral frame (0-based). Without it the frame with the most closed
+mouth and, among those, the most open eyes is used (see ``client.tracking.pipeline``); a
+track without lip or eyelid points falls back to its first fully tracked frame.
+
+Output: ``--out FILE.fap`` writes integer FAPs with ``protocol.fapfile.write_fap`` (``-`` for
+stdout; the header's frame rate is an integer, so a rate such as 29.97 is written as 30, with a
+note); ``--url`` streams the float FAPs live to a session at the capture's timing through
+``client.source.SourceClient``. Progress and the tracking summary go to stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from client.cli.outputs import refuse_overwriting_inputs
+from client.errors import ClientError, TrackingError
+
+
+def register(subparsers: Any) -> None:
+    """Add the ``track`` command to the top-level subparsers."""
+    parser = subparsers.add_parser(
+        "track",
+        help="turn tracked face points (C3D, MediaPipe, OpenFace) into FAPs",
+        description="Estimate the head motion of every frame, undo it, and write the "
+        "feature points' displacements from a neutral frame as MPEG-4 FAPs (plus head "
+        "rotation FAPs 48-50).",
+    )
+    parser.add_argument("kind", choices=("c3d", "mediapipe", "openface"), help="input format")
+    parser.add_argument("input", metavar="INPUT", help="the track file")
+    parser.add_argument(
+        "--neutral",
+        type=int,
+        metavar="N",
+        help="0-based frame used as the neutral face (default: auto, most closed mouth "
+        "and most open eyes)",
+    )
+    parser.add_argument(
+        "--map",
+        metavar="MAP",
+        help="marker map JSON (required for c3d: {'markers': {LABEL: FP}, 'head': [...], "
+        "'units': 'mm'}); for landmark trackers a TSV/JSON replacing the shipped FP map",
+    )
+    parser.add_argument(
+        "--method",
+        choices=("kabsch", "linear"),
+        default="kabsch",
+        help="head-motion estimator (default kabsch; linear = the paper's method)",
+    )
+    parser.add_argument(
+        "--fps", type=float, help="frame rate to write/announce (default: the track's)"
+    )
+    parser.add_argument("--name", help="name in the .fap header (default: the input's stem)")
+    out = parser.add_mutually_exclusive_group(required=True)
+    out.add_argument("--out", metavar="FILE.fap", help="write a .fap file ('-' for stdout)")
+    out.add_argument("--url", metavar="URL", help="stream live to a facecast server")
+    parser.add_argument("--session", help="session id to animate (with --url)")
+    parser.add_argument("--token", help="source token (with --url)")
+    parser.set_defaults(func=track_command, command="track")
+
+
+def _progress(done: int, total: int) -> None:
+    end = "\n" if done == total else ""
+    print(f"\rtracking: {done}/{total} frames", end=end, file=sys.stderr, flush=True)
+
+
+def track_command(args: argparse.Namespace) -> int:
+    from client.tracking.pipeline import rounded, track_faps
+    from client.tracking.sources import read_track
+
+    if args.url is not None and not args.session:
+        raise TrackingError("--url needs --session SESSION (the session to animate)")
+    if args.url is not None:
+        from client.source import check_url
+
+        check_url(args.url)  # before the tracking, which can take a while
+    if args.fps is not None and not args.fps > 0:
+        raise TrackingError(f"--fps {args.fps} must be a positive frame rate")
+    refuse_overwriting_inputs(
+        args.out, {"the input file": args.input, "the --map file": args.map}, "--out"
+    )
+    track = read_track(args.kind, args.input, args.map)
+    result = track_faps(track, neutral=args.neutral, method=args.method, progress=_progress)
+    for line in result.summary.lines():
+        print(line, file=sys.stderr)
+    fps = float(args.fps or track.fps)
+    if args.out is not None:
+        from protocol.fapfile import FapWarning, write_fap
+
+        name = args.name or Path(args.input).stem
+        notes: list[FapWarning] = []
+        text = write_fap(rounded(result.frames), fps, name, notes=notes)
+        for note in notes:
+            print(f"note: {note.message}", file=sys.stderr)
+        if args.out == "-":
+            sys.stdout.write(text)
+        else:
+            Path(args.out).write_text(text, encoding="utf-8", newline="\n")
+            print(f"wrote {len(result.frames)} frames to {args.out}", file=sys.stderr)
+        return 0
+    import asyncio
+
+    sent = asyncio.run(_stream(result.frames, args.url, args.session, args.token, fps))
+    print(f"sent {sent} of {len(result.frames)} frames to {args.url}", file=sys.stderr)
+    return 0
+
+
+async def _stream(frames: list[Any], url: str, session: str, token: str | None, fps: float) -> int:
+    """Send frames at their capture timing; returns how many the connection took."""
+    import asyncio
+    import time
+
+    try:
+        from client.source import SourceClient
+    except ImportError as exc:  # the live client is an optional part of the install
+        raise ClientError(f"live streaming is not available in this install ({exc})") from None
+    from protocol.frame import FapFrame
+    from protocol.messages import MAX_FPS
+
+    sent = 0
+    announce = min(fps, MAX_FPS)
+    async with SourceClient(url, session, token, fps=announce) as source:
+        start = time.monotonic()
+        t0 = (frames[0].timestamp or 0.0) if frames else 0.0
+        for i, frame in enumerate(frames):
+            at = (frame.timestamp - t0) if frame.timestamp is not None else i / fps
+            delay = start + at - time.monotonic()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            # Capture times are relative to the take; the source stamps the send time instead,
+            # which is what a viewer's latency figure needs.
+            live = FapFrame(frame.values, frame.mask, number=frame.number)
+            if await source.send(live):
+                sent += 1
+    return sent

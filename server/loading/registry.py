@@ -1,0 +1,350 @@
+"""The faces a server offers: loaded at start-up or uploaded, with their state and progress.
+
+A :class:`FaceRegistry` maps face ids to :class:`FaceEntry`. An uploaded face loads in a
+background thread, which waits for a child process that parses the files and computes the
+weights (:mod:`server.loading.weights_process`) and then builds the operator; ``/api/meshes/{id}``
+shows ``state`` (``loading``, ``ready``, ``failed``) and the progress the child reports
+(stages ``queued``, ``parse``, ``weights``). Derived HTTP payloads (geometry, compact
+operator) are built once per face, off the event loop, and cached.
+
+Upload ids come from the client-supplied file name or ``id`` field and are reduced to
+``[A-Za-z0-9_.-]`` with no leading dot, so a name can never reach outside the upload folder.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import inspect
+import logging
+import re
+import threading
+import time
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import PurePosixPath, PureWindowsPath
+from typing import Any, Protocol
+
+import msgpack
+import numpy as np
+from numpy.typing import NDArray
+
+from protocol.codecs import step_for
+from protocol.faps import Fapu
+from protocol.feature_points import FeaturePoint
+from protocol.messages import CompactOperator, RigidPivot, encode
+from server.errors import ServerError
+
+log = logging.getLogger(__name__)
+
+MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".stl", ".off")
+FDP_SUFFIXES = (".json", ".fdp", ".txt", ".xml")
+GEOMETRY_FORMAT = "facecast-geometry/1"
+_ID_CHARS = re.compile(r"[^A-Za-z0-9_.-]+")
+
+
+class ServedFace(Protocol):
+    """What the server reads from a face (``server.core.face.Face`` provides it)."""
+
+    neutral: NDArray[np.float32]
+    triangles: NDArray[np.int32]
+    uvs: NDArray[np.float32] | None
+    fdp: Any
+
+    @property
+    def fapu(self) -> Mapping[Fapu, float]: ...  # read-only: a Face's dict is one
+
+    @property
+    def vertex_count(self) -> int: ...
+
+    @property
+    def bbox_diagonal(self) -> float: ...
+
+    def deform_into(self, frame: Any, out: NDArray[np.float32]) -> object: ...
+
+    def fp_weights(self, fp: Any) -> NDArray[np.float32]: ...
+
+    def compact_operator(self) -> Any: ...
+
+
+class UploadError(ServerError):
+    """An upload is refused; ``status`` is the HTTP status to answer with."""
+
+    def __init__(self, message: str, status: int = 400) -> None:
+        super().__init__(message)
+        self.status = status
+
+
+def safe_id(name: str) -> str:
+    """A face id from a client-supplied name: base name only, stem, safe characters, ≤ 64."""
+    base = PureWindowsPath(PurePosixPath(name).name).name
+    stem = base.rsplit(".", 1)[0] if "." in base.lstrip(".") else base
+    cleaned = _ID_CHARS.sub("_", stem).lstrip("._-")[:64]
+    if not cleaned:
+        raise UploadError(f"cannot make a face id from {name[:80]!r}: give an id field")
+    return cleaned
+
+
+def suffix_of(name: str, allowed: tuple[str, ...], what: str) -> str:
+    base = PureWindowsPath(PurePosixPath(name).name).name.lower()
+    for suffix in allowed:
+        if base.endswith(suffix):
+            return suffix
+    raise UploadError(f"{what} file {base[:80]!r}: expected one of {', '.join(allowed)}")
+
+
+def vertex_normals(
+    vertices: NDArray[np.float32], triangles: NDArray[np.int32]
+) -> NDArray[np.float32]:
+    """(V, 3) float32 unit normals: area-weighted sum of incident triangle normals."""
+    v = vertices.astype(np.float64)
+    tri = triangles.astype(np.int64)
+    face_n = np.cross(v[tri[:, 1]] - v[tri[:, 0]], v[tri[:, 2]] - v[tri[:, 0]])
+    normals = np.zeros_like(v)
+    for corner in range(3):
+        np.add.at(normals, tri[:, corner], face_n)
+    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    np.divide(normals, length, out=normals, where=length > 0)
+    return normals.astype(np.float32)
+
+
+@dataclass(eq=False)
+class FaceEntry:
+    """One face id and what is known about it."""
+
+    id: str
+    origin: str
+    """"demo", "config" or "upload"."""
+    state: str = "loading"
+    stage: str = ""
+    done: int = 0
+    total: int = 0
+    error: str | None = None
+    face: ServedFace | None = None
+    hide: str | None = None
+    """A path prefix cut from error messages (an upload's folder: the API is readable by
+    every viewer, and this machine's paths are not theirs to see)."""
+    started: float = field(default_factory=time.time)
+    finished: float | None = None
+    _cache: dict[str, tuple[bytes, str]] = field(default_factory=dict)
+    _lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def progress(self, stage: str, done: int, total: int) -> None:
+        """Progress callback of the loading (called from its thread, relayed from the child)."""
+        self.stage, self.done, self.total = stage, done, total
+
+    @property
+    def fraction(self) -> float:
+        if self.state == "ready":
+            return 1.0
+        return self.done / self.total if self.total else 0.0
+
+    def summary(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "id": self.id,
+            "origin": self.origin,
+            "state": self.state,
+            "weights": {
+                "stage": self.stage,
+                "done": self.done,
+                "total": self.total,
+                "progress": round(self.fraction, 4),
+            },
+        }
+        if self.error is not None:
+            out["error"] = self.error
+        face = self.face
+        if face is not None:
+            out["vertex_count"] = face.vertex_count
+            out["face_count"] = int(face.triangles.shape[0])
+        return out
+
+    def details(self) -> dict[str, Any]:
+        out = self.summary()
+        face = self.face
+        if face is None:
+            return out
+        points = []
+        for fp, point in sorted(_fdp_points(face).items()):
+            points.append({"label": fp.label, "vertex": int(point), "description": fp.description})
+        out["feature_points"] = points
+        out["fapu"] = {unit.value: float(value) for unit, value in face.fapu.items()}
+        out["bbox_diagonal"] = float(face.bbox_diagonal)
+        out["step"] = step_for(face.bbox_diagonal)
+        out["has_uvs"] = face.uvs is not None
+        return out
+
+    def cached(self, name: str, build: Callable[[ServedFace], bytes]) -> tuple[bytes, str]:
+        """``build(face)`` once (blocking; call from a thread) with its strong ETag."""
+        with self._lock:
+            hit = self._cache.get(name)
+            if hit is None:
+                if self.face is None:
+                    raise UploadError(f"face {self.id!r} is not ready", 409)
+                data = build(self.face)
+                etag = '"' + hashlib.sha256(data).hexdigest()[:32] + '"'
+                hit = self._cache[name] = (data, etag)
+            return hit
+
+
+def _fdp_points(face: ServedFace) -> dict[FeaturePoint, int]:
+    points = getattr(face.fdp, "points", {})
+    return {fp: int(getattr(p, "vertex", p)) for fp, p in points.items()}
+
+
+def geometry_bytes(face: ServedFace) -> bytes:
+    """The ``/geometry`` payload: one msgpack map, arrays as little-endian binary.
+
+    Keys: ``format``, ``vertex_count``, ``face_count``, ``positions`` (V×3 f32, neutral, mesh
+    units), ``indices`` (F×3 u32), ``normals`` (V×3 f32), ``uvs`` (V×2 f32 or nil),
+    ``feature_points`` ({label: vertex}), ``bbox_diagonal``, ``step`` (the q16 step).
+    """
+    neutral = np.ascontiguousarray(face.neutral, dtype="<f4")
+    tris = np.ascontiguousarray(face.triangles, dtype="<u4")
+    uvs = None if face.uvs is None else np.ascontiguousarray(face.uvs, dtype="<f4").tobytes()
+    doc = {
+        "format": GEOMETRY_FORMAT,
+        "vertex_count": int(neutral.shape[0]),
+        "face_count": int(tris.shape[0]),
+        "positions": neutral.tobytes(),
+        "indices": tris.tobytes(),
+        "normals": vertex_normals(face.neutral, face.triangles).astype("<f4").tobytes(),
+        "uvs": uvs,
+        "feature_points": {fp.label: v for fp, v in sorted(_fdp_points(face).items())},
+        "bbox_diagonal": float(face.bbox_diagonal),
+        "step": step_for(face.bbox_diagonal),
+    }
+    data: bytes = msgpack.packb(doc, use_bin_type=True)
+    return data
+
+
+def operator_bytes(face: ServedFace) -> bytes:
+    """The encoded ``operator`` message of a compact viewer (built once per face)."""
+    op = face.compact_operator()
+    fap_matrix = op["fap_matrix"]
+    parts: list[Any] = getattr(face, "rigid_parts", list)()
+    rigid = tuple(RigidPivot(*part) for part in parts)
+    # The profiles and clamp flags let the viewer fold FAP 1/2 in itself: the server relays
+    # frames unfolded (server.hub.hub.compact_relay).
+    message = CompactOperator(
+        face.vertex_count,
+        int(fap_matrix.shape[0]) // 3,
+        op["indices"],
+        op["weights"],
+        fap_matrix,
+        rigid,
+        unidirectional=op.get("unidirectional"),
+        viseme_profiles=op.get("viseme_profiles"),
+        expression_profiles=op.get("expression_profiles"),
+    )
+    return encode(message)
+
+
+Loader = Callable[[Callable[[str, int, int], None]], ServedFace]
+
+
+def call_with_progress(
+    fn: Callable[..., Any], progress: Callable[[str, int, int], None], *args: Any, **kwargs: Any
+) -> Any:
+    """Call ``fn``, passing ``progress=`` only if it accepts one."""
+    try:
+        accepts = "progress" in inspect.signature(fn).parameters
+    except (TypeError, ValueError):
+        accepts = False
+    if accepts:
+        kwargs["progress"] = progress
+    return fn(*args, **kwargs)
+
+
+def warm_up(face: ServedFace) -> None:
+    """Deform a few frames once so compiled kernels (numba) are built before serving.
+
+    The first call of a JIT kernel takes seconds; on the event loop it would stall every
+    connection, so it happens here, in the loading thread.
+    """
+    from protocol.frame import FapFrame, Viseme
+
+    out = np.zeros((face.vertex_count, 3), dtype=np.float32)
+    for frame in (
+        FapFrame(),
+        FapFrame.from_mapping(
+            {3: 200.0, 19: 500.0, 23: 1000.0, 48: 1000.0, 49: 2000.0}, viseme=Viseme(10, 1, 40)
+        ),
+    ):
+        face.deform_into(frame, out)
+
+
+class FaceRegistry:
+    """Face ids → entries. Reads are lock-free; loading runs in worker threads (an upload's
+    heavy part in a child process, see :mod:`server.loading.weights_process`)."""
+
+    def __init__(self) -> None:
+        self._entries: dict[str, FaceEntry] = {}
+        self._order: list[str] = []
+
+    def __iter__(self) -> Iterator[FaceEntry]:
+        return (self._entries[i] for i in self._order)
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def get(self, face_id: str) -> FaceEntry | None:
+        return self._entries.get(face_id)
+
+    def ready_face(self, face_id: str) -> ServedFace | None:
+        entry = self._entries.get(face_id)
+        return entry.face if entry is not None and entry.state == "ready" else None
+
+    def ready_ids(self) -> list[str]:
+        return [i for i in self._order if self._entries[i].state == "ready"]
+
+    @property
+    def default_id(self) -> str | None:
+        ready = self.ready_ids()
+        return ready[0] if ready else None
+
+    def reserve(self, face_id: str, origin: str) -> FaceEntry:
+        if face_id in self._entries:
+            raise UploadError(f"a face with id {face_id!r} already exists", 409)
+        entry = FaceEntry(face_id, origin)
+        self._entries[face_id] = entry
+        self._order.append(face_id)
+        return entry
+
+    def forget(self, face_id: str) -> None:
+        if self._entries.pop(face_id, None) is not None:
+            self._order.remove(face_id)
+
+    def load_now(self, entry: FaceEntry, loader: Loader) -> None:
+        """Run ``loader`` in this thread, recording the outcome in ``entry``."""
+        t0 = time.perf_counter()
+        try:
+            face = loader(entry.progress)
+            warm_up(face)  # it can fail too (memory, a compile): then the face failed
+        except Exception as exc:
+            message = str(exc) or type(exc).__name__
+            if entry.hide:
+                message = message.replace(entry.hide, "")
+            entry.state, entry.error = "failed", message
+            entry.finished = time.time()
+            log.error("face failed id=%s error=%s", entry.id, exc)
+            raise
+        entry.face = face
+        entry.state = "ready"
+        entry.finished = time.time()
+        log.info(
+            "face ready id=%s vertices=%d seconds=%.2f",
+            entry.id,
+            face.vertex_count,
+            time.perf_counter() - t0,
+        )
+
+    def load_in_background(self, entry: FaceEntry, loader: Loader) -> threading.Thread:
+        def run() -> None:
+            # A failure is recorded in the entry and logged by load_now.
+            with contextlib.suppress(Exception):
+                self.load_now(entry, loader)
+
+        thread = threading.Thread(target=run, name=f"face-{entry.id}", daemon=True)
+        thread.start()
+        return thread

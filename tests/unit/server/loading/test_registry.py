@@ -1,0 +1,43 @@
+"""The face registry: a face whose load or warm-up fails is failed (not loading for ever), and
+its error never shows the upload folder."""
+
+from __future__ import annotations
+
+import pytest
+
+from server.errors import MeshError
+
+
+def test_a_face_whose_warm_up_fails_is_failed_not_loading_forever() -> None:
+    # The warm-up (first deforms: compiled kernels) ran outside the error handling: a face
+    # that failed there stayed "loading" for ever and its id could never be retried.
+    from server.loading.registry import FaceRegistry
+
+    class Broken:
+        vertex_count = 3
+
+        def deform_into(self, frame: object, out: object) -> object:
+            raise MemoryError
+
+    registry = FaceRegistry()
+    entry = registry.reserve("broken", "upload")
+    entry.hide = "/srv/facecast/uploads/broken/"
+    with pytest.raises(MemoryError):
+        registry.load_now(entry, lambda progress: Broken())  # type: ignore[arg-type,return-value]
+    assert entry.state == "failed"
+    assert entry.error == "MemoryError"
+    assert registry.ready_face("broken") is None
+
+
+def test_load_errors_hide_the_upload_folder() -> None:
+    from server.loading.registry import FaceRegistry
+
+    def fails(progress: object) -> object:
+        raise MeshError("/srv/facecast/uploads/scan/mesh.obj: no triangle geometry found")
+
+    registry = FaceRegistry()
+    entry = registry.reserve("scan", "upload")
+    entry.hide = "/srv/facecast/uploads/scan/"
+    with pytest.raises(MeshError):
+        registry.load_now(entry, fails)  # type: ignore[arg-type]
+    assert entry.error == "mesh.obj: no triangle geometry found"
