@@ -452,7 +452,8 @@ def read_mediapipe(path: str | Path, landmark_map: LandmarkMap | None = None) ->
     p = Path(path)
     _check_npz(p)
     try:
-        with np.load(p, allow_pickle=False) as npz:
+        # np.load leaks its file when a damaged archive fails to open: own the file here
+        with p.open("rb") as fh, np.load(fh, allow_pickle=False) as npz:
             missing = [k for k in ("landmarks", "fps", "width", "height") if k not in npz.files]
             if missing:
                 raise TrackingError(

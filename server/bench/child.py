@@ -38,11 +38,12 @@ def spawn_logged(
 
     def pump() -> None:
         assert proc.stdout is not None
-        for line in proc.stdout:
-            if len(log) < log_limit:
-                log.append(line.rstrip())
-            if not started.is_set() and ready(line):
-                started.set()
+        with proc.stdout:  # closed at the end of the output: the pipe is this thread's
+            for line in proc.stdout:
+                if len(log) < log_limit:
+                    log.append(line.rstrip())
+                if not started.is_set() and ready(line):
+                    started.set()
         started.set()
 
     threading.Thread(target=pump, name=name, daemon=True).start()

@@ -142,7 +142,7 @@ def load_mediapipe_track(path: Path) -> Track:
         if head.read(4) != b"PK\x03\x04":  # what every .npz starts with (a zip archive)
             raise BenchError(f"{path}: not an .npz archive; fidelity needs {_TRACK_LAYOUT}")
     try:
-        with np.load(path, allow_pickle=False) as data:
+        with path.open("rb") as fh, np.load(fh, allow_pickle=False) as data:
             landmarks = np.asarray(data["landmarks"], dtype=np.float64)
             width = float(data["width"])
             height = float(data["height"])

@@ -3,7 +3,7 @@
 Loading an uploaded face (parse the mesh and FDP, compute the weights) is Python, numpy and
 scipy holding the GIL for about a second per 100k vertices. ``weights_processes = 0`` does it
 in a thread of the server (the old path); ``weights_processes = 1`` in a child process
-(:mod:`server.loading.weights_process`), a fresh one per upload or, with ``weights_standby`` (the
+(:mod:`server.loading.processes`), a fresh one per upload or, with ``weights_standby`` (the
 default), one started and warmed up before the upload came. One run measures the three side
 by side:
 
@@ -58,7 +58,7 @@ import numpy as np
 
 from server.bench.child import spawn_logged, stop_gracefully
 from server.errors import BenchError
-from server.loading.weights_process import quiet_logger
+from server.loading.face_jobs import quiet_logger
 
 HOST = "127.0.0.1"
 MODES: tuple[tuple[str, int, bool], ...] = (
@@ -158,7 +158,8 @@ def serve_main(argv: Sequence[str] | None = None) -> int:
 
     from server.cli.serve import loop_factory
     from server.config import load_config
-    from server.web.app import FacecastServer, bind_socket, create_app, uvicorn_config
+    from server.web.app import create_app
+    from server.web.serve import FacecastServer, bind_socket, uvicorn_config
 
     args = list(sys.argv[1:] if argv is None else argv)
     if len(args) != 4:

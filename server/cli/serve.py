@@ -152,7 +152,8 @@ def serve(args: argparse.Namespace) -> int:
 
     from uvicorn.config import STARTUP_FAILURE
 
-    from server.web.app import FacecastServer, bind_socket, create_app, uvicorn_config
+    from server.web.app import create_app
+    from server.web.serve import FacecastServer, bind_socket, uvicorn_config
 
     config = build_config(args)
     check_web_dir(config.web_dir)

@@ -85,7 +85,7 @@ def entry_path(directory: Path, key: str) -> Path:
 
 def weights_arrays(weights: Weights, key: str = "") -> dict[str, NDArray[np.generic]]:
     """``weights`` as named arrays (strings as 0-d unicode arrays): what an entry stores, and
-    how :mod:`server.loading.weights_process` hands weights back without pickle."""
+    how :mod:`server.loading.processes` hands weights back without pickle."""
     arrays: dict[str, NDArray[np.generic]] = {
         "key": np.array(key),
         "version": np.array(ALGORITHM_VERSION),
@@ -176,7 +176,8 @@ def load_weights(path: Path, key: str) -> Weights | None:
     if not path.is_file():
         return None
     try:
-        with np.load(path, allow_pickle=False) as z:
+        # np.load leaks its file when a damaged archive fails to open: own the file here
+        with path.open("rb") as fh, np.load(fh, allow_pickle=False) as z:
             if str(z["key"]) != key or int(z["version"]) != ALGORITHM_VERSION:
                 log.warning("weights cache %s does not match its key; recomputing", path)
                 return None

@@ -2,7 +2,7 @@
 
 A :class:`FaceRegistry` maps face ids to :class:`FaceEntry`. An uploaded face loads in a
 background thread, which waits for a child process that parses the files and computes the
-weights (:mod:`server.loading.weights_process`) and then builds the operator; ``/api/meshes/{id}``
+weights (:mod:`server.loading.processes`) and then builds the operator; ``/api/meshes/{id}``
 shows ``state`` (``loading``, ``ready``, ``failed``) and the progress the child reports
 (stages ``queued``, ``parse``, ``weights``). Derived HTTP payloads (geometry, compact
 operator) are built once per face, off the event loop, and cached.
@@ -276,7 +276,7 @@ def warm_up(face: ServedFace) -> None:
 
 class FaceRegistry:
     """Face ids → entries. Reads are lock-free; loading runs in worker threads (an upload's
-    heavy part in a child process, see :mod:`server.loading.weights_process`)."""
+    heavy part in a child process, see :mod:`server.loading.processes`)."""
 
     def __init__(self) -> None:
         self._entries: dict[str, FaceEntry] = {}

@@ -47,12 +47,15 @@ from protocol.messages import (
 )
 from server.config import SESSION_NAME
 from server.errors import AuthError
-from server.hub.hub import Hub, HubFullError, Packet, SessionBusyError, SourceLease, Viewer
+from server.hub.hub import Hub, HubFullError, SessionBusyError
+from server.hub.mailbox import Packet
+from server.hub.rates import RateLimiter
+from server.hub.session import SourceLease, Viewer
 from server.loading.registry import operator_bytes
 from server.web.uvicorn_ws import DIRECT_WRITER, DirectWriter
 
 if TYPE_CHECKING:
-    from server.web.app import AppState
+    from server.web.state import AppState
 
 log = logging.getLogger(__name__)
 
@@ -61,62 +64,6 @@ _GONE = (WebSocketDisconnect, RuntimeError, OSError)
 
 TRANSPORT_FAULTS = frozenset({1002, 1007, 1009})
 """Close codes with which the WebSocket layer itself ends a connection for a peer fault."""
-
-
-class HostLimits:
-    """Open WebSocket connections per peer address, against ``max_connections_per_host``."""
-
-    def __init__(self, per_host: int) -> None:
-        self.per_host = per_host
-        self._open: dict[str, int] = {}
-
-    def acquire(self, host: str) -> bool:
-        count = self._open.get(host, 0)
-        if self.per_host and count >= self.per_host:
-            return False
-        self._open[host] = count + 1
-        return True
-
-    def release(self, host: str) -> None:
-        count = self._open.get(host, 0) - 1
-        if count > 0:
-            self._open[host] = count
-        else:
-            self._open.pop(host, None)
-
-
-class RateLimiter:
-    """Token bucket for one source: ``rate`` frames/s sustained, ``burst`` at once.
-
-    Frames over the budget are dropped. ``abusive`` turns True when drops persist: each drop
-    adds one to a score that drains at ``rate`` per second, and the source is closed once the
-    score passes ``2 × rate`` (a short burst over budget is only trimmed, a sustained flood
-    well above the declared rate is cut off within a fraction of a second).
-    """
-
-    __slots__ = ("_last", "_score", "_tokens", "burst", "rate")
-
-    def __init__(self, rate: float, burst: float) -> None:
-        self.rate = rate
-        self.burst = burst
-        self._tokens = burst
-        self._score = 0.0
-        self._last = time.monotonic()
-
-    def allow(self, now: float) -> bool:
-        elapsed = max(0.0, now - self._last)
-        self._last = now
-        self._tokens = min(self.burst, self._tokens + elapsed * self.rate)
-        self._score = max(0.0, self._score - elapsed * self.rate)
-        if self._tokens >= 1.0:
-            self._tokens -= 1.0
-            return True
-        self._score += 1.0
-        return False
-
-    @property
-    def abusive(self) -> bool:
-        return self._score > 2.0 * self.rate + 10.0
 
 
 DENIAL_EXTENSION = "websocket.http.response"

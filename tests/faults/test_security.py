@@ -92,7 +92,9 @@ async def _outcome(ws: Any, ok: type[Any], token: str | None) -> Any:
 
 
 @pytest.mark.timeout(90)
-async def test_authentication_matrix(secure: tuple[ServerProcess, Path]) -> None:
+async def test_websocket_tokens_open_only_their_role_and_session(
+    secure: tuple[ServerProcess, Path],
+) -> None:
     server, _ = secure
     source_cases = [
         ("beta", None, 1008),
@@ -120,7 +122,13 @@ async def test_authentication_matrix(secure: tuple[ServerProcess, Path]) -> None
     for session, token, want in viewer_cases:
         got = await _viewer_outcome(server, session, token)
         assert got == want, f"viewer {session} with {token!r}: {got}, expected {want}"
+    _assert_no_secrets(server, [FALLBACK, ALPHA, VIEWER, ADMIN, WRONG])
 
+
+def test_http_admin_routes_and_face_reads_need_their_tokens(
+    secure: tuple[ServerProcess, Path],
+) -> None:
+    server, _ = secure
     with http(server) as client:
         for header in (
             None,
@@ -164,6 +172,14 @@ async def test_authentication_matrix(secure: tuple[ServerProcess, Path]) -> None
             assert (
                 client.head(path, headers={"Authorization": f"Bearer {VIEWER}"}).status_code == 200
             )
+
+
+@pytest.mark.timeout(90)
+async def test_an_issued_token_opens_its_session_until_it_is_replaced(
+    secure: tuple[ServerProcess, Path],
+) -> None:
+    server, _ = secure
+    with http(server) as client:
         issued = client.post(
             "/api/sessions/gamma/token", headers={"Authorization": f"Bearer {ADMIN}"}
         )

@@ -21,7 +21,8 @@ import server.web.ws as ws_module
 from protocol.messages import SUBPROTOCOL, Codec, CompactOperator, MeshInfo, ViewerHello, decode
 from protocol.messages import encode as encode_message
 from server.config import load_config
-from server.web.app import FacecastServer, bind_socket, create_app, uvicorn_config
+from server.web.app import create_app
+from server.web.serve import FacecastServer, bind_socket, uvicorn_config
 
 
 @pytest.mark.timeout(60)

@@ -75,7 +75,7 @@ def _weights_children(server: ServerProcess) -> list[psutil.Process]:
     out = []
     for child in psutil.Process(server.proc.pid).children(recursive=True):
         try:
-            if "server.loading.weights_process" in " ".join(child.cmdline()):
+            if "server.loading.child" in " ".join(child.cmdline()):
                 out.append(child)
         except psutil.NoSuchProcess:
             pass

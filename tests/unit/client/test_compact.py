@@ -31,7 +31,7 @@ from protocol.messages import (
 from protocol.rotations import axis_rotation
 from server.core.face import Face
 from server.errors import MeshError
-from server.hub.hub import compact_relay
+from server.hub.render import compact_relay
 from server.loading.registry import operator_bytes
 from tests.support.faces import synthetic_face
 

@@ -414,6 +414,7 @@ def test_cpu_clock_reads_a_process_in_nanoseconds() -> None:
         assert child.stdin is not None
         child.stdin.close()
         child.wait(10)
+        child.stdout.close()
 
 
 def test_cpu_clock_falls_back_to_psutil(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -21,8 +21,10 @@ from protocol.messages import Codec, DeltaFrame, Status, decode
 from server.config import load_config
 from server.errors import ConfigError
 from server.hub.backend import MemoryBackend, MemoryBroker, SourceInfo
-from server.hub.hub import Hub, Packet, SessionBusyError, Viewer
+from server.hub.hub import Hub, SessionBusyError
+from server.hub.mailbox import Packet
 from server.hub.metrics import Metrics
+from server.hub.session import Viewer
 
 
 class TinyFace:
@@ -172,7 +174,7 @@ async def test_registry_lists_every_nodes_sessions(pair: tuple[Hub, Hub, Faces, 
     cluster = await b.backend.cluster()
     assert set(cluster) == {"a"}
     assert cluster["a"]["reg"]["source_present"]
-    assert b.node_summary()["reg"]["viewers"] == 2
+    assert b.cluster.node_summary()["reg"]["viewers"] == 2
 
 
 async def test_watching_stops_with_the_last_viewer(pair: tuple[Hub, Hub, Faces, Faces]) -> None:

@@ -17,7 +17,7 @@ import pytest
 from protocol.faps import FAPS
 from protocol.frame import Expression, FapFrame, Viseme
 from protocol.messages import RELAY_MAX_BYTES, FapMessage, decode, encode
-from server.hub.hub import compact_relay
+from server.hub.render import compact_relay
 
 
 def _frames() -> list[FapFrame]:

@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 
 from server.config import ServerConfig
-from server.web.app import _supervised, create_app
+from server.web.app import create_app
+from server.web.lifecycle import _supervised
 
 
 async def test_each_lifespan_gets_a_fresh_state_and_clears_it() -> None:

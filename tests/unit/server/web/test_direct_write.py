@@ -15,7 +15,7 @@ from collections.abc import Awaitable
 import pytest
 from starlette.types import Message
 
-from server.hub.hub import Mailbox, Packet
+from server.hub.mailbox import Mailbox, Packet
 from server.web.ws import _write_now
 
 

@@ -1,5 +1,5 @@
-"""server.loading.weights_process: a face's heavy loading in a child process, errors, kills,
-shutdown.
+"""server.loading (processes, pipe, face_jobs): a face's heavy loading in a child process,
+errors, kills, shutdown.
 
 Each spawned child costs ~0.3-1 s, so the tests share spawns where one job can show several
 things (the face test checks the result, the progress, the pid and the log relay at once).
@@ -27,20 +27,16 @@ from server.core.demo.face import demo_fdp, demo_mesh
 from server.core.face import Face
 from server.core.fdp.model import save_fdp
 from server.errors import FdpError, MeshError, ServerError, WeightsError
-from server.loading.weights_process import (
-    FaceJob,
+from server.loading.face_jobs import FaceJob, decode_face_job, face_job, load_face, warm_face_job
+from server.loading.pipe import (
     RemoteError,
     WeightsProcessError,
-    WeightsProcesses,
-    decode_face_job,
     exit_description,
-    face_job,
-    load_face,
     pack_arrays,
     rebuild_error,
     unpack_arrays,
-    warm_face_job,
 )
+from server.loading.processes import WeightsProcesses
 from tests.support.paths import ROOT
 
 WAIT = 30.0
@@ -157,7 +153,7 @@ def test_without_a_pool_a_face_loads_in_the_calling_thread(tmp_path: Path) -> No
         found = set()
         for child in me.children(recursive=True):
             with contextlib.suppress(psutil.Error):
-                if "server.loading.weights_process" in " ".join(child.cmdline()):
+                if "server.loading.child" in " ".join(child.cmdline()):
                     found.add(child.pid)
         return found
 
@@ -220,7 +216,9 @@ def test_a_job_past_its_timeout_is_stopped_and_says_why() -> None:
         with pytest.raises(WeightsProcessError, match=r"stopped after 1 s \(weights_timeout\)"):
             processes.run(running_then_pause, progress=lambda *_: None)
         assert processes.pids() == []
-        assert processes.run(parse_int, "3") == b"3"  # the slot is free again
+        # The slot is free again; a fresh child's start-up alone may pass 1 s on a busy machine.
+        processes.timeout = WAIT
+        assert processes.run(parse_int, "3") == b"3"
     with pytest.raises(ValueError, match="timeout"):
         WeightsProcesses(1, timeout=0.0)
 
@@ -312,7 +310,7 @@ def test_a_dead_standby_is_replaced_by_a_fresh_child(caplog: pytest.LogCaptureFi
 def test_a_failed_warm_up_only_means_a_cold_start(caplog: pytest.LogCaptureFixture) -> None:
     with WeightsProcesses(1, standby=failing_warm_up) as processes:
         assert processes.run(parse_int, "5") == b"5"
-    here = "tests.unit.server.loading.test_weights_process"
+    here = "tests.unit.server.loading.test_processes"
     assert f"warm-up {here}:failing_warm_up failed" in caplog.text
     assert "RuntimeError: no demo face here" in caplog.text
 
@@ -323,8 +321,8 @@ def test_the_upload_warm_up_runs() -> None:
 
 CHILD_OF_A_DYING_PARENT = """
 import os, threading
-from server.loading.weights_process import WeightsProcesses
-from tests.unit.server.loading.test_weights_process import running_then_pause
+from server.loading.processes import WeightsProcesses
+from tests.unit.server.loading.test_processes import running_then_pause
 processes = WeightsProcesses(1)
 running = threading.Event()
 threading.Thread(
@@ -341,8 +339,8 @@ os._exit(0)  # no close(): as if the server were killed
 
 STANDBY_OF_A_DYING_PARENT = """
 import os
-from server.loading.weights_process import WeightsProcesses
-from tests.unit.server.loading.test_weights_process import mark_warm
+from server.loading.processes import WeightsProcesses
+from tests.unit.server.loading.test_processes import mark_warm
 from tests.support.paths import ROOT
 print(WeightsProcesses(1, standby=mark_warm).standby_pid, flush=True)
 os._exit(0)
