@@ -9,7 +9,7 @@ APT_PACKAGES := chromium redis-server ffmpeg xvfb
 HOST ?= 127.0.0.1
 PORT ?= 8765
 
-.PHONY: install demo test lint typecheck pytest system-packages clean bench
+.PHONY: install demo test lint typecheck pytest system-packages clean bench wheel
 
 install: $(VENV)/.installed $(WEB)/node_modules/.installed
 
@@ -23,6 +23,11 @@ $(VENV)/.installed: pyproject.toml requirements.lock
 $(WEB)/node_modules/.installed: $(WEB)/package.json $(WEB)/package-lock.json
 	cd $(WEB) && npm ci --no-audit --no-fund
 	touch $@
+
+# facecast's wheel in dist/, carrying the web page and the npm files it loads (Docker's builder
+# runs this; `pip install dist/facecast-*.whl[server]` needs no checkout afterwards).
+wheel: $(WEB)/node_modules/.installed
+	$(PYTHON) -m pip wheel --quiet --no-deps --wheel-dir dist .
 
 # Chromium (browser tests), redis-server (scale-out tests), ffmpeg (fake camera video),
 # xvfb (the Python viewer's window). Installed only when missing; needs root.
@@ -61,4 +66,4 @@ bench: install
 	$(BIN)/facecast bench all --json bench-results.json
 
 clean:
-	rm -rf $(VENV) $(WEB)/node_modules .facecast-cache
+	rm -rf $(VENV) $(WEB)/node_modules .facecast-cache dist

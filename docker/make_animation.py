@@ -1,7 +1,8 @@
 """Write ``docker/animation.fap``: one 12-second loop of the built-in demo animation at 30 fps.
 
 The compose file's replayer streams it (``facecast replay --loop``) into the ``live`` session.
-Regenerate after changing :mod:`server.hub.demo_source`::
+Regenerate after changing :mod:`server.hub.demo_source`, with the venv ``make install`` made
+(facecast is installed in it, so the script imports it like any other package)::
 
     .venv/bin/python docker/make_animation.py
 """
@@ -11,11 +12,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-
-from protocol.fapfile import write_fap  # noqa: E402
-from server.hub.demo_source import PERIOD, DemoAnimation  # noqa: E402
+from protocol.fapfile import write_fap
+from server.hub.demo_source import PERIOD, DemoAnimation
 
 FPS = 30.0
 

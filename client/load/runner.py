@@ -250,13 +250,14 @@ def _read_port(proc: subprocess.Popen[str], lines: list[str], timeout: float) ->
 
     def pump() -> None:
         assert proc.stdout is not None
-        for line in proc.stdout:
-            if len(lines) < 10_000:
-                lines.append(line)
-            match = _PORT_RE.search(line)
-            if match and not found:
-                found.append(int(match.group(1)))
-                ready.set()
+        with proc.stdout:  # closed at the end of the output: the pipe is this thread's
+            for line in proc.stdout:
+                if len(lines) < 10_000:
+                    lines.append(line)
+                match = _PORT_RE.search(line)
+                if match and not found:
+                    found.append(int(match.group(1)))
+                    ready.set()
         ready.set()
 
     threading.Thread(target=pump, name="facecast-serve-log", daemon=True).start()

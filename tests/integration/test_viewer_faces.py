@@ -98,7 +98,8 @@ async def test_a_reconnect_to_another_face_is_drawn_on_that_face(tmp_path: Path)
     assert result.frames == 6
     assert result.reconnects == 1
     assert result.last_number == 23
-    assert Image.open(snapshot).size == (64, 64)
+    with Image.open(snapshot) as image:
+        assert image.size == (64, 64)
 
 
 def test_pose_refuses_deltas_of_another_face() -> None:

@@ -93,13 +93,14 @@ def start_server(cache_dir: Path, *extra: str) -> Server:
 
     def read() -> None:
         assert proc.stdout is not None
-        for line in proc.stdout:
-            server.log.append(line.rstrip("\n"))
-            if line.startswith("facecast serving: "):
-                url = line.split(": ", 1)[1].strip()
-                server.base = url.split("/?", 1)[0]
-                server.ws = server.base.replace("http://", "ws://", 1)
-                ready.set()
+        with proc.stdout:  # closed at the end of the output: the pipe is this thread's
+            for line in proc.stdout:
+                server.log.append(line.rstrip("\n"))
+                if line.startswith("facecast serving: "):
+                    url = line.split(": ", 1)[1].strip()
+                    server.base = url.split("/?", 1)[0]
+                    server.ws = server.base.replace("http://", "ws://", 1)
+                    ready.set()
 
     threading.Thread(target=read, daemon=True).start()
     deadline = time.monotonic() + START_TIMEOUT

@@ -175,10 +175,11 @@ class Probe:
         def read() -> None:
             assert self.proc is not None
             assert self.proc.stdout is not None
-            for line in self.proc.stdout:
-                self.lines.append(line.rstrip("\n"))
-                if line.strip() == "ready":
-                    self._ready.set()
+            with self.proc.stdout:  # closed at the end of the output: the pipe is this thread's
+                for line in self.proc.stdout:
+                    self.lines.append(line.rstrip("\n"))
+                    if line.strip() == "ready":
+                        self._ready.set()
             self._ready.set()
 
         self._reader = threading.Thread(target=read, daemon=True)
@@ -201,6 +202,7 @@ class Probe:
         self.proc.wait(timeout if timeout is not None else self.seconds + 60)
         if self._reader is not None:
             self._reader.join(10)
+        self._close_stdin()
         for line in reversed(self.lines):
             if line.startswith("{"):
                 data: dict[str, Any] = json.loads(line)
@@ -211,6 +213,12 @@ class Probe:
         if self.proc is not None and self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait(10)
+        self._close_stdin()
+
+    def _close_stdin(self) -> None:
+        if self.proc is not None and self.proc.stdin is not None:
+            with contextlib.suppress(OSError):
+                self.proc.stdin.close()
 
 
 def assert_fps(result: dict[str, Any], minimum: float = MIN_FPS) -> None:

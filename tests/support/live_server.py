@@ -19,6 +19,7 @@ import time
 from collections.abc import AsyncIterator, Mapping
 from contextlib import asynccontextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -58,24 +59,19 @@ class ServerProcess:
     ws: str = ""
     port: int = 0
     log: list[str] = field(default_factory=list)
+    command: list[str] | None = None
+    """What starts the server (default: this interpreter's ``-m server.cli.serve``)."""
+    cwd: Path = ROOT
     _reader: threading.Thread | None = None
 
     def start(self) -> ServerProcess:
         # /metrics rendered on every scrape: tests read counters before and after an action
         env = {**os.environ, "PYTHONUNBUFFERED": "1", "FACECAST_METRICS_CACHE": "0", **self.env}
         env.pop("FACECAST_CONFIG", None)
+        command = self.command or [sys.executable, "-m", "server.cli.serve", "--port", "0"]
         self.proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "server.cli.serve",
-                "--host",
-                "127.0.0.1",
-                "--port",
-                "0",
-                *self.args,
-            ],
-            cwd=ROOT,
+            [*command, "--host", "127.0.0.1", *self.args],
+            cwd=self.cwd,
             env=env,
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
@@ -86,11 +82,12 @@ class ServerProcess:
         def read() -> None:
             assert self.proc is not None
             assert self.proc.stdout is not None
-            for line in self.proc.stdout:
-                self.log.append(line.rstrip("\n"))
-                if line.startswith("facecast serving: "):
-                    self.url = line.split(": ", 1)[1].strip()
-                    ready.set()
+            with self.proc.stdout:  # closed at the end of the output: the pipe is this thread's
+                for line in self.proc.stdout:
+                    self.log.append(line.rstrip("\n"))
+                    if line.startswith("facecast serving: "):
+                        self.url = line.split(": ", 1)[1].strip()
+                        ready.set()
             ready.set()
 
         self._reader = threading.Thread(target=read, daemon=True)

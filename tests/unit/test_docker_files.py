@@ -141,21 +141,56 @@ def test_ports_agree_between_compose_nginx_and_the_image() -> None:
     assert "proxy_http_version 1.1" in nginx
 
 
-def test_image_installs_with_the_make_target_ci_runs() -> None:
-    ci = (ROOT / ".ci" / "run").read_text(encoding="utf-8")
-    assert re.search(r"^make test\b", ci, flags=re.MULTILINE)
+def test_the_image_is_built_from_the_wheel_with_the_runtime_extras_only() -> None:
     makefile = (ROOT / "Makefile").read_text(encoding="utf-8")
-    (test_rule,) = re.findall(r"^test:(.*)$", makefile, flags=re.MULTILINE)
-    assert "install" in test_rule.split()
-    builder = dockerfile_stages()[0]
-    runs = instructions(builder, "RUN")
-    make_runs = [r for r in runs if r.startswith("make ")]
-    assert make_runs
-    assert make_runs[0].split()[1] == "install"
-    # The files the install target reads are in the build stage.
+    (wheel_rule,) = re.findall(r"^wheel:(.*)$", makefile, flags=re.MULTILINE)
+    assert "node_modules" in wheel_rule  # the page's npm files are fetched before the build
+    builder, runtime = dockerfile_stages()[0], dockerfile_stages()[-1]
+    assert "make wheel PYTHON=python3" in instructions(builder, "RUN")
     copied = " ".join(instructions(builder, "COPY"))
     for needed in ("requirements.lock", "pyproject.toml", "Makefile", "package-lock.json"):
         assert needed in copied
+    # The runtime takes the wheel from the builder and nothing else of it.
+    stage_copies = [r for r in instructions(runtime, "COPY") if "--from=" in r]
+    assert stage_copies == ["--from=builder /src/dist /tmp/dist"]
+    (install,) = [r for r in instructions(runtime, "RUN") if "pip install" in r]
+    assert "--constraint /tmp/requirements.lock" in install
+    assert "[server,client]" in install
+    assert "dev" not in install.replace("/dev/", "")
+
+
+DEV_TOOLS = {"pytest", "mypy", "ruff", "playwright", "hypothesis", "pytest-asyncio", "httpx"}
+
+
+def _closure(requirement: str, seen: set[str]) -> None:
+    """Add the installed distributions ``requirement`` pulls in (with its extras) to ``seen``."""
+    from importlib import metadata
+
+    from packaging.requirements import Requirement
+
+    req = Requirement(requirement)
+    name = req.name.lower().replace("_", "-")
+    if name in seen:
+        return
+    seen.add(name)
+    try:
+        requires = metadata.requires(req.name) or []
+    except metadata.PackageNotFoundError:
+        return
+    for line in requires:
+        dep = Requirement(line)
+        if dep.marker is None or any(
+            dep.marker.evaluate({"extra": extra}) for extra in (req.extras or {""})
+        ):
+            _closure(str(dep).split(";")[0], seen)
+
+
+def test_the_runtime_extras_pull_in_no_dev_tool() -> None:
+    pytest.importorskip("packaging", reason="packaging reads the installed metadata")
+    seen: set[str] = set()
+    _closure("facecast[server,client]", seen)
+    assert {"fastapi", "uvicorn", "numpy", "websockets"} <= seen  # the walk did walk
+    assert not seen & DEV_TOOLS, seen & DEV_TOOLS
 
 
 def test_runtime_stage_is_unprivileged_with_a_healthcheck() -> None:

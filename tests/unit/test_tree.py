@@ -79,6 +79,9 @@ def test_test_files_are_named_after_what_they_test() -> None:
     assert not named, named
 
 
+OUTSIDE = re.compile(r"\.\./shared|\bshared/(?:realdata|spec|seed)\b|\"shared\"")
+
+
 def user_facing_files() -> list[Path]:
     docs = [
         ROOT / "README.md",
@@ -93,6 +96,5 @@ def user_facing_files() -> list[Path]:
 @pytest.mark.parametrize("path", user_facing_files(), ids=lambda p: str(p.relative_to(ROOT)))
 def test_no_user_facing_file_points_outside_the_repository(path: Path) -> None:
     text = path.read_text(encoding="utf-8", errors="replace")
-    assert "../shared" not in text and "shared/spec" not in text, (
-        "users have only the repository: copy what they need into it (docs/)"
-    )
+    outside = OUTSIDE.findall(text)
+    assert not outside, f"{outside}: users have only the repository; copy what they need into it"
