@@ -466,7 +466,8 @@ def _neutral(track: Track, requested: int | None) -> tuple[int, str]:
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """Score every deformer on the track; returns the JSON-ready report."""
     from server.core.face import Face, skin_triangles
-    from server.core.weights import WeightParams, compute_weights
+    from server.core.weights.compute import compute_weights
+    from server.core.weights.params import WeightParams
 
     track_path = Path(args.track) if args.track else _default_track()
     if not track_path.is_file():

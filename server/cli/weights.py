@@ -136,7 +136,8 @@ def _weights(args: argparse.Namespace) -> int:
     from server.cli.paths import check_output
     from server.core.cache import entry_path, save_weights, weights_key
     from server.core.face import skin_triangles
-    from server.core.weights import Mode, WeightParams, compute_weights
+    from server.core.weights.compute import compute_weights
+    from server.core.weights.params import Mode, WeightParams
     from server.errors import WeightsError
 
     # Everything the user typed is checked before the (possibly minutes-long) computation.

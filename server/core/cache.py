@@ -25,16 +25,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from server.core.weights import (
-    ALGORITHM_VERSION,
-    Metric,
-    Mode,
-    ProgressFn,
-    WeightParams,
-    Weights,
-    WeightTable,
-    compute_weights,
-)
+from server.core.weights.compute import compute_weights
+from server.core.weights.params import ALGORITHM_VERSION, Metric, Mode, ProgressFn, WeightParams
+from server.core.weights.tables import Weights, WeightTable
 
 log = logging.getLogger(__name__)
 

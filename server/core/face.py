@@ -37,7 +37,9 @@ from server.core.highlevel import HighLevel
 from server.core.mesh import MESH_SUFFIXES, Mesh
 from server.core.operator import DeformOperator
 from server.core.rigid import EYE_FAPS, HEAD_FAPS, EyePart, RigidMotion, head_rotation
-from server.core.weights import Mode, ProgressFn, WeightParams, Weights, compute_weights
+from server.core.weights.compute import compute_weights
+from server.core.weights.params import Mode, ProgressFn, WeightParams
+from server.core.weights.tables import Weights
 from server.errors import FdpError, MeshError, WeightsError
 
 log = logging.getLogger(__name__)

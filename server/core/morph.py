@@ -23,7 +23,8 @@ from protocol.feature_points import FeaturePoint
 from server.core.face import skin_triangles
 from server.core.fdp.model import Fdp
 from server.core.mesh import Mesh
-from server.core.weights import Mode, WeightParams, compute_weights
+from server.core.weights.compute import compute_weights
+from server.core.weights.params import Mode, WeightParams
 from server.errors import FdpError
 
 

@@ -24,7 +24,7 @@ from protocol.faps import FAPS, NUM_FAPS, Fapu, Motion
 from protocol.feature_points import FeaturePoint
 from server.core.fdp.formats import FdpLink
 from server.core.geodesic import unique_int
-from server.core.weights import Weights
+from server.core.weights.tables import Weights
 from server.errors import FdpError, WeightsError
 
 MAX_FEATURE_POINTS = 255

@@ -73,7 +73,7 @@ if TYPE_CHECKING:
     from server.core.face import Face
     from server.core.fdp.model import Fdp
     from server.core.mesh import Mesh
-    from server.core.weights import Weights
+    from server.core.weights.tables import Weights
 
 log = logging.getLogger(__name__)
 
@@ -705,7 +705,7 @@ def prepare_face(job: FaceJob, progress: ProgressFn | None = None) -> PreparedFa
     from server.core.face import face_weights
     from server.core.fdp.model import load_fdp
     from server.core.mesh import load_mesh
-    from server.core.weights import Mode, WeightParams
+    from server.core.weights.params import Mode, WeightParams
 
     report = progress or _no_progress
     t0 = time.perf_counter()
@@ -757,7 +757,7 @@ def warm_face_job() -> None:
     from server.core import cache  # noqa: F401 (face_job encodes with it)
     from server.core.demo.face import demo_fdp, demo_mesh
     from server.core.face import face_weights
-    from server.core.weights import Mode, WeightParams
+    from server.core.weights.params import Mode, WeightParams
 
     trimesh.load(io.BytesIO(_TINY_OBJ), file_type="obj", process=False, maintain_order=True)
     mesh = demo_mesh()

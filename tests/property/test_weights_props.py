@@ -8,7 +8,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from server.core.weights import Mode, WeightParams, compute_weights
+from server.core.weights.compute import compute_weights
+from server.core.weights.params import Mode, WeightParams
 from tests.support.meshes import SlitGrid, slit_grid
 
 SETTINGS = settings(max_examples=40, deadline=None)

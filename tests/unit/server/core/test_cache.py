@@ -14,7 +14,8 @@ import pytest
 
 from server.core.demo.face import demo_fdp, demo_mesh
 from server.core.face import face_weights
-from server.core.weights import Mode, WeightParams, Weights
+from server.core.weights.params import Mode, WeightParams
+from server.core.weights.tables import Weights
 
 Damage = Callable[[Path], None]
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from server.core.face import Face
-from server.core.weights import Mode
+from server.core.weights.params import Mode
 from server.errors import MeshError
 
 MIRROR_PAIRS = [(31, 32), (33, 34), (35, 36), (37, 38), (19, 20), (21, 22), (53, 54), (59, 60),

@@ -18,7 +18,7 @@ import pytest
 
 from protocol.faps import Fapu
 from server.core.face import Face
-from server.core.weights import Mode
+from server.core.weights.params import Mode
 from server.errors import MeshError
 from tests.support.lips import (
     FRAME,

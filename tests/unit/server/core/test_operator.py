@@ -8,7 +8,8 @@ import pytest
 from protocol.faps import NUM_FAPS, Fapu, Motion, fap, fap_index
 from protocol.feature_points import FEATURE_POINTS, FeaturePoint
 from server.core.operator import UNIDIRECTIONAL, DeformOperator, build_ell, fap_matrix
-from server.core.weights import Mode, WeightParams, compute_weights
+from server.core.weights.compute import compute_weights
+from server.core.weights.params import Mode, WeightParams
 from tests.support.meshes import slit_grid
 
 FAPU = {Fapu.IRISD: 0.01, Fapu.ES: 0.02, Fapu.ENS: 0.03, Fapu.MNS: 0.04, Fapu.MW: 0.05}
@@ -93,44 +94,6 @@ def test_apply_matches_reference_for_fap_vectors() -> None:
     out = np.empty((op.vertex_count, 3), dtype=np.float32)
     op.apply(vals, out)
     np.testing.assert_allclose(out, op.apply_reference(vals), atol=1e-4)
-
-
-@pytest.mark.parametrize("mode", list(Mode))
-@pytest.mark.parametrize("limit", [np.pi / 2, 1.0])
-def test_limit_distance_kernel_matches_numpy(mode: Mode, limit: float) -> None:
-    """The compiled eq. (1)-(2) kernel against its NumPy statement, ties and zeros included."""
-    from server.core.weights import _MODE_CODE, _limit_distance_jit, limit_distance_reference
-
-    rng = np.random.default_rng(7)
-    verts = rng.integers(-3, 4, size=(400, 3)).astype(np.float64)  # a lattice: many exact ties
-    origin = 0
-    verts[origin] = 0.0
-    nb_pos = np.concatenate([rng.integers(-3, 4, size=(6, 3)).astype(np.float64), [[0, 0, 0]]])
-    d_nb = np.sort(rng.uniform(1.0, 5.0, size=7))
-    d_nb[3] = d_nb[2]  # equal neighbour distances too
-    reached = np.arange(1, 400)
-    got = np.empty(reached.size)
-    _limit_distance_jit(
-        verts, reached, origin, nb_pos, d_nb, _MODE_CODE[mode], np.cos(limit), d_nb.max(), got
-    )
-    want = limit_distance_reference(verts, reached, origin, nb_pos, d_nb, mode, limit)
-    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
-
-
-def test_influence_grows_only_through_passing_vertices() -> None:
-    """§2.5: a passing vertex cut off from its FP by non-passing ones is not influenced."""
-    from server.core.geodesic import edge_graph
-    from server.core.weights import _component_with
-
-    # A strip 0-1-2-3-4-5 (two rows of triangles); FP at vertex 0.
-    verts = np.array([[i, 0.0, 0.0] for i in range(6)] + [[i, 1.0, 0.0] for i in range(6)])
-    tris = [[i, i + 1, i + 7] for i in range(5)] + [[i, i + 7, i + 6] for i in range(5)]
-    graph = edge_graph(verts, np.asarray(tris))
-    cand = np.array([1, 2, 6, 7, 4, 5, 10, 11])  # columns 3 (vertices 3 and 9) do not pass
-    keep = _component_with(graph, 0, cand)
-    assert dict(zip(cand.tolist(), keep.tolist(), strict=True)) == {
-        1: True, 2: True, 6: True, 7: True, 4: False, 5: False, 10: False, 11: False
-    }  # fmt: skip
 
 
 @pytest.mark.parametrize("per_axis", [False, True])

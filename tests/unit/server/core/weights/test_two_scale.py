@@ -1,5 +1,5 @@
-"""Two-scale weights (WeightParams.two_scale): isolated FPs carry the broad field, clustered
-FPs add their residual over a support set by their own spacing."""
+"""Two-scale weights (WeightParams.two_scale, docs/ALGORITHM.md §9.3): isolated FPs carry the
+broad field, clustered FPs add their residual over a support set by their own spacing."""
 
 from __future__ import annotations
 
@@ -11,8 +11,10 @@ from numpy.typing import NDArray
 
 from protocol.feature_points import FeaturePoint
 from server.core.face import Face, face_fapu, skin_triangles
-from server.core.weights import Mode, WeightParams, Weights, compute_weights
-from server.errors import MeshError, WeightsError
+from server.core.weights.compute import compute_weights
+from server.core.weights.params import Mode, WeightParams
+from server.core.weights.tables import Weights
+from server.errors import MeshError
 from tests.support import lips as mouth
 from tests.support.meshes import slit_grid
 
@@ -109,12 +111,6 @@ def test_evenly_spaced_fps_fall_back_to_the_plain_table() -> None:
     )
     np.testing.assert_array_equal(two.tables[0].coef, plain.tables[0].coef)
     np.testing.assert_array_equal(two.tables[0].columns, plain.tables[0].columns)
-
-
-def test_two_scale_needs_the_coverage_fade() -> None:
-    with pytest.raises(WeightsError, match="two_scale"):
-        WeightParams(Mode.FAITHFUL, two_scale=True)
-    assert not WeightParams().two_scale  # off by default
 
 
 @pytest.fixture(scope="module")

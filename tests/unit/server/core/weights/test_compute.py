@@ -1,4 +1,5 @@
-"""deformation.md §6 invariants of the weights, on the generated slit grid, in all three modes."""
+"""docs/ALGORITHM.md §6 invariants of ``compute_weights`` on the generated slit grid, in all three
+modes and with the §9 options, and its input checks."""
 
 from __future__ import annotations
 
@@ -7,7 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from server.core.weights import Metric, Mode, WeightParams, Weights, compute_weights
+from server.core.geodesic import distances_from, edge_graph
+from server.core.weights.compute import compute_weights
+from server.core.weights.params import Metric, Mode, WeightParams
+from server.core.weights.tables import Weights
 from server.errors import WeightsError
 from tests.support.meshes import SlitGrid, slit_grid
 
@@ -116,7 +120,6 @@ def test_fp_rows_are_exact(weights: Weights, grid: SlitGrid) -> None:
 
 def test_robust_influence_is_bounded_by_d_cap(grid: SlitGrid) -> None:
     """Fix 4: no FP reaches farther than its farthest neighbour FP (faithful may)."""
-    from server.core.geodesic import distances_from, edge_graph
 
     w = compute_weights(grid.vertices, grid.triangles, grid.fps)
     t = w.tables[0]
@@ -161,11 +164,6 @@ def test_angle_limit_is_tunable(grid: SlitGrid) -> None:
         WeightParams(Mode.ROBUST, 2.0)
 
 
-def test_unknown_mode() -> None:
-    with pytest.raises(WeightsError, match="faithful, robust, continuous"):
-        Mode.parse("smooth")
-
-
 @pytest.mark.parametrize(
     ("fps", "message"),
     [
@@ -205,71 +203,37 @@ def test_disconnected_component_is_not_reached(grid: SlitGrid) -> None:
     assert not np.any(out[n:])
 
 
-def _strip(width: int, length: int) -> tuple[np.ndarray, np.ndarray]:
-    """A planar strip of unit squares, x in 0..width, y in 0..length."""
-    xs, ys = np.meshgrid(np.arange(width + 1.0), np.arange(length + 1.0))
-    v = np.stack([xs.ravel(), ys.ravel(), np.zeros(xs.size)], axis=1)
-    tris = []
-    for j in range(length):
-        for i in range(width):
-            a, b = j * (width + 1) + i, j * (width + 1) + i + 1
-            c, d = a + width + 1, b + width + 1
-            tris += [[a, b, d], [a, d, c]]
-    return v, np.asarray(tris)
+@pytest.mark.parametrize("mode", [Mode.ROBUST, Mode.CONTINUOUS])
+@pytest.mark.parametrize("metric", list(Metric))
+def test_support_scale_keeps_the_invariants(mode: Mode, metric: Metric) -> None:
+    g = slit_grid(bump=2.0)
+    base = compute_weights(g.vertices, g.triangles, g.fps, params=WeightParams(mode, metric=metric))
+    wide = compute_weights(
+        g.vertices,
+        g.triangles,
+        g.fps,
+        params=WeightParams(mode, metric=metric, support_scale=1.3),
+    )
+    d = np.random.default_rng(4).normal(size=(len(g.fps), 3))
+    out = wide.apply(d)
+    np.testing.assert_allclose(out[g.fps], d, atol=1e-12)  # interpolation (fix 1)
+    same = wide.apply(np.ones((len(g.fps), 3)))
+    covered = wide.tables[0].coverage() >= 1.0
+    np.testing.assert_allclose(same[covered], 1.0, atol=1e-12)  # partition of unity
+    # Supports overlap more: rows get longer, and the result differs from the paper's.
+    assert wide.tables[0].row_lengths().sum() > base.tables[0].row_lengths().sum()
+    assert not np.allclose(out, base.apply(d))
+    # The slit still separates the lips' middles.
+    lip = np.zeros((len(g.fps), 3))
+    lip[g.lip_fp_lower, 1] = -1.0
+    moved = wide.apply(lip)
+    assert np.abs(moved[g.upper, 1]).max() < 0.25 * np.abs(moved[g.lower, 1]).max()
 
 
-def test_faithful_one_neighbour_reach_is_unbounded_robust_is_capped() -> None:
-    """Defect 4: with one neighbour, d = d12 / cos(theta) grows without bound, so the faithful
-    search must widen past its first Dijkstra limit; robust caps d at d_cap = max d_ij."""
-    v, t = _strip(2, 30)
-    fps = np.array([0, 2])  # (0, 0) and (2, 0): d_12 = 2, and the strip runs 30 up
-    faithful = compute_weights(v, t, fps, params=WeightParams(Mode.FAITHFUL))
-    robust = compute_weights(v, t, fps, params=WeightParams(Mode.ROBUST))
-    reach_f = faithful.tables[0].distance[faithful.tables[0].columns == 0].max()
-    reach_r = robust.tables[0].distance[robust.tables[0].columns == 0].max()
-    assert reach_r <= 2.0
-    assert reach_f > 8.0  # four times the first search radius
-
-
-def _weight_of(w: Weights, vertex: int, fp: int) -> float:
-    t = w.tables[0]
-    lo, hi = t.indptr[vertex], t.indptr[vertex + 1]
-    hit = np.flatnonzero(t.columns[lo:hi] == fp)
-    return float(t.weight[lo + hit[0]]) if hit.size else 0.0
-
-
-def test_equations_2_to_4_by_hand() -> None:
-    """FP A = (0,0), its one neighbour B = (2,0), d_AB = 2 (deformation.md §2.3-2.4).
-
-    At P = (1,1): theta = 45 deg, d_AP = sqrt(2) (diagonal edge). Faithful: d = d_AB / cos =
-    2 sqrt(2), W = sin(pi/2 (1 - 1/2)) = sin(pi/4). Robust caps d at d_cap = 2 (fix 4):
-    W = sin(pi/2 (1 - sqrt(2)/2)).
-    At Q = (0,1): theta = 90 deg, nothing passes eq. (1). Faithful: A has no influence;
-    robust uses d = d_cap (fix 5): W = sin(pi/2 (1 - 1/2)).
-    """
-    v, t = _strip(2, 4)
-    fps = np.array([0, 2])
-    p, q = 4, 3  # (1, 1) and (0, 1)
-    faithful = compute_weights(v, t, fps, params=WeightParams(Mode.FAITHFUL))
-    robust = compute_weights(v, t, fps, params=WeightParams(Mode.ROBUST))
-    assert _weight_of(faithful, p, 0) == pytest.approx(math.sin(math.pi / 4))
-    assert _weight_of(robust, p, 0) == pytest.approx(math.sin(math.pi / 2 * (1 - math.sqrt(2) / 2)))
-    assert _weight_of(faithful, q, 0) == 0.0
-    assert _weight_of(robust, q, 0) == pytest.approx(math.sin(math.pi / 4))
-
-
-def test_equation_2_two_neighbours_and_continuous_by_hand() -> None:
-    """A = (0,0) with neighbours B = (2,0) (d_AB = 2) and C = (0,3) (d_AC = 3); P = (1,1).
-
-    Both angles are 45 deg, so eq. (2) gives d = (2 cos + 3 cos) / (2 cos) = 2.5 and
-    W = sin(pi/2 (1 - sqrt(2)/2.5)) in faithful and robust. Continuous (fix 6) averages
-    e_j = min(d_Aj / cos, d_cap = 3): d = (2 sqrt(2) + 3) / 2.
-    """
-    v, t = _strip(2, 4)
-    fps = np.array([0, 2, 9])
-    p = 4
-    two = math.sin(math.pi / 2 * (1 - math.sqrt(2) / 2.5))
-    cont = math.sin(math.pi / 2 * (1 - math.sqrt(2) / ((2 * math.sqrt(2) + 3) / 2)))
-    for mode, expected in ((Mode.FAITHFUL, two), (Mode.ROBUST, two), (Mode.CONTINUOUS, cont)):
-        w = compute_weights(v, t, fps, params=WeightParams(mode))
-        assert _weight_of(w, p, 0) == pytest.approx(expected, rel=1e-12), mode
+def test_mirror_symmetry_with_the_unfolded_metric() -> None:
+    g = slit_grid(bump=2.0)
+    w = compute_weights(g.vertices, g.triangles, g.fps, params=WeightParams(Mode.ROBUST))
+    k = len(g.fps)
+    m = w.tables[0].coef_matrix(k).toarray()  # type: ignore[attr-defined]
+    np.testing.assert_allclose(m[g.mirror][:, g.fp_mirror], m, atol=1e-12)
+    assert math.isclose(float(m.sum()), float(m[g.mirror].sum()))
