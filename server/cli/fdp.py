@@ -59,7 +59,8 @@ def _load_mesh(spec: str) -> Any:
 
 def _check(args: argparse.Namespace) -> int:
     from server.core.fdp.check import Severity, check_fdp, format_table
-    from server.core.fdp.formats import RawFdp, parse_json
+    from server.core.fdp.facecast_json import parse_json
+    from server.core.fdp.raw import RawFdp
     from server.errors import FdpError
 
     mesh = _load_mesh(args.mesh)
@@ -117,7 +118,7 @@ def _import(args: argparse.Namespace) -> int:
 def _apply_point_options(raw: Any, options: list[str]) -> None:
     from protocol.errors import TableError
     from protocol.feature_points import FeaturePoint
-    from server.core.fdp.formats import RawPoint
+    from server.core.fdp.raw import RawPoint
     from server.errors import FdpError
 
     for option in options:

@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from protocol.faps import FAPS, NUM_FAPS, Fapu, Motion
 from protocol.feature_points import FeaturePoint
-from server.core.fdp.formats import FdpLink
+from server.core.fdp.raw import FdpLink
 from server.core.geodesic import unique_int
 from server.core.weights.tables import Weights
 from server.errors import FdpError, WeightsError

@@ -518,7 +518,7 @@ def test_obj_truncated_inside_the_last_face_line_is_refused(tmp_path: Path) -> N
 
 # --- mutation fuzzing of valid files -------------------------------------------------------------
 def _valid_files() -> dict[str, bytes]:
-    from server.core.fdp.formats import FORMAT_ID
+    from server.core.fdp.facecast_json import FORMAT_ID
 
     frames = [
         FapFrame.from_mapping({3: float(10 * i), 19: float(-i), 48: 2000.0}, number=i)

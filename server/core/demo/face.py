@@ -21,7 +21,7 @@ from importlib import resources
 import numpy as np
 from numpy.typing import NDArray
 
-from server.core.fdp.formats import parse_json
+from server.core.fdp.facecast_json import parse_json
 from server.core.fdp.model import Fdp, resolve_fdp
 from server.core.mesh import Mesh
 from server.errors import MeshError

@@ -35,8 +35,9 @@ from numpy.typing import NDArray
 
 from protocol.faps import FAPS, Fapu
 from protocol.feature_points import FeaturePoint
-from server.core.fdp.formats import RawFdp, parse_fdp_file
+from server.core.fdp.formats import parse_fdp_file
 from server.core.fdp.model import Fdp, compute_fapu0, eye_centres, resolve_fdp
+from server.core.fdp.raw import RawFdp
 from server.core.mesh import Mesh
 from server.errors import FdpError
 

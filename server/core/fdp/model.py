@@ -20,16 +20,9 @@ from numpy.typing import NDArray
 
 from protocol.faps import DISTANCE_FAPUS, Fapu
 from protocol.feature_points import FeaturePoint
-from server.core.fdp.formats import (
-    FORMAT_ID,
-    RawFdp,
-    RawPoint,
-    RawRigidPart,
-    check_links,
-    dump_json,
-    parse_fdp_file,
-)
-from server.core.fdp.formats import FdpLink as FdpLink  # re-exported: Fdp.links holds them
+from server.core.fdp.facecast_json import FORMAT_ID, dump_json
+from server.core.fdp.formats import parse_fdp_file
+from server.core.fdp.raw import FdpLink, RawFdp, RawPoint, RawRigidPart, check_links
 from server.core.mesh import Mesh
 from server.errors import FdpError
 
@@ -161,13 +154,54 @@ def resolve_fdp(raw: RawFdp, mesh: Mesh, *, strict: bool = True) -> Fdp:
             f"{src}: made for mesh {raw.mesh!r}, used with {Path(mesh.source).name!r}; "
             "check that the vertex order is the same"
         )
+    points, references = _resolve_points(raw, mesh, strict, warnings)
+    parts = [_resolve_part(rr, mesh, src) for rr in raw.rigid_parts]
+    links = _resolve_links(raw, points, references, strict, warnings)
+    head_pivot: NDArray[np.float64] | None = None
+    if raw.head_pivot is not None:
+        head_pivot = np.asarray(raw.head_pivot, dtype=np.float64)
+    elif HEAD_PIVOT_FP in references:
+        head_pivot = references[HEAD_PIVOT_FP].copy()
+    elif HEAD_PIVOT_FP in points:
+        head_pivot = mesh.vertices[points[HEAD_PIVOT_FP].vertex].copy()
+    fdp = Fdp(
+        points=points,
+        fapu0=dict(raw.fapu0),
+        rigid_parts=parts,
+        head_pivot=head_pivot,
+        viseme_profiles={k: dict(v) for k, v in raw.visemes.items()},
+        expression_profiles={k: dict(v) for k, v in raw.expressions.items()},
+        source=src,
+        reference_points=references,
+        warnings=warnings,
+        mesh_name=raw.mesh,
+        links=links,
+    )
+    if fdp.head_pivot is None:
+        fdp.head_pivot = estimate_head_pivot(fdp, mesh)
+        fdp.head_pivot_estimated = True
+        warnings.append(
+            f"{src}: no head pivot (7.1 / head_pivot) given; estimated at "
+            f"{np.round(fdp.head_pivot, 3).tolist()} (see docs/FDP.md)"
+        )
+    for w in warnings:
+        log.info("%s", w)
+    return fdp
+
+
+def _resolve_points(
+    raw: RawFdp, mesh: Mesh, strict: bool, warnings: list[str]
+) -> tuple[dict[FeaturePoint, FdpPoint], dict[FeaturePoint, NDArray[np.float64]]]:
+    """The points on vertices of ``mesh`` and the (3,) float64 positions kept off it.
+
+    A point given twice or sharing a vertex with an earlier one is an error (``strict``) or is
+    dropped with a warning appended to ``warnings``."""
+    src = raw.source
     points: dict[FeaturePoint, FdpPoint] = {}
     references: dict[FeaturePoint, NDArray[np.float64]] = {}
     owner: dict[int, FeaturePoint] = {}
-    n = mesh.vertex_count
-    used = np.zeros(n, dtype=bool)
+    used = np.zeros(mesh.vertex_count, dtype=bool)
     used[mesh.faces.ravel()] = True
-
     for rp in raw.points:
         if rp.fp in points or rp.fp in references:
             problem = f"{src}: {rp.item}: feature point {rp.fp} is given twice"
@@ -201,43 +235,7 @@ def resolve_fdp(raw: RawFdp, mesh: Mesh, *, strict: bool = True) -> Fdp:
             snapped_distance=dist,
             given_position=None if rp.position is None else np.asarray(rp.position, np.float64),
         )
-
-    parts = [_resolve_part(rr, mesh, src) for rr in raw.rigid_parts]
-    links = _resolve_links(raw, points, references, strict, warnings)
-
-    head_pivot: NDArray[np.float64] | None = None
-    estimated = False
-    if raw.head_pivot is not None:
-        head_pivot = np.asarray(raw.head_pivot, dtype=np.float64)
-    elif HEAD_PIVOT_FP in references:
-        head_pivot = references[HEAD_PIVOT_FP].copy()
-    elif HEAD_PIVOT_FP in points:
-        head_pivot = mesh.vertices[points[HEAD_PIVOT_FP].vertex].copy()
-    fdp = Fdp(
-        points=points,
-        fapu0=dict(raw.fapu0),
-        rigid_parts=parts,
-        head_pivot=head_pivot,
-        viseme_profiles={k: dict(v) for k, v in raw.visemes.items()},
-        expression_profiles={k: dict(v) for k, v in raw.expressions.items()},
-        source=src,
-        reference_points=references,
-        warnings=warnings,
-        mesh_name=raw.mesh,
-        links=links,
-    )
-    if fdp.head_pivot is None:
-        fdp.head_pivot = estimate_head_pivot(fdp, mesh)
-        fdp.head_pivot_estimated = True
-        estimated = True
-    if estimated:
-        warnings.append(
-            f"{src}: no head pivot (7.1 / head_pivot) given; estimated at "
-            f"{np.round(fdp.head_pivot, 3).tolist()} (see docs/FDP.md)"
-        )
-    for w in warnings:
-        log.info("%s", w)
-    return fdp
+    return points, references
 
 
 def _resolve_links(

@@ -13,8 +13,9 @@ import pytest
 from server.cli import fdp as cli_fdp
 from server.core.demo import face as demo
 from server.core.fdp.check import Finding, Severity, check_fdp, format_table
-from server.core.fdp.formats import RawFdp, parse_json
+from server.core.fdp.facecast_json import parse_json
 from server.core.fdp.model import load_fdp
+from server.core.fdp.raw import RawFdp
 from server.core.mesh import Mesh, load_mesh
 
 

@@ -19,8 +19,11 @@ from numpy.typing import NDArray
 from protocol.faps import FAPS, Fapu
 from protocol.feature_points import FeaturePoint
 from server.core.face import Face
-from server.core.fdp.formats import FdpLink, dump_json, parse_greta, parse_json, parse_xface
+from server.core.fdp.facecast_json import dump_json, parse_json
+from server.core.fdp.greta import parse_greta
 from server.core.fdp.model import Fdp, FdpPoint, detach_far_points, fdp_to_json, resolve_fdp
+from server.core.fdp.raw import FdpLink
+from server.core.fdp.xface import parse_xface
 from server.core.mesh import Mesh
 from server.core.operator import fap_matrix
 from server.errors import FdpError, MeshError, WeightsError

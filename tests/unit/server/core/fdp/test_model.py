@@ -12,7 +12,7 @@ import pytest
 
 from protocol.faps import Fapu
 from protocol.feature_points import FeaturePoint, fp
-from server.core.fdp.formats import parse_json
+from server.core.fdp.facecast_json import parse_json
 from server.core.fdp.model import (
     compute_fapu0,
     detach_far_points,

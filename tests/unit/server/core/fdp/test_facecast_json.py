@@ -1,5 +1,5 @@
-"""Malformed FDP files get an FdpError naming the file and the line or item (JSON nesting and
-number limits, Xface indices, old-Greta group counts)."""
+"""Malformed facecast-fdp/1 JSON gets an FdpError naming the file (nesting depth, number limits,
+profile ids)."""
 
 from __future__ import annotations
 
@@ -35,24 +35,4 @@ def test_profile_id_with_a_non_ascii_digit_is_an_fdp_error(tmp_path: Path) -> No
     # "²".isdigit() is True but int("²") raises ValueError
     path = _fdp(tmp_path, "p.json", '{"format": "facecast-fdp/1", "visemes": {"\u00b2": {}}}')
     with pytest.raises(FdpError, match="visemes"):
-        parse_fdp_file(path)
-
-
-def test_xface_indices_that_are_not_integers_name_the_item(tmp_path: Path) -> None:
-    path = _fdp(
-        tmp_path,
-        "a.fdp",
-        '<xfdp><fdp name="2.1" index="3" affects="face"><indices>1 2 x</indices></fdp></xfdp>',
-    )
-    with pytest.raises(FdpError) as info:
-        parse_fdp_file(path)
-    message = str(info.value)
-    assert str(path) in message
-    assert "<fdp name='2.1'> #1 <indices>" in message
-    assert "not integers" in message
-
-
-def test_greta_group_count_beyond_the_conversion_limit_is_an_fdp_error(tmp_path: Path) -> None:
-    path = _fdp(tmp_path, "g_FDPs.txt", f"#START\nGROUP 2 {'9' * 5000}\nEND\n")
-    with pytest.raises(FdpError, match=":2: expected 'GROUP"):
         parse_fdp_file(path)
