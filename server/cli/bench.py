@@ -25,7 +25,7 @@ BENCH_MODULES: tuple[tuple[str, str], ...] = (
     ("codec", "server.bench.codec"),
     ("messages", "server.bench.messages"),
     ("fidelity", "server.bench.fidelity"),
-    ("fanout", "server.bench.fanout"),
+    ("fanout", "server.bench.fanout.bench"),
     ("upload", "server.bench.upload"),
 )
 

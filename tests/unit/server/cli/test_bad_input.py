@@ -183,21 +183,23 @@ def test_bench_fidelity_outputs_never_overwrite_the_track(
     ],
 )
 def test_bench_fanout_checks_its_arguments(argv: list[str], expected: str) -> None:
-    from server.bench import fanout as bench_fanout
+    from server.bench.fanout.bench import register_bench
+    from server.bench.fanout.plan import check_args
 
-    args = _parse(bench_fanout.register_bench, ["fanout", "--quick", *argv])
+    args = _parse(register_bench, ["fanout", "--quick", *argv])
     with pytest.raises(BenchError) as caught:
-        bench_fanout.check_args(args)
+        check_args(args)
     assert str(caught.value) == expected
 
 
 def test_bench_fanout_plan_keeps_given_values() -> None:
-    from server.bench import fanout as bench_fanout
+    from server.bench.fanout.bench import register_bench
+    from server.bench.fanout.plan import FULL_SESSIONS, Plan, check_args
 
-    args = _parse(bench_fanout.register_bench, ["fanout", "--quick"])
-    assert bench_fanout.check_args(args) == bench_fanout.Plan((100, 300), (4, 8), 3.0)
-    args = _parse(bench_fanout.register_bench, ["fanout", "--seconds", "0.5", "--steps", "7"])
-    assert bench_fanout.check_args(args) == bench_fanout.Plan((7,), bench_fanout.FULL_SESSIONS, 0.5)
+    args = _parse(register_bench, ["fanout", "--quick"])
+    assert check_args(args) == Plan((100, 300), (4, 8), 3.0)
+    args = _parse(register_bench, ["fanout", "--seconds", "0.5", "--steps", "7"])
+    assert check_args(args) == Plan((7,), FULL_SESSIONS, 0.5)
 
 
 def test_bench_fanout_cli_fails_before_starting_anything(

@@ -508,10 +508,33 @@ async def _main(
 ) -> dict[str, Any]:
     loop = asyncio.get_running_loop()
     shared = Shared(window=window)
-    started = loop.time()
-    deadline = started + min(cfg.max_seconds, MAX_SECONDS)
+    deadline = loop.time() + min(cfg.max_seconds, MAX_SECONDS)
     late: list[float] = []
+    sources, pacers = await _start_sources(cfg, shared, deadline, late)
+    viewers, connecting = await _start_viewers(cfg, shared, stop, deadline)
+    armed_at, cpu_window, cpu_max = await _watch(cfg, out, window, stop, deadline, viewers, sources)
+    for pacer in pacers:
+        pacer.cancel()
+    for pending in list(connecting):
+        pending.cancel()
+    await asyncio.gather(*pacers, *connecting, return_exceptions=True)
+    shared.stopping = True
+    for conn in [*viewers, *sources]:
+        conn.close()
+    await asyncio.sleep(0.05)  # let the close frames go out
+    return _result(cfg, viewers, sources, shared, late, (float(window[0]), float(window[1]))) | {
+        "armed_at": armed_at,
+        "cpu_pct": cpu_window,
+        "cpu_max_pct": max(cpu_max, cpu_window),
+    }
 
+
+async def _start_sources(
+    cfg: WorkerConfig, shared: Shared, deadline: float, late: list[float]
+) -> tuple[list[Source], list[asyncio.Task[None]]]:
+    """Connect the sources, wait for their welcomes, and start pacing each (late ticks go to
+    ``late``): (the connected sources, their pacing tasks)."""
+    loop = asyncio.get_running_loop()
     sources: list[Source] = []
     pacers: list[asyncio.Task[None]] = []
     for session in cfg.sources:
@@ -530,7 +553,15 @@ async def _main(
             pacers.append(
                 asyncio.create_task(_pace(src, cfg.frames, cfg.fps, t + offset, deadline, late))
             )
+    return sources, pacers
 
+
+async def _start_viewers(
+    cfg: WorkerConfig, shared: Shared, stop: EventLike, deadline: float
+) -> tuple[list[Viewer], set[asyncio.Task[bool]]]:
+    """Start connecting the viewers at ``cfg.connect_rate`` per second: (every viewer, the
+    connections still being made)."""
+    loop = asyncio.get_running_loop()
     viewers: list[Viewer] = []
     connecting: set[asyncio.Task[bool]] = set()
     next_at = loop.time()
@@ -546,7 +577,22 @@ async def _main(
         delay = next_at - loop.time()
         if delay > 0:
             await asyncio.sleep(delay)
+    return viewers, connecting
 
+
+async def _watch(
+    cfg: WorkerConfig,
+    out: QueueLike,
+    window: WindowLike,
+    stop: EventLike,
+    deadline: float,
+    viewers: Sequence[Viewer],
+    sources: Sequence[Source],
+) -> tuple[float | None, float, float]:
+    """Report progress every ``PROGRESS_PERIOD`` s until ``stop`` or the deadline, timing this
+    process's CPU over the window: (when the window was first seen, Unix s; CPU % over the
+    window; the highest CPU % of one period inside it)."""
+    loop = asyncio.get_running_loop()
     cpu_t0: float | None = None
     cpu_t1: float | None = None
     wall_t0 = wall_t1 = 0.0
@@ -570,36 +616,26 @@ async def _main(
         if cpu_t0 is not None and cpu_t1 is None:
             cpu_max = max(cpu_max, cpu_pct)
         with contextlib.suppress(Exception):
-            out.put(
-                {
-                    "kind": "progress",
-                    "worker": cfg.worker,
-                    "connected": sum(1 for v in viewers if v.open and not v.closed),
-                    "streaming": sum(1 for v in viewers if v.streaming and not v.closed),
-                    "sources": sum(1 for s in sources if s.welcomed.done() and not s.closed),
-                    "cpu": cpu_pct,
-                },
-                timeout=1.0,
-            )
+            out.put(_progress(cfg, viewers, sources, cpu_pct), timeout=1.0)
         await asyncio.sleep(PROGRESS_PERIOD)
     if cpu_t0 is not None and cpu_t1 is None:
         cpu_t1, wall_t1 = time.process_time(), time.time()
-    for pacer in pacers:
-        pacer.cancel()
-    for pending in list(connecting):
-        pending.cancel()
-    await asyncio.gather(*pacers, *connecting, return_exceptions=True)
-    shared.stopping = True
-    for conn in [*viewers, *sources]:
-        conn.close()
-    await asyncio.sleep(0.05)  # let the close frames go out
     cpu_window = 0.0
     if cpu_t0 is not None and cpu_t1 is not None and wall_t1 > wall_t0:
         cpu_window = 100.0 * (cpu_t1 - cpu_t0) / (wall_t1 - wall_t0)
-    return _result(cfg, viewers, sources, shared, late, (float(window[0]), float(window[1]))) | {
-        "armed_at": armed_at,
-        "cpu_pct": cpu_window,
-        "cpu_max_pct": max(cpu_max, cpu_window),
+    return armed_at, cpu_window, cpu_max
+
+
+def _progress(
+    cfg: WorkerConfig, viewers: Sequence[Viewer], sources: Sequence[Source], cpu_pct: float
+) -> dict[str, Any]:
+    return {
+        "kind": "progress",
+        "worker": cfg.worker,
+        "connected": sum(1 for v in viewers if v.open and not v.closed),
+        "streaming": sum(1 for v in viewers if v.streaming and not v.closed),
+        "sources": sum(1 for s in sources if s.welcomed.done() and not s.closed),
+        "cpu": cpu_pct,
     }
 
 

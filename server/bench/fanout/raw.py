@@ -29,7 +29,7 @@ from websockets.asyncio.server import ServerConnection, broadcast, serve
 from websockets.exceptions import ConnectionClosed
 from websockets.typing import Subprotocol
 
-from server.bench.fanout_worker import SUBPROTOCOL
+from server.bench.fanout.worker import SUBPROTOCOL
 
 MAX_SECONDS = 1800.0
 Handler = Callable[[ServerConnection], Awaitable[None]]
