@@ -26,7 +26,7 @@ BENCH_MODULES: tuple[tuple[str, str], ...] = (
     ("messages", "server.bench.messages"),
     ("fidelity", "server.bench.fidelity"),
     ("fanout", "server.bench.fanout.bench"),
-    ("upload", "server.bench.upload"),
+    ("upload", "server.bench.upload.bench"),
 )
 
 

@@ -12,8 +12,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from server.bench import upload as bench_upload
-from server.bench.upload import BigFace, big_face, ratios, summarise
+from server.bench.upload import bench as bench_upload
+from server.bench.upload.bench import ratios, summarise
+from server.bench.upload.rounds import NUDGE, BigFace, _gaps, big_face
+from server.bench.upload.servers import BenchServer
 from server.cli import bench as cli_bench
 from server.core.mesh import load_mesh
 
@@ -125,12 +127,12 @@ def test_every_upload_is_a_new_mesh_of_the_same_face(tmp_path: Path) -> None:
     assert a.faces.shape == (face.triangles, 3)
     np.testing.assert_array_equal(a.faces, b.faces)
     np.testing.assert_array_equal(a.vertices[1:], b.vertices[1:])
-    assert b.vertices[0, 0] - a.vertices[0, 0] == pytest.approx(bench_upload.NUDGE, rel=1e-3)
+    assert b.vertices[0, 0] - a.vertices[0, 0] == pytest.approx(NUDGE, rel=1e-3)
 
 
 def test_gaps_summary_and_ratios() -> None:
     frames = [0.0, 0.033, 0.066, 0.2, 0.233, 1.0]
-    gaps = bench_upload._gaps(frames, 0.05, 0.3)
+    gaps = _gaps(frames, 0.05, 0.3)
     assert gaps == pytest.approx([0.033, 0.134, 0.033])
 
     def row(lag: float, gap: float, ready: float | None) -> dict[str, Any]:
@@ -156,17 +158,17 @@ def test_gaps_summary_and_ratios() -> None:
 
 
 def test_every_server_stops_when_the_run_fails(monkeypatch: pytest.MonkeyPatch) -> None:
-    started: list[bench_upload.BenchServer] = []
-    start = bench_upload.BenchServer.start
+    started: list[BenchServer] = []
+    start = BenchServer.start
 
-    def recording_start(self: bench_upload.BenchServer, timeout: float = 60.0) -> None:
+    def recording_start(self: BenchServer, timeout: float = 60.0) -> None:
         started.append(self)
         start(self, timeout)
 
     async def failing_round(*args: Any, **kwargs: Any) -> dict[str, Any]:
         raise RuntimeError("the viewer fell over")
 
-    monkeypatch.setattr(bench_upload.BenchServer, "start", recording_start)
+    monkeypatch.setattr(BenchServer, "start", recording_start)
     monkeypatch.setattr(bench_upload, "upload_round", failing_round)
     with pytest.raises(RuntimeError, match="the viewer fell over"):
         bench_upload.run(_parse(["bench", "upload", "--vertices", "600"]))
