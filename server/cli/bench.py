@@ -24,7 +24,7 @@ BENCH_MODULES: tuple[tuple[str, str], ...] = (
     ("deform", "server.bench.deform"),
     ("codec", "server.bench.codec"),
     ("messages", "server.bench.messages"),
-    ("fidelity", "server.bench.fidelity"),
+    ("fidelity", "server.bench.fidelity.bench"),
     ("fanout", "server.bench.fanout.bench"),
     ("upload", "server.bench.upload.bench"),
 )

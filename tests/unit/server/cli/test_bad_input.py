@@ -138,17 +138,17 @@ def test_bench_fidelity_refuses_a_fit_track_without_frames(
 def test_bench_fidelity_plot_path_is_the_file_really_written(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from server.bench import fidelity as bf
+    from server.bench.fidelity.bench import _plot, plot_path
 
-    assert bf.plot_path(tmp_path / "chart") == tmp_path / "chart.png"
-    assert bf.plot_path(tmp_path / "chart.svg") == tmp_path / "chart.svg"
+    assert plot_path(tmp_path / "chart") == tmp_path / "chart.png"
+    assert plot_path(tmp_path / "chart.svg") == tmp_path / "chart.svg"
     with pytest.raises(BenchError, match="is a directory"):
-        bf.plot_path(tmp_path)
+        plot_path(tmp_path)
     with pytest.raises(BenchError, match=r"'\.foo' is not an image format"):
-        bf.plot_path(tmp_path / "chart.foo")
+        plot_path(tmp_path / "chart.foo")
     rows = [{"deformer": "none", "mean_ipd": 0.1, "p95_ipd": 0.2}]
-    out = bf.plot_path(tmp_path / "chart")
-    bf._plot(rows, out)
+    out = plot_path(tmp_path / "chart")
+    _plot(rows, out)
     assert out.is_file()
     assert f"wrote {out}" in capsys.readouterr().err
 
