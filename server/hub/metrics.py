@@ -32,7 +32,14 @@ class Metrics:
         """Seconds a rendered body is served again (the ``metrics_cache`` setting)."""
         self._scraped: tuple[float, bytes] | None = None
         self._scrape_lock = asyncio.Lock()
-        r = self.registry = CollectorRegistry(auto_describe=True)
+        self.registry = CollectorRegistry(auto_describe=True)
+        # Registration order is the order of the exposition.
+        self._register_session_metrics(self.registry)
+        self._register_work_metrics(self.registry)
+        self._register_backend_metrics(self.registry)
+
+    def _register_session_metrics(self, r: CollectorRegistry) -> None:
+        """Frames in and out, drops, rates and connections, per session."""
         self.frames_in = Counter(
             "facecast_frames_in", "FAP frames accepted from sources", ["session"], registry=r
         )
@@ -70,6 +77,9 @@ class Metrics:
         )
         self.viewers = Gauge("facecast_viewers", "connected viewers", ["session"], registry=r)
         self.sources = Gauge("facecast_sources", "connected sources", ["session"], registry=r)
+
+    def _register_work_metrics(self, r: CollectorRegistry) -> None:
+        """Time per frame (deform, encode, latency), closes, loop lag and recorded frames."""
         self.deform_seconds = Histogram(
             "facecast_deform_seconds",
             "time to deform one frame for one face",
@@ -109,6 +119,8 @@ class Metrics:
             "facecast_recorded_frames", "frames written to recordings", ["session"], registry=r
         )
 
+    def _register_backend_metrics(self, r: CollectorRegistry) -> None:
+        """The Redis backend of a scaled-out deployment."""
         self.redis_up = Gauge(
             "facecast_redis_up",
             "1 while the Redis backend is reachable, 0 while it is not (always 0 without --redis)",
