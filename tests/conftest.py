@@ -28,7 +28,8 @@ def no_standby_weights_process() -> Iterator[None]:
 
 @pytest.fixture(scope="session")
 def realdata() -> Path:
-    """``../shared/realdata``; the test is skipped (with the reason) when it is absent."""
+    """The read-only reference data folder (``REALDATA``; ``FACECAST_SHARED`` moves it); the test
+    is skipped (with the reason) when it is absent."""
     if not REALDATA.is_dir():
         pytest.skip(f"reference data folder {REALDATA} is absent (set FACECAST_SHARED)")
     return REALDATA
@@ -36,7 +37,7 @@ def realdata() -> Path:
 
 @pytest.fixture(scope="session")
 def spec_dir() -> Path:
-    """``../shared/spec``; skipped when absent."""
+    """The read-only reference spec tables (``SPEC``); skipped when absent."""
     if not SPEC.is_dir():
         pytest.skip(f"spec folder {SPEC} is absent (set FACECAST_SHARED)")
     return SPEC

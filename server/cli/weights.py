@@ -5,7 +5,8 @@ stderr, stores the result in the weights cache (so ``serve`` starts instantly) a
 FILE, and prints a JSON summary with per-stage timings. ``MESH`` may be ``demo``.
 
 ``morph GENERIC --fdp F --target TARGET_FDP --out NEW.obj``: reshapes a generic face so its
-feature points land on the target's positions (paper §3.1) and writes the new neutral mesh.
+feature points land on the target's positions (docs/ALGORITHM.md §8, the paper's §3.1) and
+writes the new neutral mesh.
 """
 
 from __future__ import annotations
@@ -27,8 +28,12 @@ def register(subparsers: Any) -> None:
     w = subparsers.add_parser("weights", help="compute and cache a face's deformation weights")
     w.add_argument("mesh", help=f"mesh file (OBJ/PLY/GLB/glTF/STL) or {DEMO!r}")
     w.add_argument("--fdp", help="FDP file (facecast-fdp/1 JSON, Xface, Greta); demo: optional")
-    w.add_argument("--mode", choices=MODES, default="robust", help="deformation.md §5 fixes")
-    w.add_argument("--angle-limit", type=float, default=None, help="eq. (1) limit, degrees")
+    w.add_argument(
+        "--mode", choices=MODES, default="robust", help="the fixes applied (docs/ALGORITHM.md §5)"
+    )
+    w.add_argument(
+        "--angle-limit", type=float, default=None, help="eq. (1) limit, degrees (ALGORITHM.md §2.2)"
+    )
     w.add_argument("--out", help="also write the weights to this .npz file")
     w.add_argument(
         "--cache-dir", help="weights cache (default $FACECAST_CACHE_DIR or ./.facecast-cache)"

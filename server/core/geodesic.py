@@ -1,7 +1,7 @@
 """Surface distances on a triangle mesh: the edge graph, geodesic Voronoi regions, FP neighbours.
 
 "Surface distance" is the paper's: the sum of neutral-pose edge lengths along the shortest
-edge path (deformation.md §1). Holes (mouth, eyes) matter only through connectivity, which is
+edge path (docs/ALGORITHM.md §1). Holes (mouth, eyes) matter only through connectivity, which is
 why everything here works on the edge graph and never on Euclidean distance.
 
 Shapes: vertices (V, 3) float64 mesh units; triangles (F, 3) int; sources (K,) vertex indices.
@@ -231,7 +231,7 @@ class Voronoi:
     Attributes:
         distance: (V,) float64 distance to the nearest source (``inf`` if unreachable).
         region: (V,) int64 position in ``sources`` of the owning source, -1 if unreachable.
-            Ties are broken by (distance, source position), as deformation.md §2.1 fixes.
+            Ties are broken by (distance, source position), as docs/ALGORITHM.md §2.1 fixes.
         owners: (V, ceil(S / 64)) uint64 bitset of *every* nearest source (all the tied
             ones). Neighbour detection uses it, so that a tie on a mirror plane does not make
             the left FP a neighbour while its mirror image is not.

@@ -5,7 +5,7 @@ defines one low-level FAP profile for each (:data:`VISEME_PROFILES`, :data:`EXPR
 FAP number -> value in FAP units) and lets each face override any of them through
 ``Fdp.viseme_profiles`` / ``Fdp.expression_profiles`` (an override replaces the whole profile).
 
-Blending follows the standard (mpeg4.md §5):
+Blending follows the standard (docs/ALGORITHM.md §10.4):
 
 * viseme: ``profile[select1] * (blend/63) + profile[select2] * (1 - blend/63)``;
 * expression: ``profile[select1] * (intensity1/63) + profile[select2] * (intensity2/63)``;

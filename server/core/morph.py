@@ -1,4 +1,4 @@
-"""Morph a generic face onto a specific person's feature points (paper §3.1, deformation.md §8).
+"""Morph a generic face onto a specific person's feature points (docs/ALGORITHM.md §8).
 
 The deformation that animates a face also reshapes it: align the target's FP positions to the
 generic face with a similarity transform (scale, rotation, translation; least squares), set

@@ -1,6 +1,6 @@
 """The per-frame map from a 68-FAP vector to (V, 3) vertex deltas, and its compiled kernel.
 
-A frame is two linear steps (deformation.md §3):
+A frame is two linear steps (docs/ALGORITHM.md §3):
 
     fp_disp (3K,)  = A (3K x 68) . clamp(fap_values)   FAPU folded into A; row 3k + axis
     delta_P (3,)   = sum_p  w[P, p] * fp_disp[idx[P, p]] (per axis)
@@ -44,11 +44,12 @@ def fap_matrix(
     along ``sign x axis`` by ``value x fapu[unit]`` (``fapu`` holds FAPU0/1024 per unit).
     FAPs whose FP is not on this face, rotations, and pupil scaling get zero columns.
 
-    ``masks`` (K, 3) bool: an FP is a control point only along its masked axes (§4), so its
-    rows on the other axes are zero. ``links`` (follower -> :class:`FdpLink`): then
-    ``row(follower, a) += factor[a] x row(leader, a)``, where the leader's rows are what its
-    own FAPs and mask give it (one level: links never feed each other). Both points must be in
-    ``feature_points`` (FdpError otherwise; :class:`~server.core.fdp.model.Fdp` guarantees it).
+    ``masks`` (K, 3) bool: an FP is a control point only along its masked axes
+    (docs/ALGORITHM.md §4), so its rows on the other axes are zero. ``links`` (follower ->
+    :class:`FdpLink`): then ``row(follower, a) += factor[a] x row(leader, a)``, where the
+    leader's rows are what its own FAPs and mask give it (one level: links never feed each
+    other). Both points must be in ``feature_points`` (FdpError otherwise;
+    :class:`~server.core.fdp.model.Fdp` guarantees it).
     """
     pos = {fp: k for k, fp in enumerate(feature_points)}
     a = np.zeros((3 * len(feature_points), NUM_FAPS))
@@ -365,8 +366,8 @@ class DeformOperator:
         self.weights = weights
         self.feature_points = tuple(feature_points)
         self.vertex_count = weights.vertex_count
-        # An FP that is not a control point on an axis is an ordinary vertex there (§4):
-        # FAPs cannot move it along that axis, neither directly nor through a link.
+        # An FP that is not a control point on an axis is an ordinary vertex there
+        # (docs/ALGORITHM.md §4): FAPs cannot move it along that axis, directly or through a link.
         a = fap_matrix(self.feature_points, fapu, links=links, masks=weights.masks)
         self.fap_matrix: NDArray[np.float32] = np.ascontiguousarray(a, dtype=np.float32)
         self._fap_matrix64 = a

@@ -1,7 +1,7 @@
 """Rigid motion: head rotation about the top of the spine and eyeball rotations about pivots.
 
-Composition (mpeg4.md §4 leaves the order open; this is facecast's choice, also what the
-compact operator tells viewers):
+Composition (docs/ALGORITHM.md §10.3: no source gives the order; this is facecast's choice,
+also what the compact operator tells viewers):
 
 * head: ``R_head = R_yaw @ R_pitch @ R_roll`` (roll applied first), about the head pivot
   (``Fdp.head_pivot``, else FP 7.1), after the local deformation:

@@ -1,4 +1,4 @@
-"""Hypothesis: deformation.md §6 invariants hold on any slit grid, any FP set, in every mode."""
+"""Hypothesis: docs/ALGORITHM.md §6 invariants hold on any slit grid, any FP set, in every mode."""
 
 from __future__ import annotations
 

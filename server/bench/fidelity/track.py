@@ -74,7 +74,7 @@ _TRACK_LAYOUT = (
 
 
 def load_mediapipe_track(path: Path) -> Track:
-    """Read the ``.npz`` layout of MediaPipe FaceMesh tracks (see the realdata README).
+    """Read the ``.npz`` layout of MediaPipe FaceMesh tracks (``_TRACK_LAYOUT``).
 
     Raises :class:`~server.errors.BenchError` naming the file and what is wrong with it.
     """

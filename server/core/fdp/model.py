@@ -4,7 +4,7 @@
 (chosen by content, see :mod:`server.core.fdp.formats`) and resolves it against a :class:`Mesh`:
 vertex ranges are checked, positions are snapped to the nearest vertex (the distance is kept),
 and no two feature points may share a vertex. :func:`compute_fapu0` measures the FAPU0 distances
-on the neutral face (mpeg4.md §2); values given in the file win.
+on the neutral face (docs/ALGORITHM.md §10.2); values given in the file win.
 
 Axes: +x the face's own left, +y up, +z out of the face; all lengths in mesh units.
 """
@@ -391,7 +391,8 @@ def eye_centres(
 def compute_fapu0(
     fdp: Fdp, vertices: NDArray[np.float64], *, partial: bool = False
 ) -> dict[Fapu, float]:
-    """FAPU0 distances (mesh units) of the neutral face ``vertices`` (V, 3), mpeg4.md §2.
+    """FAPU0 distances (mesh units) of the neutral face ``vertices`` (V, 3) (docs/ALGORITHM.md
+    §10.2).
 
     * IRISD0 = 3.1.y - 3.3.y, averaged with 3.2.y - 3.4.y when both eyes are given;
     * ES0 = 3.5.x - 3.6.x (pupils; substitutes: eye-corner midpoints, then eyelid midpoints);

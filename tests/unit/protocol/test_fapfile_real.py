@@ -1,4 +1,5 @@
-"""Every real ``.fap`` file in ``shared/realdata/fap`` reads with the numbers checked by hand.
+"""Every real ``.fap`` file of the reference data (``realdata/fap``) reads with the numbers checked
+by hand.
 
 The expected counts were checked against the files with grep/awk (mask lines counted, masked
 FAPs unioned over all frames), independently of the reader.

@@ -1,4 +1,5 @@
-"""The MPEG-4 tables in protocol/ checked against the facts in ../shared/spec/."""
+"""The MPEG-4 tables in protocol/ checked against the reference spec tables (the ``spec_dir``
+fixture)."""
 
 from __future__ import annotations
 

@@ -47,7 +47,7 @@ def _weight_of(w: Weights, vertex: int, fp: int) -> float:
 
 
 def test_equations_2_to_4_by_hand() -> None:
-    """FP A = (0,0), its one neighbour B = (2,0), d_AB = 2 (deformation.md §2.3-2.4).
+    """FP A = (0,0), its one neighbour B = (2,0), d_AB = 2 (docs/ALGORITHM.md §2.3-§2.4).
 
     At P = (1,1): theta = 45 deg, d_AP = sqrt(2) (diagonal edge). Faithful: d = d_AB / cos =
     2 sqrt(2), W = sin(pi/2 (1 - 1/2)) = sin(pi/4). Robust caps d at d_cap = 2 (fix 4):
