@@ -1,8 +1,9 @@
 """``facecast bench codec``: bytes per frame and encode/decode cost of every delta codec.
 
 The deltas are real animation: the demo face deformed by every frame of the ``.fap`` files in
-``--fap-dir`` (default ``../shared/realdata/fap``, relative to the working directory). Codecs
-measured side by side, on the same frames:
+``--fap-dir``, any folder of them (``--help`` shows the default, a reference-data folder beside
+the working directory; ``--synthetic`` needs none). Codecs measured side by side, on the same
+frames:
 
 * ``f32``, ``q16``, ``q16z`` (protocol v1: zlib-wrapped deflate, level 1, of the q16 bytes
   in byte planes — every low byte, then every high byte);
