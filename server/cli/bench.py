@@ -24,9 +24,9 @@ BENCH_MODULES: tuple[tuple[str, str], ...] = (
     ("deform", "server.bench.deform"),
     ("codec", "server.bench.codec"),
     ("messages", "server.bench.messages"),
-    ("fidelity", "server.bench.fidelity"),
-    ("fanout", "server.bench.fanout"),
-    ("upload", "server.bench.upload"),
+    ("fidelity", "server.bench.fidelity.bench"),
+    ("fanout", "server.bench.fanout.bench"),
+    ("upload", "server.bench.upload.bench"),
 )
 
 

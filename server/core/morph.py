@@ -1,4 +1,4 @@
-"""Morph a generic face onto a specific person's feature points (paper §3.1, deformation.md §8).
+"""Morph a generic face onto a specific person's feature points (docs/ALGORITHM.md §8).
 
 The deformation that animates a face also reshapes it: align the target's FP positions to the
 generic face with a similarity transform (scale, rotation, translation; least squares), set
@@ -23,7 +23,8 @@ from protocol.feature_points import FeaturePoint
 from server.core.face import skin_triangles
 from server.core.fdp.model import Fdp
 from server.core.mesh import Mesh
-from server.core.weights import Mode, WeightParams, compute_weights
+from server.core.weights.compute import compute_weights
+from server.core.weights.params import Mode, WeightParams
 from server.errors import FdpError
 
 

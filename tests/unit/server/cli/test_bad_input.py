@@ -138,17 +138,17 @@ def test_bench_fidelity_refuses_a_fit_track_without_frames(
 def test_bench_fidelity_plot_path_is_the_file_really_written(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from server.bench import fidelity as bf
+    from server.bench.fidelity.bench import _plot, plot_path
 
-    assert bf.plot_path(tmp_path / "chart") == tmp_path / "chart.png"
-    assert bf.plot_path(tmp_path / "chart.svg") == tmp_path / "chart.svg"
+    assert plot_path(tmp_path / "chart") == tmp_path / "chart.png"
+    assert plot_path(tmp_path / "chart.svg") == tmp_path / "chart.svg"
     with pytest.raises(BenchError, match="is a directory"):
-        bf.plot_path(tmp_path)
+        plot_path(tmp_path)
     with pytest.raises(BenchError, match=r"'\.foo' is not an image format"):
-        bf.plot_path(tmp_path / "chart.foo")
+        plot_path(tmp_path / "chart.foo")
     rows = [{"deformer": "none", "mean_ipd": 0.1, "p95_ipd": 0.2}]
-    out = bf.plot_path(tmp_path / "chart")
-    bf._plot(rows, out)
+    out = plot_path(tmp_path / "chart")
+    _plot(rows, out)
     assert out.is_file()
     assert f"wrote {out}" in capsys.readouterr().err
 
@@ -183,21 +183,23 @@ def test_bench_fidelity_outputs_never_overwrite_the_track(
     ],
 )
 def test_bench_fanout_checks_its_arguments(argv: list[str], expected: str) -> None:
-    from server.bench import fanout as bench_fanout
+    from server.bench.fanout.bench import register_bench
+    from server.bench.fanout.plan import check_args
 
-    args = _parse(bench_fanout.register_bench, ["fanout", "--quick", *argv])
+    args = _parse(register_bench, ["fanout", "--quick", *argv])
     with pytest.raises(BenchError) as caught:
-        bench_fanout.check_args(args)
+        check_args(args)
     assert str(caught.value) == expected
 
 
 def test_bench_fanout_plan_keeps_given_values() -> None:
-    from server.bench import fanout as bench_fanout
+    from server.bench.fanout.bench import register_bench
+    from server.bench.fanout.plan import FULL_SESSIONS, Plan, check_args
 
-    args = _parse(bench_fanout.register_bench, ["fanout", "--quick"])
-    assert bench_fanout.check_args(args) == bench_fanout.Plan((100, 300), (4, 8), 3.0)
-    args = _parse(bench_fanout.register_bench, ["fanout", "--seconds", "0.5", "--steps", "7"])
-    assert bench_fanout.check_args(args) == bench_fanout.Plan((7,), bench_fanout.FULL_SESSIONS, 0.5)
+    args = _parse(register_bench, ["fanout", "--quick"])
+    assert check_args(args) == Plan((100, 300), (4, 8), 3.0)
+    args = _parse(register_bench, ["fanout", "--seconds", "0.5", "--steps", "7"])
+    assert check_args(args) == Plan((7,), FULL_SESSIONS, 0.5)
 
 
 def test_bench_fanout_cli_fails_before_starting_anything(
