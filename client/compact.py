@@ -1,7 +1,7 @@
 """Compact mode: the viewer deforms the face itself from FAP frames (PROTOCOL.md §7).
 
 A compact viewer receives the sparse deformation operator once (the ``operator`` message,
-:class:`~protocol.messages.CompactOperator`) and then the source's ``fap`` frames, a few
+:class:`~protocol.compact_operator.CompactOperator`) and then the source's ``fap`` frames, a few
 hundred bytes each whatever the vertex count. :class:`CompactDeformer` turns one frame into the
 same (V, 3) displacements a ``delta`` frame would carry:
 
@@ -35,9 +35,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from client.errors import ConnectError
+from protocol.compact_operator import CompactOperator, RigidPivot
 from protocol.faps import AU_RADIANS, BLEND_MAX, NUM_FAPS
 from protocol.frame import FapFrame
-from protocol.messages import CompactOperator, RigidPivot
 from protocol.rotations import axis_rotation
 
 

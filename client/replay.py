@@ -20,7 +20,8 @@ from client.errors import ClientError
 from client.pacing import Pacer, PacerStats
 from client.source import SourceClient
 from protocol.errors import FapFileError
-from protocol.fapfile import FapFile, read_fap
+from protocol.fapfile.model import FapFile
+from protocol.fapfile.reader import read_fap
 from protocol.frame import FapFrame
 
 MAX_FAP_BYTES = 256 * 1024 * 1024

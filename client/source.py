@@ -46,18 +46,9 @@ from client.backoff import Backoff, BackoffPolicy
 from client.errors import ConnectError
 from protocol.errors import CloseCode, WireError
 from protocol.frame import FapFrame
-from protocol.messages import (
-    SUBPROTOCOL,
-    Bye,
-    ErrorMessage,
-    FapMessage,
-    Message,
-    SourceHello,
-    Status,
-    Welcome,
-    decode,
-    encode,
-)
+from protocol.limits import SUBPROTOCOL
+from protocol.messages import Bye, ErrorMessage, FapMessage, Message, SourceHello, Status, Welcome
+from protocol.wire import decode, encode
 
 log = logging.getLogger(__name__)
 

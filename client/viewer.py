@@ -78,21 +78,19 @@ from client.source import (
     retryable_on_reconnect,
 )
 from protocol.codecs import decode_deltas
+from protocol.compact_operator import CompactOperator
 from protocol.errors import CloseCode, WireError
 from protocol.messages import (
     Bye,
     Codec,
-    CompactOperator,
     DeltaFrame,
     ErrorMessage,
     FapMessage,
     MeshInfo,
     Status,
     ViewerHello,
-    decode,
-    encode,
-    unpack,
 )
+from protocol.wire import decode, encode, unpack
 
 log = logging.getLogger(__name__)
 

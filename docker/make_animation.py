@@ -14,7 +14,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from protocol.fapfile import write_fap  # noqa: E402
+from protocol.fapfile.writer import write_fap  # noqa: E402
 from server.hub.demo_source import PERIOD, DemoAnimation  # noqa: E402
 
 FPS = 30.0

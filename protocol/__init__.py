@@ -1,10 +1,17 @@
 """What both ends of facecast agree on: MPEG-4 tables, the ``.fap`` format, wire messages and
 vertex-delta codecs. Pure: no sockets, no files; depends on numpy and msgpack only."""
 
-from .errors import CloseCode, CodecError, FapFileError, ProtocolError, TableError, WireError
-from .faps import FAPS, NUM_FAPS, Fap, Fapu, fap, fap_index
-from .feature_points import FEATURE_POINTS, FeaturePoint, fp
-from .frame import Expression, FapFrame, Viseme
+from protocol.errors import (
+    CloseCode,
+    CodecError,
+    FapFileError,
+    ProtocolError,
+    TableError,
+    WireError,
+)
+from protocol.faps import FAPS, NUM_FAPS, Fap, Fapu, fap, fap_index
+from protocol.feature_points import FEATURE_POINTS, FeaturePoint, fp
+from protocol.frame import Expression, FapFrame, Viseme
 
 __all__ = [
     "FAPS",

@@ -20,7 +20,7 @@ frames or skip ahead at any time.
     q16 order left one frame in seven above it. Browsers inflate it natively with
     ``DecompressionStream("deflate")``, Python with stdlib :mod:`zlib`; the Adler-32 trailer
     catches corrupted payloads. The choice against zstd is measured in
-    ``server/bench_codec.py`` (see PROTOCOL.md).
+    ``server/bench/codec.py`` (see PROTOCOL.md).
 
 The step is a per-mesh constant announced in ``mesh_info``: :func:`step_for` picks
 ``1.99e-4 × bbox diagonal``, so the error is < 1e-4 × diagonal and codes reach ±6.5 diagonals.
@@ -34,8 +34,9 @@ from typing import Final
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import CodecError
-from .messages import STEP_RANGE, Codec
+from protocol.errors import CodecError
+from protocol.limits import STEP_RANGE
+from protocol.messages import Codec
 
 Q16_MAX: Final = 32767
 """Largest |code|; -32768 is never produced (the range stays symmetric)."""

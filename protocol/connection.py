@@ -32,14 +32,13 @@ from collections.abc import Callable, Mapping
 from enum import IntEnum, StrEnum
 from typing import Final, NoReturn, TypeAlias
 
-from .codecs import payload_size
-from .errors import CloseCode, WireError
-from .messages import (
-    CLOSE_CODES,
+from protocol.codecs import payload_size
+from protocol.compact_operator import CompactOperator
+from protocol.errors import CLOSE_CODES, CloseCode, WireError
+from protocol.limits import MAX_CLIENT_MESSAGE, MAX_SERVER_MESSAGE
+from protocol.messages import (
     MESSAGE_TYPES,
     Bye,
-    Codec,
-    CompactOperator,
     DeltaFrame,
     ErrorMessage,
     FapMessage,
@@ -50,16 +49,8 @@ from .messages import (
     Status,
     ViewerHello,
     Welcome,
-    decode,
-    encode,
 )
-
-MAX_CLIENT_MESSAGE: Final = 64 * 1024
-"""Default limit on a message a server accepts from a source or viewer (FAP frames are ~0.5 KB)."""
-
-MAX_SERVER_MESSAGE: Final = 256 * 1024 * 1024
-"""Default limit on a message a client accepts from the server (the compact operator of a
-large mesh is the biggest: V × W × 13 bytes and more)."""
+from protocol.wire import decode, encode
 
 
 class State(IntEnum):
@@ -137,6 +128,10 @@ def _peer(message: str, fault: str = "wrong_state", fld: str | None = None) -> W
     return WireError(message, CLOSE_CODES[fault], field=fld)
 
 
+def _mode(compact: bool) -> str:
+    return "compact" if compact else "delta"
+
+
 def _check_answer(
     info: MeshInfo, hello: ViewerHello, fault: Callable[[str, str, str | None], WireError]
 ) -> None:
@@ -144,14 +139,16 @@ def _check_answer(
     the codec it asked for (§3.4, §4; a compact viewer receives no deltas to decode)."""
     if info.compact != hello.compact:
         raise fault(
-            f"mesh_info.compact {info.compact} does not answer hello.compact {hello.compact}",
+            f"mesh_info answers {_mode(info.compact)} mode to a {_mode(hello.compact)} hello "
+            f"(mesh_info.compact {info.compact}, hello.compact {hello.compact}; mesh_info must "
+            "answer the hello, PROTOCOL.md §4)",
             "wrong_state",
             "compact",
         )
     if not info.compact and info.codec != hello.codec:
         raise fault(
-            f"mesh_info codec {info.codec.value} is not the {hello.codec.value} the viewer "
-            "asked for",
+            f"mesh_info answers codec {info.codec.value} to a {hello.codec.value} hello (a "
+            "delta viewer receives the codec it asked for)",
             "bad_field",
             "codec",
         )
@@ -413,9 +410,10 @@ class Connection:
                     "bad_field",
                     "vertices",
                 )
-        else:  # FapMessage to a viewer
-            if not info.compact or not self.operator_sent:
-                raise fault("fap frames go to compact viewers only, after the operator")
+        elif not info.compact:  # FapMessage to a delta viewer
+            raise fault("fap frames go to compact viewers only")
+        elif not self.operator_sent:
+            raise fault("expected the compact operator before the first fap frame (§7)")
 
     def _peer_fault(self, exc: WireError) -> NoReturn:
         if self.state not in (State.CLOSING, State.CLOSED):
@@ -451,11 +449,8 @@ class ClientConnection(Connection):
 
 
 __all__ = [
-    "MAX_CLIENT_MESSAGE",
-    "MAX_SERVER_MESSAGE",
     "TRANSITIONS",
     "ClientConnection",
-    "Codec",
     "Connection",
     "Direction",
     "ServerConnection",

@@ -7,11 +7,17 @@ Hierarchy (one root, so callers can catch everything this package raises)::
     +-- FapFileError              a ``.fap`` file cannot be read (carries file:line)
     +-- WireError                 a wire message violates protocol v1 (carries a close code)
         +-- CodecError            a vertex-delta payload cannot be encoded or decoded
+
+Close codes are mapped in one place: :data:`CLOSE_CODES` (mirrored as the table in PROTOCOL.md
+§5), from the name of a protocol fault to the WebSocket close code of the :class:`WireError`
+that reports it.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from enum import IntEnum
+from typing import Final
 
 
 class CloseCode(IntEnum):
@@ -26,6 +32,30 @@ class CloseCode(IntEnum):
     MESSAGE_TOO_BIG = 1009
     INTERNAL_ERROR = 1011
     TRY_AGAIN_LATER = 1013
+
+
+# --- the one place that maps protocol faults to WebSocket close codes ------------------------
+CLOSE_CODES: Final[Mapping[str, CloseCode]] = {
+    "normal": CloseCode.NORMAL,  # bye, or server shutdown of a finished session
+    "going_away": CloseCode.GOING_AWAY,  # server shutting down / page closed
+    "wrong_state": CloseCode.PROTOCOL_ERROR,  # message not allowed in this state or role
+    "unknown_type": CloseCode.PROTOCOL_ERROR,  # "type" is not a v1 message type
+    "bad_version": CloseCode.PROTOCOL_ERROR,  # hello.v is not 1
+    "text_frame": CloseCode.UNSUPPORTED_DATA,  # v1 is binary-only
+    "bad_msgpack": CloseCode.INVALID_PAYLOAD,  # not msgpack, trailing bytes, not a map
+    "bad_field": CloseCode.INVALID_PAYLOAD,  # missing key, wrong type, out of range, bad size
+    "bad_payload": CloseCode.INVALID_PAYLOAD,  # delta payload does not decode (CodecError)
+    "auth": CloseCode.POLICY_VIOLATION,  # bad or missing token
+    "rate": CloseCode.POLICY_VIOLATION,  # source sends faster than max_fps allows
+    "too_big": CloseCode.MESSAGE_TOO_BIG,  # message larger than the receiver's limit
+    "internal": CloseCode.INTERNAL_ERROR,  # server bug
+    "try_again": CloseCode.TRY_AGAIN_LATER,  # server full
+}
+
+
+def close_code(fault: str) -> CloseCode:
+    """The close code for a fault name in :data:`CLOSE_CODES`."""
+    return CLOSE_CODES[fault]
 
 
 class ProtocolError(Exception):

@@ -15,8 +15,8 @@ import operator
 from dataclasses import dataclass
 from enum import Enum, IntEnum
 
-from .errors import TableError
-from .feature_points import FeaturePoint
+from protocol.errors import TableError
+from protocol.feature_points import FeaturePoint
 
 NUM_FAPS = 68
 """FAPs 1..68: two high-level (viseme, expression) and 66 low-level."""

@@ -10,7 +10,7 @@ from __future__ import annotations
 import operator
 from dataclasses import dataclass
 
-from .errors import TableError
+from protocol.errors import TableError
 
 
 def _is_number(text: str) -> bool:

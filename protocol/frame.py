@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import TableError
-from .faps import BLEND_MAX, EXPRESSIONS, NUM_FAPS, VISEMES, fap_index
+from protocol.errors import TableError
+from protocol.faps import BLEND_MAX, EXPRESSIONS, NUM_FAPS, VISEMES, fap_index
 
 _set = object.__setattr__  # how the frozen dataclasses' own __init__ assigns their fields
 _VISEME_TOP = len(VISEMES) - 1

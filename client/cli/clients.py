@@ -157,7 +157,7 @@ def _replay(args: argparse.Namespace) -> int:
     if args.frames is not None and args.frames < 1:
         raise ClientError(f"--frames must be >= 1, got {args.frames}")
     refuse_overwriting_inputs(args.json, {"the .fap file being replayed": args.file}, "--json")
-    from protocol.messages import MAX_FPS
+    from protocol.limits import MAX_FPS
 
     fap = load_fap(args.file)
     for warning in fap.warnings:

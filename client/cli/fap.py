@@ -2,7 +2,7 @@
 
 ``info`` summarises a ``.fap`` file (frames, fps, duration, version, name, the FAPs it moves
 with their ranges, and the quirks the reader repaired, each with ``file:line``). ``convert``
-rewrites any readable file in the standard form (:func:`protocol.fapfile.write_fap`) and
+rewrites any readable file in the standard form (:func:`protocol.fapfile.writer.write_fap`) and
 reports the quirks it repaired on stderr.
 
 Unreadable input raises :class:`protocol.errors.FapFileError`; the composition root
@@ -27,7 +27,9 @@ from typing import Any, TextIO
 import numpy as np
 from numpy.typing import NDArray
 
-from protocol.fapfile import FapReader, FapWarning, FapWriter, read_fap
+from protocol.fapfile.quirks import FapWarning
+from protocol.fapfile.reader import FapReader, read_fap
+from protocol.fapfile.writer import FapWriter
 from protocol.faps import EXPRESSIONS, FAPS, NUM_FAPS, VISEMES
 from protocol.frame import FapFrame
 

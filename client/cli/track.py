@@ -11,7 +11,7 @@ Examples::
 mouth and, among those, the most open eyes is used (see ``client.tracking.pipeline``); a
 track without lip or eyelid points falls back to its first fully tracked frame.
 
-Output: ``--out FILE.fap`` writes integer FAPs with ``protocol.fapfile.write_fap`` (``-`` for
+Output: ``--out FILE.fap`` writes integer FAPs with ``protocol.fapfile.writer.write_fap`` (``-`` for
 stdout; the header's frame rate is an integer, so a rate such as 29.97 is written as 30, with a
 note); ``--url`` streams the float FAPs live to a session at the capture's timing through
 ``client.source.SourceClient``. Progress and the tracking summary go to stderr.
@@ -96,7 +96,8 @@ def track_command(args: argparse.Namespace) -> int:
         print(line, file=sys.stderr)
     fps = float(args.fps or track.fps)
     if args.out is not None:
-        from protocol.fapfile import FapWarning, write_fap
+        from protocol.fapfile.quirks import FapWarning
+        from protocol.fapfile.writer import write_fap
 
         name = args.name or Path(args.input).stem
         notes: list[FapWarning] = []
@@ -126,7 +127,7 @@ async def _stream(frames: list[Any], url: str, session: str, token: str | None, 
     except ImportError as exc:  # the live client is an optional part of the install
         raise ClientError(f"live streaming is not available in this install ({exc})") from None
     from protocol.frame import FapFrame
-    from protocol.messages import MAX_FPS
+    from protocol.limits import MAX_FPS
 
     sent = 0
     announce = min(fps, MAX_FPS)

@@ -75,7 +75,7 @@ def _real_deltas(
     fap_dir: Path, max_frames: int
 ) -> tuple[NDArray[np.float32], float, dict[str, Any]]:
     from protocol.errors import ProtocolError
-    from protocol.fapfile import read_fap
+    from protocol.fapfile.reader import read_fap
     from server.core.face import Face
 
     face = Face.demo()
@@ -231,7 +231,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     """Measure every codec on the same frames; returns the JSON-ready report."""
     from protocol.codecs import step_for
     from protocol.frame import FapFrame
-    from protocol.messages import Codec, DeltaFrame, FapMessage, encode
+    from protocol.messages import Codec, DeltaFrame, FapMessage
+    from protocol.wire import encode
 
     check_args(args)
     quick = bool(getattr(args, "quick", False))

@@ -288,7 +288,8 @@ class RawProcess:
 # --- inputs ----------------------------------------------------------------------------------
 def demo_wire_frames(count: int = 360) -> tuple[dict[str, Any], ...]:
     """The built-in demo animation (12 s at 30 fps) as ``fap`` wire maps without ``n``/``t``."""
-    from protocol.messages import FapMessage, to_wire
+    from protocol.messages import FapMessage
+    from protocol.wire import to_wire
     from server.hub.demo_source import DemoAnimation
 
     animation = DemoAnimation(FPS)
@@ -358,15 +359,9 @@ async def capture_payloads(
     from websockets.asyncio.client import connect
     from websockets.typing import Subprotocol
 
-    from protocol.messages import (
-        SUBPROTOCOL,
-        Codec,
-        DeltaFrame,
-        SourceHello,
-        ViewerHello,
-        decode,
-        encode,
-    )
+    from protocol.limits import SUBPROTOCOL
+    from protocol.messages import Codec, DeltaFrame, SourceHello, ViewerHello
+    from protocol.wire import decode, encode
 
     base = f"ws://{HOST}:{port}"
     proto = [Subprotocol(SUBPROTOCOL)]

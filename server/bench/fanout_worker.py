@@ -57,7 +57,7 @@ from typing import Any, Protocol
 import msgpack
 
 SUBPROTOCOL = "facecast.v1"
-"""Mirrors ``protocol.messages.SUBPROTOCOL`` (the worker stays free of numpy imports)."""
+"""Mirrors ``protocol.limits.SUBPROTOCOL`` (the worker stays free of numpy imports)."""
 WS_GUID = b"258EAFA5-E914-47DA-95CA-C5AB0DC85B11"
 MAX_LATENCIES = 4_000_000
 """Latency samples kept per worker (32 MB); beyond it the rest are counted, not stored."""

@@ -17,7 +17,7 @@ paths' costs depend a little on the values):
   which costs no encode at all;
 * ``delta_q16z`` — ``delta`` messages with the demo face's q16z payloads for those frames.
 
-Per row: mean message bytes; ``decode_us`` (bytes → message, :func:`protocol.messages.decode`);
+Per row: mean message bytes; ``decode_us`` (bytes → message, :func:`protocol.wire.decode`);
 ``encode_us`` (message → bytes); ``build_encode_us`` (validate a new message from its parts,
 then encode it: what the hub pays per frame); for source frames ``receive_us``
 (:meth:`ServerConnection.receive_data` + ``events_received()``, what the WebSocket reader
@@ -146,7 +146,8 @@ def _time_us(
 def _receiver() -> Callable[[bytes], object]:
     """``receive_data`` + ``events_received`` of a server connection open to a source."""
     from protocol.connection import ServerConnection
-    from protocol.messages import SourceHello, encode
+    from protocol.messages import SourceHello
+    from protocol.wire import encode
 
     conn = ServerConnection("source")
     conn.receive_data(encode(SourceHello("bench", 30.0)))
@@ -160,13 +161,13 @@ def _receiver() -> Callable[[bytes], object]:
 
 
 def _encode(msg: Any) -> bytes:
-    from protocol.messages import encode
+    from protocol.wire import encode
 
     return encode(msg)
 
 
 def _encode_f32(msg: Any) -> bytes:
-    from protocol.messages import encode_fap_f32
+    from protocol.fap_wire import encode_fap_f32
 
     return encode_fap_f32(msg.frame)
 
@@ -181,8 +182,8 @@ def _row(
     encoder: Callable[[Any], bytes] | None = None,
 ) -> dict[str, Any]:
     """Timings of one message kind; ``build`` makes a validated message from one of them;
-    ``encoder`` replaces :func:`protocol.messages.encode` (the hub's own encoder of a kind)."""
-    from protocol.messages import decode
+    ``encoder`` replaces :func:`protocol.wire.encode` (the hub's own encoder of a kind)."""
+    from protocol.wire import decode
 
     encode = encoder or _encode
     encoded = [encode(m) for m in messages]

@@ -419,7 +419,9 @@ async def _viewer(
     from websockets.asyncio.client import connect
     from websockets.typing import Subprotocol
 
-    from protocol.messages import SUBPROTOCOL, Codec, DeltaFrame, ViewerHello, decode, encode
+    from protocol.limits import SUBPROTOCOL
+    from protocol.messages import Codec, DeltaFrame, ViewerHello
+    from protocol.wire import decode, encode
 
     url = base.replace("http://", "ws://") + "/ws/viewer"
     async with connect(

@@ -36,7 +36,8 @@ from typing import Any, ClassVar, Protocol
 
 from protocol.errors import ProtocolError
 from protocol.frame import FapFrame
-from protocol.messages import FapMessage, decode
+from protocol.messages import FapMessage
+from protocol.wire import decode
 
 log = logging.getLogger(__name__)
 

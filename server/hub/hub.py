@@ -37,8 +37,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from protocol.codecs import DeltaEncoder, step_for
+from protocol.fap_wire import encode_fap_f32
 from protocol.frame import FapFrame
-from protocol.messages import Codec, DeltaFrame, FapMessage, Status, encode, encode_fap_f32
+from protocol.messages import Codec, DeltaFrame, FapMessage, Status
+from protocol.wire import encode
 from server.errors import ServerError
 from server.hub.backend import HubBackend, MemoryBackend, SessionSummary, SourceInfo
 from server.hub.metrics import Metrics

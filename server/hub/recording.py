@@ -1,7 +1,7 @@
 """``--record DIR``: every accepted source frame appended to a standard ``.fap`` file per source.
 
 Each source connection (one lease of a session) gets ``<DIR>/<session>-<UTC start>.fap``
-(readable by :func:`protocol.fapfile.read_fap` and by Xface/Greta) and a sidecar ``.jsonl``
+(readable by :func:`protocol.fapfile.reader.read_fap` and by Xface/Greta) and a sidecar ``.jsonl``
 with one line per frame::
 
     {"i": 0, "n": 17, "t_src": 1734080000.0123, "t_arr": 1734080000.0150}
@@ -34,7 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TextIO
 
-from protocol.fapfile import FapWriter
+from protocol.fapfile.writer import FapWriter
 from protocol.frame import FapFrame
 from server.errors import ConfigError
 from server.hub.metrics import Metrics

@@ -30,9 +30,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from protocol.codecs import step_for
+from protocol.compact_operator import CompactOperator, RigidPivot
 from protocol.faps import Fapu
 from protocol.feature_points import FeaturePoint
-from protocol.messages import CompactOperator, RigidPivot, encode
+from protocol.wire import encode
 from server.errors import ServerError
 
 log = logging.getLogger(__name__)

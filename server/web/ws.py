@@ -33,9 +33,8 @@ from starlette.websockets import WebSocket, WebSocketDisconnect
 from protocol.codecs import step_for
 from protocol.connection import ServerConnection
 from protocol.errors import CloseCode, WireError
+from protocol.limits import MAX_FPS, SUBPROTOCOL
 from protocol.messages import (
-    MAX_FPS,
-    SUBPROTOCOL,
     Bye,
     FapMessage,
     MeshInfo,

@@ -22,7 +22,8 @@ import pytest
 from websockets.exceptions import ConnectionClosed
 
 from protocol.frame import FapFrame
-from protocol.messages import Codec, FapMessage, MeshInfo, SourceHello, ViewerHello, Welcome, encode
+from protocol.messages import Codec, FapMessage, MeshInfo, SourceHello, ViewerHello, Welcome
+from protocol.wire import encode
 from tests.support.faults import (
     Spawn,
     alive,

@@ -23,7 +23,8 @@ import numpy as np
 import pytest
 
 from protocol.errors import FapFileError, ProtocolError
-from protocol.fapfile import FapReader, read_fap, write_fap
+from protocol.fapfile.reader import FapReader, read_fap
+from protocol.fapfile.writer import write_fap
 from protocol.frame import FapFrame
 from server.errors import ServerError
 from tests.support.faults import long_form

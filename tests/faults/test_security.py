@@ -18,7 +18,8 @@ import msgpack
 import pytest
 from websockets.exceptions import ConnectionClosed
 
-from protocol.messages import Codec, MeshInfo, SourceHello, ViewerHello, Welcome, encode
+from protocol.messages import Codec, MeshInfo, SourceHello, ViewerHello, Welcome
+from protocol.wire import encode
 from tests.support.faults import alive, http, start_server
 from tests.support.live_server import ServerProcess, ws_connect
 

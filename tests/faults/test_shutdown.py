@@ -5,7 +5,8 @@ probe drives a second session with 20 more viewers. On SIGTERM every viewer and 
 closed with 1001 (going away), the process must exit 0, and the recording must hold every frame
 the server accepted: the frame numbers in its sidecar are exactly 0..R-1 (no gap, in order),
 R >= what ``/api/sessions`` counted as accepted just before the signal, and the ``.fap`` header's
-count is final (R frames, readable by ``protocol.fapfile.read_fap`` with no FRAME_COUNT warning).
+count is final (R frames, readable by ``protocol.fapfile.reader.read_fap`` with no FRAME_COUNT
+warning).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from pathlib import Path
 import pytest
 from websockets.exceptions import ConnectionClosed
 
-from protocol.fapfile import read_fap
+from protocol.fapfile.reader import read_fap
 from protocol.frame import FapFrame
 from protocol.messages import (
     Codec,
@@ -29,9 +30,8 @@ from protocol.messages import (
     SourceHello,
     ViewerHello,
     Welcome,
-    decode,
-    encode,
 )
+from protocol.wire import decode, encode
 from tests.support.faults import Probe, Spawn, long_form, session_detail
 from tests.support.live_server import ServerProcess, recv_until, ws_connect
 

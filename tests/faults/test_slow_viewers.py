@@ -20,7 +20,8 @@ from typing import Any
 import pytest
 from websockets.exceptions import ConnectionClosed
 
-from protocol.messages import Codec, ViewerHello, encode
+from protocol.messages import Codec, ViewerHello
+from protocol.wire import encode
 from tests.support.faults import (
     Probe,
     Spawn,

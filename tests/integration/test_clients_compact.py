@@ -30,18 +30,12 @@ from client.backoff import BackoffPolicy
 from client.source import ServerRefused, SourceClient
 from client.view.window import run_headless
 from client.viewer import ViewerClient, ViewerUpdate
+from protocol.compact_operator import CompactOperator
 from protocol.faps import NUM_FAPS, fap_index
 from protocol.frame import FapFrame
-from protocol.messages import (
-    SUBPROTOCOL,
-    Codec,
-    CompactOperator,
-    FapMessage,
-    MeshInfo,
-    ViewerHello,
-    decode,
-    encode,
-)
+from protocol.limits import SUBPROTOCOL
+from protocol.messages import Codec, FapMessage, MeshInfo, ViewerHello
+from protocol.wire import decode, encode
 from tests.support.live_server import ServerProcess
 
 CLI = "import sys; from server.cli.main import main; sys.exit(main(sys.argv[1:]))"

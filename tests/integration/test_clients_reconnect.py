@@ -37,8 +37,8 @@ from client.source import (
 from client.viewer import ViewerClient
 from protocol.codecs import encode_deltas
 from protocol.frame import FapFrame
+from protocol.limits import SUBPROTOCOL
 from protocol.messages import (
-    SUBPROTOCOL,
     Codec,
     DeltaFrame,
     ErrorMessage,
@@ -47,9 +47,8 @@ from protocol.messages import (
     SourceHello,
     ViewerHello,
     Welcome,
-    decode,
-    encode,
 )
+from protocol.wire import decode, encode
 
 WS_GUID = b"258EAFA5-E914-47DA-95CA-C5AB0DC85B11"  # RFC 6455 §1.3
 FAST = BackoffPolicy(initial=0.01, maximum=0.05, jitter=0.0, max_attempts=20)

@@ -23,7 +23,8 @@ from pathlib import Path
 import httpx
 import pytest
 
-from protocol.messages import Codec, DeltaFrame, FapMessage, SourceHello, Status, Welcome, encode
+from protocol.messages import Codec, DeltaFrame, FapMessage, SourceHello, Status, Welcome
+from protocol.wire import encode
 from tests.support.live_server import (
     ServerProcess,
     close_code,

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from protocol.fapfile import write_fap
+from protocol.fapfile.writer import write_fap
 from protocol.frame import FapFrame
 from server.cli.main import main
 from tests.support.live_server import ServerProcess

@@ -10,7 +10,8 @@ from pathlib import Path
 import httpx
 import pytest
 
-from protocol.messages import Codec, DeltaFrame, ErrorMessage, SourceHello, ViewerHello, encode
+from protocol.messages import Codec, DeltaFrame, ErrorMessage, SourceHello, ViewerHello
+from protocol.wire import encode
 from tests.support.live_server import (
     ServerProcess,
     close_code,

@@ -12,7 +12,8 @@ from typing import Any
 import httpx
 import pytest
 
-from protocol.messages import FapMessage, SourceHello, encode
+from protocol.messages import FapMessage, SourceHello
+from protocol.wire import encode
 from server.config import FaceSpec, SessionConfig, load_config
 from server.errors import ConfigError
 from tests.support.live_server import close_code, frame, source, ws_connect

@@ -10,7 +10,9 @@ import httpx
 import numpy as np
 
 from protocol.codecs import decode_deltas
-from protocol.messages import Codec, CompactOperator, DeltaFrame, FapMessage, Status, encode
+from protocol.compact_operator import CompactOperator
+from protocol.messages import Codec, DeltaFrame, FapMessage, Status
+from protocol.wire import encode
 from tests.support.live_server import (
     ServerProcess,
     collect_deltas,

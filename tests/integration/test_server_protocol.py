@@ -9,7 +9,8 @@ import msgpack
 import pytest
 from websockets.exceptions import InvalidStatus
 
-from protocol.messages import Codec, DeltaFrame, FapMessage, SourceHello, encode
+from protocol.messages import Codec, DeltaFrame, FapMessage, SourceHello
+from protocol.wire import encode
 from tests.support.live_server import (
     ServerProcess,
     close_code,

@@ -16,7 +16,8 @@ import httpx
 import msgpack
 import pytest
 
-from protocol.messages import Bye, Codec, FapMessage, SourceHello, Welcome, encode
+from protocol.messages import Bye, Codec, FapMessage, SourceHello, Welcome
+from protocol.wire import encode
 from tests.support.live_server import (
     ServerProcess,
     close_code,

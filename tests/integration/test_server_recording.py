@@ -11,7 +11,7 @@ import httpx
 import numpy as np
 import psutil
 
-from protocol.fapfile import read_fap
+from protocol.fapfile.reader import read_fap
 from protocol.messages import Codec
 from tests.support.live_server import close_code, collect_deltas, frame, send_frames, source, viewer
 

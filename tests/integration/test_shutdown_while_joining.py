@@ -18,8 +18,11 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.typing import Subprotocol
 
 import server.web.ws as ws_module
-from protocol.messages import SUBPROTOCOL, Codec, CompactOperator, MeshInfo, ViewerHello, decode
-from protocol.messages import encode as encode_message
+from protocol.compact_operator import CompactOperator
+from protocol.limits import SUBPROTOCOL
+from protocol.messages import Codec, MeshInfo, ViewerHello
+from protocol.wire import decode
+from protocol.wire import encode as encode_message
 from server.config import load_config
 from server.web.app import FacecastServer, bind_socket, create_app, uvicorn_config
 

@@ -14,8 +14,10 @@ import socket
 import threading
 import time
 
+from protocol.compact_operator import CompactOperator
 from protocol.frame import FapFrame
-from protocol.messages import Bye, CompactOperator, FapMessage, SourceHello, encode
+from protocol.messages import Bye, FapMessage, SourceHello
+from protocol.wire import encode
 from tests.support.faults import raw_ws, read_close_code, ws_frame
 from tests.support.live_server import ServerProcess, frame, recv_until, viewer
 

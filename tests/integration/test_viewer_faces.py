@@ -26,7 +26,9 @@ from client.source import ServerRefused
 from client.view.window import RateMeter, _face_changed, _pose, run_headless
 from client.viewer import Geometry, ViewerClient, ViewerUpdate, fetch_geometry_sync
 from protocol.codecs import encode_deltas
-from protocol.messages import SUBPROTOCOL, Codec, DeltaFrame, MeshInfo, ViewerHello, decode, encode
+from protocol.limits import SUBPROTOCOL
+from protocol.messages import Codec, DeltaFrame, MeshInfo, ViewerHello
+from protocol.wire import decode, encode
 
 STEP = 0.001
 # Two faces: A a square of 4 vertices, B a pentagon-ish fan of 5 (another V, another mesh).

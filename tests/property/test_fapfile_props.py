@@ -12,13 +12,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from protocol.errors import FapFileError
-from protocol.fapfile import (
+from protocol.fapfile.quirks import FapWarning
+from protocol.fapfile.reader import FapReader, read_fap
+from protocol.fapfile.writer import (
     WRITER_FPS_ROUNDED,
-    FapReader,
-    FapWarning,
     FapWriter,
     header_fps,
-    read_fap,
     sanitize_name,
     write_fap,
 )

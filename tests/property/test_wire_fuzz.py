@@ -30,9 +30,8 @@ from protocol.messages import (
     Status,
     ViewerHello,
     Welcome,
-    decode,
-    encode,
 )
+from protocol.wire import decode, encode
 from tests.vectors import generate
 
 VECTORS = Path(generate.__file__).resolve().parent

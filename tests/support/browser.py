@@ -200,7 +200,9 @@ class FapSource:
         from websockets.sync.client import connect
         from websockets.typing import Subprotocol
 
-        from protocol.messages import SUBPROTOCOL, SourceHello, Welcome, decode, encode
+        from protocol.limits import SUBPROTOCOL
+        from protocol.messages import SourceHello, Welcome
+        from protocol.wire import decode, encode
 
         self.fps = fps
         self.faps: dict[int, float] = {}
@@ -225,7 +227,8 @@ class FapSource:
 
     def _run(self) -> None:
         from protocol.frame import FapFrame
-        from protocol.messages import FapMessage, encode
+        from protocol.messages import FapMessage
+        from protocol.wire import encode
 
         period = 1.0 / self.fps
         deadline = time.monotonic()

@@ -28,7 +28,7 @@ import httpx
 import psutil
 import pytest
 
-from protocol.messages import SUBPROTOCOL
+from protocol.limits import SUBPROTOCOL
 from tests.support.live_server import ServerProcess
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -16,18 +16,12 @@ from typing import Any, Final
 
 import msgpack
 
-from protocol.connection import MAX_CLIENT_MESSAGE, ServerConnection
+from protocol.connection import ServerConnection
 from protocol.errors import WireError
 from protocol.frame import Expression, FapFrame, Viseme
-from protocol.messages import (
-    Bye,
-    Codec,
-    FapMessage,
-    Role,
-    SourceHello,
-    ViewerHello,
-    encode,
-)
+from protocol.limits import MAX_CLIENT_MESSAGE
+from protocol.messages import Bye, Codec, FapMessage, Role, SourceHello, ViewerHello
+from protocol.wire import encode
 from server.config import SESSION_NAME
 
 ACCEPTED: Final = 0

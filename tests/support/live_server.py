@@ -27,8 +27,8 @@ from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed
 
 from protocol.frame import FapFrame
+from protocol.limits import SUBPROTOCOL
 from protocol.messages import (
-    SUBPROTOCOL,
     Codec,
     DeltaFrame,
     FapMessage,
@@ -38,9 +38,8 @@ from protocol.messages import (
     Status,
     ViewerHello,
     Welcome,
-    decode,
-    encode,
 )
+from protocol.wire import decode, encode
 from tests.support.paths import ROOT
 
 START_TIMEOUT = 60.0

@@ -31,7 +31,9 @@ from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed
 
 from protocol.frame import FapFrame
-from protocol.messages import SUBPROTOCOL, Codec, FapMessage, SourceHello, ViewerHello, encode
+from protocol.limits import SUBPROTOCOL
+from protocol.messages import Codec, FapMessage, SourceHello, ViewerHello
+from protocol.wire import encode
 
 TAIL_SECONDS = 0.5
 """Frames sent this close to the end may still be in flight; they are not counted."""

@@ -22,25 +22,23 @@ import msgpack
 import numpy as np
 
 from protocol.codecs import DeltaEncoder, decode_deltas
+from protocol.compact_operator import CompactOperator, RigidPivot
+from protocol.fap_wire import encode_fap_f32
 from protocol.frame import Expression, FapFrame, Viseme
 from protocol.messages import (
     Bye,
     Codec,
-    CompactOperator,
     DeltaFrame,
     ErrorMessage,
     FapMessage,
     MeshInfo,
     Message,
-    RigidPivot,
     SourceHello,
     Status,
     ViewerHello,
     Welcome,
-    encode,
-    encode_fap_f32,
-    to_wire,
 )
+from protocol.wire import encode, to_wire
 
 HERE = Path(__file__).resolve().parent
 INDEX = "vectors.json"

@@ -1,5 +1,5 @@
 // Compact mode: the page deforms the face itself from FAP frames, with the sparse operator the
-// server sends once (protocol v1 "operator"; see CompactOperator in protocol/messages.py):
+// server sends once (protocol v1 "operator"; see CompactOperator in protocol/compact_operator.py):
 //
 //   f = low-level FAPs + FAP 1/2 profiles (visemes, expressions), unidirectional FAPs >= 0
 //   fp = (A @ f).reshape(K, 3)                      feature-point displacements, mesh units

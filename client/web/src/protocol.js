@@ -1,4 +1,4 @@
-// facecast protocol v1 in JavaScript: the mirror of protocol/messages.py and protocol/codecs.py.
+// facecast protocol v1 in JavaScript: the mirror of protocol/messages.py, protocol/wire.py and protocol/codecs.py.
 // PROTOCOL.md is the normative text; the golden vectors in tests/vectors/ are decoded by both.
 //
 // Messages are plain objects with the wire keys ({type: 'delta', n, t_src, t_srv, codec, d}).
@@ -61,7 +61,7 @@ export class CodecError extends WireError {
 const SESSION_RE = /^[A-Za-z0-9_.-]{1,64}$/;
 const LITTLE_ENDIAN = new Uint8Array(new Uint16Array([1]).buffer)[0] === 1;
 
-// --- field checks (the same rules as protocol/messages.py) ---------------------------------
+// --- field checks (the same rules as protocol/validators.py) ---------------------------------
 function bad(message, field) {
   return new WireError(message, CLOSE_CODES.bad_field, field);
 }

@@ -18,17 +18,12 @@ import pytest
 from client.compact import CompactDeformer
 from client.errors import ConnectError
 from protocol.codecs import DeltaEncoder, decode_deltas, step_for
+from protocol.compact_operator import CompactOperator, RigidPivot
 from protocol.faps import NUM_FAPS, Fapu, fap_index
 from protocol.frame import Expression, FapFrame, Viseme
-from protocol.messages import (
-    Codec,
-    CompactOperator,
-    FapMessage,
-    RigidPivot,
-    decode,
-    encode,
-)
+from protocol.messages import Codec, FapMessage
 from protocol.rotations import axis_rotation
+from protocol.wire import decode, encode
 from server.core.face import Face
 from server.errors import MeshError
 from server.hub.hub import compact_relay

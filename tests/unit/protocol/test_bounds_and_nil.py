@@ -10,21 +10,16 @@ import numpy as np
 import pytest
 
 from protocol.codecs import decode_deltas, encode_deltas
+from protocol.compact_operator import CompactOperator, RigidPivot
 from protocol.errors import CodecError, FapFileError, ProtocolError, TableError, WireError
-from protocol.fapfile import FapWriter, Quirk, read_fap, write_fap
+from protocol.fapfile.quirks import Quirk
+from protocol.fapfile.reader import read_fap
+from protocol.fapfile.writer import FapWriter, write_fap
 from protocol.faps import NUM_FAPS, fap, fap_index
 from protocol.feature_points import FeaturePoint
 from protocol.frame import FapFrame, Viseme
-from protocol.messages import (
-    Codec,
-    CompactOperator,
-    FapMessage,
-    MeshInfo,
-    RigidPivot,
-    ViewerHello,
-    decode,
-    encode,
-)
+from protocol.messages import Codec, FapMessage, MeshInfo, ViewerHello
+from protocol.wire import decode, encode
 
 V = 4
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from protocol.codecs import DeltaEncoder, decode_deltas
+from protocol.compact_operator import CompactOperator
 from protocol.connection import (
-    MAX_CLIENT_MESSAGE,
     TRANSITIONS,
     ClientConnection,
     Connection,
@@ -18,10 +18,10 @@ from protocol.connection import (
 )
 from protocol.errors import CloseCode, WireError
 from protocol.frame import FapFrame
+from protocol.limits import MAX_CLIENT_MESSAGE
 from protocol.messages import (
     Bye,
     Codec,
-    CompactOperator,
     DeltaFrame,
     ErrorMessage,
     FapMessage,
@@ -32,8 +32,8 @@ from protocol.messages import (
     Status,
     ViewerHello,
     Welcome,
-    encode,
 )
+from protocol.wire import encode
 
 V = 4
 STEP = 0.001

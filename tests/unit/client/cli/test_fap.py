@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from protocol.fapfile import read_fap
+from protocol.fapfile.reader import read_fap
 from server.cli import main as cli
 from tests.support.paths import DATA
 

@@ -8,7 +8,7 @@ from typing import ClassVar
 import numpy as np
 import pytest
 
-from protocol.fapfile import read_fap
+from protocol.fapfile.reader import read_fap
 from server.cli.main import main
 
 

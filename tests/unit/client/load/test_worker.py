@@ -23,7 +23,9 @@ from websockets.typing import Subprotocol
 
 from client.load.runner import LoadtestConfig, _step_summary, step_line
 from client.load.worker import STALL_SECONDS, WorkerConfig, _worker_main
-from protocol.messages import SUBPROTOCOL, Codec, DeltaFrame, MeshInfo, ViewerHello, decode, encode
+from protocol.limits import SUBPROTOCOL
+from protocol.messages import Codec, DeltaFrame, MeshInfo, ViewerHello
+from protocol.wire import decode, encode
 
 FPS = 30.0
 PAYLOAD = np.zeros(3, np.float32).tobytes()

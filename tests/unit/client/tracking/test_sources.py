@@ -423,7 +423,7 @@ def test_synthetic_c3d_through_the_command_line(
     tmp_path: Path,
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    from protocol.fapfile import read_fap
+    from protocol.fapfile.reader import read_fap
     from server.cli.main import main
 
     c3d_path, map_path, faps, _ = synthetic_c3d

@@ -12,7 +12,8 @@ import msgpack
 import numpy as np
 import pytest
 
-from protocol.messages import FapMessage, decode
+from protocol.messages import FapMessage
+from protocol.wire import decode
 from server.bench.fanout import demo_wire_frames, register_bench, run, ten_k_face
 from server.bench.fanout_worker import Shared, Viewer
 

@@ -17,7 +17,8 @@ import pytest
 from numpy.typing import NDArray
 
 from protocol.frame import FapFrame
-from protocol.messages import Codec, DeltaFrame, Status, decode
+from protocol.messages import Codec, DeltaFrame, Status
+from protocol.wire import decode
 from server.config import load_config
 from server.errors import ConfigError
 from server.hub.backend import MemoryBackend, MemoryBroker, SourceInfo

@@ -16,7 +16,9 @@ import pytest
 
 from protocol.faps import FAPS
 from protocol.frame import Expression, FapFrame, Viseme
-from protocol.messages import RELAY_MAX_BYTES, FapMessage, decode, encode
+from protocol.limits import RELAY_MAX_BYTES
+from protocol.messages import FapMessage
+from protocol.wire import decode, encode
 from server.hub.hub import compact_relay
 
 

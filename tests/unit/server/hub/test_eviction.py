@@ -12,7 +12,8 @@ from collections.abc import Iterator
 import pytest
 
 from protocol.frame import FapFrame
-from protocol.messages import FapMessage, encode
+from protocol.messages import FapMessage
+from protocol.wire import encode
 from server.hub.backend import MemoryBackend, MemoryBroker, SourceInfo
 from server.hub.hub import Hub
 from server.hub.metrics import Metrics

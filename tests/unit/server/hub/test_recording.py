@@ -11,7 +11,8 @@ from pathlib import Path
 import pytest
 
 import server.hub.recording as recording
-from protocol.fapfile import FapWriter, read_fap
+from protocol.fapfile.reader import read_fap
+from protocol.fapfile.writer import FapWriter
 from protocol.frame import FapFrame
 from server.config import SESSION_NAME
 from server.hub.metrics import Metrics

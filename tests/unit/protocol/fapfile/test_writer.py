@@ -11,14 +11,14 @@ import numpy as np
 import pytest
 
 from protocol.errors import FapFileError
-from protocol.fapfile import (
+from protocol.fapfile.quirks import FapWarning
+from protocol.fapfile.reader import read_fap
+from protocol.fapfile.writer import (
     WRITER_FPS_ROUNDED,
-    FapWarning,
     FapWriter,
     format_frame,
     format_header,
     header_fps,
-    read_fap,
     sanitize_name,
     write_fap,
 )
@@ -215,10 +215,10 @@ def test_rounding_the_frame_rate_is_reported() -> None:
 
 
 def test_rounding_without_a_notes_list_is_logged(caplog: pytest.LogCaptureFixture) -> None:
-    with caplog.at_level(logging.WARNING, logger="protocol.fapfile"):
+    with caplog.at_level(logging.WARNING, logger="protocol.fapfile.writer"):
         write_fap(FRAMES, 23.976, "film")
         write_fap(FRAMES, 24, "film")
-    messages = [r.getMessage() for r in caplog.records if r.name == "protocol.fapfile"]
+    messages = [r.getMessage() for r in caplog.records if r.name == "protocol.fapfile.writer"]
     assert len(messages) == 1
     assert "23.976" in messages[0]
     assert WRITER_FPS_ROUNDED in messages[0]

@@ -1,11 +1,13 @@
-"""The ``fap`` fast paths of decode and encode against the general paths they stand in for.
+"""The fast paths of the ``fap`` wire form against the general paths they stand in for.
 
-``protocol.messages.decode`` takes a fast path for ``fap`` messages and hands anything it does
-not accept to the general validator (``from_wire``). These tests pin what makes that safe: for
-every input, valid or hostile, decoding gives exactly what the general path gives — the same
-message down to the bits of the arrays, or the same WireError (message, close code, field) —
-and no valid msgpack frame needs the general path. Likewise ``encode`` writes for every frame
-the bytes (or raises the error) that ``packb(to_wire(msg))`` does.
+Every path is built from the one definition, ``protocol.fap_wire.FAP_WIRE``. ``decode`` takes
+``fast_fap_message`` for ``fap`` messages and hands anything it does not accept to the general
+validator (``from_wire`` → ``fap_from_wire``). These tests pin what makes that safe: for every
+input, valid or hostile, decoding gives exactly what the general path gives — the same message
+down to the bits of the arrays, or the same WireError (message, close code, field) — and no
+valid msgpack frame needs the general path. Likewise ``encode`` (``fast_fap_bytes``) writes for
+every frame the bytes (or raises the error) that ``packb(to_wire(msg))`` does, and the float32
+relay form (``encode_fap_f32``) decodes to the same message through both decoders.
 """
 
 from __future__ import annotations
@@ -21,21 +23,17 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from protocol.errors import WireError
-from protocol.frame import Expression, FapFrame, Viseme
-from protocol.messages import (
-    MAX_FAP_VALUE,
-    MAX_FRAME_NUMBER,
-    FapMessage,
-    Message,
-    _fap_bytes,
-    _fap_fast,
-    decode,
-    encode,
+from protocol.fap_wire import (
+    FAP_KEYS,
+    FAP_WIRE,
     encode_fap_f32,
-    from_wire,
-    to_wire,
-    unpack,
+    fast_fap_bytes,
+    fast_fap_message,
 )
+from protocol.frame import Expression, FapFrame, Viseme
+from protocol.limits import MAX_FAP_VALUE, MAX_FRAME_NUMBER
+from protocol.messages import FapMessage, Message
+from protocol.wire import decode, encode, from_wire, to_wire, unpack
 
 M = MAX_FAP_VALUE
 EDGE_NUMBERS = [
@@ -217,7 +215,7 @@ def test_the_fast_path_accepts_exactly_what_the_general_path_accepts(
     doc: dict[Any, Any], single_float: bool
 ) -> None:
     obj = unpack(pack(doc, single_float))
-    fast = _fap_fast(obj)
+    fast = fast_fap_message(obj)
     general = outcome(from_wire, obj)
     if fast is None:
         # and no valid frame pays for the general path: the fast one knows every msgpack form
@@ -259,7 +257,7 @@ def test_every_canonical_frame_takes_the_fast_path(
         faps, viseme=vis, expression=exp, number=number, timestamp=timestamp
     )
     msg = FapMessage(frame)
-    fast = _fap_fast(unpack(encode(msg)))
+    fast = fast_fap_message(unpack(encode(msg)))
     assert fast is not None
     assert fast == msg
 
@@ -269,11 +267,11 @@ def test_frames_of_large_values_take_the_exact_range_test(value: float) -> None:
     # each value is in range but their norm is not: the fast path tests each one exactly
     faps = dict.fromkeys(range(3, 69), value)
     msg = FapMessage(FapFrame.from_mapping(faps))
-    fast = _fap_fast(unpack(encode(msg)))
+    fast = fast_fap_message(unpack(encode(msg)))
     assert fast is not None
     assert fast == msg
     spoiled = {**faps, 30: math.nextafter(M, math.inf)}
-    assert _fap_fast(unpack(pack({"type": "fap", "n": 0, "f": spoiled}, False))) is None
+    assert fast_fap_message(unpack(pack({"type": "fap", "n": 0, "f": spoiled}, False))) is None
 
 
 @pytest.mark.parametrize(
@@ -348,13 +346,13 @@ def encodable_frames(draw: st.DrawFn) -> FapFrame:
 @settings(max_examples=400)
 def test_encode_writes_the_general_bytes(frame: FapFrame) -> None:
     msg = FapMessage(frame)
-    assert _fap_bytes(frame) is not None  # valid frames never need the general encoder
+    assert fast_fap_bytes(frame) is not None  # valid frames never need the general encoder
     data = encode(msg)
     assert data == general_encode(msg)
     decoded = decode(data)
     assert decoded == msg
     assert isinstance(decoded, FapMessage)
-    assert _fap_bytes(decoded.frame) == data  # frames from the decoder take the fast path too
+    assert fast_fap_bytes(decoded.frame) == data  # frames from the decoder take the fast path too
 
 
 @pytest.mark.parametrize("count", [0, 1, 5, 6, 7, 15, 16, 17, 65, 66])
@@ -429,3 +427,13 @@ def test_float32_encoding_decodes_to_the_same_message(frame: FapFrame) -> None:
     plain = msgpack.unpackb(data, strict_map_key=False)
     assert plain["type"] == "fap"
     assert plain["n"] == frame.number
+
+
+@given(encodable_frames())
+@settings(max_examples=200)
+def test_the_encoders_write_the_keys_in_the_order_the_definition_gives(frame: FapFrame) -> None:
+    written = list(msgpack.unpackb(encode(FapMessage(frame)), strict_map_key=False))
+    assert written == [key for key in FAP_WIRE.keys if key in written]
+    relayed = list(msgpack.unpackb(encode_fap_f32(frame), strict_map_key=False))
+    assert relayed == [key for key in FAP_WIRE.relay_keys if key in relayed]
+    assert set(written) == set(relayed) <= FAP_KEYS

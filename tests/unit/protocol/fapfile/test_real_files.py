@@ -13,7 +13,10 @@ import numpy as np
 import pytest
 
 from protocol.errors import FapFileError
-from protocol.fapfile import FapFile, FapReader, Quirk, read_fap, write_fap
+from protocol.fapfile.model import FapFile
+from protocol.fapfile.quirks import Quirk
+from protocol.fapfile.reader import FapReader, read_fap
+from protocol.fapfile.writer import write_fap
 from protocol.frame import Viseme
 
 

@@ -14,14 +14,9 @@ import numpy as np
 import pytest
 
 from protocol.errors import FapFileError
-from protocol.fapfile import (
-    DEFAULT_FPS,
-    FapFile,
-    FapReader,
-    FapWarning,
-    Quirk,
-    read_fap,
-)
+from protocol.fapfile.model import DEFAULT_FPS, FapFile
+from protocol.fapfile.quirks import FapWarning, Quirk
+from protocol.fapfile.reader import FapReader, read_fap
 from protocol.frame import Expression, Viseme
 from tests.support.paths import DATA
 

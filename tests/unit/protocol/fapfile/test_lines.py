@@ -8,7 +8,8 @@ import io
 import pytest
 
 from protocol.errors import FapFileError
-from protocol.fapfile import FapReader, Quirk, read_fap
+from protocol.fapfile.quirks import Quirk
+from protocol.fapfile.reader import FapReader, read_fap
 
 MASK = " ".join(["0", "0", "1"] + ["0"] * 65)
 GOOD_FAP = f"2.1 name 25 2\n{MASK}\n0 100\n{MASK}\n1 200\n"
