@@ -12,13 +12,22 @@ import json
 import math
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeAlias
 
 DEFAULT_URL = "ws://127.0.0.1:8765"
 
 
-def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+Subparsers: TypeAlias = "argparse._SubParsersAction[argparse.ArgumentParser]"
+
+
+def register(subparsers: Subparsers) -> None:
     """Add the client commands to the ``facecast`` CLI."""
+    _add_replay(subparsers)
+    _add_view(subparsers)
+    _add_loadtest(subparsers)
+
+
+def _add_replay(subparsers: Subparsers) -> None:
     replay = subparsers.add_parser(
         "replay",
         help="stream a .fap file to a session at its own frame rate",
@@ -41,6 +50,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     replay.add_argument("--json", type=Path, default=None, help="write the result as JSON")
     replay.set_defaults(func=_replay)
 
+
+def _add_view(subparsers: Subparsers) -> None:
     view = subparsers.add_parser(
         "view",
         help="watch a session in a window (or headless snapshots)",
@@ -76,6 +87,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     view.add_argument("--overlay", action="store_true", help="headless: draw fps/latency text")
     view.set_defaults(func=_view)
 
+
+def _add_loadtest(subparsers: Subparsers) -> None:
     load = subparsers.add_parser(
         "loadtest",
         help="many viewers over several processes: fps and latency against viewer count",
@@ -138,11 +151,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     load.set_defaults(func=_loadtest)
 
 
-def _replay(args: argparse.Namespace) -> int:
+def _check_replay_args(args: argparse.Namespace) -> None:
+    """Refuse a bad ``facecast replay`` option before the file is read or a server reached."""
     from client.cli.outputs import refuse_overwriting_inputs
+    from client.endpoints import check_url
     from client.errors import ClientError
-    from client.replay import MAX_SPEED, MIN_SPEED, ReplayProgress, load_fap, replay
-    from client.source import SourceClient, check_url
+    from client.replay import MAX_SPEED, MIN_SPEED
 
     if not args.dry_run:
         check_url(args.url)
@@ -157,8 +171,14 @@ def _replay(args: argparse.Namespace) -> int:
     if args.frames is not None and args.frames < 1:
         raise ClientError(f"--frames must be >= 1, got {args.frames}")
     refuse_overwriting_inputs(args.json, {"the .fap file being replayed": args.file}, "--json")
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from client.errors import ClientError
+    from client.replay import load_fap
     from protocol.limits import MAX_FPS
 
+    _check_replay_args(args)
     fap = load_fap(args.file)
     for warning in fap.warnings:
         print(f"warning: {warning}", file=sys.stderr)
@@ -173,47 +193,7 @@ def _replay(args: argparse.Namespace) -> int:
         f"to {args.url} session {args.session!r}{' (dry run)' if args.dry_run else ''}",
         file=sys.stderr,
     )
-
-    def progress(p: ReplayProgress) -> None:
-        extra = f", {p.dropped} dropped, {p.reconnects} reconnects" if p.dropped else ""
-        print(
-            f"  {p.frames} frames sent, {p.achieved_fps:.2f} fps (target {p.target_fps:g})"
-            f"{f', loop {p.loops + 1}' if args.loop else ''}{extra}",
-            file=sys.stderr,
-        )
-
-    async def run() -> Any:
-        if args.dry_run:
-            return await replay(
-                fap.frames,
-                fap.fps,
-                None,
-                speed=args.speed,
-                loop=args.loop,
-                max_frames=args.frames,
-                progress=progress,
-            )
-        async with SourceClient(args.url, args.session, args.token, fps=rate) as source:
-            accepted = source.welcome.max_fps if source.welcome is not None else rate
-            if accepted < rate:
-                # the server drops what exceeds its budget, so the replay would claim every
-                # frame sent while viewers and recordings miss some
-                raise ClientError(
-                    f"the server accepts at most {accepted:g} fps on session {args.session!r}; "
-                    f"sending {rate:g} fps would lose frames there: use --speed "
-                    f"{accepted / fap.fps:.3g} or lower"
-                )
-            return await replay(
-                fap.frames,
-                fap.fps,
-                source,
-                speed=args.speed,
-                loop=args.loop,
-                max_frames=args.frames,
-                progress=progress,
-            )
-
-    result = asyncio.run(run())
+    result = asyncio.run(_stream(args, fap, rate))
     stats = result.pacing
     print(
         f"done: {result.frames} frames in {stats.elapsed:.2f} s, achieved {stats.achieved_fps:.3f} "
@@ -228,16 +208,42 @@ def _replay(args: argparse.Namespace) -> int:
     return 0
 
 
-def _view(args: argparse.Namespace) -> int:
+async def _stream(args: argparse.Namespace, fap: Any, rate: float) -> Any:
+    """Replay ``fap`` at ``rate`` fps (to nobody in a dry run), printing progress."""
     from client.errors import ClientError
-    from client.source import check_url
-    from client.view.window import (
-        MAX_HEADLESS_FRAMES,
-        MAX_WAIT_SECONDS,
-        check_image_size,
-        run_headless,
-        run_window,
-    )
+    from client.replay import ReplayProgress, replay
+    from client.source import SourceClient
+
+    def progress(p: ReplayProgress) -> None:
+        extra = f", {p.dropped} dropped, {p.reconnects} reconnects" if p.dropped else ""
+        print(
+            f"  {p.frames} frames sent, {p.achieved_fps:.2f} fps (target {p.target_fps:g})"
+            f"{f', loop {p.loops + 1}' if args.loop else ''}{extra}",
+            file=sys.stderr,
+        )
+
+    options = {"speed": args.speed, "loop": args.loop, "max_frames": args.frames}
+    if args.dry_run:
+        return await replay(fap.frames, fap.fps, None, progress=progress, **options)
+    async with SourceClient(args.url, args.session, args.token, fps=rate) as source:
+        accepted = source.welcome.max_fps if source.welcome is not None else rate
+        if accepted < rate:
+            # the server drops what exceeds its budget, so the replay would claim every
+            # frame sent while viewers and recordings miss some
+            raise ClientError(
+                f"the server accepts at most {accepted:g} fps on session {args.session!r}; "
+                f"sending {rate:g} fps would lose frames there: use --speed "
+                f"{accepted / fap.fps:.3g} or lower"
+            )
+        return await replay(fap.frames, fap.fps, source, progress=progress, **options)
+
+
+def _view(args: argparse.Namespace) -> int:
+    from client.endpoints import check_url
+    from client.errors import ClientError
+    from client.view.headless import MAX_HEADLESS_FRAMES, MAX_WAIT_SECONDS, run_headless
+    from client.view.render import check_image_size
+    from client.view.window import run_window
 
     # Checked before connecting: the image size was otherwise refused only once the frames
     # had arrived, after the whole wait.
@@ -341,14 +347,9 @@ def _loadtest(args: argparse.Namespace) -> int:
 
     from client.cli.outputs import refuse_overwriting_inputs
     from client.errors import ClientError
-    from client.load.runner import (
-        LoadtestConfig,
-        plot_path,
-        run_loadtest,
-        stderr_progress,
-        write_json,
-        write_plot,
-    )
+    from client.load.config import LoadtestConfig
+    from client.load.report import plot_path, stderr_progress, write_json, write_plot
+    from client.load.runner import run_loadtest
 
     urls = args.url or [None]
     if args.ramp is not None:

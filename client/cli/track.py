@@ -82,7 +82,7 @@ def track_command(args: argparse.Namespace) -> int:
     if args.url is not None and not args.session:
         raise TrackingError("--url needs --session SESSION (the session to animate)")
     if args.url is not None:
-        from client.source import check_url
+        from client.endpoints import check_url
 
         check_url(args.url)  # before the tracking, which can take a while
     if args.fps is not None and not args.fps > 0:

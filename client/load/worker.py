@@ -2,12 +2,14 @@
 
 Started by :mod:`client.load.runner` with the ``spawn`` start method. The parent coordinates with
 two events: ``measure`` (start counting: every viewer is connected and warmed up) and ``stop``.
-The worker reports through a queue, as plain dicts (nothing but builtins crosses processes):
+The worker reports through a queue, with the records of :mod:`client.load.records`:
 
-* ``{"kind": "progress", ...}`` about once a second (connected, failed, ended, frames in the
-  last second, the worker's own CPU %);
-* ``{"kind": "result", ...}`` once at the end: per-viewer delivered fps, gaps and bytes in the
-  measuring window, a latency histogram (see :class:`LatencyHistogram`), CPU and errors.
+* a :class:`~client.load.records.WorkerProgress` about once a second (connected, failed, ended,
+  frames in the last second, the worker's own CPU %);
+* a :class:`~client.load.records.WorkerResult` once at the end: per-viewer delivered fps, gaps
+  and bytes in the measuring window, a latency histogram
+  (:class:`~client.load.histogram.LatencyHistogram`), CPU and errors;
+* or a :class:`~client.load.records.WorkerFailure` when it could not run.
 
 Delivered fps is *frames received in the window / the window's length*, for every viewer whose
 connection opened: a viewer the server closed or stopped feeding half-way shows half the fps,
@@ -37,7 +39,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import math
 import queue as queue_module
 import resource
 import time
@@ -47,8 +48,9 @@ from typing import Any, Protocol
 import numpy as np
 
 from client.backoff import BackoffPolicy
-from client.errors import ClientError
-from client.source import ServerRefused
+from client.errors import ClientError, ServerRefused
+from client.load.histogram import LatencyHistogram
+from client.load.records import WorkerFailure, WorkerMessage, WorkerProgress, WorkerResult
 from client.viewer import ViewerClient
 
 log = logging.getLogger(__name__)
@@ -56,12 +58,6 @@ log = logging.getLogger(__name__)
 MAX_VIEWERS_PER_WORKER = 2500
 MAX_SECONDS = 600.0
 
-HIST_MIN = 1e-5
-"""Smallest latency bin edge, seconds (anything below lands in bin 0)."""
-HIST_BINS_PER_DECADE = 60
-HIST_DECADES = 7
-HIST_BINS = HIST_BINS_PER_DECADE * HIST_DECADES
-"""1e-5 .. 100 s on a log scale: each bin is 3.9 % wide."""
 STALL_SECONDS = 1.0
 """An open viewer without a frame for this long at the window's end is stalled (30 frames due)."""
 
@@ -90,33 +86,6 @@ class WorkerConfig:
     connect_rate: float = 400.0
     connect_concurrency: int = 64
     max_seconds: float = 120.0
-
-
-class LatencyHistogram:
-    """Log-binned latency counts: bounded memory for any run, percentiles within one bin."""
-
-    def __init__(self) -> None:
-        self.counts = np.zeros(HIST_BINS, dtype=np.int64)
-        self._scale = HIST_BINS_PER_DECADE / math.log(10.0)
-        self._log_min = math.log(HIST_MIN)
-
-    def add(self, seconds: float) -> None:
-        if seconds <= HIST_MIN:
-            self.counts[0] += 1
-            return
-        i = int((math.log(seconds) - self._log_min) * self._scale)
-        self.counts[min(i, HIST_BINS - 1)] += 1
-
-
-def percentile_from_histogram(counts: np.typing.ArrayLike, q: float) -> float | None:
-    """The ``q``-th percentile (0..100) in seconds (geometric bin centre), None when empty."""
-    c = np.asarray(counts, dtype=np.int64)
-    total = int(c.sum())
-    if total == 0:
-        return None
-    rank = max(1, math.ceil(q / 100.0 * total))
-    i = int(np.searchsorted(np.cumsum(c), rank))
-    return float(HIST_MIN * 10.0 ** ((i + 0.5) / HIST_BINS_PER_DECADE))
 
 
 @dataclass(slots=True)
@@ -258,34 +227,56 @@ def _raise_fd_limit(needed: int) -> None:
             resource.setrlimit(resource.RLIMIT_NOFILE, (want, hard))
 
 
-async def _worker_main(
-    cfg: WorkerConfig, out: QueueLike, measure: EventLike, stop: EventLike
-) -> dict[str, Any]:
-    import psutil
-
-    proc = psutil.Process()
-    proc.cpu_percent(None)
-    state = _State()
-    stats = [_ViewerStats() for _ in range(cfg.viewers)]
+async def _start_viewers(
+    cfg: WorkerConfig, stats: list[_ViewerStats], state: _State, stop: EventLike, deadline: float
+) -> list[asyncio.Task[None]]:
+    """A task per viewer, started at a bounded rate so that the server's accept loop is not
+    the thing being measured (fewer when the step stops first)."""
     gate = asyncio.Semaphore(cfg.connect_concurrency)
     tasks: list[asyncio.Task[None]] = []
-    started = time.monotonic()
-    hard_deadline = started + min(cfg.max_seconds, MAX_SECONDS)
-    next_connect = started
-    cpu_window: list[float] = []
-
-    # Connect at a bounded rate so the server's accept loop is not the thing being measured.
+    next_connect = time.monotonic()
     for i in range(cfg.viewers):
         tasks.append(asyncio.create_task(_run_viewer(cfg, i, stats[i], state, gate)))
         next_connect += 1.0 / cfg.connect_rate
         delay = next_connect - time.monotonic()
         if delay > 0:
             await asyncio.sleep(delay)
-        if stop.is_set() or time.monotonic() > hard_deadline:
+        if stop.is_set() or time.monotonic() > deadline:
             break
+    return tasks
 
+
+def _progress(
+    cfg: WorkerConfig, stats: list[_ViewerStats], state: _State, cpu: float, seconds: float
+) -> WorkerProgress:
+    return WorkerProgress(
+        worker=cfg.worker,
+        connected=sum(1 for s in stats if s.connected and not s.ended),
+        failed=sum(1 for s in stats if s.error is not None and not s.connected),
+        ended=sum(1 for s in stats if s.ended),
+        fps_total=state.frames_tick / seconds,
+        cpu=cpu,
+        measuring=state.measuring,
+    )
+
+
+async def _watch(
+    cfg: WorkerConfig,
+    out: QueueLike,
+    events: tuple[EventLike, EventLike],
+    stats: list[_ViewerStats],
+    state: _State,
+    deadline: float,
+) -> list[float]:
+    """Open the window when ``measure`` is set, report progress each second, until ``stop``;
+    returns the worker's CPU samples taken inside the window (percent of one core)."""
+    import psutil
+
+    measure, stop = events
+    proc = psutil.Process()
+    cpu_window: list[float] = []
     last_report = time.monotonic()
-    while not stop.is_set() and time.monotonic() < hard_deadline:
+    while not stop.is_set() and time.monotonic() < deadline:
         await asyncio.sleep(0.1)
         if measure.is_set() and not state.measuring:
             state.measuring = True
@@ -297,32 +288,20 @@ async def _worker_main(
             if state.measuring:
                 cpu_window.append(cpu)
             with contextlib.suppress(queue_module.Full):
-                out.put(
-                    {
-                        "kind": "progress",
-                        "worker": cfg.worker,
-                        "connected": sum(1 for s in stats if s.connected and not s.ended),
-                        "failed": sum(1 for s in stats if s.error is not None and not s.connected),
-                        "ended": sum(1 for s in stats if s.ended),
-                        "fps_total": state.frames_tick / (now - last_report),
-                        "cpu": cpu,
-                        "measuring": state.measuring,
-                    },
-                    timeout=1.0,
-                )
+                out.put(_progress(cfg, stats, state, cpu, now - last_report), timeout=1.0)
             state.frames_tick = 0
             last_report = now
-    state.measuring = False
-    state.window_end = time.monotonic()
+    return cpu_window
+
+
+def _result(
+    cfg: WorkerConfig, stats: list[_ViewerStats], state: _State, cpu: tuple[float, float]
+) -> WorkerResult:
+    """The worker's figures, each viewer judged at the window's end (``state.window_end``)."""
     # A stop before the window opened (nobody connected) measured nothing.
     window_s = 0.0 if state.window_start is None else state.window_end - state.window_start
-    # Judged before the cancellation below, which would otherwise look like every viewer ending.
     end = state.window_end
     stalled = sum(1 for s in stats if s.stalled(end))
-    receiving = sum(1 for s in stats if s.receiving(end))
-    for task in tasks:
-        task.cancel()
-    await asyncio.gather(*tasks, return_exceptions=True)
     errors: dict[str, int] = {}
     for s in stats:
         reason = s.error
@@ -332,40 +311,71 @@ async def _worker_main(
             reason = f"stalled: no frame in the last {STALL_SECONDS:g} s of the window"
         if reason is not None:
             errors[reason] = errors.get(reason, 0) + 1
-    return {
-        "kind": "result",
-        "worker": cfg.worker,
-        "viewers": cfg.viewers,
-        "connected": receiving,
-        "ever_connected": sum(1 for s in stats if s.connected),
-        "failed": sum(1 for s in stats if not s.connected),
-        "dropped_connections": sum(1 for s in stats if s.ended),
-        "stalled": stalled,
-        "ended_early": sum(1 for s in stats if s.ended) + stalled,
-        "fps": [s.fps(window_s) for s in stats if s.connected],
-        "frames": [s.frames for s in stats if s.connected],
-        "gaps": [s.gaps for s in stats if s.connected],
-        "bytes": int(sum(s.bytes for s in stats)),
-        "latency_hist": state.hist.counts.tolist(),
-        "no_source_time": state.no_source_time,
-        "window_s": max(0.0, window_s),
-        "cpu_mean": float(np.mean(cpu_window)) if cpu_window else proc.cpu_percent(None),
-        "cpu_max": float(max(cpu_window)) if cpu_window else 0.0,
-        "errors": dict(sorted(errors.items(), key=lambda kv: -kv[1])[:5]),
-        "config": {**asdict(cfg), "token": "***" if cfg.token else None},
-    }
+    opened = [s for s in stats if s.connected]
+    return WorkerResult(
+        worker=cfg.worker,
+        viewers=cfg.viewers,
+        connected=sum(1 for s in stats if s.receiving(end)),
+        ever_connected=len(opened),
+        failed=cfg.viewers - len(opened),
+        dropped_connections=sum(1 for s in stats if s.ended),
+        stalled=stalled,
+        ended_early=sum(1 for s in stats if s.ended) + stalled,
+        fps=[s.fps(window_s) for s in opened],
+        frames=[s.frames for s in opened],
+        gaps=[s.gaps for s in opened],
+        bytes=int(sum(s.bytes for s in stats)),
+        latency_hist=state.hist.counts.tolist(),
+        no_source_time=state.no_source_time,
+        window_s=max(0.0, window_s),
+        cpu_mean=cpu[0],
+        cpu_max=cpu[1],
+        errors=dict(sorted(errors.items(), key=lambda kv: -kv[1])[:5]),
+        config={**asdict(cfg), "token": "***" if cfg.token else None},
+    )
+
+
+async def _worker_main(
+    cfg: WorkerConfig, out: QueueLike, measure: EventLike, stop: EventLike
+) -> WorkerResult:
+    """Run this worker's viewers until ``stop``, measuring while ``measure`` is set."""
+    import psutil
+
+    proc = psutil.Process()
+    proc.cpu_percent(None)
+    state = _State()
+    stats = [_ViewerStats() for _ in range(cfg.viewers)]
+    deadline = time.monotonic() + min(cfg.max_seconds, MAX_SECONDS)
+    tasks = await _start_viewers(cfg, stats, state, stop, deadline)
+    cpu_window = await _watch(cfg, out, (measure, stop), stats, state, deadline)
+    state.measuring = False
+    state.window_end = time.monotonic()
+    # Judged before the cancellation below, which would otherwise look like every viewer ending.
+    result = _result(
+        cfg,
+        stats,
+        state,
+        (
+            float(np.mean(cpu_window)) if cpu_window else proc.cpu_percent(None),
+            float(max(cpu_window)) if cpu_window else 0.0,
+        ),
+    )
+    for task in tasks:
+        task.cancel()
+    await asyncio.gather(*tasks, return_exceptions=True)
+    return result
 
 
 def run_worker(cfg: WorkerConfig, out: QueueLike, measure: EventLike, stop: EventLike) -> None:
     """Process entry point (must be importable for ``spawn``)."""
     logging.basicConfig(level=logging.WARNING)
+    message: WorkerMessage
     if not 1 <= cfg.viewers <= MAX_VIEWERS_PER_WORKER:
-        out.put({"kind": "error", "worker": cfg.worker, "error": "viewers out of range"})
+        out.put(WorkerFailure(cfg.worker, "viewers out of range"))
         return
     _raise_fd_limit(cfg.viewers)
     try:
-        result = asyncio.run(_worker_main(cfg, out, measure, stop))
+        message = asyncio.run(_worker_main(cfg, out, measure, stop))
     except Exception as exc:  # report any crash to the parent rather than dying silently
-        out.put({"kind": "error", "worker": cfg.worker, "error": f"{type(exc).__name__}: {exc}"})
-        return
-    out.put(result)
+        message = WorkerFailure(cfg.worker, f"{type(exc).__name__}: {exc}")
+    out.put(message)

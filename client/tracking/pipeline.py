@@ -247,25 +247,34 @@ def _fit_rms(pose: RigidPose, neutral: Array, current: Array) -> float:
     return float(np.sqrt(np.mean(np.sum(r * r, axis=1))))
 
 
-def track_faps(
-    track: Track,
-    *,
-    neutral: int | None = None,
-    method: Method = "kabsch",
-    progress: Progress | None = None,
-) -> TrackResult:
-    """FAP frames for every frame of ``track`` (see the module doc for the rules)."""
-    frames_in = len(track)
-    if frames_in == 0:
-        raise TrackingError(f"{track.source}: the track has no frames")
+@dataclass(slots=True)
+class _Setup:
+    """What a track's neutral frame fixes for every later frame."""
+
+    tracker: HeadTracker
+    head_neutral: Array
+    r0: Array
+    """Face axes of the neutral frame: capture → face coordinates."""
+    extractor: FapExtractor
+    expected: NDArray[np.bool_]
+    """(68,) the FAPs every output frame carries."""
+    ranges: Array
+    """(68, 2) each FAP's standard value range."""
+
+
+def _neutral(track: Track, neutral: int | None) -> tuple[int, str]:
+    """The neutral frame's index and how it was chosen."""
     if neutral is None:
-        neutral, reason = choose_neutral(track)
-    else:
-        if not 0 <= neutral < frames_in:
-            raise TrackingError(
-                f"--neutral {neutral} is outside the track's frames 0..{frames_in - 1}"
-            )
-        reason = "given"
+        return choose_neutral(track)
+    if not 0 <= neutral < len(track):
+        raise TrackingError(
+            f"--neutral {neutral} is outside the track's frames 0..{len(track) - 1}"
+        )
+    return neutral, "given"
+
+
+def _setup(track: Track, neutral: int, method: Method) -> tuple[_Setup, TrackSummary]:
+    """The head tracker, face axes and FAP extractor of ``neutral``, and the run's summary."""
     head_neutral = track.head[neutral]
     tracker = HeadTracker(head_neutral, method=method, with_scale=track.with_scale)
     neutral_points = track.points[neutral]
@@ -289,15 +298,14 @@ def track_faps(
     for n in (*extractor.produced, *HEAD_FAPS):
         expected[fap_index(n)] = True
     ranges = np.array([FAPS[i].value_range for i in range(NUM_FAPS)], dtype=np.float64)
-
     summary = TrackSummary(
         kind=track.kind,
         source=track.source,
-        frames=frames_in,
+        frames=len(track),
         fps=track.fps,
         method=method,
         neutral=neutral,
-        neutral_reason=reason,
+        neutral_reason="",
         fapu0=dict(fapu.fapu0),
         units=track.units,
         produced=tuple(int(i) + 1 for i in np.flatnonzero(expected)),
@@ -305,40 +313,72 @@ def track_faps(
         skipped=dict(extractor.skipped),
         notes=[*track.notes, *fapu.notes],
     )
-    # FP rows whose FAPs the extractor reads, to count FP losses that matter.
-    used_rows = extractor.rows_used
+    return _Setup(tracker, head_neutral, r0, extractor, expected, ranges), summary
+
+
+@dataclass(slots=True)
+class _Held:
+    """What carries over from frame to frame: the last head pose and the last FAP values."""
+
+    pose: RigidPose = field(default_factory=RigidPose.identity)
+    values: Array = field(default_factory=lambda: np.zeros(NUM_FAPS))
+    residuals: list[float] = field(default_factory=list)
+
+
+def _frame_values(
+    track: Track, f: int, neutral: int, setup: _Setup, held: _Held, summary: TrackSummary
+) -> Array:
+    """(68,) FAP values of frame ``f``, lost data held from earlier frames (see the module
+    doc); what was held is noted in ``summary``."""
+    pts, head = track.points[f], track.head[f]
+    if not (np.isfinite(pts).any() or np.isfinite(head).any()):
+        summary.no_face.append(f)
+        return held.values.copy()
+    if f == neutral:  # R(f0) = I by definition; a fit would leave 1e-16 residues
+        held.pose = RigidPose.identity()
+    else:
+        try:
+            held.pose = setup.tracker.solve(head)
+            held.residuals.append(_fit_rms(held.pose, setup.head_neutral, head))
+        except DegenerateFrame as exc:
+            summary.head_held[f] = str(exc)
+    r0 = setup.r0
+    comp = held.pose.undo(pts) @ r0.T
+    values, mask = setup.extractor.extract(comp, r0 @ held.pose.rotation @ r0.T)
+    lost = setup.expected & ~mask
+    values[lost] = held.values[lost]
+    for row in setup.extractor.rows_used:  # FP losses that matter: rows the extractor reads
+        if not bool(np.all(np.isfinite(pts[row]))):
+            fp = track.labels[row]
+            summary.points_held[fp] = summary.points_held.get(fp, 0) + 1
+    return values
+
+
+def track_faps(
+    track: Track,
+    *,
+    neutral: int | None = None,
+    method: Method = "kabsch",
+    progress: Progress | None = None,
+) -> TrackResult:
+    """FAP frames for every frame of ``track`` (see the module doc for the rules)."""
+    frames_in = len(track)
+    if frames_in == 0:
+        raise TrackingError(f"{track.source}: the track has no frames")
+    index, reason = _neutral(track, neutral)
+    setup, summary = _setup(track, index, method)
+    summary.neutral_reason = reason
+    expected, ranges = setup.expected, setup.ranges
     out: list[FapFrame] = []
-    pose = RigidPose.identity()
-    last = np.zeros(NUM_FAPS)
-    residuals: list[float] = []
+    held = _Held()
     step = max(1, frames_in // 50)
     for f in range(frames_in):
-        pts, head = track.points[f], track.head[f]
-        if not (np.isfinite(pts).any() or np.isfinite(head).any()):
-            summary.no_face.append(f)
-            values = last.copy()
-        else:
-            if f == neutral:  # R(f0) = I by definition; a fit would leave 1e-16 residues
-                pose = RigidPose.identity()
-            else:
-                try:
-                    pose = tracker.solve(head)
-                    residuals.append(_fit_rms(pose, head_neutral, head))
-                except DegenerateFrame as exc:
-                    summary.head_held[f] = str(exc)
-            comp = pose.undo(pts) @ r0.T
-            values, mask = extractor.extract(comp, r0 @ pose.rotation @ r0.T)
-            lost = expected & ~mask
-            values[lost] = last[lost]
-            for row in used_rows:
-                if not bool(np.all(np.isfinite(pts[row]))):
-                    fp = track.labels[row]
-                    summary.points_held[fp] = summary.points_held.get(fp, 0) + 1
+        values = _frame_values(track, f, index, setup, held, summary)
         values[~expected] = 0.0
         outside = expected & ((values < ranges[:, 0]) | (values > ranges[:, 1]))
         for i in np.flatnonzero(outside):
             summary.out_of_range[int(i) + 1] = summary.out_of_range.get(int(i) + 1, 0) + 1
-        last = values
+        held.values = values
         out.append(
             FapFrame(
                 values.astype(np.float32),
@@ -349,8 +389,8 @@ def track_faps(
         )
         if progress is not None and (f % step == 0 or f == frames_in - 1):
             progress(f + 1, frames_in)
-    if residuals:
-        summary.head_rms = float(np.nanmedian(residuals))
+    if held.residuals:
+        summary.head_rms = float(np.nanmedian(held.residuals))
     return TrackResult(out, summary)
 
 

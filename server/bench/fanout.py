@@ -63,18 +63,25 @@ from typing import Any
 
 import numpy as np
 
+from client.load.held import (
+    FRAMES_FRACTION,
+    HELD_FPS,
+    HELD_FRACTION,
+    HeldRule,
+    StepFigures,
+    held_prefix,
+)
 from server.bench.child import spawn_logged, stop_gracefully
 from server.bench.fanout_worker import STALL_SECONDS, WorkerConfig, worker_main
 from server.cli.serve import loop_factory
 
 HOST = "127.0.0.1"
 FPS = 30.0
-HELD_FPS = 29.5
-HELD_FRACTION = 0.99
-"""Share of the viewers that must be receiving for the whole window (as ``facecast loadtest``'s
-99 % receiving at the end), and share without a frame-number gap."""
-FRAMES_FRACTION = 0.98
-"""Frames the viewers of a held step received, at least, of the viewers x fps x window due."""
+VIEWER_RULE = HeldRule(count_frames=True)
+"""A viewer step is held as ``facecast loadtest``'s are (client/load/held.py), the viewers
+receiving for the whole window rather than at its end, and gaps and frames counted too."""
+SESSION_RULE = HeldRule(every_viewer=True, count_frames=True)
+"""A sessions step is held when every session's one viewer holds."""
 ARM_LEAD = 1.0
 """Seconds from arming the window to its start: four of the workers' 0.25 s poll periods."""
 SAMPLE_LATE_WARN = 0.05
@@ -818,12 +825,10 @@ def _summary(
     for r in results:
         for session, f in zip(r["sessions"], r["fps"], strict=True):
             per_session[session] = min(f, per_session.get(session, math.inf))
-    held = bool(
-        median >= HELD_FPS
-        and whole >= HELD_FRACTION * n
-        and no_gap >= HELD_FRACTION
-        and frames >= FRAMES_FRACTION * expected
+    figures = StepFigures(
+        n, whole, fps_median=median, without_gap=no_gap, frames=frames, frames_due=expected
     )
+    held = VIEWER_RULE.holds(figures)
     return {
         "label": step.label,
         "viewers": n,
@@ -1039,13 +1044,13 @@ async def _run(args: argparse.Namespace, progress: Progress) -> dict[str, Any]:
         report["cpu_per_frame"] = _cpu_table(fc_steps, raw_steps)
         held_steps = [s for s in fc_steps if s["viewers"] in steps]
         ramp_raw = [s for s in raw_steps if s["viewers"] in steps]
-        max_held = held_up_to(held_steps, "viewers")
+        max_held = held_prefix(held_steps, "viewers")
         report["viewers_held_30fps"] = {
             "criterion": report["criteria"]["held"],
             "max_held": max_held,
             "max_held_basis": "the largest N such that every step <= N held",
             "max_held_any": max((s["viewers"] for s in held_steps if s["held"]), default=None),
-            "raw_max_held": held_up_to(ramp_raw, "viewers") if raw is not None else None,
+            "raw_max_held": held_prefix(ramp_raw, "viewers") if raw is not None else None,
             "goal": GOALS["viewers_held_min"],
             "met": max_held is not None and max_held >= GOALS["viewers_held_min"],
             "steps": [_brief(s) for s in held_steps],
@@ -1083,17 +1088,6 @@ async def _run(args: argparse.Namespace, progress: Progress) -> dict[str, Any]:
         shutil.rmtree(tmp, ignore_errors=True)
     report["notes"] = notes
     return report
-
-
-def held_up_to(steps: Sequence[dict[str, Any]], key: str) -> int | None:
-    """The largest ``step[key]`` such that every step with ``step[key]`` <= it held, or None
-    when the smallest did not (a pass after a failure is noise, not capacity)."""
-    best = None
-    for step in sorted(steps, key=lambda s: int(s[key])):
-        if not step["held"]:
-            break
-        best = int(step[key])
-    return best
 
 
 _BRIEF_KEYS = (
@@ -1261,7 +1255,7 @@ def _sessions_report(
     relayed: dict[int, dict[str, Any]],
 ) -> dict[str, Any]:
     """The sessions figures of one codec from its steps (``relayed``: the raw relay's, by S)."""
-    top = held_up_to(results, "sources")
+    top = held_prefix(results, "sources")
     best = None if top is None else next(s for s in results if s["sources"] == top)
     cores = None if best is None else float(best["server"]["cores"])
     us = None if best is None else best["server"]["cpu_us_per_frame"]
@@ -1311,12 +1305,15 @@ def _sessions_held(step: dict[str, Any], count: int) -> bool:
     window and all of it, the frames due arrived, and (as for the viewer ramp) >= HELD_FRACTION
     of the viewers saw no frame-number gap: a session whose frames the server dropped is not
     one it carries (see the module docstring)."""
-    return bool(
-        step["whole_window"] >= count
-        and step["sessions_below_held"] == 0
-        and step["frames"] >= FRAMES_FRACTION * step["frames_expected"]
-        and step["viewers_without_gap"] >= HELD_FRACTION
+    figures = StepFigures(
+        count,
+        step["whole_window"],
+        below_held=step["sessions_below_held"],
+        without_gap=step["viewers_without_gap"],
+        frames=step["frames"],
+        frames_due=step["frames_expected"],
     )
+    return SESSION_RULE.holds(figures)
 
 
 def _session_row(s: dict[str, Any], ref: dict[str, Any] | None) -> dict[str, Any]:

@@ -27,8 +27,9 @@ from websockets.http11 import Request, Response
 from websockets.typing import Subprotocol
 
 from client.backoff import BackoffPolicy
-from client.source import ServerRefused, SourceClient
-from client.view.window import run_headless
+from client.errors import ServerRefused
+from client.source import SourceClient
+from client.view.headless import run_headless
 from client.viewer import ViewerClient, ViewerUpdate
 from protocol.compact_operator import CompactOperator
 from protocol.faps import NUM_FAPS, fap_index

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from client.errors import ClientError
-from client.load.runner import LoadtestConfig, check_loopback
-from client.load.worker import LatencyHistogram, percentile_from_histogram
+from client.load.config import LoadtestConfig, check_loopback
+from client.load.histogram import LatencyHistogram, percentile_from_histogram
 from tests.support.live_server import ServerProcess
 
 STEP_KEYS = {

@@ -22,18 +22,9 @@ from websockets.http11 import Request, Response
 from websockets.typing import Subprotocol
 
 from client.backoff import BackoffPolicy
-from client.errors import ConnectError
-from client.source import (
-    CLOSE_TIMEOUT,
-    RETRY_AFTER_CAP,
-    ServerRefused,
-    SourceClient,
-    endpoint_url,
-    http_base,
-    is_fatal,
-    open_websocket,
-    parse_retry_after,
-)
+from client.connection import CLOSE_TIMEOUT, open_link
+from client.errors import ConnectError, ServerRefused
+from client.source import SourceClient
 from client.viewer import ViewerClient
 from protocol.codecs import encode_deltas
 from protocol.frame import FapFrame
@@ -318,7 +309,7 @@ async def test_a_refusal_stays_a_refusal_when_the_server_never_finishes_the_clos
     try:
         started = time.monotonic()
         with pytest.raises(ServerRefused, match="bad token") as refused:
-            await open_websocket(
+            await open_link(
                 f"ws://127.0.0.1:{port}/ws/source", SourceHello("s1", 30.0), open_timeout=0.5
             )
         assert refused.value.close_code == 1008
@@ -326,15 +317,6 @@ async def test_a_refusal_stays_a_refusal_when_the_server_never_finishes_the_clos
     finally:
         server.close()
         await server.wait_closed()
-
-
-def test_retry_after_is_read_in_seconds_and_capped() -> None:
-    assert parse_retry_after("1") == 1.0
-    assert parse_retry_after(" 7 ") == 7.0
-    assert parse_retry_after("86400") == RETRY_AFTER_CAP
-    assert parse_retry_after(None) is None
-    assert parse_retry_after("Wed, 21 Oct 2026 07:28:00 GMT") is None  # the back-off decides
-    assert parse_retry_after("-3") is None
 
 
 async def test_a_server_that_accepts_then_closes_sees_the_back_off_grow() -> None:
@@ -442,42 +424,3 @@ async def test_viewer_policy_close_raises_instead_of_retrying() -> None:
             async for _ in v:
                 pass
     assert info.value.close_code == 1008
-
-
-@pytest.mark.parametrize(
-    ("given", "role", "expected"),
-    [
-        ("ws://127.0.0.1:8765", "source", "ws://127.0.0.1:8765/ws/source"),
-        ("http://127.0.0.1:8765/", "viewer", "ws://127.0.0.1:8765/ws/viewer"),
-        ("ws://h:1/ws/viewer", "viewer", "ws://h:1/ws/viewer"),
-        ("https://h/prefix", "source", "wss://h/prefix/ws/source"),
-    ],
-)
-def test_endpoint_url(given: str, role: str, expected: str) -> None:
-    assert endpoint_url(given, role) == expected
-
-
-def test_http_base_and_bad_urls() -> None:
-    assert http_base("ws://127.0.0.1:9/ws/viewer") == "http://127.0.0.1:9"
-    with pytest.raises(ConnectError, match="not a ws"):
-        endpoint_url("ftp://x", "source")
-
-
-@pytest.mark.parametrize(
-    ("code", "fatal"),
-    [
-        (1008, True),
-        (1002, True),
-        (1009, True),
-        (4000, True),
-        (4999, True),
-        (1013, False),
-        (1001, False),
-        (1011, False),
-        (1012, False),
-        (5000, False),
-        (None, False),
-    ],
-)
-def test_which_codes_end_a_client_for_good(code: int | None, fatal: bool) -> None:
-    assert is_fatal(code) is fatal  # PROTOCOL.md §5: 4000-4999 are treated like 1008

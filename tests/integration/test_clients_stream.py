@@ -10,8 +10,9 @@ from typing import Any
 import numpy as np
 import pytest
 
+from client.errors import ServerRefused
 from client.replay import load_fap, replay
-from client.source import ServerRefused, SourceClient
+from client.source import SourceClient
 from client.viewer import ViewerClient, ViewerUpdate
 from protocol.frame import FapFrame
 from tests.support.live_server import ServerProcess

@@ -15,62 +15,11 @@ import pytest
 from PIL import Image
 
 from client.source import SourceClient
-from client.view.window import SoftwareRenderer, run_headless
+from client.view.headless import run_headless
 from protocol.frame import FapFrame
 from tests.support.live_server import ServerProcess
 
 BACKGROUND = (24, 26, 32)
-
-
-def _two_triangles() -> tuple[np.ndarray, np.ndarray]:
-    """A big far triangle and a small near one in front of its centre."""
-    vertices = np.array(
-        [
-            [-1.0, -1.0, 0.0],
-            [1.0, -1.0, 0.0],
-            [0.0, 1.0, 0.0],
-            [-0.2, -0.2, 0.5],
-            [0.2, -0.2, 0.5],
-            [0.0, 0.2, 0.5],
-        ],
-        dtype=np.float32,
-    )
-    return vertices, np.array([[0, 1, 2], [3, 4, 5]], dtype=np.int64)
-
-
-def test_rasteriser_fills_triangles_and_keeps_the_background() -> None:
-    vertices, triangles = _two_triangles()
-    image = SoftwareRenderer(triangles[:1], vertices, 64, 64).render(vertices)
-    assert image.shape == (64, 64, 3)
-    assert image.dtype == np.uint8
-    assert tuple(image[32, 32]) != BACKGROUND  # inside the triangle
-    assert tuple(image[2, 2]) == BACKGROUND  # outside, top-left corner
-    covered = np.any(image != BACKGROUND, axis=2).mean()
-    assert 0.3 < covered < 0.6  # half the framed square, minus the margin
-
-
-@pytest.mark.parametrize("order", [[0, 1], [1, 0]])
-def test_z_buffer_shows_the_nearest_triangle_whatever_the_order(order: list[int]) -> None:
-    vertices, triangles = _two_triangles()
-    # Tilt the near triangle so its shade differs from the far one's.
-    vertices[3:, 2] += np.array([0.0, 0.3, 0.0], dtype=np.float32)
-    renderer = SoftwareRenderer(triangles[order], vertices, 64, 64)
-    image = renderer.render(vertices)
-    far_only = SoftwareRenderer(triangles[:1], vertices, 64, 64).render(vertices)
-    near_only = SoftwareRenderer(triangles[1:], vertices, 64, 64).render(vertices)
-    centre = (33, 32)
-    assert tuple(image[centre]) == tuple(near_only[centre])
-    assert tuple(image[centre]) != tuple(far_only[centre])
-
-
-def test_rasteriser_is_deterministic_and_checks_shapes() -> None:
-    vertices, triangles = _two_triangles()
-    renderer = SoftwareRenderer(triangles, vertices, 48, 48)
-    assert np.array_equal(renderer.render(vertices), renderer.render(vertices.copy()))
-    with pytest.raises(ValueError, match="vertices must be"):
-        renderer.render(vertices[:3])
-    with pytest.raises(ValueError, match="triangle indices"):
-        SoftwareRenderer(np.array([[0, 1, 9]]), vertices, 48, 48)
 
 
 async def _hold_jaw_open(url: str, session: str, stop: asyncio.Event) -> None:

@@ -11,7 +11,8 @@ import asyncio
 
 import pytest
 
-from client.load.runner import LoadtestConfig, run_loadtest
+from client.load.config import LoadtestConfig
+from client.load.runner import run_loadtest
 from tests.support.live_server import ServerProcess
 
 

@@ -334,7 +334,8 @@ async def test_node_stopped_source_reconnects_to_b_and_session_goes_on(
 
 def test_two_node_loadtest_smoke(cluster: tuple[ServerProcess, ...]) -> None:
     """Viewers on both nodes at once, the source on the first: frames cross through Redis."""
-    from client.load.runner import LoadtestConfig, run_loadtest
+    from client.load.config import LoadtestConfig
+    from client.load.runner import run_loadtest
 
     a, b = cluster
     cfg = LoadtestConfig(

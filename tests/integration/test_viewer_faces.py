@@ -21,10 +21,10 @@ from websockets.datastructures import Headers
 from websockets.http11 import Request, Response
 from websockets.typing import Subprotocol
 
-from client.errors import ClientError, ConnectError
-from client.source import ServerRefused
-from client.view.window import RateMeter, _face_changed, _pose, run_headless
-from client.viewer import Geometry, ViewerClient, ViewerUpdate, fetch_geometry_sync
+from client.errors import ConnectError, ServerRefused
+from client.geometry import fetch_geometry_sync
+from client.view.headless import run_headless
+from client.viewer import ViewerClient
 from protocol.codecs import encode_deltas
 from protocol.limits import SUBPROTOCOL
 from protocol.messages import Codec, DeltaFrame, MeshInfo, ViewerHello
@@ -101,25 +101,6 @@ async def test_a_reconnect_to_another_face_is_drawn_on_that_face(tmp_path: Path)
     assert result.reconnects == 1
     assert result.last_number == 23
     assert Image.open(snapshot).size == (64, 64)
-
-
-def test_pose_refuses_deltas_of_another_face() -> None:
-    vertices, triangles = FACES["A"]
-    geometry = Geometry("A", np.array(vertices, np.float32), np.array(triangles, np.int32))
-    update = ViewerUpdate(1, np.zeros((5, 3), np.float32), None, None, 0.0, 10, mesh="B")
-    assert _face_changed(geometry, update)
-    with pytest.raises(ClientError, match="5 vertices"):
-        _pose(geometry, update)
-    same = ViewerUpdate(2, np.zeros((4, 3), np.float32), None, None, 0.0, 10, mesh="A")
-    assert not _face_changed(geometry, same)
-
-
-def test_the_rate_survives_a_wall_clock_step() -> None:
-    meter = RateMeter(window=2.0)
-    for i in range(60):
-        wall = 1000.0 + i / 30 - (5.0 if i >= 30 else 0.0)  # NTP steps the clock back 5 s
-        meter.add(ViewerUpdate(i, None, None, None, wall, 10, received_mono=50.0 + i / 30))
-    assert meter.fps == pytest.approx(30.0)
 
 
 @pytest.mark.parametrize(

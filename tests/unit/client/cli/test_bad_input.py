@@ -16,9 +16,11 @@ import numpy as np
 import pytest
 
 from client.cli.outputs import refuse_overwriting_inputs, same_file
-from client.errors import ClientError, ConnectError
-from client.load.runner import LoadtestConfig, _check_step, plot_path, write_plot
-from client.source import ServerRefused, check_url
+from client.endpoints import check_url
+from client.errors import ClientError, ConnectError, ServerRefused
+from client.load.config import LoadtestConfig
+from client.load.report import plot_path, write_plot
+from client.load.summary import check_step
 from server.cli.main import main
 
 # A C3D file's first bytes: not UTF-8 (0xa5 at offset 8, as in the audited LeftFoot file).
@@ -192,10 +194,10 @@ def _step(**overrides: Any) -> dict[str, Any]:
 def test_loadtest_step_without_frames_is_an_error() -> None:
     cfg = LoadtestConfig(url="ws://127.0.0.1:1", session="nosuch", sources=0, seconds=1.0)
     with pytest.raises(ClientError, match=r"2/2 viewers connected .* no frame of session 'nosuch'"):
-        _check_step(_step(), cfg, cfg.urls[0])
+        check_step(_step(), cfg, cfg.urls[0])
     with pytest.raises(ConnectError, match=r"0/2 viewers connected to ws://127\.0\.0\.1:1: boom"):
-        _check_step(_step(connected=0, workers=[{"errors": {"boom": 2}}]), cfg, cfg.urls[0])
-    _check_step(_step(frames=10), cfg, cfg.urls[0])  # a measured step passes
+        check_step(_step(connected=0, workers=[{"errors": {"boom": 2}}]), cfg, cfg.urls[0])
+    check_step(_step(frames=10), cfg, cfg.urls[0])  # a measured step passes
 
 
 @pytest.mark.parametrize(

@@ -17,8 +17,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-import client.view.window as view_window
+import client.view.headless as view_headless
 from client.cli.clients import check_snapshot
+from client.view.render import save_png
 from server.cli.main import main
 
 
@@ -97,13 +98,13 @@ def test_a_write_that_fails_after_the_check_names_the_option(
 
     def receive_then_save(snapshot: Path) -> None:
         snapshot.mkdir()
-        view_window.save_png(np.zeros((2, 2, 3), np.uint8), snapshot)
+        save_png(np.zeros((2, 2, 3), np.uint8), snapshot)
         raise AssertionError("save_png wrote into a folder")
 
     async def headless(*args: Any, snapshot: Path, **kwargs: Any) -> Any:
         await asyncio.to_thread(receive_then_save, snapshot)
 
-    monkeypatch.setattr(view_window, "run_headless", headless)
+    monkeypatch.setattr(view_headless, "run_headless", headless)
     line = view_error(capsys, "--headless", "--url", refused_url, "--snapshot", str(target))
     assert line.startswith(f"facecast view: error: --snapshot {target}: cannot write (")
 
@@ -117,7 +118,7 @@ def test_an_unrelated_os_error_is_not_blamed_on_the_snapshot(
     async def headless(*args: Any, **kwargs: Any) -> Any:
         raise OSError(5, "Input/output error", str(tmp_path / "elsewhere"))
 
-    monkeypatch.setattr(view_window, "run_headless", headless)
+    monkeypatch.setattr(view_headless, "run_headless", headless)
     target = tmp_path / "x.png"
     line = view_error(capsys, "--headless", "--url", refused_url, "--snapshot", str(target))
     assert "--snapshot" not in line

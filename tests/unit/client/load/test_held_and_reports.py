@@ -22,10 +22,13 @@ import pytest
 
 import client.load.runner as loadtest
 import client.load.worker as worker_module
-from client.errors import ClientError
-from client.load.runner import LoadtestConfig, _step_summary, held_prefix, run_loadtest, write_json
+from client.errors import ClientError, ServerRefused
+from client.load.config import LoadtestConfig
+from client.load.records import WorkerResult
+from client.load.report import write_json
+from client.load.runner import run_loadtest
+from client.load.summary import step_summary
 from client.load.worker import STALL_SECONDS, WorkerConfig, _worker_main, refusal_text
-from client.source import ServerRefused
 from server.cli.main import main
 
 SOURCE_TOKEN = "S3CRET-src-tok"
@@ -84,20 +87,6 @@ def test_a_step_held_after_a_miss_is_not_the_headline(monkeypatch: pytest.Monkey
     assert [s["viewers"] for s in report["steps"]] == [100, 500, 1000, 1500, 2000]
     assert report["max_viewers_held"] == 100
     assert report["max_viewers_held_any"] == 1000
-
-
-@pytest.mark.parametrize(
-    ("verdicts", "prefix"),
-    [
-        ([True, True, True], 3),
-        ([False, True, True], None),
-        ([True, True, False], 2),
-        ([False, False], None),
-    ],
-)
-def test_held_prefix(verdicts: list[bool], prefix: int | None) -> None:
-    steps = [{"viewers": n, "held": h} for n, h in enumerate(verdicts, start=1)]
-    assert held_prefix(steps) == prefix
 
 
 @pytest.mark.parametrize("steps", [(1000, 100), (5, 5), (10, 5, 5), (100, 500, 200)])
@@ -264,7 +253,7 @@ WINDOW_FRAMES = 300
 """Ten seconds of frames at 30 fps, by the scripted clock."""
 
 
-async def run_window(clock: Clock, steps: Sequence[tuple[int, float]]) -> dict[str, Any]:
+async def run_window(clock: Clock, steps: Sequence[tuple[int, float]]) -> WorkerResult:
     """One viewer through a 10 s window of 30 fps frames; ``steps``: (frame index, wall-clock
     step in seconds) applied just before that frame."""
     feed: asyncio.Queue[Update | None] = asyncio.Queue()
@@ -300,13 +289,13 @@ def test_a_wall_clock_step_changes_neither_fps_nor_the_verdict(
     monkeypatch.setattr(worker_module, "ViewerClient", ScriptedViewer)
     result = asyncio.run(run_window(clock, [(WINDOW_FRAMES // 2, step_s)]))
 
-    assert result["window_s"] == pytest.approx(10.0)
-    assert result["fps"] == [pytest.approx(30.0)]
-    assert result["frames"] == [WINDOW_FRAMES]
+    assert result.window_s == pytest.approx(10.0)
+    assert result.fps == [pytest.approx(30.0)]
+    assert result.frames == [WINDOW_FRAMES]
     # The last frame came at the window's end by the monotonic clock: not stalled.
-    assert result["connected"] == 1
-    assert result["stalled"] == 0
-    step = _step_summary(
+    assert result.connected == 1
+    assert result.stalled == 0
+    step = step_summary(
         1, [result], LoadtestConfig(url="ws://127.0.0.1:1", steps=(1,)), {"errors": []}
     )
     assert step["held"] is True
@@ -324,7 +313,7 @@ def test_a_viewer_silent_for_longer_than_the_stall_time_is_stalled_whatever_the_
     )
     monkeypatch.setattr(worker_module, "ViewerClient", ScriptedViewer)
 
-    async def scenario() -> dict[str, Any]:
+    async def scenario() -> WorkerResult:
         feed: asyncio.Queue[Update | None] = asyncio.Queue()
         ScriptedViewer.feed = feed
         cfg = WorkerConfig(worker=0, url="ws://127.0.0.1:1", sessions=("s",), viewers=1)
@@ -343,6 +332,6 @@ def test_a_viewer_silent_for_longer_than_the_stall_time_is_stalled_whatever_the_
         return await asyncio.wait_for(task, 10.0)
 
     result = asyncio.run(scenario())
-    assert result["stalled"] == 1
-    assert result["connected"] == 0
-    assert result["window_s"] == pytest.approx(1.0 + STALL_SECONDS + 1.0)
+    assert result.stalled == 1
+    assert result.connected == 0
+    assert result.window_s == pytest.approx(1.0 + STALL_SECONDS + 1.0)

@@ -21,7 +21,8 @@ import pytest
 from websockets.asyncio.server import ServerConnection, serve
 from websockets.typing import Subprotocol
 
-from client.load.runner import LoadtestConfig, _step_summary, step_line
+from client.load.config import LoadtestConfig
+from client.load.summary import step_line, step_summary
 from client.load.worker import STALL_SECONDS, WorkerConfig, _worker_main
 from protocol.limits import SUBPROTOCOL
 from protocol.messages import Codec, DeltaFrame, MeshInfo, ViewerHello
@@ -129,27 +130,27 @@ async def test_dropped_and_stalled_viewers_are_not_reported_as_holding() -> None
         stop.set()
         result = await asyncio.wait_for(worker, 10.0)
 
-    window = result["window_s"]
+    window = result.window_s
     assert 1.5 < window < 4.0
-    assert result["connected"] == 1  # only the ``ok`` viewer is connected and receiving
-    assert result["ever_connected"] == 3
-    assert result["failed"] == 0
-    assert result["dropped_connections"] == 1
-    assert result["stalled"] == 1
-    assert result["ended_early"] == 2
-    close_fps, stall_fps, ok_fps = result["fps"]
+    assert result.connected == 1  # only the ``ok`` viewer is connected and receiving
+    assert result.ever_connected == 3
+    assert result.failed == 0
+    assert result.dropped_connections == 1
+    assert result.stalled == 1
+    assert result.ended_early == 2
+    close_fps, stall_fps, ok_fps = result.fps
     # Delivered fps is over the whole window, not over the span in which frames flowed.
-    for fps, frames in zip(result["fps"], result["frames"], strict=True):
+    for fps, frames in zip(result.fps, result.frames, strict=True):
         assert fps == pytest.approx(frames / window)
     assert ok_fps > 25.0
     assert close_fps < 0.6 * ok_fps
     assert stall_fps < 0.6 * ok_fps
-    reasons = " | ".join(result["errors"])
+    reasons = " | ".join(result.errors)
     assert "closed by the server before the step's stop" in reasons
     assert "stalled" in reasons
 
     cfg_step = LoadtestConfig(url=fake.url, steps=(3,))
-    step = _step_summary(3, [result], cfg_step, {"warnings": [], "errors": []})
+    step = step_summary(3, [result], cfg_step, {"warnings": [], "errors": []})
     assert step["connected"] == 1
     assert step["ever_connected"] == 3
     assert (step["ended_early"], step["dropped_connections"], step["stalled"]) == (2, 1, 1)
@@ -172,10 +173,10 @@ async def test_healthy_viewers_all_count_as_connected_at_full_rate() -> None:
         await asyncio.sleep(1.5)
         stop.set()
         result = await asyncio.wait_for(worker, 10.0)
-    assert result["connected"] == result["ever_connected"] == 2
-    assert result["ended_early"] == result["stalled"] == result["dropped_connections"] == 0
-    assert all(25.0 < fps < 33.0 for fps in result["fps"]), result["fps"]
-    assert result["errors"] == {}
+    assert result.connected == result.ever_connected == 2
+    assert result.ended_early == result.stalled == result.dropped_connections == 0
+    assert all(25.0 < fps < 33.0 for fps in result.fps), result.fps
+    assert result.errors == {}
 
 
 @pytest.mark.timeout(30)
@@ -189,6 +190,6 @@ async def test_a_stop_before_the_window_opens_measures_nothing() -> None:
         await asyncio.sleep(0.3)
         stop.set()
         result = await asyncio.wait_for(worker, 10.0)
-    assert result["window_s"] == 0.0
-    assert result["fps"] == [0.0]
-    assert result["frames"] == [0]
+    assert result.window_s == 0.0
+    assert result.fps == [0.0]
+    assert result.frames == [0]

@@ -29,7 +29,6 @@ from server.bench.fanout import (
     _sessions_held,
     _sessions_report,
     _summary,
-    held_up_to,
     machine_figures,
     server_figures,
 )
@@ -297,14 +296,6 @@ def test_sessions_whose_frames_were_dropped_are_not_held() -> None:
     }
     assert not _sessions_held(step, 32)
     assert _sessions_held(step | {"viewers_without_gap": 1.0}, 32)
-
-
-def test_max_held_needs_every_smaller_step_held() -> None:
-    steps = [{"viewers": v, "held": h} for v, h in [(500, False), (100, True), (300, True)]]
-    assert held_up_to(steps, "viewers") == 300
-    steps.append({"viewers": 1000, "held": True})  # a pass after a failure is noise
-    assert held_up_to(steps, "viewers") == 300
-    assert held_up_to([{"viewers": 100, "held": False}], "viewers") is None
 
 
 def test_sessions_report_gives_the_measured_and_the_extrapolated_per_core() -> None:

@@ -1,0 +1,113 @@
+"""The neutral mesh a viewer's deltas apply to, fetched from the server over HTTP.
+
+``GET /api/meshes/{id}/geometry`` answers one msgpack map with ``positions`` (V×3 little-endian
+float32 bytes) and ``indices`` (F×3 little-endian uint32 bytes); JSON, nested or flat lists and
+the key names ``vertices`` / ``triangles`` / ``faces`` are read too. Everything is checked
+before use: a viewer never indexes outside the vertices it was given.
+"""
+
+from __future__ import annotations
+
+import json
+import urllib.error
+import urllib.request
+from dataclasses import dataclass
+from typing import Any, Final
+from urllib.parse import quote
+
+import msgpack
+import numpy as np
+from numpy.typing import NDArray
+
+from client.endpoints import LOOPBACK_OPENER
+from client.errors import ConnectError
+
+GEOMETRY_TIMEOUT: Final = 30.0
+"""Seconds allowed for the geometry download."""
+
+MAX_GEOMETRY_BYTES: Final = 512 * 1024 * 1024
+"""Largest geometry document read (a 10-million-vertex mesh is ~240 MB of positions)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Geometry:
+    """The neutral mesh a session's deltas apply to.
+
+    Attributes:
+        mesh: mesh id.
+        vertices: (V, 3) float32 neutral positions, mesh units.
+        triangles: (F, 3) int32 vertex indices.
+    """
+
+    mesh: str
+    vertices: NDArray[np.float32]
+    triangles: NDArray[np.int32]
+
+
+def _array(value: Any, dtype: str, width: int, what: str) -> NDArray[Any]:
+    """A (N, width) array from little-endian binary, a nested list or a flat list."""
+    try:
+        if isinstance(value, bytes | bytearray | memoryview):
+            if len(value) % (np.dtype(dtype).itemsize * width):
+                raise ValueError(f"{len(value)} bytes is not a whole number of rows")
+            array = np.frombuffer(value, dtype=dtype)
+        else:
+            array = np.asarray(value, dtype=dtype)
+    except (TypeError, ValueError) as exc:
+        raise ConnectError(f"geometry {what} is not numeric: {exc}") from exc
+    if array.ndim == 1 and array.size % width == 0:
+        array = array.reshape(-1, width)
+    if array.ndim != 2 or array.shape[1] != width:
+        raise ConnectError(f"geometry {what} must be (N, {width}), got {array.shape}")
+    return np.ascontiguousarray(array)
+
+
+def parse_geometry(mesh: str, document: Any) -> Geometry:
+    """A :class:`Geometry` from the decoded ``GET /api/meshes/{id}/geometry`` document.
+
+    The server sends one msgpack map with ``positions`` (V×3 little-endian float32 bytes) and
+    ``indices`` (F×3 little-endian uint32 bytes); nested or flat lists (JSON) are accepted too,
+    as are the key names ``vertices`` and ``triangles``/``faces``.
+    """
+    if not isinstance(document, dict):
+        raise ConnectError(f"geometry of {mesh!r} is not a map")
+    verts = next((document[k] for k in ("positions", "vertices") if k in document), None)
+    tris = next((document[k] for k in ("indices", "triangles", "faces") if k in document), None)
+    if verts is None or tris is None:
+        keys = sorted(map(str, document))
+        raise ConnectError(f"geometry of {mesh!r} lacks positions/indices (keys: {keys})")
+    vertices = _array(verts, "<f4", 3, "positions").astype(np.float32)
+    triangles = _array(tris, "<u4" if isinstance(tris, bytes) else "<i8", 3, "indices")
+    if not np.isfinite(vertices).all():
+        raise ConnectError(f"geometry of {mesh!r} has non-finite vertices")
+    if len(triangles) and (triangles.min() < 0 or triangles.max() >= len(vertices)):
+        raise ConnectError(f"geometry of {mesh!r} has triangle indices outside 0..V-1")
+    return Geometry(mesh, vertices, triangles.astype(np.int32))
+
+
+def fetch_geometry_sync(base: str, mesh: str, token: str | None = None) -> Geometry:
+    """Blocking GET of a mesh's neutral geometry (run it in a thread from async code)."""
+    url = f"{base}/api/meshes/{quote(mesh, safe='')}/geometry"
+    request = urllib.request.Request(
+        url, headers={"Accept": "application/msgpack, application/json"}
+    )
+    if token:
+        request.add_header("Authorization", f"Bearer {token}")
+    try:
+        with LOOPBACK_OPENER.open(request, timeout=GEOMETRY_TIMEOUT) as response:
+            body = response.read(MAX_GEOMETRY_BYTES + 1)
+            content_type = response.headers.get("Content-Type", "")
+    except urllib.error.HTTPError as exc:
+        raise ConnectError(f"GET {url}: HTTP {exc.code} {exc.reason}") from exc
+    except (urllib.error.URLError, OSError) as exc:
+        raise ConnectError(f"GET {url}: {exc}") from exc
+    if len(body) > MAX_GEOMETRY_BYTES:
+        raise ConnectError(f"GET {url}: geometry larger than {MAX_GEOMETRY_BYTES} bytes")
+    try:
+        if "json" in content_type:
+            document = json.loads(body)
+        else:
+            document = msgpack.unpackb(body, raw=False, strict_map_key=False)
+    except ValueError as exc:
+        raise ConnectError(f"GET {url}: unreadable {content_type or 'body'} ({exc})") from exc
+    return parse_geometry(mesh, document)
