@@ -12,7 +12,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from protocol.fapfile import write_fap
+from protocol.fapfile.writer import write_fap
 from server.hub.demo_source import PERIOD, DemoAnimation
 
 FPS = 30.0

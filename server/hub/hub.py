@@ -16,7 +16,8 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 
 from protocol.frame import FapFrame
-from protocol.messages import Codec, FapMessage, encode
+from protocol.messages import Codec, FapMessage
+from protocol.wire import encode
 from server.errors import ServerError
 from server.hub.backend import HubBackend, MemoryBackend, SourceInfo
 from server.hub.cluster import ClusterLink

@@ -16,8 +16,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from protocol.codecs import DeltaEncoder, step_for
+from protocol.fap_wire import encode_fap_f32
 from protocol.frame import FapFrame
-from protocol.messages import Codec, DeltaFrame, encode, encode_fap_f32
+from protocol.messages import Codec, DeltaFrame
+from protocol.wire import encode
 from server.hub.metrics import Metrics
 
 FAP_KEY = "fap"

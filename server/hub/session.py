@@ -32,7 +32,8 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 from protocol.frame import FapFrame
-from protocol.messages import Codec, Status, encode
+from protocol.messages import Codec, Status
+from protocol.wire import encode
 from server.hub.backend import SourceInfo
 from server.hub.mailbox import Mailbox, Packet
 from server.hub.metrics import Metrics

@@ -55,14 +55,17 @@ from typing import Any
 
 import numpy as np
 
+from client.load.held import (
+    FRAMES_FRACTION,
+    HELD_FPS,
+    HELD_FRACTION,
+    held_prefix,
+)
 from server.bench.fanout.cpu import CpuClock
 from server.bench.fanout.plan import (
     ANCHORS,
     FPS,
-    FRAMES_FRACTION,
     GOALS,
-    HELD_FPS,
-    HELD_FRACTION,
     SESSION_CODECS,
     SESSION_PROCESSES,
     Plan,
@@ -78,7 +81,7 @@ from server.bench.fanout.servers import (
 )
 from server.bench.fanout.sessions import measure_sessions
 from server.bench.fanout.step import run_step
-from server.bench.fanout.summary import brief, cpu_table, held_up_to, step_line
+from server.bench.fanout.summary import brief, cpu_table, step_line
 from server.bench.fanout.worker import STALL_SECONDS
 from server.cli.serve import loop_factory
 
@@ -339,13 +342,13 @@ def _viewers_held(
     """Viewers held at 30 fps by one server process, over the ramp's steps."""
     held_steps = [s for s in fc_steps if s["viewers"] in ramp]
     ramp_raw = [s for s in raw_steps if s["viewers"] in ramp]
-    max_held = held_up_to(held_steps, "viewers")
+    max_held = held_prefix(held_steps, "viewers")
     return {
         "criterion": criterion,
         "max_held": max_held,
         "max_held_basis": "the largest N such that every step <= N held",
         "max_held_any": max((s["viewers"] for s in held_steps if s["held"]), default=None),
-        "raw_max_held": held_up_to(ramp_raw, "viewers") if with_raw else None,
+        "raw_max_held": held_prefix(ramp_raw, "viewers") if with_raw else None,
         "goal": GOALS["viewers_held_min"],
         "met": max_held is not None and max_held >= GOALS["viewers_held_min"],
         "steps": [brief(s) for s in held_steps],

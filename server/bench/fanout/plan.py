@@ -13,12 +13,6 @@ from typing import Any
 
 HOST = "127.0.0.1"
 FPS = 30.0
-HELD_FPS = 29.5
-HELD_FRACTION = 0.99
-"""Share of the viewers that must be receiving for the whole window (as ``facecast loadtest``'s
-99 % receiving at the end), and share without a frame-number gap."""
-FRAMES_FRACTION = 0.98
-"""Frames the viewers of a held step received, at least, of the viewers x fps x window due."""
 ARM_LEAD = 1.0
 """Seconds from arming the window to its start: four of the workers' 0.25 s poll periods."""
 SAMPLE_LATE_WARN = 0.05

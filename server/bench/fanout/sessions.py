@@ -15,12 +15,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from server.bench.fanout.plan import (
-    FPS,
+from client.load.held import (
     FRAMES_FRACTION,
-    GOALS,
     HELD_FPS,
     HELD_FRACTION,
+    HeldRule,
+    StepFigures,
+    held_prefix,
+)
+from server.bench.fanout.plan import (
+    FPS,
+    GOALS,
     HUB_SESSION_CAP,
     SESSION_PROCESSES,
     Progress,
@@ -28,7 +33,7 @@ from server.bench.fanout.plan import (
 )
 from server.bench.fanout.servers import FacecastProcess, RawProcess, ten_k_face
 from server.bench.fanout.step import run_step
-from server.bench.fanout.summary import held_up_to, step_line
+from server.bench.fanout.summary import step_line
 
 
 @dataclass(frozen=True)
@@ -150,6 +155,10 @@ async def _session_step(
     return step, ref
 
 
+SESSION_RULE = HeldRule(every_viewer=True, count_frames=True)
+"""A sessions step is held when every session's one viewer holds (:mod:`client.load.held`)."""
+
+
 def sessions_report(
     codec: str,
     vertices: int,
@@ -157,7 +166,7 @@ def sessions_report(
     relayed: dict[int, dict[str, Any]],
 ) -> dict[str, Any]:
     """The sessions figures of one codec from its steps (``relayed``: the raw relay's, by S)."""
-    top = held_up_to(results, "sources")
+    top = held_prefix(results, "sources")
     best = None if top is None else next(s for s in results if s["sources"] == top)
     cores = None if best is None else float(best["server"]["cores"])
     us = None if best is None else best["server"]["cpu_us_per_frame"]
@@ -207,12 +216,15 @@ def sessions_held(step: dict[str, Any], count: int) -> bool:
     window and all of it, the frames due arrived, and (as for the viewer ramp) >= HELD_FRACTION
     of the viewers saw no frame-number gap: a session whose frames the server dropped is not
     one it carries (see :mod:`server.bench.fanout.bench`)."""
-    return bool(
-        step["whole_window"] >= count
-        and step["sessions_below_held"] == 0
-        and step["frames"] >= FRAMES_FRACTION * step["frames_expected"]
-        and step["viewers_without_gap"] >= HELD_FRACTION
+    figures = StepFigures(
+        count,
+        int(step["whole_window"]),
+        below_held=int(step["sessions_below_held"]),
+        without_gap=float(step["viewers_without_gap"]),
+        frames=float(step["frames"]),
+        frames_due=float(step["frames_expected"]),
     )
+    return SESSION_RULE.holds(figures)
 
 
 def session_row(s: dict[str, Any], ref: dict[str, Any] | None) -> dict[str, Any]:

@@ -9,15 +9,21 @@ from typing import Any
 
 import numpy as np
 
+from client.load.held import (
+    HELD_FPS,
+    HeldRule,
+    StepFigures,
+)
 from server.bench.fanout.plan import (
     FPS,
-    FRAMES_FRACTION,
     GOALS,
-    HELD_FPS,
-    HELD_FRACTION,
     WORKER_CPU_WARN,
     Step,
 )
+
+VIEWER_RULE = HeldRule(count_frames=True)
+"""A viewer step is held as ``facecast loadtest``'s are (:mod:`client.load.held`), the viewers
+receiving for the whole window rather than at its end, and gaps and frames counted too."""
 
 
 def _pct(values: np.ndarray[Any, Any], q: float) -> float | None:
@@ -52,12 +58,10 @@ def summarise_step(
         f"worker {r['worker']}: {e} (x{c})" for r in results for e, c in r["errors"].items()
     )
     per_session = _slowest_per_session(results)
-    held = bool(
-        median >= HELD_FPS
-        and whole >= HELD_FRACTION * n
-        and no_gap >= HELD_FRACTION
-        and frames >= FRAMES_FRACTION * expected
+    figures = StepFigures(
+        n, whole, fps_median=median, without_gap=no_gap, frames=frames, frames_due=expected
     )
+    held = VIEWER_RULE.holds(figures)
     return {
         "label": step.label,
         "viewers": n,
@@ -153,17 +157,6 @@ def _client_row(r: dict[str, Any]) -> dict[str, Any]:
         "cpu_pct": round(r["cpu_pct"], 1),
         "cpu_max_pct": round(r["cpu_max_pct"], 1),
     }
-
-
-def held_up_to(steps: Sequence[dict[str, Any]], key: str) -> int | None:
-    """The largest ``step[key]`` such that every step with ``step[key]`` <= it held, or None
-    when the smallest did not (a pass after a failure is noise, not capacity)."""
-    best = None
-    for step in sorted(steps, key=lambda s: int(s[key])):
-        if not step["held"]:
-            break
-        best = int(step[key])
-    return best
 
 
 BRIEF_KEYS = (

@@ -7,7 +7,8 @@ from pathlib import Path
 import msgpack
 import numpy as np
 
-from protocol.messages import FapMessage, decode
+from protocol.messages import FapMessage
+from protocol.wire import decode
 from server.bench.fanout.servers import demo_wire_frames, ten_k_face
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from server.bench.fanout.plan import FPS
-from server.bench.fanout.summary import held_up_to, summarise_step
+from server.bench.fanout.summary import summarise_step
 from server.bench.fanout.worker import Shared
 from tests.support.fanout import (
     T0,
@@ -89,11 +89,3 @@ async def test_a_worker_that_saw_the_window_late_is_flagged(
     assert s["workers_armed_late"] == ([0] if late else [])
     assert any("saw the window" in w for w in s["warnings"]) is late
     assert s["held"]  # the viewers read the window themselves: no frame was lost
-
-
-def test_max_held_needs_every_smaller_step_held() -> None:
-    steps = [{"viewers": v, "held": h} for v, h in [(500, False), (100, True), (300, True)]]
-    assert held_up_to(steps, "viewers") == 300
-    steps.append({"viewers": 1000, "held": True})  # a pass after a failure is noise
-    assert held_up_to(steps, "viewers") == 300
-    assert held_up_to([{"viewers": 100, "held": False}], "viewers") is None
