@@ -13,10 +13,11 @@ PORT ?= 8765
 
 install: $(VENV)/.installed $(WEB)/node_modules/.installed
 
-$(VENV)/.installed: pyproject.toml requirements.lock
+$(VENV)/.installed: pyproject.toml requirements.lock requirements-vision.lock
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade "pip>=24,<27"
 	$(BIN)/pip install --quiet -r requirements.lock
+	$(BIN)/pip install --quiet --no-deps -r requirements-vision.lock
 	$(BIN)/pip install --quiet --no-deps -e .
 	touch $@
 

@@ -63,7 +63,7 @@ class Motion(Enum):
 
 
 # positive_motion -> (axis, sign) for translations, or the rotation axis and sign
-# derived in mpeg4.md §4 (right-hand rule about +x left, +y up, +z out).
+# derived in docs/ALGORITHM.md §10.3 (right-hand rule about +x left, +y up, +z out: §10.1).
 _DIRECTIONS: dict[str, tuple[Axis, int]] = {
     "down": (Axis.Y, -1),
     "up": (Axis.Y, +1),

@@ -6,7 +6,7 @@ rewrites any readable file in the standard form (:func:`protocol.fapfile.writer.
 reports the quirks it repaired on stderr.
 
 Unreadable input raises :class:`protocol.errors.FapFileError`; the composition root
-(``server/cli.py``) prints it as ``facecast fap info: error: FILE:LINE: ...`` and exits 1.
+(``server/cli/main.py``) prints it as ``facecast fap info: error: FILE:LINE: ...`` and exits 1.
 Each subcommand sets ``command`` to its full name so that prefix names the subcommand.
 """
 

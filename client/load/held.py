@@ -1,7 +1,7 @@
 """When a load step counts as *held at 30 fps*: the one rule both load generators judge by.
 
 ``facecast loadtest`` (:mod:`client.load`) and ``facecast bench fanout``
-(``server/bench/fanout.py``) both ask of a step that the viewers got the frames a 30 fps
+(:mod:`server.bench.fanout`) both ask of a step that the viewers got the frames a 30 fps
 source sends, and that nearly all of them were there to get them:
 
 * the median viewer's delivered fps (frames received in the measuring window / its length) is

@@ -1,4 +1,4 @@
-"""FAPs from head-motion-compensated feature points (tracking.md §2).
+"""FAPs from head-motion-compensated feature points (docs/TRACKING.md §4-§6).
 
 Conventions (shared with the server's deformer):
 
@@ -302,7 +302,7 @@ def _eye_centre(
 
 
 def measure_fapu(neutral: Mapping[FeaturePoint, Array]) -> FapuMeasurement:
-    """FAPU0 from neutral feature points (face axes) as mpeg4.md §2 defines them.
+    """FAPU0 from neutral feature points (face axes) as docs/ALGORITHM.md §10.2 defines them.
 
     IRISD0 = 3.1.y − 3.3.y (averaged with 3.2.y − 3.4.y when both eyes are there);
     ES0 = 3.5.x − 3.6.x; ENS0 = pupil height (mean of both) − 9.15.y; MNS0 = 9.15.y − 2.2.y;

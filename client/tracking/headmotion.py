@@ -1,4 +1,4 @@
-"""Rigid head motion between a neutral frame and the current frame (tracking.md §1).
+"""Rigid head motion between a neutral frame and the current frame (docs/TRACKING.md §2).
 
 A pose maps neutral head points to the current frame: ``p' = s · R · p + t`` (``s = 1`` for
 calibrated 3-D markers; image-space landmark trackers fit ``s`` too, because the face's image
@@ -8,12 +8,12 @@ Two estimators are offered:
 
 * ``"kabsch"`` (default): the least-squares rotation of the centred point sets (Kabsch/Horn;
   with scale, Umeyama). It uses every marker and is the optimum under isotropic noise.
-* ``"linear"``: the seed paper's translation-invariant method. Differences of marker pairs
-  cancel ``t``; with three markers ``n1 = unit(p2 − p1)``, ``n2 = unit(p3 − p1)`` and the
-  pseudo-correspondence ``n3 = unit(n1 × n2)`` give ``R = [n1' n2' n3'] [n1 n2 n3]⁻¹``. With
-  noise that matrix is not orthonormal, so it is projected onto SO(3) (the polar factor, by
-  SVD, with the determinant forced to +1). ``t`` then comes from the centroids of all markers,
-  which is less noisy than substituting one marker.
+* ``"linear"``: the paper's translation-invariant method (docs/TRACKING.md §2.3). Differences
+  of marker pairs cancel ``t``; with three markers ``n1 = unit(p2 − p1)``, ``n2 = unit(p3 − p1)``
+  and the pseudo-correspondence ``n3 = unit(n1 × n2)`` give
+  ``R = [n1' n2' n3'] [n1 n2 n3]⁻¹``. With noise that matrix is not orthonormal, so it is
+  projected onto SO(3) (the polar factor, by SVD, with the determinant forced to +1). ``t`` then
+  comes from the centroids of all markers, which is less noisy than substituting one marker.
 
 Degenerate frames are refused with :class:`DegenerateFrame` rather than producing a wild
 rotation: fewer than three usable markers, or markers (nearly) on one line: ``|n1 × n2| <

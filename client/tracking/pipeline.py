@@ -1,6 +1,6 @@
 """Track -> FAP frames: neutral frame, head motion, compensation, FAPs, holding lost data.
 
-Per frame ``f`` (tracking.md §2):
+Per frame ``f`` (docs/TRACKING.md §2-§7):
 
 1. pose ``(s, R, t)`` of the head points relative to the neutral frame
    (:class:`~client.tracking.headmotion.HeadTracker`);

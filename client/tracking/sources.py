@@ -1,4 +1,4 @@
-"""Readers that turn tracker output into one :class:`Track` shape.
+"""Readers that turn tracker output into one :class:`Track` shape (docs/TRACKING.md §1).
 
 Kinds:
 

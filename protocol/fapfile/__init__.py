@@ -1,4 +1,4 @@
-"""ASCII ``.fap`` files (mpeg4.md §6): the format, its quirks, a reader and a writer.
+"""ASCII ``.fap`` files (docs/FAP.md): the format, its quirks, a reader and a writer.
 
 :mod:`protocol.fapfile.model` (the format's constants, header and file),
 :mod:`protocol.fapfile.quirks` (the deviations real tools write, and how they are reported),

@@ -2,7 +2,7 @@
 
 Real files have a name with spaces (read the version from the first token, fps and count from
 the last two), a lone frame count (SEMAINE), no header at all (the first line is already a
-mask), or version 2.0, whose values VREng alone reads as 20× FAPU (mpeg4.md §6). Each is a
+mask), or version 2.0, whose values VREng alone reads as 20× FAPU (docs/FAP.md §2, §6). Each is a
 :class:`~protocol.fapfile.quirks.Quirk`; a line that cannot be a header at all is an error.
 """
 

@@ -1,4 +1,4 @@
-"""The ``.fap`` format (mpeg4.md §6): its constants, and the header and file a reader returns.
+"""The ``.fap`` format (docs/FAP.md §1-§6): its constants, and the header and file a reader returns.
 
 The format, as Xface, old Greta (C++), Greta (Java) and VREng write it::
 

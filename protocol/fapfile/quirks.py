@@ -1,6 +1,6 @@
 """What real ``.fap`` files get wrong, and how the reader reports each repair.
 
-Each :class:`Quirk` names a habit of a real tool (mpeg4.md §6). The reader repairs them; a
+Each :class:`Quirk` names a habit of a real tool (docs/FAP.md §7). The reader repairs them; a
 :class:`QuirkLog` keeps one :class:`FapWarning` per quirk code (the first occurrence) and counts
 the rest, or, in strict mode, turns the first quirk into a
 :class:`~protocol.errors.FapFileError`, so that strict mode accepts exactly the standard form
@@ -18,7 +18,7 @@ from protocol.errors import FapFileError
 class Quirk(StrEnum):
     """Deviations from the standard form that the reader repairs (the ``code`` of a warning).
 
-    Each names a habit of a real tool (mpeg4.md §6); the comment says which reader it breaks.
+    Each names a habit of a real tool (docs/FAP.md §7); the comment says which reader it breaks.
     """
 
     COMMENT = "comment"  # '#' comments: Xface reads one only at the very start, Greta Java none

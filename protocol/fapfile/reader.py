@@ -2,7 +2,7 @@
 
 :class:`FapReader` iterates :class:`~protocol.frame.FapFrame` objects from any iterable of
 lines (an open text file, ``io.StringIO``, a list); it never holds more than one frame. It
-accepts every real file of mpeg4.md §6 and every quirk listed there. Each repaired quirk is
+accepts every quirk of real files that docs/FAP.md §7 lists. Each repaired quirk is
 reported once per file as a :class:`~protocol.fapfile.quirks.FapWarning` (``code`` is a
 :class:`~protocol.fapfile.quirks.Quirk`; later occurrences are counted in
 :attr:`FapReader.counts`); in strict mode the first quirk raises
@@ -45,7 +45,7 @@ class FapReader:
         strict: raise :class:`FapFileError` on the first quirk instead of warning.
         vreng_v20: read version-2.0 files the way VREng does, dividing every low-level value
             by :data:`~protocol.fapfile.model.VRENG_V20_DIVISOR`. Off by default: only VREng
-            gives 2.0 this meaning (mpeg4.md §6), and its own 2.0 files are plausible as plain
+            gives 2.0 this meaning (docs/FAP.md §6), and its own 2.0 files are plausible as plain
             FAPU.
         default_fps: frame rate to assume when the file has no usable header.
 

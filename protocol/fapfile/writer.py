@@ -1,4 +1,4 @@
-"""Writing ``.fap`` files in the standard form every player reads (mpeg4.md §6).
+"""Writing ``.fap`` files in the standard form every player reads (docs/FAP.md §9).
 
 :func:`write_fap` writes a whole file; :class:`FapWriter` appends frames to a stream one at a
 time (a recorder, which does not know the frame count in advance). Both keep to what Xface's
@@ -121,7 +121,7 @@ def write_fap(
     """The standard form of ``frames`` as text.
 
     The output is what Xface (``FAPFile::open``) and old Greta (``ReadFapFile``) read
-    correctly, because it keeps to what both parsers assume (mpeg4.md §6):
+    correctly, because it keeps to what both parsers assume (docs/FAP.md §9):
 
     * a 4-token header ``2.1 <name> <fps> <nframes>`` with no spaces in the name (both
       read the header token by token, so a name with spaces shifts fps and count);

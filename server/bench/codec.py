@@ -1,9 +1,10 @@
 """``facecast bench codec``: bytes per frame and encode/decode cost of every delta codec.
 
-The deltas are real animation: the demo face deformed by every frame of the ``.fap`` files in
-``--fap-dir``, any folder of them (``--help`` shows the default, a reference-data folder beside
-the working directory; ``--synthetic`` needs none). Codecs measured side by side, on the same
-frames:
+The deltas are animation: the demo face deformed by every frame of the ``.fap`` files in
+``--fap-dir`` (any folder of them, e.g. other players' output), or by the built-in demo
+animation (12 s at 30 fps: speech, brows, head turn, blinks, smile) without one;
+``--synthetic`` takes smooth synthetic deltas on a grid instead. Codecs measured side by side,
+on the same frames:
 
 * ``f32``, ``q16``, ``q16z`` (protocol v1: zlib-wrapped deflate, level 1, of the q16 bytes
   in byte planes — every low byte, then every high byte);
@@ -30,9 +31,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from protocol.frame import FapFrame
 from server.errors import BenchError
 
-DEFAULT_FAP_DIR = Path("..") / "shared" / "realdata" / "fap"
 GOAL_BYTES = 2048
 
 
@@ -43,8 +44,8 @@ def register_bench(subparsers: argparse._SubParsersAction[argparse.ArgumentParse
     parser.add_argument(
         "--fap-dir",
         type=Path,
-        default=DEFAULT_FAP_DIR,
-        help="folder searched recursively for .fap files (default: %(default)s)",
+        default=None,
+        help="folder searched recursively for .fap files (default: the built-in demo animation)",
     )
     parser.add_argument("--max-frames", type=int, default=2000, help="frames used at most")
     parser.add_argument("--repeat", type=int, default=5, help="timing passes (best is kept)")
@@ -63,8 +64,9 @@ def _handler(args: argparse.Namespace) -> int:
     from server.cli.paths import check_output
 
     if args.json:
+        given = args.fap_dir
         fap_files = (
-            [] if args.synthetic or not args.fap_dir.is_dir() else args.fap_dir.rglob("*.fap")
+            [] if args.synthetic or given is None or not given.is_dir() else given.rglob("*.fap")
         )
         check_output("--json", args.json, (("a .fap input", f) for f in fap_files), BenchError)
     write_report(run(args), args.json)
@@ -72,20 +74,19 @@ def _handler(args: argparse.Namespace) -> int:
 
 
 # --- inputs --------------------------------------------------------------------------------
-def _real_deltas(
-    fap_dir: Path, max_frames: int
-) -> tuple[NDArray[np.float32], float, dict[str, Any]]:
+def _fap_frames(fap_dir: Path) -> tuple[list[FapFrame], dict[str, int], dict[str, str]]:
+    """Every frame of the ``.fap`` files under ``fap_dir``, the frames per file used, and the
+    files skipped with why."""
     from protocol.errors import ProtocolError
     from protocol.fapfile.reader import read_fap
-    from server.core.face import Face
 
-    face = Face.demo()
     files = sorted(fap_dir.rglob("*.fap")) if fap_dir.is_dir() else []
     if not files:
         raise BenchError(
-            f"no .fap files under {fap_dir}: pass --fap-dir, or --synthetic to run without data"
+            f"no .fap files under {fap_dir}: pass another --fap-dir, leave it out for the "
+            "built-in demo animation, or --synthetic to run without a face"
         )
-    frames = []
+    frames: list[FapFrame] = []
     used: dict[str, int] = {}
     skipped: dict[str, str] = {}
     for path in files:
@@ -96,13 +97,37 @@ def _real_deltas(
             continue
         used[path.name] = len(fap.frames)
         frames.extend(fap.frames)
+    return frames, used, skipped
+
+
+def _demo_frames() -> list[FapFrame]:
+    """One loop of the built-in demo animation (what ``facecast serve`` streams), 30 fps."""
+    from server.hub.demo_source import PERIOD, DemoAnimation
+
+    animation = DemoAnimation(30.0)
+    return [animation.frame(n) for n in range(round(PERIOD * 30.0))]
+
+
+def _real_deltas(
+    fap_dir: Path | None, max_frames: int
+) -> tuple[NDArray[np.float32], float, dict[str, Any]]:
+    from server.core.face import Face
+
+    face = Face.demo()
+    skipped: dict[str, str] = {}
+    if fap_dir is None:
+        frames = _demo_frames()
+        used = {"demo animation": len(frames)}
+    else:
+        frames, used, skipped = _fap_frames(fap_dir)
     frames = frames[:max_frames]
     out = np.empty((len(frames), face.vertex_count, 3), dtype=np.float32)
     for i, frame in enumerate(frames):
         face.deform_into(frame, out[i])
     info = {
-        "source": "demo face driven by real .fap files",
-        "fap_dir": str(fap_dir),
+        "source": "demo face driven by "
+        + ("the built-in demo animation" if fap_dir is None else ".fap files"),
+        "fap_dir": None if fap_dir is None else str(fap_dir),
         "files": used,
         "skipped": skipped,
         "vertices": face.vertex_count,

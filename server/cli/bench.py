@@ -95,6 +95,12 @@ def _run_all(args: argparse.Namespace) -> int:
         if args.only and name not in args.only:
             continue
         argv = [name, *(["--quick"] if args.quick else [])]
+        if name == "fidelity":
+            if not args.track:
+                report["benchmarks"][name] = {"skipped": "no --track FILE.npz given"}
+                print("== bench fidelity skipped: it needs --track FILE.npz", file=sys.stderr)
+                continue
+            argv += ["--track", args.track]
         sub_args = parser.parse_args(argv)
         print(f"== bench {name}", file=sys.stderr)
         started = time.perf_counter()
@@ -114,6 +120,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     every = sub.add_parser("all", help="run every benchmark side by side and collate the JSON")
     every.add_argument("--json", metavar="OUT", help="also write the report to OUT")
     every.add_argument("--quick", action="store_true", help="CI-sized runs")
+    every.add_argument(
+        "--track", metavar="FILE.npz", help="MediaPipe track for bench fidelity (else skipped)"
+    )
     every.add_argument(
         "--skip", action="append", default=[], choices=names, help="skip a benchmark by name"
     )

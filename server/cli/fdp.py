@@ -72,7 +72,7 @@ def _check(args: argparse.Namespace) -> int:
             )
         from server.core.demo.face import DEMO_FDP_RESOURCE, demo_fdp_text
 
-        source = parse_json(demo_fdp_text(), f"server/data/{DEMO_FDP_RESOURCE}")
+        source = parse_json(demo_fdp_text(), f"server/core/demo/data/{DEMO_FDP_RESOURCE}")
     else:
         source = args.fdp
     findings = check_fdp(mesh, source)

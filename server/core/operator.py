@@ -344,10 +344,10 @@ class DeformOperator:
     Thread-safe: per-call scratch is (68,) and (K, 3), never (V, ...).
 
     Args:
-        weights: the face's :class:`~server.core.weights.Weights`.
+        weights: the face's :class:`~server.core.weights.tables.Weights`.
         feature_points: the K FP labels, in the same order as ``weights.fp_vertices``.
         fapu: unit per FAPU (FAPU0 / 1024; AU = 1e-5). FAPs whose unit is missing are ignored.
-        links: the FDP's FP links (follower -> :class:`~server.core.fdp.formats.FdpLink`), folded
+        links: the FDP's FP links (follower -> :class:`~server.core.fdp.raw.FdpLink`), folded
             into the FAP matrix; the weights do not depend on them.
     """
 

@@ -55,7 +55,7 @@ class Metrics:
             ["session"],
             registry=r,
         )
-        # Incremented in bulk, once per fan-out (server/hub.py Session._count_written), and
+        # Incremented in bulk, once per fan-out (server/hub/session.py Session._count_written), and
         # once per send only for frames a slow viewer's sender took from its mailbox.
         self.frames_out = Counter(
             "facecast_frames_out", "frame messages sent to viewers", ["session"], registry=r

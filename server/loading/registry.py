@@ -226,7 +226,7 @@ def operator_bytes(face: ServedFace) -> bytes:
     parts: list[Any] = getattr(face, "rigid_parts", list)()
     rigid = tuple(RigidPivot(*part) for part in parts)
     # The profiles and clamp flags let the viewer fold FAP 1/2 in itself: the server relays
-    # frames unfolded (server.hub.hub.compact_relay).
+    # frames unfolded (server.hub.render.compact_relay).
     message = CompactOperator(
         face.vertex_count,
         int(fap_matrix.shape[0]) // 3,

@@ -308,13 +308,13 @@ FDP_BUGS: dict[str, tuple[str, str, str]] = {
         "a.json",
         '{"format": "facecast-fdp/1", "comment": ' + "[" * 100_000 + "]" * 100_000 + "}",
         "BUG: parse_json catches only JSONDecodeError; deep nesting raises RecursionError "
-        "(server/fdp_formats.py parse_json, json.loads)",
+        "(server/core/fdp/facecast_json.py, json.loads)",
     ),
     "xml indices not integers": (
         "a.fdp",
         '<xfdp><fdp name="2.1" index="3" affects="face"><indices>1 2 x</indices></fdp></xfdp>',
         "BUG: <indices> text is parsed with int() outside any try: ValueError escapes "
-        "(server/fdp_formats.py parse_xface, the `indices = [int(t) ...]` line)",
+        "(server/core/fdp/xface.py, the `indices = [int(t) ...]` line)",
     ),
 }
 

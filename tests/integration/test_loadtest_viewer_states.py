@@ -1,6 +1,6 @@
 """Against the real server (127.0.0.1): a healthy step has every viewer connected to the end.
 
-The counterpart of ``tests/unit/test_loadtest_worker.py``, where a fake server drops and stalls
+The counterpart of ``tests/unit/client/load/test_worker.py``, where a fake server drops and stalls
 viewers: here nobody misbehaves, so the stall detector must not count anyone as ended early,
 and delivered fps over the whole window must still read about 30.
 """

@@ -137,7 +137,7 @@ async def test_static_page_and_restricted_node_modules(
     if await asyncio.to_thread(THREE.is_file):
         assert (await http.get("/node_modules/three/package.json")).status_code == 200
     assert (await http.get("/node_modules/.package-lock.json")).status_code == 404
-    assert (await http.get("/src/../../../server/app.py")).status_code == 404
+    assert (await http.get("/src/../../../server/web/app.py")).status_code == 404
     assert (await http.get("/node_modules/three/../../package.json")).status_code == 404
 
 

@@ -1,7 +1,7 @@
 """A direct source's WebSocket frames: the server's fast path and the full parser agree.
 
 Whole single-frame binary messages are unmasked by facecast's own protocol class
-(``server/uvicorn_ws.py``); everything else must still reach websockets' parser from the right
+(``server/web/uvicorn_ws.py``); everything else must still reach websockets' parser from the right
 byte on. Written by hand over a plain socket, so every framing case a client library never
 produces on its own (several frames per write, frames split across writes, fragments, control
 frames in between, bad masks, oversize) is exercised against the real server.

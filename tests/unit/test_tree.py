@@ -79,7 +79,7 @@ def test_test_files_are_named_after_what_they_test() -> None:
     assert not named, named
 
 
-OUTSIDE = re.compile(r"\.\./shared|\bshared/(?:realdata|spec|seed)\b|\"shared\"")
+OUTSIDE = re.compile(r"\.\./shared|\bshared/(?:realdata|spec|seed)\b|\"\.\.\"\)\s*/\s*\"shared\"")
 
 
 def user_facing_files() -> list[Path]:

@@ -68,10 +68,6 @@ if TYPE_CHECKING:
     from server.core.face import Face
 
 
-def _default_track() -> Path:
-    return Path("..") / "shared" / "realdata" / "tracks" / "single_face_mediapipe478.npz"
-
-
 # Weight-parameter variants scored by ``--variants`` (name -> WeightParams keyword arguments).
 VARIANTS: tuple[tuple[str, dict[str, Any]], ...] = (
     ("faithful", {"mode": "faithful"}),
@@ -100,7 +96,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     """Score every deformer on the track; returns the JSON-ready report."""
     from server.core.face import Face
 
-    track_path = Path(args.track) if args.track else _default_track()
+    if not args.track:
+        raise BenchError(
+            "bench fidelity scores the deformers against a real face: pass --track FILE.npz, a "
+            "MediaPipe FaceMesh track (landmarks, fps, width, height)"
+        )
+    track_path = Path(args.track)
     if not track_path.is_file():
         raise BenchError(f"track file {track_path} not found (pass --track FILE.npz)")
     plot = plot_path(args.plot) if args.plot else None
@@ -331,7 +332,7 @@ def _plot(results: list[dict[str, Any]], out: Path) -> None:
 
 def register_bench(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = subparsers.add_parser("fidelity", help="deformer error against a tracked real face")
-    p.add_argument("--track", metavar="FILE.npz", help="MediaPipe track (default: realdata)")
+    p.add_argument("--track", metavar="FILE.npz", help="MediaPipe FaceMesh track (required)")
     p.add_argument("--fit-track", metavar="FILE.npz", help="track to fit the linear bound on")
     p.add_argument(
         "--neutral",
@@ -352,8 +353,7 @@ def _main(args: argparse.Namespace) -> int:
     from server.cli.bench import write_report
     from server.cli.paths import check_output
 
-    track = args.track or str(_default_track())
-    inputs = (("the track", track), ("the fit track", args.fit_track))
+    inputs = (("the track", args.track), ("the fit track", args.fit_track))
     if args.json:
         check_output("--json", args.json, inputs, BenchError)
     if args.plot:

@@ -1,5 +1,6 @@
-"""The MPEG-4 tables in protocol/ checked against the reference spec tables (the ``spec_dir``
-fixture)."""
+"""The MPEG-4 tables in protocol/ checked against independent tables of the 68 FAPs and 84
+feature points (the optional reference data, through the ``spec_dir`` fixture; skipped without
+it). The conventions the tables follow are in docs/ALGORITHM.md §10."""
 
 from __future__ import annotations
 
@@ -151,7 +152,7 @@ def test_left_right_pairs_agree_with_the_descriptions() -> None:
         else:  # "Midpoint between FP 2.2 and 2.4 …": the sided points it names
             named = [fp(label) for label in re.findall(r"\d+\.\d+", text)]
             assert {n.side for n in named} - {0} == {point.side}, point
-    # midline points from the spec notes
+    # midline points: on the mirror plane of the face (docs/ALGORITHM.md §10.1)
     assert all(fp(x).side == 0 for x in ("2.1", "2.2", "2.3", "2.10", "8.1", "8.2", "9.3", "9.15"))
 
 

@@ -1,4 +1,4 @@
-"""FAPs from compensated points: tracking.md §2.8 checks, head angles, FAPU, face axes."""
+"""FAPs from compensated points: docs/TRACKING.md §5.5 checks, head angles, FAPU, face axes."""
 
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ HEAD_MOTIONS = [(0.0, 0.0, 0.0), (15000.0, -20000.0, 9000.0), (-25000.0, 12000.0
 SHIFTS = [[0.0, 0.0, 0.0], [12.0, -30.0, 25.0], [-40.0, 8.0, -15.0]]
 
 
-# -- tracking.md §2.8 -------------------------------------------------------------------------
+# -- docs/TRACKING.md §5.5 -------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("method", METHODS)

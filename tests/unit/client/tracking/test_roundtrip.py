@@ -145,7 +145,7 @@ def test_three_head_markers_at_half_a_millimetre_of_noise(
         f"\n{method} (3 head markers) @ {NOISE_MM} mm: "
         + ", ".join(f"{k}={v:.3f}" for k, v in figures.items())
     )
-    # tracking.md's 3-marker Monte-Carlo: ~1.1° rotation RMS, ~2.3 mm at the face points
+    # docs/TRACKING.md §2.5, 3 markers: ~1.1° rotation RMS, ~2.3 mm at the face points
     assert figures["head_rms_deg"] < 1.5
     assert figures["fp_rms_mm"] < 3.0
 
@@ -163,8 +163,8 @@ def test_error_at_half_a_millimetre_of_noise(
         f"\n{method} @ {NOISE_MM} mm noise: "
         + ", ".join(f"{k}={v:.3f}" for k, v in figures.items())
     )
-    # Four head markers ~150 mm apart, face points up to ~150 mm from them: tracking.md's
-    # Monte-Carlo (3 markers) gives ~1.1° and ~2.3 mm; with 4 markers both must stay below.
+    # Four head markers ~150 mm apart, face points up to ~150 mm from them: docs/TRACKING.md
+    # §2.5 (3 markers) gives ~1.1° and ~2.3 mm; with 4 markers both must stay below.
     assert figures["head_rms_deg"] < 1.0
     assert figures["fp_rms_mm"] < 2.5
     assert figures["fp_rms_mm"] > 0.5  # the neutral and the current frame are both noisy

@@ -178,9 +178,7 @@ def test_shipped_mediapipe_map_sides_and_order_match_the_canonical_face(realdata
 
 
 def test_shipped_mediapipe_map_agrees_with_the_demo_face_fdp() -> None:
-    fdp = ROOT / "server" / "data" / "demo_face.fdp.json"
-    if not fdp.is_file():
-        pytest.skip("server/data/demo_face.fdp.json is not there yet")
+    fdp = ROOT / "server" / "core" / "demo" / "data" / "demo_face.fdp.json"
     points = json.loads(fdp.read_text())["points"]
     lmap = shipped_map("mediapipe")
     for label, entry in points.items():

@@ -1,4 +1,4 @@
-"""Each quirk of mpeg4.md §6 in a minimal synthetic file, strict mode, and unreadable input.
+"""Each quirk of docs/FAP.md §7 in a minimal synthetic file, strict mode, and unreadable input.
 
 Every file in ``tests/data/fap`` derives from ``standard.fap`` (2 frames; FAPs 3, 19, 48 with
 values 100 -50 2000 and -20 1080 -3000) with one deviation.

@@ -1,5 +1,8 @@
-"""Every real ``.fap`` file of the reference data (``realdata/fap``) reads with the numbers checked
-by hand.
+"""Every real ``.fap`` file that Xface, Greta and VREng wrote reads with the numbers checked by
+hand (docs/FAP.md §7 lists their quirks).
+
+The files are not shipped (their licences): they come from the optional reference data, through
+the ``realdata`` fixture, and the tests skip without it.
 
 The expected counts were checked against the files with grep/awk (mask lines counted, masked
 FAPs unioned over all frames), independently of the reader.

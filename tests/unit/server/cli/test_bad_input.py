@@ -112,6 +112,25 @@ def _track(path: Path, frames: int, valid: int | None = None) -> Path:
     return path
 
 
+def test_bench_fidelity_without_a_track_says_what_it_needs(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    line = _fail(["bench", "fidelity"], capsys)
+    assert line.startswith("facecast bench fidelity: error: ")
+    assert "pass --track FILE.npz, a MediaPipe FaceMesh track" in line
+
+
+def test_bench_all_without_a_track_skips_fidelity_and_says_so(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from server.cli.main import main
+
+    assert main(["bench", "all", "--only", "fidelity"]) == 0
+    out = capsys.readouterr()
+    assert json.loads(out.out)["benchmarks"]["fidelity"] == {"skipped": "no --track FILE.npz given"}
+    assert "bench fidelity skipped: it needs --track FILE.npz" in out.err
+
+
 def test_bench_fidelity_refuses_a_track_too_short_to_fit_and_score(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -19,8 +19,9 @@ from server.core.mesh import Mesh, load_mesh
 from server.errors import MeshError
 from tests.support.paths import ROOT
 
-# The one change made to the proposed MediaPipe map of the reference spec (docs/FDP.md): MPEG-4
-# 8.9 is the *right* Cupid's-bow peak and 8.10 the left one; the map had them the other way round.
+# The one change made to the proposed MediaPipe map (``spec_dir``'s copy; docs/FDP.md, the demo
+# face): MPEG-4 8.9 is the *right* Cupid's-bow peak and 8.10 the left one; the map had them the
+# other way round. client/tracking/mediapipe_fdp_map.tsv ships with the change made.
 MAP_CHANGES = {"8.9": 37, "8.10": 267}
 OFF_MESH = {"3.5", "3.6"}  # pupils: landmarks 473/468 exist only with refine_landmarks
 
