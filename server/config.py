@@ -31,7 +31,7 @@ SESSION_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 CODECS = ("f32", "q16", "q16z")
 REDIS_SCHEMES = ("redis://", "rediss://", "unix://")
 WEIGHT_MODES = ("faithful", "robust", "continuous")
-"""The modes of ``server.core.weights.params.Mode`` (kept here so that reading a config stays light)."""
+"""The modes of ``server.core.weights.params.Mode`` (kept here: reading a config stays light)."""
 EVENT_LOOPS = ("auto", "asyncio", "uvloop")
 
 

@@ -2,8 +2,8 @@
 
 The operator is built by the server's own code (``server.loading.registry.operator_bytes``, what
 ``/ws/viewer`` sends) and the frames are what the server relays to compact viewers
-(``server.hub.render.compact_relay``: the frame unfolded), both through the wire encoding; the client
-side, which folds FAP 1/2 in and clamps, uses only
+(``server.hub.render.compact_relay``: the frame unfolded), both through the wire encoding;
+the client side, which folds FAP 1/2 in and clamps, uses only
 ``client`` and ``protocol``.
 """
 
