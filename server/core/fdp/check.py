@@ -18,7 +18,8 @@ output and the web heat-map. Checks, in order:
 * ``components``: the mesh falls apart into pieces that are not rigid parts;
 * ``closed``: the mouth or an eye is closed by faces across the aperture (the surface path
   from the upper to the lower lip is shorter than the detour round a corner would be);
-* ``rigid``: eyeball FAPs without eye rigid parts (they are ignored).
+* ``rigid``: eyeball FAPs without eye rigid parts (they are ignored);
+* ``confidence``: a point ``fdp auto`` placed with a confidence below 0.5 (review it).
 """
 
 from __future__ import annotations
@@ -205,7 +206,30 @@ def check_resolved(mesh: Mesh, fdp: Fdp) -> list[Finding]:
     out += _components(mesh, fdp)
     out += _closed(mesh, fdp)
     out += _rigid(fdp)
+    out += _confidence(fdp)
     return out
+
+
+LOW_CONFIDENCE = 0.5
+"""Points an automatic tagger placed with less confidence than this are listed for review."""
+
+
+def _confidence(fdp: Fdp) -> list[Finding]:
+    """Points ``fdp auto`` was unsure of: worth a look (the page shows them red)."""
+    return [
+        _find(
+            Severity.WARNING,
+            "confidence",
+            f"FP {key} ({key.description}) was placed automatically with confidence "
+            f"{p.confidence:.2f} (below {LOW_CONFIDENCE})",
+            "check it on the page (drag the marker onto the right spot) or name its vertex",
+            point=key,
+            vertex=p.vertex,
+            value=p.confidence,
+        )
+        for key, p in fdp.points.items()
+        if p.confidence is not None and p.confidence < LOW_CONFIDENCE
+    ]
 
 
 def _far(fdp: Fdp, diag: float, used: set[int]) -> list[Finding]:

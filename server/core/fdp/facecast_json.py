@@ -34,10 +34,12 @@ FORMAT_ID = "facecast-fdp/1"
 _TOP_LEVEL_FIELDS = frozenset(
     {
         "format", "comment", "mesh", "points", "fapu0", "rigid_parts", "head_pivot",
-        "visemes", "expressions", "links",
+        "visemes", "expressions", "links", "auto",
     }
 )  # fmt: skip
-_POINT_FIELDS = frozenset({"vertex", "position", "mask", "snap", "submesh", "comment"})
+_POINT_FIELDS = frozenset(
+    {"vertex", "position", "mask", "snap", "submesh", "comment", "confidence"}
+)
 
 
 def parse_json(text: str, source: str) -> RawFdp:
@@ -61,6 +63,12 @@ def parse_json(text: str, source: str) -> RawFdp:
     raw.visemes = _parse_profiles(src, "visemes", doc.get("visemes"), 14)
     raw.expressions = _parse_profiles(src, "expressions", doc.get("expressions"), 6)
     raw.links = _parse_links(src, doc.get("links"))
+    auto = doc.get("auto")
+    if auto is not None and not isinstance(auto, dict):
+        raise fdp_error(
+            src, "auto", "must be an object", "leave it as fdp auto wrote it, or remove it"
+        )
+    raw.auto = auto
     return raw
 
 
@@ -126,6 +134,11 @@ def _parse_point(src: str, label: str, spec: Any) -> RawPoint:
         rp.snap = spec["snap"]
     if "submesh" in spec:
         rp.submesh = str(spec["submesh"])
+    if "confidence" in spec:
+        value = finite_number(src, f"{item}.confidence", spec["confidence"])
+        if not 0.0 <= value <= 1.0:
+            raise fdp_error(src, f"{item}.confidence", f"{value} is outside 0..1", "give 0..1")
+        rp.confidence = value
     return rp
 
 
@@ -290,6 +303,8 @@ def dump_json(raw: RawFdp) -> str:
             spec["submesh"] = p.submesh
         if p.mask != (True, True, True):
             spec["mask"] = mask_text(p.mask)
+        if p.confidence is not None:
+            spec["confidence"] = round(float(p.confidence), 3)
         points[p.fp.label] = spec
     doc["points"] = points
     if raw.fapu0:
@@ -319,6 +334,8 @@ def dump_json(raw: RawFdp) -> str:
             fp.label: {"follow": link.leader.label, "factor": link_factor_json(link.factor)}
             for fp, link in sorted(raw.links.items())
         }
+    if raw.auto:
+        doc["auto"] = raw.auto
     return _render(doc)
 
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -47,6 +48,8 @@ class FdpPoint:
     mask: tuple[bool, bool, bool] = _XYZ
     snapped_distance: float | None = None
     given_position: NDArray[np.float64] | None = None
+    confidence: float | None = None
+    """0-1 when an automatic tagger placed the point (``fdp auto``), None when given by hand."""
 
 
 @dataclass
@@ -92,6 +95,8 @@ class Fdp:
     warnings: list[str] = field(default_factory=list)
     mesh_name: str | None = None
     links: dict[FeaturePoint, FdpLink] = field(default_factory=dict)
+    auto: dict[str, Any] | None = None
+    """What ``fdp auto`` recorded (see :attr:`RawFdp.auto`)."""
 
     def __post_init__(self) -> None:
         self.points = dict(sorted(self.points.items()))
@@ -176,6 +181,7 @@ def resolve_fdp(raw: RawFdp, mesh: Mesh, *, strict: bool = True) -> Fdp:
         warnings=warnings,
         mesh_name=raw.mesh,
         links=links,
+        auto=None if raw.auto is None else dict(raw.auto),
     )
     if fdp.head_pivot is None:
         fdp.head_pivot = estimate_head_pivot(fdp, mesh)
@@ -234,6 +240,7 @@ def _resolve_points(
             mask=rp.mask,
             snapped_distance=dist,
             given_position=None if rp.position is None else np.asarray(rp.position, np.float64),
+            confidence=rp.confidence,
         )
     return points, references
 
@@ -331,7 +338,7 @@ def fdp_to_raw(fdp: Fdp) -> RawFdp:
     """The file-level view of ``fdp`` (vertex references), e.g. to save it as JSON."""
     raw = RawFdp(source=fdp.source, format=FORMAT_ID, mesh=fdp.mesh_name)
     for p in fdp.points.values():
-        raw.points.append(RawPoint(fp=p.fp, vertex=p.vertex, mask=p.mask))
+        raw.points.append(RawPoint(fp=p.fp, vertex=p.vertex, mask=p.mask, confidence=p.confidence))
     for key, pos in fdp.reference_points.items():
         xyz = (float(pos[0]), float(pos[1]), float(pos[2]))
         raw.points.append(RawPoint(fp=key, position=xyz, snap=False))
@@ -350,6 +357,7 @@ def fdp_to_raw(fdp: Fdp) -> RawFdp:
     raw.visemes = {k: dict(v) for k, v in fdp.viseme_profiles.items()}
     raw.expressions = {k: dict(v) for k, v in fdp.expression_profiles.items()}
     raw.links = dict(fdp.links)
+    raw.auto = None if fdp.auto is None else dict(fdp.auto)
     return raw
 
 

@@ -43,6 +43,8 @@ class RawPoint:
     snap: bool = True
     submesh: str | None = None
     item: str = ""
+    confidence: float | None = None
+    """How sure an automatic tagger was of this point, 0-1 (``fdp auto``); None: given by hand."""
 
 
 @dataclass
@@ -106,6 +108,9 @@ class RawFdp:
     comment: str | None = None
     links: dict[FeaturePoint, FdpLink] = field(default_factory=dict)
     """follower -> link; only ``facecast-fdp/1`` JSON has links (Xface/Greta files have none)."""
+    auto: dict[str, Any] | None = None
+    """What ``fdp auto`` recorded (``facecast-fdp/1`` only): the tool, the eyeballs it found or
+    that there are none, the opened mesh it wrote; informative, kept as written."""
 
 
 # -- what every importer reports ------------------------------------------------------------------
