@@ -27,6 +27,7 @@ BENCH_MODULES: tuple[tuple[str, str], ...] = (
     ("fidelity", "server.bench.fidelity.bench"),
     ("fanout", "server.bench.fanout.bench"),
     ("upload", "server.bench.upload.bench"),
+    ("fdp-auto", "server.bench.fdp_auto.bench"),
 )
 
 

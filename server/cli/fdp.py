@@ -18,7 +18,7 @@ DEMO = "demo"
 
 
 def register(subparsers: Any) -> None:
-    parser = subparsers.add_parser("fdp", help="feature point definitions: check, import")
+    parser = subparsers.add_parser("fdp", help="feature point definitions: check, import, auto")
     sub = parser.add_subparsers(dest="fdp_command", metavar="ACTION")
     parser.set_defaults(func=lambda args: _usage(parser))
 
@@ -40,6 +40,10 @@ def register(subparsers: Any) -> None:
         help="add or replace a feature point, e.g. --point 9.15=2151 (repeatable)",
     )
     imp.set_defaults(func=_import)
+
+    from server.cli.fdp_auto import register_auto
+
+    register_auto(sub)
 
 
 def _usage(parser: argparse.ArgumentParser) -> int:

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from server.core.texture import Texture, material_texture, obj_corner_uvs
 from server.errors import MeshError
 
 log = logging.getLogger(__name__)
@@ -45,12 +46,20 @@ class Mesh:
     uvs: NDArray[np.float32] | None = None
     submeshes: dict[str, NDArray[np.int64]] = field(default_factory=dict)
     source: str = "<memory>"
+    corner_uvs: NDArray[np.float32] | None = None
+    """(F, 3, 2) float32 UVs per triangle corner (seams kept), or None."""
+    texture: Texture | None = None
+    """The material's base-colour image (:mod:`server.core.texture`), or None."""
 
     def __post_init__(self) -> None:
         self.vertices = np.ascontiguousarray(self.vertices, dtype=np.float64)
         self.faces = np.ascontiguousarray(self.faces, dtype=np.int64)
         if self.uvs is not None:
             self.uvs = np.ascontiguousarray(self.uvs, dtype=np.float32)
+        if self.corner_uvs is None and self.uvs is not None and self.texture is not None:
+            self.corner_uvs = self.uvs[self.faces]
+        if self.corner_uvs is not None:
+            self.corner_uvs = np.ascontiguousarray(self.corner_uvs, dtype=np.float32)
         self.submeshes = {
             name: np.ascontiguousarray(idx, dtype=np.int64) for name, idx in self.submeshes.items()
         }
@@ -218,6 +227,8 @@ class Mesh:
             uvs=None if self.uvs is None else self.uvs.copy(),
             submeshes={k: v.copy() for k, v in self.submeshes.items()},
             source=self.source,
+            corner_uvs=None if self.corner_uvs is None else self.corner_uvs[keep].copy(),
+            texture=self.texture,
         )
 
     def open_apertures(self, rings: list[NDArray[np.int64] | list[int]]) -> Mesh:
@@ -281,6 +292,11 @@ def _validate(mesh: Mesh) -> None:
         )
     if mesh.uvs is not None and mesh.uvs.shape != (v.shape[0], 2):
         raise MeshError(f"{src}: uvs must be (V, 2) = ({v.shape[0]}, 2), got {mesh.uvs.shape}")
+    if mesh.corner_uvs is not None and mesh.corner_uvs.shape != (f.shape[0], 3, 2):
+        raise MeshError(
+            f"{src}: corner_uvs must be (F, 3, 2) = ({f.shape[0]}, 3, 2), got "
+            f"{mesh.corner_uvs.shape}"
+        )
     for name, idx in mesh.submeshes.items():
         if idx.size and (idx.min() < 0 or idx.max() >= v.shape[0]):
             raise MeshError(f"{src}: submesh {name!r} refers to a vertex out of range")
@@ -337,12 +353,17 @@ def load_mesh(path: str | Path) -> Mesh:
             f"{src}: contains a {type(loaded).__name__}, not a triangle mesh; "
             "export the face as triangles"
         )
+    faces = np.asarray(loaded.faces, dtype=np.int64).reshape(-1, 3)
+    texture = material_texture(loaded, src)
+    corners = obj_corner_uvs(p, len(faces)) if suffix == ".obj" and texture is not None else None
     return Mesh(
         vertices=np.asarray(loaded.vertices, dtype=np.float64),
-        faces=np.asarray(loaded.faces, dtype=np.int64).reshape(-1, 3),
+        faces=faces,
         uvs=_uvs_of(loaded),
         submeshes={},
         source=src,
+        corner_uvs=corners,
+        texture=texture,
     )
 
 
@@ -365,6 +386,7 @@ def _flatten_scene(scene: Any, src: str) -> Mesh:
     submeshes: dict[str, NDArray[np.int64]] = {}
     offset = 0
     names_seen: dict[str, int] = {}
+    texture: Texture | None = None
     for node in scene.graph.nodes_geometry:
         transform, geom_name = scene.graph[node]
         geom = scene.geometry[geom_name]
@@ -380,6 +402,9 @@ def _flatten_scene(scene: Any, src: str) -> Mesh:
         parts_v.append(v)
         parts_f.append(np.asarray(geom.faces, dtype=np.int64) + offset)
         parts_uv.append(_uvs_of(geom))
+        if texture is None:
+            # One image per face: a head's skin is one material; other parts keep their UVs.
+            texture = material_texture(geom, src)
         submeshes[name] = np.arange(offset, offset + len(v), dtype=np.int64)
         offset += len(v)
     if not parts_v:
@@ -396,6 +421,7 @@ def _flatten_scene(scene: Any, src: str) -> Mesh:
         uvs=uvs,
         submeshes=submeshes,
         source=src,
+        texture=texture if uvs is not None else None,
     )
 
 

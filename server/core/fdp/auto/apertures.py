@@ -84,3 +84,27 @@ def _faces_on_contour(
         dist = np.linalg.norm(p - (a[None] + t[..., None] * ab), axis=2).min(axis=1)
         near[box[dist < tolerance]] = True
     return np.flatnonzero(near[mesh.faces].all(axis=1)).astype(np.int64)
+
+
+LOOP_REACH = 0.35
+"""An aperture is open when a boundary loop of the mesh has its centre within this many eye
+distances of the centre of the aperture's tagged contour."""
+
+
+def open_loops(
+    mesh: Mesh, face: NDArray[np.bool_], points: NDArray[np.float64], iod: float
+) -> dict[str, NDArray[np.int64]]:
+    """Aperture name -> the boundary loop (vertex indices) that already opens it."""
+    loops = [loop for loop in mesh.boundary_loops() if len(loop) >= 4 and face[loop].all()]
+    out: dict[str, NDArray[np.int64]] = {}
+    for name, ring in APERTURE_RINGS.items():
+        centre = points[list(ring)].mean(axis=0)
+        best: tuple[float, NDArray[np.int64]] | None = None
+        for loop in loops:
+            dist = float(np.linalg.norm(mesh.vertices[loop].mean(axis=0) - centre))
+            extent = float(np.ptp(mesh.vertices[loop], axis=0).max())
+            if dist < LOOP_REACH * iod and extent < 2.0 * iod and (best is None or dist < best[0]):
+                best = (dist, loop)
+        if best is not None:
+            out[name] = best[1]
+    return out

@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from protocol.feature_points import FeaturePoint
-from server.core.fdp.auto.apertures import closing_faces
+from server.core.fdp.auto.apertures import closing_faces, open_loops
 from server.core.fdp.auto.eyes import PUPIL_OF, find_eyeballs
 from server.core.fdp.auto.orient import snapped_frame
 from server.core.fdp.auto.pipeline import AutoResult
@@ -89,7 +89,14 @@ def auto_fdp(mesh: Mesh, result: AutoResult, mesh_name: str) -> AutoOutput:
             "MPEG-4 axes (+x the face's left, +y up, +z out of the face)"
         )
     for name, count in opened.items():
-        notes.append(f"the {name} was closed: {count} faces across it removed in the mesh copy")
+        notes.append(
+            f"the {name} was closed: {count} faces across it removed in the mesh copy"
+            if count
+            else f"the {name} is closed and the faces across it could not be told from the lips "
+            "or lids: open it in a modelling tool (delete the faces joining the upper and lower "
+            "contour), or the jaw will stretch them"
+        )
+    opened = {name: count for name, count in opened.items() if count}
     raw.auto = _auto_record(result, eyes, opened, turned)
     raw.comment = "Tagged by " + TOOL + ". " + "; ".join(notes) + "."
     return AutoOutput(raw, copy, notes, opened)
@@ -124,14 +131,23 @@ def _opened(mesh: Mesh, result: AutoResult, raw: RawFdp) -> tuple[Mesh | None, d
 
     fdp = resolve_fdp(raw, mesh, strict=False)
     closed = [f.message for f in check_resolved(mesh, fdp) if f.code == "closed"]
-    which = [n for n in ("mouth", "left eye", "right eye") if any(f"the {n}" in m for m in closed)]
+    already = open_loops(mesh, result.face_vertices, result.landmark_points, result.eye_distance)
+    which = [
+        n
+        for n in ("mouth", "left eye", "right eye")
+        if n not in already and any(f"the {n}" in m for m in closed)
+    ]
     if not which:
         return None, {}
     found = closing_faces(mesh, result.face_vertices, result.landmark_points, which)
     if not found:
-        return None, {}
+        return None, {name: 0 for name in which}
     drop = np.unique(np.concatenate(list(found.values())))
     opened = mesh.without_faces(drop)
+    # Faces across an opening touch only its rim: a vertex left without faces means the
+    # removal cut into the lips or lids; refuse it rather than hand back a damaged face.
+    if len(opened.used_vertices()) < len(mesh.used_vertices()):
+        return None, {name: 0 for name in which}
     return opened, {name: len(faces) for name, faces in found.items()}
 
 

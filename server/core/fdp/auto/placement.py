@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from protocol.feature_points import FeaturePoint
+from server.core.fdp.auto.apertures import open_loops
 from server.core.fdp.auto.consensus import Fused
 from server.core.fdp.auto.landmarks import PUPILS, feature_landmarks, is_precise
 from server.core.fdp.auto.orient import snapped_frame
@@ -36,6 +37,15 @@ APPROXIMATE = frozenset(
      "9.1", "9.2", "9.6", "9.7", "9.13", "9.14"}
 )  # fmt: skip
 """Points the map places approximately (cheeks, nostril borders, jaw corners, outer lids)."""
+
+
+RIM_POINTS: dict[str, str] = {
+    **{f"2.{i}": "mouth" for i in range(2, 10)},
+    **{k: "left eye" for k in ("3.1", "3.3", "3.7", "3.11")},
+    **{k: "right eye" for k in ("3.2", "3.4", "3.8", "3.12")},
+}
+"""Points on the rim of an aperture: on an open mouth or eye they go to the rim's nearest
+vertex (the landmark itself lies over the hole)."""
 
 
 def base_confidence(fp: FeaturePoint) -> float:
@@ -79,6 +89,14 @@ def place_points(
         fp = FeaturePoint.parse(label)
         if fp in wanted:
             wanted[fp] = _front_most(mesh.vertices[candidates], fused.points[lm], front, 0.2 * iod)
+    loops = open_loops(mesh, face, fused.points, iod)
+    for fp in wanted:
+        aperture = RIM_POINTS.get(fp.label)
+        if aperture in loops:
+            rim = loops[aperture]
+            wanted[fp] = mesh.vertices[
+                rim[np.argmin(np.linalg.norm(mesh.vertices[rim] - wanted[fp], axis=1))]
+            ]
     taken: dict[int, FeaturePoint] = {}
     vertices: dict[FeaturePoint, int] = {}
     for fp in sorted(wanted, key=lambda f: -confidence[f]):

@@ -1,0 +1,92 @@
+"""``fdp auto`` end to end with MediaPipe Face Mesh (skipped without the vision extra)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from protocol.feature_points import FeaturePoint
+from server.errors import FdpError
+
+facemesh = pytest.importorskip("client.tracking.facemesh")
+
+
+@pytest.fixture(scope="module")
+def detect():  # type: ignore[no-untyped-def]
+    try:
+        graph = facemesh.FaceMesh(facemesh.IMAGE_SETTINGS)
+    except facemesh.VisionUnavailable as exc:
+        pytest.skip(str(exc))
+    with graph:
+        yield graph.landmarks
+
+
+def test_the_demo_face_is_tagged_as_its_verified_fdp(detect) -> None:  # type: ignore[no-untyped-def]
+    from server.core.demo.face import demo_fdp, demo_mesh
+    from server.core.fdp.auto.landmarks import PRECISE
+    from server.core.fdp.auto.pipeline import auto_tag
+
+    mesh = demo_mesh()
+    truth = demo_fdp(mesh)
+    result = auto_tag(mesh, detect)
+    precise = [fp for fp in truth.points if fp.label in PRECISE]
+    v = mesh.vertices
+    error = {
+        fp.label: float(np.linalg.norm(v[result.points[fp]] - v[truth.points[fp].vertex]))
+        / result.eye_distance
+        for fp in precise
+    }
+    # most land on the exact vertex, the rest near it (vertex spacing ~0.05-0.1 IOD)
+    assert sorted(error.values())[len(error) // 2] == 0.0, error
+    assert max(error.values()) < 0.2, error  # 9.15 (subnasale, seen edge-on) is the worst
+    assert result.symmetric
+    assert all(0.0 <= c <= 1.0 for c in result.confidence.values())
+
+
+def test_an_upside_down_face_is_tagged_the_right_way_up(detect) -> None:  # type: ignore[no-untyped-def]
+    from protocol.rotations import axis_rotation
+    from server.core.demo.face import demo_mesh
+    from server.core.fdp.auto.pipeline import auto_tag
+
+    mesh = demo_mesh()
+    mesh.vertices = mesh.vertices @ axis_rotation(2, np.pi).T
+    result = auto_tag(mesh, detect)
+    assert result.frame[1][1] < -0.9  # the face's up is the mesh's -y
+    chin, brow = (
+        mesh.vertices[result.points[FeaturePoint(2, 1)]],
+        mesh.vertices[result.points[FeaturePoint(4, 1)]],
+    )
+    assert chin[1] > brow[1]
+
+
+def test_a_mesh_with_no_face_is_refused_with_one_clear_message(detect) -> None:  # type: ignore[no-untyped-def]
+    import trimesh
+
+    from server.core.fdp.auto.pipeline import auto_tag
+    from server.core.mesh import Mesh
+
+    ball = trimesh.creation.icosphere(3)
+    mesh = Mesh(np.asarray(ball.vertices), np.asarray(ball.faces))
+    with pytest.raises(FdpError, match="face"):
+        auto_tag(mesh, detect)
+
+
+def test_a_closed_face_is_opened_without_damage_or_said_to_be_closed(detect) -> None:  # type: ignore[no-untyped-def]
+    from server.core.demo.face import canonical_mesh
+    from server.core.fdp.auto.output import auto_fdp
+    from server.core.fdp.auto.pipeline import auto_tag
+    from server.core.fdp.check import check_fdp
+
+    mesh = canonical_mesh()
+    out = auto_fdp(mesh, auto_tag(mesh, detect), "canonical.obj")
+    for name in ("mouth", "left eye", "right eye"):
+        if name in out.opened:
+            assert out.mesh is not None
+            assert len(out.mesh.used_vertices()) == mesh.vertex_count
+        else:
+            assert any(f"the {name} is closed" in note for note in out.notes), out.notes
+    if out.mesh is not None and len(out.opened) == 3:
+        assert not [f for f in check_fdp(out.mesh, out.raw) if f.code == "closed"]
+    assert out.raw.auto is not None
+    assert out.raw.auto["eyeballs"] == "none"
+    assert all(p.confidence is not None for p in out.raw.points if p.vertex is not None)

@@ -1,0 +1,46 @@
+"""Textured meshes keep their material image and UVs per corner (seams kept, vertices not split)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from server.core.mesh import load_mesh
+
+
+def _textured_obj(folder: Path) -> Path:
+    from PIL import Image
+
+    Image.new("RGB", (4, 4), (200, 40, 20)).save(folder / "skin.png")
+    (folder / "head.mtl").write_text("newmtl skin\nKd 1 1 1\nmap_Kd skin.png\n", encoding="utf-8")
+    obj = folder / "head.obj"
+    obj.write_text(
+        "mtllib head.mtl\nusemtl skin\n"
+        "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\n"
+        "vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nvt 0.5 0.5\n"
+        # vertex 1 (0-based 0) has two UVs: a seam
+        "f 1/1 2/2 3/3\nf 1/5 3/3 4/4\n",
+        encoding="utf-8",
+    )
+    return obj
+
+
+def test_a_textured_obj_keeps_its_vertices_its_image_and_its_seam(tmp_path: Path) -> None:
+    mesh = load_mesh(_textured_obj(tmp_path))
+    assert mesh.vertex_count == 4
+    assert mesh.texture is not None
+    assert mesh.texture.media_type == "image/png"
+    assert mesh.texture.pixels()[0, 0].tolist() == [200, 40, 20]
+    assert mesh.corner_uvs is not None
+    assert mesh.corner_uvs.shape == (2, 3, 2)
+    assert np.allclose(mesh.corner_uvs[0, 0], [0, 0])
+    assert np.allclose(mesh.corner_uvs[1, 0], [0.5, 0.5])
+
+
+def test_a_mesh_without_a_material_has_no_texture(tmp_path: Path) -> None:
+    obj = tmp_path / "plain.obj"
+    obj.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", encoding="utf-8")
+    mesh = load_mesh(obj)
+    assert mesh.texture is None
+    assert mesh.corner_uvs is None
