@@ -107,6 +107,12 @@ class FaceMesh:
         self.close()
 
 
+def image_face_mesh() -> FaceMesh:
+    """A :class:`FaceMesh` for unrelated images (:data:`IMAGE_SETTINGS`): what ``fdp auto``
+    runs on its renders, in the command and in the server's upload child."""
+    return FaceMesh(IMAGE_SETTINGS)
+
+
 @dataclass(frozen=True, slots=True)
 class VideoInfo:
     """What the container says of a video."""

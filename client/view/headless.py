@@ -17,7 +17,7 @@ from typing import Final
 from client.errors import ClientError
 from client.geometry import Geometry
 from client.view.meter import RateMeter, ViewResult, face_changed, pose
-from client.view.render import SoftwareRenderer, check_image_size, draw_overlay, save_png
+from client.view.render import check_image_size, draw_overlay, renderer_for, save_png
 from client.viewer import ViewerClient, ViewerUpdate
 
 MAX_HEADLESS_FRAMES: Final = 100_000
@@ -129,7 +129,7 @@ async def run_headless(
 def _render_and_save(seen: _Received, size: int, caption: str | None, path: Path) -> None:
     """Draw the last frame (the neutral face when none came), optionally captioned, as PNG."""
     geometry = seen.geometry
-    renderer = SoftwareRenderer(geometry.triangles, geometry.vertices, size, size)
+    renderer = renderer_for(geometry, size, size)
     image = renderer.render(pose(geometry, seen.last))
     if caption is not None:
         image = draw_overlay(image, [caption])

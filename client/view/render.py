@@ -1,5 +1,9 @@
 """The Python viewer's renderer: a flat-shaded z-buffer rasteriser in NumPy, and PNG output.
 
+A face with a texture (UVs per triangle corner and an image, PROTOCOL.md §3.4.1) is drawn with
+it: each pixel samples the image at the UV interpolated over its triangle's corners, so a
+seam is exact, lit by the same flat Lambert term. A face without one is drawn in a skin tone.
+
 Rendering is the same in a window and headless: this machine class has no GPU (Mesa llvmpipe
 at best) and CI has no display, so a CPU renderer gives pixel-identical, testable snapshots
 everywhere (``--headless``, saved with Pillow), and the window just shows the rendered image as
@@ -15,6 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from client.errors import ClientError
+from client.geometry import Geometry
 
 MIN_IMAGE_SIZE: Final = 16
 MAX_IMAGE_SIZE: Final = 4096
@@ -43,6 +48,8 @@ class SoftwareRenderer:
         triangles: (F, 3) integer vertex indices.
         neutral: (V, 3) float, mesh units; fixes the framing.
         width, height: image size in pixels.
+        corner_uvs: (F, 3, 2) float UV of each triangle corner (v up the image), with
+        texture: (H, W, 3) uint8 RGB image (row 0 at the top): the face is drawn textured.
     """
 
     def __init__(
@@ -53,6 +60,8 @@ class SoftwareRenderer:
         height: int = 512,
         *,
         margin: float = 0.08,
+        corner_uvs: NDArray[np.floating[Any]] | None = None,
+        texture: NDArray[np.uint8] | None = None,
     ) -> None:
         tri = np.ascontiguousarray(triangles, dtype=np.int64)
         base = np.asarray(neutral, dtype=np.float64)
@@ -70,6 +79,15 @@ class SoftwareRenderer:
                 f"got {width}×{height}"
             )
         self.triangles = tri
+        self.corner_uvs: NDArray[np.float64] | None = None
+        self.texture: NDArray[np.uint8] | None = None
+        if corner_uvs is not None and texture is not None:
+            uv = np.asarray(corner_uvs, dtype=np.float64)
+            if uv.shape != (len(tri), 3, 2):
+                raise ValueError(f"corner_uvs must be ({len(tri)}, 3, 2), got {uv.shape}")
+            if texture.ndim != 3 or texture.shape[2] != 3 or texture.dtype != np.uint8:
+                raise ValueError(f"texture must be (H, W, 3) uint8, got {texture.shape}")
+            self.corner_uvs, self.texture = uv, np.ascontiguousarray(texture)
         self.vertex_count = len(base)
         self.width = width
         self.height = height
@@ -111,11 +129,16 @@ class SoftwareRenderer:
         samples = self._samples(p, keep)
         if samples is None:
             return image
-        owner, pixel = _nearest(planes, *samples, self.width)
+        owner, pixel, bary = _nearest(planes, *samples, self.width)
         if owner is None:
             return image
-        rgb = np.clip(np.outer(intensity[owner], color) * 255.0, 0, 255).astype(np.uint8)
-        image.reshape(-1, 3)[pixel] = rgb
+        if self.corner_uvs is not None and self.texture is not None:
+            albedo = _sample(self.texture, self.corner_uvs[owner], bary)
+            # the image carries its own shading: the light only modulates it
+            rgb = albedo * (0.55 + 0.45 * intensity[owner])[:, None]
+        else:
+            rgb = np.outer(intensity[owner], color)
+        image.reshape(-1, 3)[pixel] = np.clip(rgb * 255.0, 0, 255).astype(np.uint8)
         return image
 
     def _shading(self, w: NDArray[np.float64]) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
@@ -200,9 +223,10 @@ def _nearest(
     px: NDArray[np.int64],
     py: NDArray[np.int64],
     width: int,
-) -> tuple[NDArray[np.int64] | None, NDArray[np.int64]]:
-    """(owner triangle, flat pixel index) of the nearest sample inside a triangle at each
-    covered pixel; (None, empty) when no sample is inside one."""
+) -> tuple[NDArray[np.int64] | None, NDArray[np.int64], NDArray[np.float32]]:
+    """(owner triangle, flat pixel index, (N, 2) its first two barycentric coordinates) of the
+    nearest sample inside a triangle at each covered pixel; (None, empty, empty) when no
+    sample is inside one."""
     cx = px.astype(np.float32) + np.float32(0.5)
     cy = py.astype(np.float32) + np.float32(0.5)
     pl = planes[tri_of]  # (N, 9)
@@ -211,7 +235,7 @@ def _nearest(
     eps = np.float32(-1e-6)
     inside = (l0 >= eps) & (l1 >= eps) & (l0 + l1 <= 1 - eps)
     if not inside.any():
-        return None, np.zeros(0, dtype=np.int64)
+        return None, np.zeros(0, dtype=np.int64), np.zeros((0, 2), dtype=np.float32)
     depth = (pl[:, 6] * cx + pl[:, 7] * cy + pl[:, 8])[inside]
     pixel = (py * width + px)[inside]
     owner = tri_of[inside]
@@ -223,7 +247,35 @@ def _nearest(
     pixel = pixel[order]
     first = np.ones(len(pixel), dtype=bool)
     first[1:] = pixel[1:] != pixel[:-1]
-    return owner[order[first]], pixel[first]
+    won = order[first]
+    bary = np.stack([l0[inside][won], l1[inside][won]], axis=1)
+    return owner[won], pixel[first], bary
+
+
+def _sample(
+    texture: NDArray[np.uint8], uv: NDArray[np.float64], bary: NDArray[np.float32]
+) -> NDArray[np.float64]:
+    """(N, 3) RGB in [0, 1]: ``texture`` at the UV interpolated from each pixel's triangle
+    corners ``uv`` (N, 3, 2) with its barycentric coordinates (N, 2), nearest texel, wrapped."""
+    b = np.clip(bary.astype(np.float64), 0.0, 1.0)
+    weights = np.stack([b[:, 0], b[:, 1], np.clip(1.0 - b[:, 0] - b[:, 1], 0.0, 1.0)], axis=1)
+    at = np.einsum("nk,nkd->nd", weights, uv)
+    h, w = texture.shape[:2]
+    x = np.clip((np.mod(at[:, 0], 1.0) * w).astype(np.int64), 0, w - 1)
+    y = np.clip(((1.0 - np.mod(at[:, 1], 1.0)) * h).astype(np.int64), 0, h - 1)
+    return np.asarray(texture[y, x], dtype=np.float64) / 255.0
+
+
+def renderer_for(geometry: Geometry, width: int, height: int) -> SoftwareRenderer:
+    """The renderer of a fetched face: textured when it has a texture."""
+    return SoftwareRenderer(
+        geometry.triangles,
+        geometry.vertices,
+        width,
+        height,
+        corner_uvs=geometry.corner_uvs,
+        texture=geometry.texture,
+    )
 
 
 def draw_overlay(image: NDArray[np.uint8], lines: list[str]) -> NDArray[np.uint8]:

@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 from client.errors import ClientError, ConnectError
 from client.geometry import Geometry
 from client.view.meter import RateMeter, ViewResult, face_changed, pose
-from client.view.render import SoftwareRenderer, check_image_size, draw_overlay, save_png
+from client.view.render import check_image_size, draw_overlay, renderer_for, save_png
 from client.viewer import ViewerClient, ViewerUpdate
 
 log = logging.getLogger(__name__)
@@ -220,7 +220,7 @@ class _View:
         self.face = face
         self.session = session
         self.size = size
-        self.renderer = SoftwareRenderer(face.triangles, face.vertices, size, size)
+        self.renderer = renderer_for(face, size, size)
         self.window = pyglet.window.Window(size, size, caption=f"facecast — {session}")
         self.image = self.renderer.render(face.vertices)
         self.texture = self._upload(self.image)
@@ -252,9 +252,7 @@ class _View:
             current = shared.geometry
         if current is not None and current is not self.face:  # a reconnect brought another face
             self.face = current
-            self.renderer = SoftwareRenderer(
-                current.triangles, current.vertices, self.size, self.size
-            )
+            self.renderer = renderer_for(current, self.size, self.size)
         if fresh:
             self.image = self.renderer.render(pose(self.face, update))
             self.texture = self._upload(self.image)

@@ -72,9 +72,10 @@ def run_auto(args: argparse.Namespace) -> int:
         result = auto_tag(mesh, face_mesh.landmarks, _progress(args.quiet))
     output = auto_fdp(mesh, result, Path(args.mesh).name)
     if output.mesh is not None:
-        write_obj(output.mesh, copy_path)
+        written = write_obj(output.mesh, copy_path, material=True)
         output.raw.mesh = copy_path.name
-        print(f"wrote {copy_path}: the mesh copy this FDP is for", file=sys.stderr)
+        extra = f" (its texture: {', '.join(p.name for p in written[1:])})" if written[1:] else ""
+        print(f"wrote {copy_path}: the mesh copy this FDP is for{extra}", file=sys.stderr)
     out.write_text(dump_json(output.raw), encoding="utf-8")
     for note in output.notes:
         print(f"note: {note}", file=sys.stderr)

@@ -60,6 +60,8 @@ class Face:
         neutral: (V, 3) float32 neutral vertices, mesh units (read-only).
         triangles: (F, 3) int32.
         uvs: (V, 2) float32 or None.
+        corner_uvs: (F, 3, 2) float32 UVs per triangle corner (seams kept), or None.
+        texture: the mesh's base-colour image (:class:`~server.core.texture.Texture`) or None.
         fdp: the feature point definition.
         fapu: FAPU units: FAPU0 / 1024 mesh units for distances, AU = 1e-5 rad.
         params: weights parameters (mode, angle limit).
@@ -87,6 +89,8 @@ class Face:
         self.neutral.flags.writeable = False
         self.triangles: NDArray[np.int32] = np.ascontiguousarray(mesh.faces, dtype=np.int32)
         self.uvs = mesh.uvs
+        self.corner_uvs = mesh.corner_uvs
+        self.texture = mesh.texture
         self.fdp = fdp
         self.fapu = dict(fapu)
         self.params = weights.params

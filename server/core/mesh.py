@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from server.core.texture import Texture, material_texture, obj_corner_uvs
+from server.core.texture import Texture, material_texture, obj_corner_uvs, write_material
 from server.errors import MeshError
 
 log = logging.getLogger(__name__)
@@ -543,19 +543,35 @@ def _obj_short_face(path: Path) -> str | None:
     return None
 
 
-def write_obj(mesh: Mesh, path: str | Path) -> None:
-    """Write ``mesh`` as one self-contained OBJ file: ``v`` lines, ``vt`` lines when it has
-    UVs (one per vertex, same index), triangles. No material library: facecast meshes carry
-    no texture image, and a ``.mtl`` beside the output would be a second file written
-    without being asked for (and could replace one already there). Vertex order is kept,
-    so :func:`load_mesh` reads the same vertices, faces and UVs back.
+def write_obj(mesh: Mesh, path: str | Path, *, material: bool = False) -> list[Path]:
+    """Write ``mesh`` as OBJ: ``v`` lines, ``vt`` lines when it has UVs, triangles; the paths
+    written, the OBJ first. Vertex order is kept, so :func:`load_mesh` reads the same vertices,
+    faces and UVs back.
+
+    UVs per corner (:attr:`Mesh.corner_uvs`, seams kept) are written as distinct ``vt`` lines
+    referenced per corner (``f v/vt``); per-vertex UVs as one ``vt`` per vertex. With
+    ``material`` and a texture, the image and a ``.mtl`` naming it are written beside the OBJ
+    (``<stem>.mtl``, ``<stem>.png`` or ``.jpg``) and the OBJ uses them. Without ``material``
+    the OBJ is one self-contained file: a material library beside it is a second file written
+    only when asked for (it could replace one already there).
     """
+    out = Path(path)
     lines = ["# written by facecast\n"]
+    written = [out]
+    if material and mesh.texture is not None:
+        lines.append(f"mtllib {out.stem}.mtl\nusemtl skin\n")
+        written.extend(write_material(mesh.texture, out.with_suffix(".mtl")))
     lines.extend(f"v {x:.9g} {y:.9g} {z:.9g}\n" for x, y, z in mesh.vertices.tolist())
     one_based = mesh.faces + 1
-    if mesh.uvs is not None:
+    if mesh.corner_uvs is not None:
+        table, index = np.unique(mesh.corner_uvs.reshape(-1, 2), axis=0, return_inverse=True)
+        lines.extend(f"vt {u:.9g} {v:.9g}\n" for u, v in table.tolist())
+        refs = np.stack([one_based, index.reshape(-1, 3) + 1], axis=2).reshape(-1, 6)
+        lines.extend("f {}/{} {}/{} {}/{}\n".format(*row) for row in refs.tolist())
+    elif mesh.uvs is not None:
         lines.extend(f"vt {u:.9g} {v:.9g}\n" for u, v in mesh.uvs.tolist())
         lines.extend(f"f {a}/{a} {b}/{b} {c}/{c}\n" for a, b, c in one_based.tolist())
     else:
         lines.extend(f"f {a} {b} {c}\n" for a, b, c in one_based.tolist())
-    Path(path).write_text("".join(lines), encoding="utf-8")
+    out.write_text("".join(lines), encoding="utf-8")
+    return written

@@ -63,6 +63,10 @@ def material_texture(geom: Any, src: str) -> Texture | None:
     if material is None:
         return None
     image = getattr(material, "image", None) or getattr(material, "baseColorTexture", None)
+    if image is not None and getattr(image, "format", None) is None and image.size == (2, 2):
+        # trimesh's stand-in when an OBJ has UVs but its .mtl or image is missing
+        # (trimesh.visual.material.empty_material): four pixels of one colour, read from no file.
+        return None
     return texture_from_image(image, src)
 
 
@@ -100,3 +104,15 @@ def _vt_ref(token: str, count: int) -> int | None:
         return None
     ref = int(parts[1])
     return ref - 1 if ref > 0 else count + ref
+
+
+def write_material(texture: Texture, mtl_path: Path) -> list[Path]:
+    """Write ``texture``'s image beside ``mtl_path`` (same stem, ``.png`` or ``.jpg``, the bytes
+    as they are) and a material library naming it as material ``skin``; both paths."""
+    image = mtl_path.with_suffix(".jpg" if texture.media_type == "image/jpeg" else ".png")
+    image.write_bytes(texture.data)
+    mtl_path.write_text(
+        f"# written by facecast\nnewmtl skin\nKa 1 1 1\nKd 1 1 1\nmap_Kd {image.name}\n",
+        encoding="utf-8",
+    )
+    return [mtl_path, image]

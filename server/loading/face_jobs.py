@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
 from numpy.typing import NDArray
 
 from server.loading.pipe import ProgressFn, pack_arrays, unpack_arrays
@@ -30,21 +31,38 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
+FACE_DETECTOR = "client.tracking.facemesh:image_face_mesh"
+"""What tags an uploaded face without an FDP (MediaPipe Face Mesh, the ``vision`` extra), as
+``"module:qualname"`` of a function returning a context manager with a ``landmarks(rgb)``
+method. The job imports it by name, in the child: the server process never loads MediaPipe,
+and a server without the extra says so on the upload (the import error names the install)."""
+
 
 @dataclass(frozen=True, slots=True)
 class FaceJob:
-    """The files of a face and how to compute its weights."""
+    """The files of a face and how to compute its weights.
+
+    ``fdp_path`` None: the face has no FDP yet; :func:`auto_face_job` tags it (``fdp auto``)
+    and writes the FDP, and the mesh copy it may need, into ``mesh_path``'s folder.
+    """
 
     mesh_path: Path
-    fdp_path: Path
+    fdp_path: Path | None
     mode: str = "robust"
     cache_dir: Path | None = None
     use_cache: bool = True
 
     def args(self) -> tuple[str, str, str, str | None, bool]:
         """The job as :func:`face_job`'s arguments (msgpack types)."""
+        if self.fdp_path is None:
+            raise ValueError("a face without an FDP is auto_face_job's: use auto_args")
         cache = None if self.cache_dir is None else str(self.cache_dir)
         return (str(self.mesh_path), str(self.fdp_path), self.mode, cache, self.use_cache)
+
+    def auto_args(self, detector: str) -> tuple[str, str, str | None, bool, str]:
+        """The job as :func:`auto_face_job`'s arguments (msgpack types)."""
+        cache = None if self.cache_dir is None else str(self.cache_dir)
+        return (str(self.mesh_path), self.mode, cache, self.use_cache, detector)
 
 
 @dataclass(slots=True)
@@ -59,8 +77,11 @@ class PreparedFace:
     """``parse`` (mesh + FDP) and ``weights`` (computed or read from the cache)."""
 
 
-def prepare_face(job: FaceJob, progress: ProgressFn | None = None) -> PreparedFace:
-    """Parse the face's files and compute (or read from the cache) its weights.
+def prepare_face(
+    job: FaceJob, progress: ProgressFn | None = None, mesh: Mesh | None = None
+) -> PreparedFace:
+    """Parse the face's files (the mesh unless ``mesh`` is given: it was parsed already) and
+    compute (or read from the cache) its weights.
 
     Raises :class:`~server.errors.MeshError`, :class:`~server.errors.FdpError` or
     :class:`~server.errors.WeightsError` as :meth:`server.core.face.Face.load` does.
@@ -72,8 +93,11 @@ def prepare_face(job: FaceJob, progress: ProgressFn | None = None) -> PreparedFa
 
     report = progress or _no_progress
     t0 = time.perf_counter()
+    if job.fdp_path is None:
+        raise ValueError("prepare_face needs the face's FDP")
     report("parse", 0, 2)
-    mesh = load_mesh(job.mesh_path)
+    if mesh is None:
+        mesh = load_mesh(job.mesh_path)
     report("parse", 1, 2)
     fdp = load_fdp(job.fdp_path, mesh)
     report("parse", 2, 2)
@@ -146,46 +170,118 @@ def face_job(
         None if cache_dir is None else Path(cache_dir),
         use_cache,
     )
-    from server.core.cache import weights_arrays
-
     with quiet_logger("server.core.fdp.model"):
         prepared = prepare_face(job, progress)
-    mesh = prepared.mesh
+    return encode_prepared(prepared, Path(fdp_path))
+
+
+def auto_face_job(
+    mesh_path: str,
+    mode: str,
+    cache_dir: str | None,
+    use_cache: bool,
+    detector: str,
+    progress: ProgressFn | None = None,
+) -> bytes:
+    """A face without an FDP: tag it (:func:`server.loading.fdp_jobs.tag_upload`, progress
+    stages ``orient``, ``views``, ``place``), then :func:`face_job`'s work on the mesh in
+    memory. The payload names the FDP written (and the mesh copy, as the mesh's source)."""
+    from server.loading.fdp_jobs import tag_upload
+
+    tagged = tag_upload(Path(mesh_path), detector, progress)
+    cache = None if cache_dir is None else Path(cache_dir)
+    job = FaceJob(tagged.mesh_path, tagged.fdp_path, mode, cache, use_cache)
+    with quiet_logger("server.core.fdp.model"):
+        prepared = prepare_face(job, progress, mesh=tagged.mesh)
+    return encode_prepared(prepared, tagged.fdp_path, tagged.notes)
+
+
+def encode_prepared(
+    prepared: PreparedFace, fdp_path: Path, notes: list[str] | None = None
+) -> bytes:
+    """A :class:`PreparedFace` as the child's answer: mesh and weights arrays, and metadata."""
+    from server.core.cache import weights_arrays
+
     arrays: dict[str, NDArray[Any]] = {
         f"w.{name}": arr for name, arr in weights_arrays(prepared.weights).items()
     }
+    meta = mesh_payload(prepared.mesh, arrays)
+    meta["weights_cached"] = prepared.weights_cached
+    meta["seconds"] = prepared.seconds
+    meta["fdp_path"] = str(fdp_path)
+    meta["notes"] = list(notes or [])
+    return pack_arrays(meta, arrays)
+
+
+def mesh_payload(mesh: Mesh, arrays: dict[str, NDArray[Any]]) -> dict[str, Any]:
+    """Put ``mesh``'s arrays into ``arrays`` (``mesh.*``: vertices, faces, UVs, corner UVs, the
+    encoded texture as uint8, each submesh) and return the metadata that rebuilds it."""
     arrays["mesh.vertices"] = mesh.vertices
     arrays["mesh.faces"] = mesh.faces
     if mesh.uvs is not None:
         arrays["mesh.uvs"] = mesh.uvs
+    if mesh.corner_uvs is not None:
+        arrays["mesh.corner_uvs"] = mesh.corner_uvs
+    texture = None
+    if mesh.texture is not None:
+        arrays["mesh.texture"] = np.frombuffer(mesh.texture.data, dtype=np.uint8)
+        texture = [mesh.texture.media_type, mesh.texture.width, mesh.texture.height]
     names = list(mesh.submeshes)
     for i, name in enumerate(names):
         arrays[f"mesh.submesh.{i}"] = mesh.submeshes[name]
-    meta = {
-        "source": mesh.source,
-        "submeshes": names,
-        "weights_cached": prepared.weights_cached,
-        "seconds": prepared.seconds,
-    }
-    return pack_arrays(meta, arrays)
+    return {"source": mesh.source, "submeshes": names, "texture": texture}
 
 
-def decode_face_job(data: bytes) -> tuple[Mesh, Weights, bool, dict[str, float]]:
-    """(mesh, weights, weights_cached, child seconds) from :func:`face_job`'s bytes."""
-    from server.core.cache import weights_from_arrays
+def mesh_from_payload(meta: dict[str, Any], arrays: dict[str, NDArray[Any]]) -> Mesh:
+    """The :class:`~server.core.mesh.Mesh` :func:`mesh_payload` packed (texture included)."""
     from server.core.mesh import Mesh
+    from server.core.texture import Texture
 
-    meta, arrays = unpack_arrays(data)
-    mesh = Mesh(
+    texture = None
+    if meta.get("texture") is not None:
+        media_type, width, height = meta["texture"]
+        data = arrays["mesh.texture"].tobytes()
+        texture = Texture(data, str(media_type), int(width), int(height))
+    return Mesh(
         arrays["mesh.vertices"],
         arrays["mesh.faces"],
         arrays.get("mesh.uvs"),
         {name: arrays[f"mesh.submesh.{i}"] for i, name in enumerate(meta["submeshes"])},
         str(meta["source"]),
+        corner_uvs=arrays.get("mesh.corner_uvs"),
+        texture=texture,
     )
+
+
+@dataclass(slots=True)
+class ChildFace:
+    """A face as a child prepared it (:func:`encode_prepared`)."""
+
+    mesh: Mesh
+    weights: Weights
+    weights_cached: bool
+    seconds: dict[str, float]
+    fdp_path: Path
+    notes: list[str]
+
+
+def decode_child_face(data: bytes) -> ChildFace:
+    """:func:`face_job`'s or :func:`auto_face_job`'s bytes, decoded."""
+    from server.core.cache import weights_from_arrays
+
+    meta, arrays = unpack_arrays(data)
+    mesh = mesh_from_payload(meta, arrays)
     weights = weights_from_arrays({k[2:]: v for k, v in arrays.items() if k.startswith("w.")})
     seconds = {str(k): float(v) for k, v in meta["seconds"].items()}
-    return mesh, weights, bool(meta["weights_cached"]), seconds
+    notes = [str(n) for n in meta.get("notes", [])]
+    cached = bool(meta["weights_cached"])
+    return ChildFace(mesh, weights, cached, seconds, Path(meta["fdp_path"]), notes)
+
+
+def decode_face_job(data: bytes) -> tuple[Mesh, Weights, bool, dict[str, float]]:
+    """(mesh, weights, weights_cached, child seconds) from :func:`face_job`'s bytes."""
+    child = decode_child_face(data)
+    return child.mesh, child.weights, child.weights_cached, child.seconds
 
 
 def load_face(
@@ -194,18 +290,20 @@ def load_face(
     *,
     face_id: str,
     progress: ProgressFn | None = None,
+    detector: str = FACE_DETECTOR,
 ) -> Face:
-    """The face of ``job``: :func:`face_job` in a child, then the FDP and operator here.
+    """The face of ``job``: :func:`face_job` (or, without an FDP, :func:`auto_face_job` with
+    ``detector``) in a child, then the FDP and operator here.
 
     Blocks the calling thread (a loading thread, never the event loop). While the job waits
     for a slot, progress reports the stage ``queued``. With ``processes`` None everything
     runs in the calling thread (:meth:`Face.load <server.core.face.Face.load>`), holding the GIL
-    the server's event loop needs: its progress has the stage ``weights`` only.
+    the server's event loop needs: its progress has the stage ``weights`` only (and the
+    tagging stages for a face without an FDP).
     """
     from server.core.face import Face
-    from server.core.fdp.model import load_fdp
 
-    if processes is None:
+    if processes is None and job.fdp_path is not None:
         t = time.perf_counter()
         face = Face.load(
             job.mesh_path,
@@ -228,26 +326,40 @@ def load_face(
         if progress is not None:
             progress("queued", 0, 0)
 
-    data = processes.run(face_job, *job.args(), progress=progress, on_queued=queued)
+    if processes is None:
+        data = auto_face_job(*job.auto_args(detector), progress=progress)
+    elif job.fdp_path is None:
+        args = job.auto_args(detector)
+        data = processes.run(auto_face_job, *args, progress=progress, on_queued=queued)
+    else:
+        data = processes.run(face_job, *job.args(), progress=progress, on_queued=queued)
+    return _face_of(decode_child_face(data), job.mode, face_id)
+
+
+def _face_of(child: ChildFace, mode: str, face_id: str) -> Face:
+    """The parent's half: the FDP parsed again for the mesh, and the operator built."""
+    from server.core.face import Face
+    from server.core.fdp.model import load_fdp
+
     t = time.perf_counter()
-    mesh, weights, cached, seconds = decode_face_job(data)
-    del data
     face = Face.from_parts(
-        mesh,
-        load_fdp(job.fdp_path, mesh),
-        mode=job.mode,
+        child.mesh,
+        load_fdp(child.fdp_path, child.mesh),
+        mode=mode,
         face_id=face_id,
-        weights=weights,
-        weights_cached=cached,
+        weights=child.weights,
+        weights_cached=child.weights_cached,
     )
     here = time.perf_counter() - t
-    face.init_seconds = seconds["weights"] + here
+    face.init_seconds = child.seconds["weights"] + here
+    for note in child.notes:
+        log.info("face %s: %s", face_id, note)
     log.info(
         "face built id=%s parse_s=%.2f weights_s=%.2f cached=%s parent_s=%.3f",
         face_id,
-        seconds["parse"],
-        seconds["weights"],
-        cached,
+        child.seconds["parse"],
+        child.seconds["weights"],
+        child.weights_cached,
         here,
     )
     return face

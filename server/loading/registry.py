@@ -40,6 +40,9 @@ log = logging.getLogger(__name__)
 
 MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".stl", ".off")
 FDP_SUFFIXES = (".json", ".fdp", ".txt", ".xml")
+MATERIAL_SUFFIXES = (".mtl", ".png", ".jpg", ".jpeg", ".bmp", ".tga", ".tif", ".tiff", ".webp")
+"""Files an OBJ's material needs: the ``.mtl`` its ``mtllib`` names, the images that names."""
+_MATERIAL_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9 _.+-]{0,127}")
 GEOMETRY_FORMAT = "facecast-geometry/1"
 _ID_CHARS = re.compile(r"[^A-Za-z0-9_.-]+")
 
@@ -50,6 +53,10 @@ class ServedFace(Protocol):
     neutral: NDArray[np.float32]
     triangles: NDArray[np.int32]
     uvs: NDArray[np.float32] | None
+    corner_uvs: NDArray[np.float32] | None
+    texture: Any
+    """A :class:`server.core.texture.Texture` (``data``, ``media_type``, ``width``,
+    ``height``) or None."""
     fdp: Any
 
     @property
@@ -92,6 +99,20 @@ def suffix_of(name: str, allowed: tuple[str, ...], what: str) -> str:
         if base.endswith(suffix):
             return suffix
     raise UploadError(f"{what} file {base[:80]!r}: expected one of {', '.join(allowed)}")
+
+
+def material_name(name: str) -> str:
+    """The name an OBJ's material file is stored under: its own base name (folders dropped; the
+    OBJ and the ``.mtl`` refer to it by that name), refused when it is hidden, has characters
+    a file name should not, or would replace the mesh or FDP stored beside it."""
+    base = PureWindowsPath(PurePosixPath(name).name).name
+    suffix_of(base, MATERIAL_SUFFIXES, "material")
+    if not _MATERIAL_NAME.fullmatch(base) or base.lower().startswith(("mesh.", "fdp.")):
+        raise UploadError(
+            f"material file {base[:80]!r}: name it with letters, digits, spaces and _.+- "
+            "(not starting with 'mesh.' or 'fdp.'), and refer to it by that name"
+        )
+    return base
 
 
 def vertex_normals(
@@ -173,6 +194,7 @@ class FaceEntry:
         out["bbox_diagonal"] = float(face.bbox_diagonal)
         out["step"] = step_for(face.bbox_diagonal)
         out["has_uvs"] = face.uvs is not None
+        out["texture"] = texture_info(face)
         return out
 
     def cached(self, name: str, build: Callable[[ServedFace], bytes]) -> tuple[bytes, str]:
@@ -193,16 +215,41 @@ def _fdp_points(face: ServedFace) -> dict[FeaturePoint, int]:
     return {fp: int(getattr(p, "vertex", p)) for fp, p in points.items()}
 
 
+def texture_info(face: ServedFace) -> dict[str, Any] | None:
+    """What the geometry payload says of the face's texture (None: it has none)."""
+    texture = face.texture
+    if texture is None:
+        return None
+    return {
+        "media_type": texture.media_type,
+        "width": int(texture.width),
+        "height": int(texture.height),
+        "bytes": len(texture.data),
+    }
+
+
+def texture_bytes(face: ServedFace) -> bytes:
+    """The ``/texture`` payload: the encoded image as the mesh's file had it (PNG or JPEG)."""
+    if face.texture is None:
+        raise UploadError("this face has no texture", 404)
+    data: bytes = face.texture.data
+    return data
+
+
 def geometry_bytes(face: ServedFace) -> bytes:
     """The ``/geometry`` payload: one msgpack map, arrays as little-endian binary.
 
     Keys: ``format``, ``vertex_count``, ``face_count``, ``positions`` (V×3 f32, neutral, mesh
     units), ``indices`` (F×3 u32), ``normals`` (V×3 f32), ``uvs`` (V×2 f32 or nil),
-    ``feature_points`` ({label: vertex}), ``bbox_diagonal``, ``step`` (the q16 step).
+    ``corner_uvs`` (F×3×2 f32, the UVs of each triangle corner in ``indices`` order, or nil),
+    ``texture`` (nil, or ``media_type``/``width``/``height``/``bytes`` of the image served at
+    ``/api/meshes/{id}/texture``), ``feature_points`` ({label: vertex}), ``bbox_diagonal``,
+    ``step`` (the q16 step). PROTOCOL.md §3.4.1.
     """
     neutral = np.ascontiguousarray(face.neutral, dtype="<f4")
     tris = np.ascontiguousarray(face.triangles, dtype="<u4")
     uvs = None if face.uvs is None else np.ascontiguousarray(face.uvs, dtype="<f4").tobytes()
+    corners = face.corner_uvs
     doc = {
         "format": GEOMETRY_FORMAT,
         "vertex_count": int(neutral.shape[0]),
@@ -211,6 +258,10 @@ def geometry_bytes(face: ServedFace) -> bytes:
         "indices": tris.tobytes(),
         "normals": vertex_normals(face.neutral, face.triangles).astype("<f4").tobytes(),
         "uvs": uvs,
+        "corner_uvs": None
+        if corners is None
+        else np.ascontiguousarray(corners, dtype="<f4").tobytes(),
+        "texture": texture_info(face),
         "feature_points": {fp.label: v for fp, v in sorted(_fdp_points(face).items())},
         "bbox_diagonal": float(face.bbox_diagonal),
         "step": step_for(face.bbox_diagonal),

@@ -15,6 +15,7 @@ from fastapi import FastAPI, WebSocket
 from server.config import ServerConfig
 from server.loading.registry import ServedFace
 from server.web.auth import Authenticator
+from server.web.face_routes import face_routes
 from server.web.lifecycle import FaceFactory, build_state, load_startup_faces, stop_state
 from server.web.routes import api_routes
 from server.web.state import AppState, app_state
@@ -57,6 +58,7 @@ def create_app(
     app.state.facecast_start = start_state
     api_routes(app, config)
     upload_routes(app)
+    face_routes(app)
 
     @app.websocket("/ws/source")
     async def ws_source(websocket: WebSocket) -> None:

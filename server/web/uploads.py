@@ -1,6 +1,6 @@
-"""``POST /api/meshes``: an uploaded face (mesh + FDP files) stored in this server's upload
-folder and loaded in the background (:mod:`server.loading`), its progress at
-``/api/meshes/{id}``."""
+"""``POST /api/meshes``: an uploaded face (a mesh, its material files, and an FDP or none)
+stored in this server's upload folder and loaded in the background (:mod:`server.loading`;
+without an FDP it is tagged automatically first), its progress at ``/api/meshes/{id}``."""
 
 from __future__ import annotations
 
@@ -22,6 +22,7 @@ from server.loading.registry import (
     MESH_SUFFIXES,
     ServedFace,
     UploadError,
+    material_name,
     safe_id,
     suffix_of,
 )
@@ -31,11 +32,15 @@ from server.web.state import AppState, app_state
 
 log = logging.getLogger(__name__)
 
+MAX_MATERIAL_FILES = 8
+"""``material`` files one upload may carry (an OBJ's ``.mtl`` and its images)."""
+
 
 def upload_routes(app: FastAPI) -> None:
     @app.post("/api/meshes", tags=["meshes"], status_code=202)
     async def upload(request: Request) -> JSONResponse:
-        """Multipart ``mesh`` + ``fdp`` files (optional ``id``); needs the admin token."""
+        """Multipart ``mesh`` file, optional ``fdp`` (none: tagged automatically), ``material``
+        files (an OBJ's ``.mtl`` and images, repeatable) and ``id``; needs the admin token."""
         st = app_state(request)
         st.auth.check_admin(bearer(request.headers.get("authorization")), client_host(request))
         return await _upload(st, request)
@@ -43,14 +48,17 @@ def upload_routes(app: FastAPI) -> None:
 
 async def _upload(st: AppState, request: Request) -> JSONResponse:
     _check_length(request, st.config.max_upload_bytes)
-    async with request.form(max_files=2, max_fields=4, max_part_size=1024) as form:
+    limit = 2 + MAX_MATERIAL_FILES
+    async with request.form(max_files=limit, max_fields=4, max_part_size=1024) as form:
         mesh, fdp = form.get("mesh"), form.get("fdp")
-        if not isinstance(mesh, UploadFile) or not isinstance(fdp, UploadFile):
-            raise UploadError("send multipart form files 'mesh' and 'fdp'")
+        if not isinstance(mesh, UploadFile) or not isinstance(fdp, UploadFile | None):
+            raise UploadError("send multipart form file 'mesh' (and 'fdp', or none to tag it)")
+        materials = [m for m in form.getlist("material") if isinstance(m, UploadFile)]
+        names = [material_name(m.filename or "") for m in materials]
         given = form.get("id")
         face_id = _face_id(given if isinstance(given, str) else None, mesh.filename or "")
         mesh_suffix = suffix_of(mesh.filename or "", MESH_SUFFIXES, "mesh")
-        fdp_suffix = suffix_of(fdp.filename or "", FDP_SUFFIXES, "fdp")
+        fdp_suffix = None if fdp is None else suffix_of(fdp.filename or "", FDP_SUFFIXES, "fdp")
         existing = st.faces.get(face_id)
         if existing is not None and existing.state != "failed":
             raise UploadError(f"a face with id {face_id!r} already exists", 409)
@@ -61,9 +69,15 @@ async def _upload(st: AppState, request: Request) -> JSONResponse:
         folder = st.upload_dir / face_id
         entry.hide = f"{folder}{os.sep}"
         mesh_path = folder / f"mesh{mesh_suffix}"
-        fdp_path = folder / f"fdp{fdp_suffix}"
+        fdp_path = None if fdp is None else folder / f"fdp{fdp_suffix}"
+        files = [
+            (mesh, mesh_path),
+            *((m, folder / n) for m, n in zip(materials, names, strict=True)),
+        ]
+        if fdp is not None and fdp_path is not None:
+            files.append((fdp, fdp_path))
         try:
-            size = await asyncio.to_thread(_save, folder, ((mesh, mesh_path), (fdp, fdp_path)))
+            size = await asyncio.to_thread(_save, folder, tuple(files))
         except OSError as exc:
             entry.state, entry.error = "failed", f"cannot store the upload: {exc.strerror}"
             raise UploadError(entry.error, 507) from None

@@ -9,6 +9,7 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -97,3 +98,56 @@ def test_window_runs_under_xvfb(dev_server: ServerProcess, tmp_path: Path) -> No
     image = np.asarray(Image.open(out).convert("RGB"))
     assert image.shape == (200, 200, 3)
     assert np.any(image != BACKGROUND, axis=2).mean() > 0.2  # a face, not an empty window
+
+
+def _sides(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """The face's lit pixels left and right of its centre, (N, 3) int."""
+    image = np.asarray(Image.open(path).convert("RGB")).astype(int)
+    face = np.any(image != BACKGROUND, axis=2) & (image.max(axis=2) > 80)
+    cols = np.flatnonzero(face.any(axis=0))
+    mid = (cols.min() + cols.max()) // 2
+    ys, xs = np.nonzero(face)
+    return image[ys, xs][xs < mid - 3], image[ys, xs][xs > mid + 3]
+
+
+@pytest.mark.skipif(shutil.which("xvfb-run") is None, reason="xvfb-run is not installed")
+@pytest.mark.skipif(importlib.util.find_spec("pyglet") is None, reason="pyglet is not installed")
+async def test_a_textured_face_is_drawn_with_its_texture_in_snapshots_and_the_window(
+    spawn: Any, tmp_path: Path
+) -> None:
+    from tests.support.textured import write_textured_demo
+
+    textured = write_textured_demo(tmp_path)
+    server = spawn("--mesh", str(textured.obj), "--fdp", str(textured.fdp))
+    snapshot = tmp_path / "snapshot.png"
+    await run_headless(server.ws, "tex", mesh="textured", frames=0, snapshot=snapshot, size=200)
+    window = tmp_path / "window.png"
+    code = "import sys; from server.cli.main import main; sys.exit(main(sys.argv[1:]))"
+    args = ["view", "--url", server.ws, "--session", "tex", "--mesh", "textured"]
+    proc = await asyncio.to_thread(
+        subprocess.run,
+        [
+            "xvfb-run",
+            "-a",
+            sys.executable,
+            "-c",
+            code,
+            *args,
+            "--seconds",
+            "2",
+            "--size",
+            "200",
+            "--snapshot",
+            str(window),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    for path in (snapshot, window):
+        # seen from the front the face's right (red) is on the left, its left (blue) on the right
+        left, right = _sides(path)
+        assert (left[:, 0] > left[:, 2] + 20).mean() > 0.9, path.name
+        assert (right[:, 2] > right[:, 0] + 20).mean() > 0.9, path.name

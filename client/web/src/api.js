@@ -1,4 +1,4 @@
-// The server's HTTP API (server/app.py): sessions, meshes, geometry, weights, FDP check.
+// The server's HTTP API (server/web/routes.py): sessions, meshes, geometry, texture, weights, FDP.
 
 import { decode } from '@msgpack/msgpack';
 
@@ -46,6 +46,12 @@ export const api = {
     return parseGeometry(decode(new Uint8Array(await response.arrayBuffer())));
   },
 
+  /** The face's base-colour image as a Blob (PROTOCOL.md §3.4.1). */
+  async texture(id) {
+    const response = await get(`/api/meshes/${encodeURIComponent(id)}/texture`, `texture of ${id}`);
+    return response.blob();
+  },
+
   /** Weights of one feature point: (V,) float32. */
   async weights(id, fp) {
     const response = await get(
@@ -56,7 +62,7 @@ export const api = {
   },
 };
 
-/** Validate and type the geometry map the server sends (see server/app.py). */
+/** Validate and type the geometry map the server sends (PROTOCOL.md §3.4.1). */
 export function parseGeometry(map) {
   const positions = typed(map.positions, Float32Array, 'positions');
   const indices = typed(map.indices, Uint32Array, 'indices');
@@ -70,11 +76,17 @@ export function parseGeometry(map) {
   }
   const normals = map.normals ? typed(map.normals, Float32Array, 'normals') : null;
   const uvs = map.uvs ? typed(map.uvs, Float32Array, 'uvs') : null;
+  const cornerUvs = map.corner_uvs ? typed(map.corner_uvs, Float32Array, 'corner_uvs') : null;
+  if (cornerUvs && cornerUvs.length !== indices.length * 2) {
+    throw new Error(`geometry has ${cornerUvs.length / 2} corner UVs for ${indices.length} triangle corners`);
+  }
   return {
     positions,
     indices,
     normals: normals && normals.length === positions.length ? normals : null,
     uvs: uvs && uvs.length === V * 2 ? uvs : null,
+    cornerUvs,
+    texture: map.texture ?? null,
     featurePoints: map.feature_points ?? {},
   };
 }

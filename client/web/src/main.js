@@ -8,7 +8,7 @@ import { fillUniform, weightsToColors } from './heatmap.js';
 import { hudText } from './hud.js';
 import { FrameStats } from './stats.js';
 import { SourceStream, ViewerStream, wsUrl } from './stream.js';
-import { FaceModel, Viewer } from './viewer.js';
+import { FaceModel, loadTexture, Viewer } from './viewer.js';
 
 const SOURCE_FPS = 30;
 const SOURCE_HEARTBEAT_MS = 1000;
@@ -182,6 +182,14 @@ class App {
       [geometry, meta] = await Promise.all([api.geometry(id), api.mesh(id)]);
     }
     const face = new FaceModel(geometry);
+    // a face without its texture is still a face: show it, and say why the image is missing
+    if (geometry.texture) {
+      try {
+        face.texture = await loadTexture(await api.texture(id));
+      } catch (err) {
+        this.reportError(`texture of ${id}: ${err.message}`);
+      }
+    }
     this.meshMeta = meta;
     this.viewer.setFace(face);
     this.heatmap = { fp: null, nonZero: 0, max: 0 };
@@ -234,7 +242,7 @@ class App {
 
   async showWeights(fp) {
     if (!this.face) return;
-    const colors = this.face.color.array;
+    const colors = this.face.vertexColors;
     if (fp === null) {
       fillUniform(colors);
       this.heatmap = { fp: null, nonZero: 0, max: 0 };
@@ -249,7 +257,7 @@ class App {
       $('heatmap-status').textContent = `${fp}: ${nonZero} vertices influenced, max weight ${max.toFixed(3)}`;
     }
     this.face.colorsChanged();
-    this.viewer.requestRender();
+    this.viewer.showHeatmap(fp !== null);
   }
 
   /** mesh_info was applied (the right face is loaded, the decoder built): frames may follow. */
@@ -411,6 +419,9 @@ class App {
       capture: this.capture ? this.capture.snapshot() : null,
       updateMs: this.updateMs,
       camera: this.viewer.camera.position.toArray(),
+      texture: this.face && this.face.texture
+        ? { width: this.face.texture.image.width, height: this.face.texture.image.height, shown: !this.viewer.heatmapOn }
+        : null,
     };
   }
 }
@@ -419,8 +430,9 @@ const app = new App();
 window.__facecast = {
   app,
   state: () => app.snapshot(),
-  positions: () => (app.face ? Array.from(app.face.position.array) : null),
-  colors: () => (app.face ? Array.from(app.face.color.array) : null),
+  positions: () => (app.face ? Array.from(app.face.live) : null),
+  colors: () => (app.face ? Array.from(app.face.vertexColors) : null),
+  seams: () => (app.face ? app.face.splitReport() : null),
   setFap: (fap, value) => app.panel.setFap(fap, value),
   neutral: () => app.panel.neutral(),
   takeControl: () => { if (!app.source) app.toggleSource(); },

@@ -7,6 +7,7 @@ import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 import { DeltaApplier } from './deltas.js';
 import { computeNormalsInto } from './normals.js';
 import { fillUniform } from './heatmap.js';
+import { copyToSplits, splitCorners } from './seams.js';
 
 /**
  * For each vertex, the lowest and highest vertex index in its one-ring (itself included).
@@ -34,42 +35,69 @@ function ringBounds(indices, vertexCount) {
   return { lo, hi };
 }
 
-/** A face's geometry: neutral positions kept aside, live positions/normals/colours on the GPU. */
+/**
+ * A face's geometry: neutral positions kept aside, live positions/normals/colours on the GPU.
+ *
+ * Per-vertex arrays (V*3) are the first V entries of the GPU buffers: `live` (positions),
+ * `liveNormals`, `vertexColors`. A textured face with UVs per corner has more draw vertices
+ * than vertices (seams.js); the extra ones copy their vertex's values on every flush.
+ */
 export class FaceModel {
   /**
    * @param {{positions: Float32Array, indices: Uint32Array, normals?: Float32Array|null,
-   *          uvs?: Float32Array|null}} geometry  neutral geometry as the server sends it
+   *          uvs?: Float32Array|null, cornerUvs?: Float32Array|null}} geometry  neutral
+   *   geometry as the server sends it (api.parseGeometry)
    */
-  constructor({ positions, indices, normals = null, uvs = null }) {
-    this.vertexCount = positions.length / 3;
+  constructor({ positions, indices, normals = null, uvs = null, cornerUvs = null }) {
+    const V = positions.length / 3;
+    this.vertexCount = V;
     this.neutral = new Float32Array(positions);
     this.indices = indices;
+    this.split = cornerUvs ? splitCorners(indices, cornerUvs, V) : null;
+    const D = this.split ? this.split.drawCount : V;
+    this.drawCount = D;
     const geometry = new THREE.BufferGeometry();
-    this.position = new THREE.BufferAttribute(new Float32Array(positions), 3);
+    this.position = new THREE.BufferAttribute(new Float32Array(D * 3), 3);
     this.position.setUsage(THREE.DynamicDrawUsage);
-    this.normal = new THREE.BufferAttribute(new Float32Array(positions.length), 3);
+    this.normal = new THREE.BufferAttribute(new Float32Array(D * 3), 3);
     this.normal.setUsage(THREE.DynamicDrawUsage);
-    this.color = new THREE.BufferAttribute(new Float32Array(positions.length), 3);
+    this.color = new THREE.BufferAttribute(new Float32Array(D * 3), 3);
+    this.live = this.position.array.subarray(0, V * 3);
+    this.liveNormals = this.normal.array.subarray(0, V * 3);
+    this.vertexColors = this.color.array.subarray(0, V * 3);
+    this.live.set(positions);
     fillUniform(this.color.array);
     geometry.setAttribute('position', this.position);
     geometry.setAttribute('normal', this.normal);
     geometry.setAttribute('color', this.color);
-    if (uvs) geometry.setAttribute('uv', new THREE.BufferAttribute(uvs, 2));
-    geometry.setIndex(new THREE.BufferAttribute(indices, 1));
+    const drawUvs = this.split ? this.split.uvs : uvs;
+    if (drawUvs) geometry.setAttribute('uv', new THREE.BufferAttribute(drawUvs, 2));
+    geometry.setIndex(new THREE.BufferAttribute(this.split ? this.split.drawIndices : indices, 1));
     if (normals && normals.length === positions.length) {
-      this.normal.array.set(normals);
+      this.liveNormals.set(normals);
     } else {
-      computeNormalsInto(this.position.array, indices, this.normal.array);
+      computeNormalsInto(this.live, indices, this.liveNormals);
     }
+    this.copySplits();
     geometry.computeBoundingSphere();
     geometry.computeBoundingBox();
     this.geometry = geometry;
+    this.texture = null; // a THREE.Texture once the face's image is loaded
     this.applier = new DeltaApplier(this.neutral);
-    this.ring = ringBounds(indices, this.vertexCount);
+    this.ring = ringBounds(indices, V);
     // Float range of positions written since the last upload; [Infinity, -Infinity) when clean.
     this.dirtyStart = Infinity;
     this.dirtyEnd = -Infinity;
     this.normalsStale = false;
+  }
+
+  /** The split draw vertices take their vertex's position and normal (and colour). */
+  copySplits(colors = false) {
+    if (!this.split) return;
+    const { source } = this.split;
+    copyToSplits(this.position.array, source, this.vertexCount);
+    copyToSplits(this.normal.array, source, this.vertexCount);
+    if (colors) copyToSplits(this.color.array, source, this.vertexCount);
   }
 
   /**
@@ -78,7 +106,7 @@ export class FaceModel {
    * @returns {number} floats written
    */
   applyDeltas(deltas) {
-    const { start, count } = this.applier.apply(deltas, this.position.array);
+    const { start, count } = this.applier.apply(deltas, this.live);
     if (count > 0) {
       if (start < this.dirtyStart) this.dirtyStart = start;
       if (start + count > this.dirtyEnd) this.dirtyEnd = start + count;
@@ -89,15 +117,16 @@ export class FaceModel {
 
   /** Back to the neutral face (a new stream, a lost source). */
   resetToNeutral() {
-    this.applier.reset(this.position.array);
+    this.applier.reset(this.live);
     this.dirtyStart = 0;
-    this.dirtyEnd = this.position.array.length;
+    this.dirtyEnd = this.live.length;
     this.normalsStale = true;
   }
 
   /**
    * Push pending changes to the GPU buffers: one update range for positions, normals
-   * recomputed and uploaded over the one-ring-expanded range. Returns true when anything changed.
+   * recomputed and uploaded over the one-ring-expanded range (and the split draw vertices'
+   * copies, after the V vertices). Returns true when anything changed.
    */
   flush() {
     if (this.dirtyEnd <= this.dirtyStart) return false;
@@ -106,7 +135,7 @@ export class FaceModel {
     this.position.addUpdateRange(start, end - start);
     this.position.needsUpdate = true;
     if (this.normalsStale) {
-      computeNormalsInto(this.position.array, this.indices, this.normal.array);
+      computeNormalsInto(this.live, this.indices, this.liveNormals);
       let lo = Infinity;
       let hi = -Infinity;
       const { lo: ringLo, hi: ringHi } = this.ring;
@@ -118,18 +147,63 @@ export class FaceModel {
       this.normal.needsUpdate = true;
       this.normalsStale = false;
     }
+    if (this.split && this.split.source.length) {
+      this.copySplits();
+      const tail = this.vertexCount * 3;
+      this.position.addUpdateRange(tail, this.drawCount * 3 - tail);
+      this.normal.addUpdateRange(tail, this.drawCount * 3 - tail);
+      this.normal.needsUpdate = true;
+    }
     this.dirtyStart = Infinity;
     this.dirtyEnd = -Infinity;
     return true;
   }
 
-  /** Replace the vertex colours (V*3 RGB) and upload them. */
+  /**
+   * What the split draw vertices show (tests): how many there are, and the largest distance
+   * between one's position (as last flushed) and its vertex's live position, mesh units.
+   */
+  splitReport() {
+    const splits = this.split ? this.split.source.length : 0;
+    let gap = 0;
+    const pos = this.position.array;
+    for (let e = 0; e < splits; e += 1) {
+      const a = this.split.source[e] * 3;
+      const b = (this.vertexCount + e) * 3;
+      gap = Math.max(gap, Math.hypot(pos[a] - pos[b], pos[a + 1] - pos[b + 1], pos[a + 2] - pos[b + 2]));
+    }
+    return { drawVertices: this.drawCount, splits, gap };
+  }
+
+  /** The vertex colours (vertexColors, V*3 RGB) were replaced: copy and upload them. */
   colorsChanged() {
+    if (this.split) copyToSplits(this.color.array, this.split.source, this.vertexCount);
     this.color.needsUpdate = true;
   }
 
   dispose() {
     this.geometry.dispose();
+    if (this.texture) this.texture.dispose();
+  }
+}
+
+/**
+ * A THREE.Texture of an encoded image (a Blob from api.texture): UV v runs up the image, as
+ * three.js' default flipY reads it.
+ */
+export async function loadTexture(blob) {
+  const url = URL.createObjectURL(blob);
+  try {
+    const image = new Image();
+    image.src = url;
+    await image.decode();
+    const texture = new THREE.Texture(image);
+    texture.colorSpace = THREE.SRGBColorSpace;
+    texture.anisotropy = 4;
+    texture.needsUpdate = true;
+    return texture;
+  } finally {
+    URL.revokeObjectURL(url);
   }
 }
 
@@ -153,6 +227,8 @@ export class Viewer {
       metalness: 0,
       side: THREE.DoubleSide,
     });
+    this.textured = null; // the material of the face's texture, when it has one
+    this.heatmapOn = false;
     this.controls = new OrbitControls(this.camera, this.renderer.domElement);
     this.controls.enableDamping = false;
     this.controls.addEventListener('change', () => this.requestRender());
@@ -182,7 +258,12 @@ export class Viewer {
       this.face.dispose();
     }
     this.face = face;
-    this.mesh = new THREE.Mesh(face.geometry, this.material);
+    if (this.textured) this.textured.dispose();
+    this.textured = face.texture
+      ? new THREE.MeshStandardMaterial({ map: face.texture, roughness: 0.8, metalness: 0, side: THREE.DoubleSide })
+      : null;
+    this.heatmapOn = false;
+    this.mesh = new THREE.Mesh(face.geometry, this.textured ?? this.material);
     this.scene.add(this.mesh);
     const sphere = face.geometry.boundingSphere;
     const distance = sphere.radius / Math.sin(THREE.MathUtils.degToRad(this.camera.fov / 2));
@@ -192,6 +273,16 @@ export class Viewer {
     this.camera.position.set(sphere.center.x, sphere.center.y, sphere.center.z + distance);
     this.camera.updateProjectionMatrix();
     this.controls.update();
+    this.requestRender();
+  }
+
+  /**
+   * Vertex colours (a weights heat-map) instead of the texture, or the texture again. A face
+   * without a texture always shows its vertex colours (the skin tone, or the heat-map).
+   */
+  showHeatmap(on) {
+    this.heatmapOn = on;
+    if (this.mesh) this.mesh.material = on || !this.textured ? this.material : this.textured;
     this.requestRender();
   }
 

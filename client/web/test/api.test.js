@@ -35,6 +35,27 @@ test('geometry maps become typed arrays; bad indices and counts are refused', ()
   );
 });
 
+test('a textured geometry carries its UVs per corner and what its texture is', () => {
+  const positions = Float32Array.from([0, 0, 0, 1, 0, 0, 0, 1, 0]);
+  const corners = Float32Array.from([0, 0, 1, 0, 0, 1]);
+  const texture = { media_type: 'image/png', width: 4, height: 4, bytes: 99 };
+  const geometry = parseGeometry({
+    positions: bytes(positions),
+    indices: bytes(Uint32Array.from([0, 1, 2])),
+    corner_uvs: bytes(corners),
+    texture,
+  });
+  assert.deepEqual(Array.from(geometry.cornerUvs), Array.from(corners));
+  assert.deepEqual(geometry.texture, texture);
+  const plain = parseGeometry({ positions: bytes(positions), indices: bytes(Uint32Array.from([0, 1, 2])) });
+  assert.equal(plain.cornerUvs, null);
+  assert.equal(plain.texture, null);
+  assert.throws(
+    () => parseGeometry({ positions: bytes(positions), indices: bytes(Uint32Array.from([0, 1, 2])), corner_uvs: bytes(new Float32Array(4)) }),
+    /2 corner UVs for 3 triangle corners/,
+  );
+});
+
 test('the delta decoder fills one buffer: q16 planar codes times the step, and q16z inflated from byte planes', async () => {
   const V = 2;
   const step = 0.5;

@@ -44,3 +44,22 @@ def test_the_servers_binary_form_and_json_lists_give_the_same_mesh() -> None:
 def test_a_document_a_viewer_cannot_draw_is_refused(document: Any, what: str) -> None:
     with pytest.raises(ConnectError, match=what):
         parse_geometry("m", document)
+
+
+def test_corner_uvs_are_read_per_triangle_corner_and_checked() -> None:
+    corners = np.arange(12, dtype="<f4") / 12
+    doc = {"positions": SQUARE.astype("<f4").tobytes(), "indices": TRIANGLES.tobytes()}
+    geometry = parse_geometry("m", {**doc, "corner_uvs": corners.tobytes()})
+    assert geometry.corner_uvs is not None
+    np.testing.assert_array_equal(geometry.corner_uvs, corners.reshape(2, 3, 2))
+    assert geometry.texture is None  # the image is fetched apart (fetch_geometry_sync)
+    assert parse_geometry("m", doc).corner_uvs is None
+    with pytest.raises(ConnectError, match="4 finite corner UVs for 6 triangle corners"):
+        parse_geometry("m", {**doc, "corner_uvs": corners[:8].tobytes()})
+
+
+def test_a_texture_that_is_no_image_is_refused() -> None:
+    from client.geometry import decode_texture
+
+    with pytest.raises(ConnectError, match="not an image"):
+        decode_texture("m", b"not a png")

@@ -159,6 +159,8 @@ def _turned(mesh: Mesh, frame: NDArray[np.float64]) -> Mesh:
         uvs=None if mesh.uvs is None else mesh.uvs.copy(),
         submeshes={k: v.copy() for k, v in mesh.submeshes.items()},
         source=mesh.source,
+        corner_uvs=None if mesh.corner_uvs is None else mesh.corner_uvs.copy(),
+        texture=mesh.texture,
     )
 
 

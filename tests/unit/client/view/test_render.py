@@ -67,3 +67,27 @@ def test_rasteriser_is_deterministic_and_checks_shapes() -> None:
 def test_an_image_size_the_renderer_cannot_take_is_refused_up_front(size: int) -> None:
     with pytest.raises(ClientError, match=r"--size must be 16\.\.4096"):
         check_image_size(size)
+
+
+def test_a_textured_quad_samples_its_image_per_corner_across_a_seam() -> None:
+    # Two triangles of one quad share the diagonal; their corner UVs point into two halves
+    # of a two-colour image, so the shared vertices carry two UVs each (a seam).
+    vertices = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], dtype=np.float32)
+    triangles = np.array([[0, 1, 2], [0, 2, 3]], dtype=np.int64)
+    image = np.zeros((8, 8, 3), dtype=np.uint8)
+    image[:, :4] = (220, 30, 30)
+    image[:, 4:] = (30, 30, 220)
+    corner_uvs = np.array(
+        [[[0.6, 0.1], [0.9, 0.1], [0.9, 0.9]], [[0.1, 0.1], [0.4, 0.9], [0.1, 0.9]]],
+        dtype=np.float32,
+    )
+    out = SoftwareRenderer(
+        triangles, vertices, 64, 64, corner_uvs=corner_uvs, texture=image
+    ).render(vertices)
+    lower_right, upper_left = out[48, 48].astype(int), out[16, 16].astype(int)
+    assert lower_right[2] > lower_right[0] + 100  # triangle 0: blue
+    assert upper_left[0] > upper_left[2] + 100  # triangle 1: red
+    plain = SoftwareRenderer(triangles, vertices, 64, 64).render(vertices)
+    assert tuple(plain[48, 48]) == tuple(plain[16, 16])  # no texture: one skin tone
+    with pytest.raises(ValueError, match="corner_uvs"):
+        SoftwareRenderer(triangles, vertices, 64, 64, corner_uvs=corner_uvs[:1], texture=image)

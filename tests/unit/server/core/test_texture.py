@@ -44,3 +44,56 @@ def test_a_mesh_without_a_material_has_no_texture(tmp_path: Path) -> None:
     mesh = load_mesh(obj)
     assert mesh.texture is None
     assert mesh.corner_uvs is None
+
+
+def test_a_glb_base_colour_texture_is_kept_with_uvs_per_corner(tmp_path: Path) -> None:
+    import trimesh
+    from PIL import Image
+
+    image = Image.new("RGB", (8, 8), (10, 200, 30))
+    material = trimesh.visual.material.PBRMaterial(baseColorTexture=image)  # type: ignore[no-untyped-call]
+    uv = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], dtype=np.float64)
+    quad = trimesh.Trimesh(
+        np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=np.float64),
+        np.array([[0, 1, 2], [0, 2, 3]]),
+        visual=trimesh.visual.TextureVisuals(uv=uv, material=material),  # type: ignore[no-untyped-call]
+        process=False,
+    )
+    path = tmp_path / "head.glb"
+    data = quad.export(file_type="glb")
+    assert isinstance(data, bytes)
+    path.write_bytes(data)
+    mesh = load_mesh(path)
+    assert mesh.vertex_count == 4
+    assert mesh.texture is not None
+    assert (mesh.texture.width, mesh.texture.height) == (8, 8)
+    assert mesh.texture.pixels()[4, 4].tolist() == [10, 200, 30]
+    assert mesh.corner_uvs is not None
+    # glTF's v runs down the image; the mesh keeps OBJ's (v up), as trimesh reads it
+    np.testing.assert_allclose(mesh.corner_uvs[1], uv[[0, 2, 3]])
+
+
+def test_a_textured_copy_written_with_its_material_loads_back_the_same(tmp_path: Path) -> None:
+    from server.core.mesh import write_obj
+
+    mesh = load_mesh(_textured_obj(tmp_path))
+    out = tmp_path / "copy" / "head.mesh.obj"
+    out.parent.mkdir()
+    written = write_obj(mesh, out, material=True)
+    assert [p.name for p in written] == ["head.mesh.obj", "head.mesh.mtl", "head.mesh.png"]
+    back = load_mesh(out)
+    np.testing.assert_array_equal(back.faces, mesh.faces)
+    assert back.texture is not None
+    assert mesh.texture is not None
+    assert back.texture.data == mesh.texture.data
+    assert back.corner_uvs is not None
+    assert mesh.corner_uvs is not None
+    np.testing.assert_array_equal(back.corner_uvs, mesh.corner_uvs)  # the seam survives
+
+
+def test_an_obj_whose_material_file_is_missing_has_no_texture(tmp_path: Path) -> None:
+    obj = _textured_obj(tmp_path)
+    (tmp_path / "head.mtl").unlink()
+    mesh = load_mesh(obj)  # trimesh puts a four-pixel stand-in image there
+    assert mesh.texture is None
+    assert mesh.corner_uvs is None
