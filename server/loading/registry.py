@@ -148,6 +148,11 @@ class FaceEntry:
     every viewer, and this machine's paths are not theirs to see)."""
     started: float = field(default_factory=time.time)
     finished: float | None = None
+    revision: int = 0
+    """How many times the face's FDP was replaced (``PUT /api/meshes/{id}/fdp``)."""
+    update: dict[str, Any] | None = None
+    """The FDP replacement under way or last done: ``state`` (``loading``, ``ready``,
+    ``failed``), ``revision`` (the one it makes), ``stage``, ``done``, ``total``, ``error``."""
     _cache: dict[str, tuple[bytes, str]] = field(default_factory=dict)
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
@@ -179,6 +184,9 @@ class FaceEntry:
         if face is not None:
             out["vertex_count"] = face.vertex_count
             out["face_count"] = int(face.triangles.shape[0])
+        out["fdp_revision"] = self.revision
+        if self.update is not None:
+            out["fdp_update"] = dict(self.update)
         return out
 
     def details(self) -> dict[str, Any]:
@@ -187,8 +195,11 @@ class FaceEntry:
         if face is None:
             return out
         points = []
+        confidence = _fdp_confidence(face)
         for fp, point in sorted(_fdp_points(face).items()):
-            points.append({"label": fp.label, "vertex": int(point), "description": fp.description})
+            item = {"label": fp.label, "vertex": int(point), "description": fp.description}
+            item["confidence"] = confidence.get(fp)
+            points.append(item)
         out["feature_points"] = points
         out["fapu"] = {unit.value: float(value) for unit, value in face.fapu.items()}
         out["bbox_diagonal"] = float(face.bbox_diagonal)
@@ -196,6 +207,14 @@ class FaceEntry:
         out["has_uvs"] = face.uvs is not None
         out["texture"] = texture_info(face)
         return out
+
+    def replace_face(self, face: ServedFace) -> None:
+        """Serve ``face`` (the same mesh, a new FDP) from now on: sessions deform with it from
+        their next frame, and the payloads built for the old one are dropped."""
+        with self._lock:
+            self.face = face
+            self._cache.clear()
+            self.revision += 1
 
     def cached(self, name: str, build: Callable[[ServedFace], bytes]) -> tuple[bytes, str]:
         """``build(face)`` once (blocking; call from a thread) with its strong ETag."""
@@ -208,6 +227,12 @@ class FaceEntry:
                 etag = '"' + hashlib.sha256(data).hexdigest()[:32] + '"'
                 hit = self._cache[name] = (data, etag)
             return hit
+
+
+def _fdp_confidence(face: ServedFace) -> dict[FeaturePoint, float | None]:
+    """Feature point -> how sure ``fdp auto`` was of it (None: placed by hand)."""
+    points = getattr(face.fdp, "points", {})
+    return {fp: getattr(p, "confidence", None) for fp, p in points.items()}
 
 
 def _fdp_points(face: ServedFace) -> dict[FeaturePoint, int]:
@@ -390,6 +415,35 @@ class FaceRegistry:
             face.vertex_count,
             time.perf_counter() - t0,
         )
+
+    def reload_in_background(self, entry: FaceEntry, loader: Loader) -> threading.Thread:
+        """Build a ready face's replacement with ``loader`` in a thread; the old face is served
+        until it is ready (:meth:`FaceEntry.replace_face`). Its progress and outcome are
+        ``entry.update``."""
+        update: dict[str, Any] = {"state": "loading", "revision": entry.revision + 1}
+        update.update(stage="queued", done=0, total=0, error=None)
+        entry.update = update
+
+        def progress(stage: str, done: int, total: int) -> None:
+            update.update(stage=stage, done=done, total=total)
+
+        def run() -> None:
+            try:
+                face = loader(progress)
+                warm_up(face)
+            except Exception as exc:
+                message = str(exc) or type(exc).__name__
+                update["error"] = message.replace(entry.hide, "") if entry.hide else message
+                update["state"] = "failed"
+                log.error("face update failed id=%s error=%s", entry.id, exc)
+                return
+            entry.replace_face(face)
+            update["state"] = "ready"
+            log.info("face updated id=%s revision=%d", entry.id, entry.revision)
+
+        thread = threading.Thread(target=run, name=f"face-update-{entry.id}", daemon=True)
+        thread.start()
+        return thread
 
     def load_in_background(self, entry: FaceEntry, loader: Loader) -> threading.Thread:
         def run() -> None:

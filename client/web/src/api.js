@@ -18,6 +18,24 @@ async function get(path, what) {
   return response;
 }
 
+/** A request with the admin token (uploads, FDP edits); the error says what the server said. */
+async function send(method, path, body, what) {
+  const token = api.adminToken();
+  const headers = token ? { Authorization: `Bearer ${token}` } : {};
+  if (typeof body === 'string') headers['Content-Type'] = 'application/json';
+  const response = await fetch(path, { method, body, headers, cache: 'no-store' });
+  if (!response.ok) {
+    let detail = '';
+    try {
+      const json = await response.json();
+      detail = json.detail ?? json.message ?? '';
+    } catch { /* not JSON */ }
+    const hint = response.status === 401 ? ' (give the admin token)' : '';
+    throw new Error(`${what}: HTTP ${response.status}${detail ? `: ${detail}` : ''}${hint}`);
+  }
+  return response;
+}
+
 async function getJson(path, what) {
   return (await get(path, what)).json();
 }
@@ -33,8 +51,10 @@ function typed(bytes, Type, what) {
 }
 
 export const api = {
-  /** The credential sent with every request (the page sets it: its token field). */
+  /** The credential sent with every read (the page sets it: its token fields). */
   token: () => null,
+  /** The admin token, sent with uploads and FDP edits (the page's admin token field). */
+  adminToken: () => null,
   sessions: () => getJson('/api/sessions', 'session list'),
   meshes: () => getJson('/api/meshes', 'face list'),
   mesh: (id) => getJson(`/api/meshes/${encodeURIComponent(id)}`, `face ${id}`),
@@ -50,6 +70,27 @@ export const api = {
   async texture(id) {
     const response = await get(`/api/meshes/${encodeURIComponent(id)}/texture`, `texture of ${id}`);
     return response.blob();
+  },
+
+  /** Upload a head (a FormData of mesh, material files, fdp, id): {id, state, status}. */
+  async upload(form) {
+    return (await send('POST', '/api/meshes', form, 'upload')).json();
+  },
+
+  /** The face's FDP as facecast-fdp/1 JSON (what saveFdp takes back). */
+  fdp: (id) => getJson(`/api/meshes/${encodeURIComponent(id)}/fdp`, `FDP of ${id}`),
+
+  /** Replace the face's FDP (the face is rebuilt): {id, revision, status}. */
+  async saveFdp(id, doc) {
+    const path = `/api/meshes/${encodeURIComponent(id)}/fdp`;
+    return (await send('PUT', path, JSON.stringify(doc), `saving the FDP of ${id}`)).json();
+  },
+
+  /** The heat-map of one point under a draft FDP: (V,) float32. */
+  async previewWeights(id, fp, doc) {
+    const path = `/api/meshes/${encodeURIComponent(id)}/fdp/weights/${encodeURIComponent(fp)}`;
+    const response = await send('POST', path, JSON.stringify(doc), `heat-map of ${fp} on the draft`);
+    return typed(new Uint8Array(await response.arrayBuffer()), Float32Array, 'weights');
   },
 
   /** Weights of one feature point: (V,) float32. */

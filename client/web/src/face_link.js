@@ -138,6 +138,12 @@ export class FaceLink {
     this.meshId = id;
   }
 
+  /** The face on screen is stale (its FDP was replaced): the next watch() loads it again. */
+  forget() {
+    this.face = null;
+    this.meshId = null;
+  }
+
   /** The connection was lost: nothing is live until the next mesh_info. */
   lost() {
     this.ready = false;

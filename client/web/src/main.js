@@ -6,6 +6,8 @@ import { ErrorLog, FaceLink, sameGeometry } from './face_link.js';
 import { loadFapTable } from './faps.js';
 import { fillUniform, weightsToColors } from './heatmap.js';
 import { hudText } from './hud.js';
+import { OwnFace } from './own_face.js';
+import { PointEditor } from './points.js';
 import { FrameStats } from './stats.js';
 import { SourceStream, ViewerStream, wsUrl } from './stream.js';
 import { FaceModel, loadTexture, Viewer } from './viewer.js';
@@ -33,6 +35,11 @@ class App {
     this.viewer = new Viewer($('view'));
     this.stats = new FrameStats();
     this.viewer.onRender = (t) => this.stats.render(t);
+    this.points = new PointEditor(this.viewer, {
+      onDrop: (label, vertex) => this.ownFace.moved(label, vertex),
+      onSelect: (label) => { $('feature-point').value = label; },
+    });
+    this.viewer.onFlush = () => this.points.update();
     this.meshMeta = null;
     this.link = new FaceLink({
       load: (id, current) => this.loadMesh(id, current),
@@ -84,9 +91,20 @@ class App {
     for (const id of ['session', 'mesh', 'codec', 'compact']) {
       $(id).addEventListener('change', () => this.watch().catch((err) => this.reportError(err.message)));
     }
+    this.ownFace = new OwnFace(this, {
+      drop: $('drop'),
+      stage: $('stage'),
+      files: $('face-files'),
+      edit: $('edit-points'),
+      status: $('upload-status'),
+      editStatus: $('edit-status'),
+      save: $('save-fdp'),
+      discard: $('discard-fdp'),
+    });
     const token = this.params.get('token');
     if (token) $('token').value = token;
-    api.token = () => $('token').value || null;
+    api.token = () => $('token').value || $('admin-token').value || null;
+    api.adminToken = () => $('admin-token').value || null;
     $('codec').value = this.params.get('codec') ?? 'q16z';
     $('compact').checked = this.params.get('compact') === '1';
     setInterval(() => this.updateHud(), 250);
@@ -194,8 +212,22 @@ class App {
     this.viewer.setFace(face);
     this.heatmap = { fp: null, nonZero: 0, max: 0 };
     this.fillFeaturePoints(meta, geometry);
+    this.ownFace.faceShown(id, meta);
     this.loadFindings(id);
     return face;
+  }
+
+  /** An upload is ready: list it, pick it, watch it. */
+  async showUploaded(id) {
+    await this.loadLists();
+    $('mesh').value = id;
+    await this.watch();
+  }
+
+  /** The face on screen changed on the server (a new FDP): load it again and watch it. */
+  async reloadFace() {
+    this.link.forget();
+    await this.watch();
   }
 
   fillFeaturePoints(meta, geometry) {
@@ -242,22 +274,29 @@ class App {
 
   async showWeights(fp) {
     if (!this.face) return;
-    const colors = this.face.vertexColors;
     if (fp === null) {
-      fillUniform(colors);
+      fillUniform(this.face.vertexColors);
       this.heatmap = { fp: null, nonZero: 0, max: 0 };
       $('heatmap-status').textContent = '';
+      this.face.colorsChanged();
+      this.viewer.showHeatmap(false);
     } else {
-      const weights = await api.weights(this.meshId, fp);
-      if (weights.length !== this.face.vertexCount) {
-        throw new Error(`weights of ${fp}: ${weights.length} values for ${this.face.vertexCount} vertices`);
-      }
-      const { max, nonZero } = weightsToColors(weights, colors);
-      this.heatmap = { fp, nonZero, max };
-      $('heatmap-status').textContent = `${fp}: ${nonZero} vertices influenced, max weight ${max.toFixed(3)}`;
+      this.paintWeights(fp, await api.weights(this.meshId, fp));
     }
+  }
+
+  /** Show `weights` ((V,) float32) of feature point `fp` as the heat-map; {max, nonZero}. */
+  paintWeights(fp, weights, draft = false) {
+    if (weights.length !== this.face.vertexCount) {
+      throw new Error(`weights of ${fp}: ${weights.length} values for ${this.face.vertexCount} vertices`);
+    }
+    const { max, nonZero } = weightsToColors(weights, this.face.vertexColors);
+    this.heatmap = { fp, nonZero, max, draft };
+    $('feature-point').value = fp;
+    $('heatmap-status').textContent = `${fp}${draft ? ' (draft)' : ''}: ${nonZero} vertices influenced, max weight ${max.toFixed(3)}`;
     this.face.colorsChanged();
-    this.viewer.showHeatmap(fp !== null);
+    this.viewer.showHeatmap(true);
+    return { max, nonZero };
   }
 
   /** mesh_info was applied (the right face is loaded, the decoder built): frames may follow. */
@@ -417,6 +456,8 @@ class App {
       findings: this.findings ? this.findings.length : null,
       errors: this.errors.list(),
       capture: this.capture ? this.capture.snapshot() : null,
+      own: this.ownFace ? this.ownFace.snapshot() : null,
+      pointsShown: this.points.enabled ? this.points.points.length : 0,
       updateMs: this.updateMs,
       camera: this.viewer.camera.position.toArray(),
       texture: this.face && this.face.texture
@@ -433,6 +474,8 @@ window.__facecast = {
   positions: () => (app.face ? Array.from(app.face.live) : null),
   colors: () => (app.face ? Array.from(app.face.vertexColors) : null),
   seams: () => (app.face ? app.face.splitReport() : null),
+  points: () => app.points.points.map((p) => ({ ...p, screen: app.points.screenOf(p.vertex) })),
+  screenOf: (vertex) => app.points.screenOf(vertex),
   setFap: (fap, value) => app.panel.setFap(fap, value),
   neutral: () => app.panel.neutral(),
   takeControl: () => { if (!app.source) app.toggleSource(); },

@@ -235,6 +235,7 @@ export class Viewer {
     this.face = null;
     this.mesh = null;
     this.onRender = null; // callback(nowMs) for the HUD's rendered/s
+    this.onFlush = null; // callback() after the face's positions changed (markers follow them)
     this.needsRender = true;
     this.rafPending = false;
     this.resizeObserver = new ResizeObserver(() => this.resize());
@@ -293,9 +294,13 @@ export class Viewer {
     requestAnimationFrame(() => this.frame());
   }
 
+  flushFace() {
+    if (this.face && this.face.flush() && this.onFlush) this.onFlush();
+  }
+
   frame() {
     this.rafPending = false;
-    if (this.face) this.face.flush();
+    this.flushFace();
     if (!this.needsRender) return;
     this.needsRender = false;
     this.renderer.render(this.scene, this.camera);
@@ -304,7 +309,7 @@ export class Viewer {
 
   /** Render now (tests and screenshots want a frame that reflects the latest state). */
   renderNow() {
-    if (this.face) this.face.flush();
+    this.flushFace();
     this.renderer.render(this.scene, this.camera);
     this.needsRender = false;
   }

@@ -24,10 +24,11 @@ from server.core.fdp.auto.consensus import Fused, fuse, mirror_plane, symmetrise
 from server.core.fdp.auto.landmarks import PUPILS, feature_landmarks
 from server.core.fdp.auto.orient import eye_distance
 from server.core.fdp.auto.placement import Placed, place_points
-from server.core.fdp.auto.search import Progress, consensus_views, find_face
+from server.core.fdp.auto.search import Found, Progress, consensus_views, find_face
 from server.core.fdp.auto.views import Detector, Scene, ViewResult, recast
 from server.core.mesh import Mesh
 from server.core.render.shade import vertex_normals
+from server.errors import FdpError
 
 
 @dataclass
@@ -56,14 +57,14 @@ class AutoResult:
     seconds: dict[str, float] = field(default_factory=dict)
 
 
-def scene_of(mesh: Mesh, face: NDArray[np.bool_] | None = None) -> Scene:
-    """The :class:`Scene` of ``mesh`` (its texture when it has one); ``face`` (V,) bool marks the
-    face surface (default: every used vertex)."""
+def scene_of(mesh: Mesh, face: NDArray[np.bool_] | None = None, *, textured: bool = True) -> Scene:
+    """The :class:`Scene` of ``mesh`` (its texture when it has one, unless ``textured`` is
+    False); ``face`` (V,) bool marks the face surface (default: every used vertex)."""
     used = mesh.used_vertices()
     if face is None:
         face = np.zeros(mesh.vertex_count, dtype=bool)
         face[used] = True
-    texture = getattr(mesh, "texture", None)
+    texture = getattr(mesh, "texture", None) if textured else None
     return Scene(
         vertices=mesh.vertices,
         triangles=mesh.faces,
@@ -73,6 +74,20 @@ def scene_of(mesh: Mesh, face: NDArray[np.bool_] | None = None) -> Scene:
         texture=None if texture is None else texture.pixels(),
         size=float(np.ptp(mesh.vertices[used], axis=0).max()),
     )
+
+
+def _find(mesh: Mesh, detect: Detector, report: Progress) -> tuple[Scene, Found, bool]:
+    """The scene the face was found on, the face's frame, and whether the texture had to be
+    left out: a texture that does not look like a face (a flat colour map, a UV test pattern)
+    hides the face the shape shows."""
+    scene = scene_of(mesh)
+    try:
+        return scene, find_face(scene, detect, report), False
+    except FdpError:
+        if scene.texture is None:
+            raise
+    scene = scene_of(mesh, textured=False)
+    return scene, find_face(scene, detect, report), True
 
 
 def _face_component(mesh: Mesh, points: NDArray[np.float64]) -> NDArray[np.bool_]:
@@ -89,8 +104,7 @@ def auto_tag(mesh: Mesh, detect: Detector, progress: Progress | None = None) -> 
     report = progress or (lambda stage, done, total: None)
     seconds: dict[str, float] = {}
     t0 = time.perf_counter()
-    scene = scene_of(mesh)
-    found = find_face(scene, detect, report)
+    scene, found, shaded = _find(mesh, detect, report)
     seconds["orient"] = time.perf_counter() - t0
     t1 = time.perf_counter()
     views, dropped = consensus_views(scene, found.frame, detect, report)
@@ -100,7 +114,7 @@ def auto_tag(mesh: Mesh, detect: Detector, progress: Progress | None = None) -> 
     used = np.zeros(mesh.vertex_count, dtype=bool)
     used[mesh.used_vertices()] = True
     if not face[used].all():
-        scene = scene_of(mesh, face)
+        scene = scene_of(mesh, face, textured=not shaded)
         views = [recast(scene, v) for v in views]
     seconds["views"] = time.perf_counter() - t1
     t2 = time.perf_counter()
@@ -114,6 +128,11 @@ def auto_tag(mesh: Mesh, detect: Detector, progress: Progress | None = None) -> 
     seconds["place"] = time.perf_counter() - t2
     report("place", 1, 1)
     notes = _notes(found.orientations_tried, found.rejected, len(views), dropped, symmetric)
+    if shaded:
+        notes.append(
+            "no face was found on the textured renders (the texture does not look like skin): "
+            "the points were found on the shaded mesh"
+        )
     return AutoResult(
         points=placed.vertices,
         confidence=placed.confidence,
