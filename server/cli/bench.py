@@ -28,6 +28,7 @@ BENCH_MODULES: tuple[tuple[str, str], ...] = (
     ("fanout", "server.bench.fanout.bench"),
     ("upload", "server.bench.upload.bench"),
     ("fdp-auto", "server.bench.fdp_auto.bench"),
+    ("own-face", "server.bench.own_face.bench"),
 )
 
 

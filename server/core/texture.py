@@ -11,6 +11,7 @@ it) so that the server can send it as is; :meth:`Texture.pixels` decodes it.
 from __future__ import annotations
 
 import io
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -73,37 +74,76 @@ def material_texture(geom: Any, src: str) -> Texture | None:
 def obj_corner_uvs(path: Path, face_count: int) -> NDArray[np.float32] | None:
     """(F, 3, 2) float32 UVs per corner from an OBJ's ``vt`` and ``f v/vt`` lines, polygons
     fanned as trimesh fans them; None when the file has no UVs or the count does not match."""
-    uvs: list[tuple[float, float]] = []
-    corners: list[tuple[int, int, int]] = []
     try:
-        with path.open(encoding="utf-8", errors="replace") as fh:
-            for line in fh:
-                if line.startswith("vt "):
-                    parts = line.split()
-                    uvs.append((float(parts[1]), float(parts[2]) if len(parts) > 2 else 0.0))
-                elif line.startswith("f "):
-                    refs = [_vt_ref(token, len(uvs)) for token in line.split()[1:]]
-                    if any(r is None for r in refs):
-                        return None
-                    idx = [r for r in refs if r is not None]
-                    corners.extend((idx[0], idx[k], idx[k + 1]) for k in range(1, len(idx) - 1))
-    except (OSError, ValueError):
+        text = path.read_text(encoding="utf-8", errors="replace")
+    except OSError:
         return None
-    if not uvs or len(corners) != face_count:
+    uv_rows = re.findall(r"^vt[ \t]+(\S+)(?:[ \t]+(\S+))?", text, re.MULTILINE)
+    face_lines = re.findall(r"^f[ \t]+(.*\S)", text, re.MULTILINE)
+    if not uv_rows or not face_lines:
         return None
-    table = np.asarray(uvs, dtype=np.float32)
-    index = np.asarray(corners, dtype=np.int64)
-    if index.min() < 0 or index.max() >= len(table):
+    try:
+        table = _uv_table(uv_rows)
+        refs = _corner_refs(face_lines, len(table), text)
+    except ValueError:
+        return None
+    if refs is None:
+        return None
+    counts, flat = refs
+    index = _fanned(counts, flat)
+    if len(index) != face_count or index.min() < 0 or index.max() >= len(table):
         return None
     return np.ascontiguousarray(table[index])
 
 
-def _vt_ref(token: str, count: int) -> int | None:
-    parts = token.split("/")
-    if len(parts) < 2 or not parts[1]:
+def _uv_table(rows: list[tuple[str, str]]) -> NDArray[np.float32]:
+    """(N, 2) float32 of the ``vt`` lines' (u, v) texts (a missing v is 0)."""
+    if all(v for _, v in rows):
+        return np.array(rows, dtype=np.float64).astype(np.float32)
+    return np.array([(float(u), float(v or 0.0)) for u, v in rows], dtype=np.float32)
+
+
+def _corner_refs(
+    face_lines: list[str], uv_count: int, text: str
+) -> tuple[NDArray[np.int64], NDArray[np.int64]] | None:
+    """(faces,) corner counts and (corners,) 0-based ``vt`` indices of every face line, or None
+    when a corner has no ``vt``. Negative (relative) references count back from the ``vt``
+    lines above their face, as OBJ defines them."""
+    counts = np.fromiter((len(line.split()) for line in face_lines), dtype=np.int64)
+    tokens = re.findall(r"(?:^|\s)[^/\s]+/([^/\s]*)", "\n".join(face_lines))
+    if len(tokens) != int(counts.sum()) or not all(tokens):
         return None
-    ref = int(parts[1])
-    return ref - 1 if ref > 0 else count + ref
+    flat = np.array(tokens, dtype=np.int64)
+    if (flat < 0).any():
+        return _relative_refs(text, counts, flat)
+    return counts, flat - 1
+
+
+def _relative_refs(
+    text: str, counts: NDArray[np.int64], flat: NDArray[np.int64]
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Negative ``vt`` references resolved against the number of ``vt`` lines before each face."""
+    seen: list[int] = []
+    uvs = 0
+    for line in text.splitlines():
+        if line.startswith("vt ") or line.startswith("vt\t"):
+            uvs += 1
+        elif line.startswith("f ") or line.startswith("f\t"):
+            seen.append(uvs)
+    before = np.repeat(np.asarray(seen, dtype=np.int64), counts)
+    return counts, np.where(flat > 0, flat - 1, before + flat)
+
+
+def _fanned(counts: NDArray[np.int64], flat: NDArray[np.int64]) -> NDArray[np.int64]:
+    """(T, 3) triangle corners of polygons with ``counts`` corners each, fanned from their
+    first corner: (0, k, k + 1) for k = 1 .. n - 2."""
+    if (counts == 3).all():
+        return flat.reshape(-1, 3)
+    starts = np.cumsum(counts) - counts
+    per = np.maximum(counts - 2, 0)
+    first = np.repeat(starts, per)
+    k = np.arange(int(per.sum())) - np.repeat(np.cumsum(per) - per, per) + 1
+    return np.stack([flat[first], flat[first + k], flat[first + k + 1]], axis=1)
 
 
 def write_material(texture: Texture, mtl_path: Path) -> list[Path]:

@@ -363,3 +363,45 @@ def _face_of(child: ChildFace, mode: str, face_id: str) -> Face:
         here,
     )
     return face
+
+
+def rebuild_face(
+    processes: WeightsProcesses | None,
+    mesh: Mesh,
+    fdp_path: Path,
+    *,
+    mode: str,
+    cache_dir: Path | None,
+    face_id: str,
+    progress: ProgressFn | None = None,
+) -> Face:
+    """A served face built again with the FDP at ``fdp_path``: ``mesh`` is the one it has
+    (parsed already, texture and all), so the child only computes the weights
+    (:func:`server.loading.fdp_jobs.weights_job`; a previewed draft's come from the cache),
+    and the operator is built here. Blocks the calling thread."""
+    from server.core.cache import weights_from_arrays
+    from server.core.face import Face
+    from server.core.fdp.model import load_fdp
+    from server.loading.fdp_jobs import mesh_args, weights_job
+
+    text = fdp_path.read_text(encoding="utf-8")
+    cache = None if cache_dir is None else str(cache_dir)
+    args = (*mesh_args(mesh), text, mode, cache, None)
+    if processes is None:
+        data = weights_job(*args, progress=progress)
+    else:
+
+        def queued() -> None:
+            if progress is not None:
+                progress("queued", 0, 0)
+
+        data = processes.run(weights_job, *args, progress=progress, on_queued=queued)
+    meta, arrays = unpack_arrays(data)
+    return Face.from_parts(
+        mesh,
+        load_fdp(fdp_path, mesh),
+        mode=mode,
+        face_id=face_id,
+        weights=weights_from_arrays(arrays),
+        weights_cached=bool(meta["weights_cached"]),
+    )

@@ -1,7 +1,7 @@
 """Feature-point work on an uploaded face, run by a weights child (or a loading thread):
-tagging a face that came without an FDP (:func:`tag_upload`, ``fdp auto``), and the heat-map of
-one feature point under a draft FDP (:func:`preview_weights_job`), which the page shows while
-the user drags a point, before the FDP is saved.
+tagging a face that came without an FDP (:func:`tag_upload`, ``fdp auto``), and the weights of a
+face under a new FDP (:func:`weights_job`): the heat-map of one point under a draft, which the
+page shows while the user drags a point, and the weights of the face rebuilt once it is saved.
 
 Both compute with the weights cache, so the face built once the draft is saved reads the
 weights the preview computed.
@@ -10,6 +10,8 @@ weights the preview computed.
 from __future__ import annotations
 
 import importlib
+import logging
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,6 +23,8 @@ from server.loading.pipe import ProgressFn
 
 if TYPE_CHECKING:
     from server.core.mesh import Mesh
+
+log = logging.getLogger(__name__)
 
 AUTO_FDP_NAME = "fdp.json"
 """The FDP ``fdp auto`` writes into an upload's folder."""
@@ -63,8 +67,11 @@ def tag_upload(mesh_path: Path, detector: str, progress: ProgressFn | None = Non
     from server.core.fdp.facecast_json import dump_json
     from server.core.mesh import load_mesh, write_obj
 
+    t0 = time.perf_counter()
     mesh = load_mesh(mesh_path)
+    t1 = time.perf_counter()
     with detector_factory(detector)() as face_mesh:
+        t2 = time.perf_counter()
         result = auto_tag(mesh, face_mesh.landmarks, progress)
     output = auto_fdp(mesh, result, mesh_path.name)
     target, target_path = mesh, mesh_path
@@ -76,33 +83,58 @@ def tag_upload(mesh_path: Path, detector: str, progress: ProgressFn | None = Non
         target.source = str(target_path)
     fdp_path = mesh_path.with_name(AUTO_FDP_NAME)
     fdp_path.write_text(dump_json(output.raw), encoding="utf-8")
+    stages = {
+        "load_s": t1 - t0,
+        "detector_s": t2 - t1,
+        **{f"{k}_s": v for k, v in result.seconds.items()},
+    }
+    stages["total_s"] = time.perf_counter() - t0
+    log.info("face tagged %s", " ".join(f"{k}={v:.2f}" for k, v in stages.items()))
     return TaggedUpload(target, target_path, fdp_path, list(output.notes))
 
 
-def preview_weights_job(
-    mesh_path: str,
+def mesh_args(mesh: Mesh) -> tuple[bytes, bytes]:
+    """A parsed mesh as :func:`weights_job`'s first arguments: (V, 3) float64 and (F, 3) int64
+    little-endian bytes (a child gets them in milliseconds; parsing the file again would take
+    seconds at 100k vertices)."""
+    vertices = np.ascontiguousarray(mesh.vertices, dtype="<f8").tobytes()
+    return vertices, np.ascontiguousarray(mesh.faces, dtype="<i8").tobytes()
+
+
+def weights_job(
+    vertices: bytes,
+    faces: bytes,
     fdp_text: str,
-    label: str,
     mode: str,
     cache_dir: str | None,
+    label: str | None = None,
     progress: ProgressFn | None = None,
 ) -> bytes:
-    """(V,) little-endian float32 bytes: the heat-map of feature point ``label`` (as
-    ``GET /api/meshes/{id}/weights/{label}`` gives it) on the mesh at ``mesh_path`` under the
-    draft FDP ``fdp_text`` (``facecast-fdp/1`` JSON). The weights go to the cache."""
+    """The weights of the mesh :func:`mesh_args` packed under the FDP ``fdp_text``
+    (``facecast-fdp/1`` JSON), through the weights cache. With ``label``: (V,) little-endian
+    float32 bytes, that feature point's heat-map as ``GET /api/meshes/{id}/weights/{label}``
+    gives it (the draft's preview); without: the weights arrays
+    (:func:`server.core.cache.weights_arrays`, packed), for the face built with the FDP."""
+    from server.core.cache import weights_arrays
     from server.core.face import Face, face_weights
     from server.core.fdp.facecast_json import parse_json
     from server.core.fdp.model import resolve_fdp
-    from server.core.mesh import load_mesh
+    from server.core.mesh import Mesh
     from server.core.weights.params import Mode, WeightParams
+    from server.loading.pipe import pack_arrays
 
-    mesh = load_mesh(mesh_path)
-    fdp = resolve_fdp(parse_json(fdp_text, "the draft FDP"), mesh)
+    mesh = Mesh(
+        np.frombuffer(vertices, dtype="<f8").reshape(-1, 3),
+        np.frombuffer(faces, dtype="<i8").reshape(-1, 3),
+        source="the uploaded mesh",
+    )
+    fdp = resolve_fdp(parse_json(fdp_text, "the FDP"), mesh)
     params = WeightParams(Mode.parse(mode))
     cache = None if cache_dir is None else Path(cache_dir)
     weights, cached = face_weights(
         mesh, fdp, params, cache_dir=cache, use_cache=True, progress=progress
     )
+    if label is None:
+        return pack_arrays({"weights_cached": cached}, weights_arrays(weights))
     face = Face.from_parts(mesh, fdp, mode=mode, weights=weights, weights_cached=cached)
-    values = np.ascontiguousarray(face.fp_weights(label), dtype="<f4")
-    return values.tobytes()
+    return np.ascontiguousarray(face.fp_weights(label), dtype="<f4").tobytes()

@@ -15,8 +15,8 @@ from fastapi import FastAPI, HTTPException, Request, Response
 from protocol.errors import TableError
 from protocol.feature_points import FeaturePoint
 from server.errors import FdpError, MeshError, WeightsError
-from server.loading.face_jobs import FaceJob, load_face
-from server.loading.fdp_jobs import preview_weights_job
+from server.loading.face_jobs import rebuild_face
+from server.loading.fdp_jobs import mesh_args, weights_job
 from server.loading.registry import FaceEntry, ServedFace, UploadError, texture_bytes
 from server.web.auth import bearer
 from server.web.routes import _check_reader, _entry, _ready, client_host
@@ -83,8 +83,7 @@ def _fdp_routes(app: FastAPI) -> None:
         await asyncio.to_thread(_draft, mesh, text)
         path = mesh_path.with_name(f"fdp.r{entry.revision + 1}.json")
         await asyncio.to_thread(path.write_text, text, "utf-8")
-        job = FaceJob(mesh_path, path, st.config.weights_mode, st.config.cache_dir)
-        st.faces.reload_in_background(entry, _loader(st, job, mesh_id))
+        st.faces.reload_in_background(entry, _loader(st, mesh, path, mesh_id))
         log.info("fdp replaced id=%s revision=%d", mesh_id, entry.revision + 1)
         status = f"/api/meshes/{mesh_id}"
         return {"id": mesh_id, "revision": entry.revision + 1, "status": status}
@@ -102,7 +101,7 @@ def _fdp_routes(app: FastAPI) -> None:
             raise HTTPException(404, str(exc)) from None
         if fp not in draft.points:
             raise HTTPException(404, f"feature point {label} is not on a vertex in the draft FDP")
-        args = (mesh.source, text, fp.label, st.config.weights_mode, _cache(st))
+        args = (*mesh_args(mesh), text, st.config.weights_mode, _cache(st), fp.label)
         try:
             data = await asyncio.to_thread(_preview, st, args)
         except (FdpError, WeightsError, MeshError) as exc:
@@ -162,20 +161,35 @@ def _draft(mesh: Any, text: str) -> Any:
         raise UploadError(str(exc), 422) from None
 
 
-def _preview(st: AppState, args: tuple[str, str, str, str, str | None]) -> bytes:
+def _preview(st: AppState, args: tuple[Any, ...]) -> bytes:
+    """:func:`weights_job` of a draft, in a child (in this thread without children)."""
     if st.weights_processes is None:
         with st.inline_loads:
-            return preview_weights_job(*args)
-    return st.weights_processes.run(preview_weights_job, *args)
+            return weights_job(*args)
+    return st.weights_processes.run(weights_job, *args)
 
 
-def _loader(st: AppState, job: FaceJob, face_id: str) -> Callable[[Any], ServedFace]:
-    """The rebuild of a face with a new FDP: in a child (in this thread without children)."""
+def _loader(st: AppState, mesh: Any, fdp_path: Path, face_id: str) -> Callable[[Any], ServedFace]:
+    """The rebuild of a face with a new FDP: its weights in a child (in this thread without
+    children), on the mesh it already has."""
+    processes = st.weights_processes
+
+    def rebuild(progress: Callable[[str, int, int], None]) -> ServedFace:
+        mode, cache = st.config.weights_mode, st.config.cache_dir
+        return rebuild_face(
+            processes,
+            mesh,
+            fdp_path,
+            mode=mode,
+            cache_dir=cache,
+            face_id=face_id,
+            progress=progress,
+        )
 
     def load(progress: Callable[[str, int, int], None]) -> ServedFace:
-        if st.weights_processes is not None:
-            return load_face(st.weights_processes, job, face_id=face_id, progress=progress)
+        if processes is not None:
+            return rebuild(progress)
         with st.inline_loads:
-            return load_face(None, job, face_id=face_id, progress=progress)
+            return rebuild(progress)
 
     return load

@@ -58,6 +58,7 @@ export class PointEditor {
     this.points = []; // [{label, vertex, confidence, edited}]
     this.enabled = false;
     this.dragging = null;
+    this.pending = null; // the latest pointer position not cast yet
     this.raycaster = new THREE.Raycaster();
     this.object = null;
     this.pickRadius = 14; // px
@@ -165,9 +166,20 @@ export class PointEditor {
     this.onSelect(point.label);
   }
 
+  /** Pointer moves while dragging are cast once per frame (a cast costs ~50 ms at 200k
+   *  triangles): the latest position wins. */
   move(event) {
     if (!this.dragging) return;
-    const vertex = this.vertexAt(event.clientX, event.clientY);
+    const first = this.pending === null;
+    this.pending = [event.clientX, event.clientY];
+    if (first) requestAnimationFrame(() => this.follow());
+  }
+
+  follow() {
+    if (!this.dragging || this.pending === null) return;
+    const [x, y] = this.pending;
+    this.pending = null;
+    const vertex = this.vertexAt(x, y);
     if (vertex < 0 || vertex === this.dragging.vertex) return;
     if (this.points.some((p) => p !== this.dragging && p.vertex === vertex)) return; // one point per vertex
     this.dragging.vertex = vertex;
@@ -178,6 +190,8 @@ export class PointEditor {
 
   up(event) {
     if (!this.dragging) return;
+    this.pending = [event.clientX, event.clientY]; // the drop lands where the pointer let go
+    this.follow();
     const point = this.dragging;
     this.dragging = null;
     this.viewer.controls.enabled = true;

@@ -73,6 +73,7 @@ def scene_of(mesh: Mesh, face: NDArray[np.bool_] | None = None, *, textured: boo
         corner_uvs=getattr(mesh, "corner_uvs", None) if texture is not None else None,
         texture=None if texture is None else texture.pixels(),
         size=float(np.ptp(mesh.vertices[used], axis=0).max()),
+        used=mesh.vertices[used],
     )
 
 

@@ -40,7 +40,8 @@ class Scene:
     ``normals`` (V, 3) smooth vertex normals; ``face`` (V,) bool, the vertices of the face
     surface (the component carrying the face; other parts are never a landmark's vertex);
     ``corner_uvs`` (F, 3, 2) and ``texture`` (h, w, 3) uint8 when the mesh is textured;
-    ``size``: the head's extent in mesh units (the longest bounding-box side).
+    ``size``: the head's extent in mesh units (the longest bounding-box side);
+    ``used``: (U, 3) the positions of the vertices the triangles use (what a view frames).
     """
 
     vertices: NDArray[np.float64]
@@ -50,6 +51,7 @@ class Scene:
     corner_uvs: NDArray[np.float32] | None
     texture: NDArray[np.uint8] | None
     size: float
+    used: NDArray[np.float64]
 
 
 @dataclass(frozen=True, slots=True)
@@ -78,8 +80,7 @@ def render(
     scene: Scene, rotation: NDArray[np.float64], size: int
 ) -> tuple[View, Fragments, NDArray[np.uint8]]:
     """Render ``scene`` seen through ``rotation`` (mesh -> camera) at ``size``² pixels."""
-    used = scene.vertices[np.unique(scene.triangles)]
-    view = framing(used, rotation, size)
+    view = framing(scene.used, rotation, size)
     frags = rasterise(scene.vertices, scene.triangles, view)
     albedo = None
     if scene.texture is not None and scene.corner_uvs is not None:

@@ -13,7 +13,7 @@ from server.core.demo.face import canonical_mesh, demo_fdp, demo_mesh
 from server.core.fdp.model import fdp_to_json
 from server.core.mesh import write_obj
 from server.loading.face_jobs import FACE_DETECTOR, FaceJob, load_face
-from server.loading.fdp_jobs import AUTO_FDP_NAME, preview_weights_job, tag_upload
+from server.loading.fdp_jobs import AUTO_FDP_NAME, mesh_args, tag_upload, weights_job
 from tests.support.detectors import NO_VISION
 
 
@@ -50,8 +50,6 @@ def test_without_the_vision_extra_the_upload_says_how_to_install_it(tmp_path: Pa
 
 def test_a_draft_fdp_previews_the_moved_points_heat_map(tmp_path: Path) -> None:
     mesh = demo_mesh()
-    obj = tmp_path / "mesh.obj"
-    write_obj(mesh, obj)
     fdp = demo_fdp(mesh)
     doc = json.loads(fdp_to_json(fdp))
     old = doc["points"]["4.1"]["vertex"]
@@ -59,9 +57,25 @@ def test_a_draft_fdp_previews_the_moved_points_heat_map(tmp_path: Path) -> None:
     new = int(min(set(mesh.faces[(mesh.faces == old).any(axis=1)].ravel().tolist()) - taken))
     doc["points"]["4.1"] = {"vertex": new}
     cache = str(tmp_path / "cache")
-    heat = np.frombuffer(
-        preview_weights_job(str(obj), json.dumps(doc), "4.1", "robust", cache), "<f4"
-    )
+    args = (*mesh_args(mesh), json.dumps(doc), "robust", cache)
+    heat = np.frombuffer(weights_job(*args, "4.1"), "<f4")
     assert heat.shape == (mesh.vertex_count,)
     assert heat[new] == heat.max() > heat[old]
     assert list((tmp_path / "cache").glob("weights-*"))  # the save will read them
+
+
+def test_a_face_is_rebuilt_with_a_new_fdp_on_the_mesh_it_has(tmp_path: Path) -> None:
+    from server.core.face import Face
+    from server.loading.face_jobs import rebuild_face
+
+    mesh = demo_mesh()
+    fdp = demo_fdp(mesh)
+    doc = json.loads(fdp_to_json(fdp))
+    doc["points"].pop("4.1")
+    path = tmp_path / "fdp.r1.json"
+    path.write_text(json.dumps(doc), encoding="utf-8")
+    face = rebuild_face(None, mesh, path, mode="robust", cache_dir=tmp_path, face_id="re")
+    assert face.mesh is mesh  # not parsed again
+    assert "4.1" not in {fp.label for fp in face.fdp.points}
+    reference = Face.from_parts(mesh, face.fdp)
+    np.testing.assert_array_equal(face.deform({31: 300.0}), reference.deform({31: 300.0}))
