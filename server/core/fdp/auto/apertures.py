@@ -19,7 +19,11 @@ from server.core.mesh import Mesh
 
 
 def vertex_ring(
-    mesh: Mesh, face: NDArray[np.bool_], points: NDArray[np.float64], ring: tuple[int, ...]
+    mesh: Mesh,
+    face: NDArray[np.bool_],
+    points: NDArray[np.float64],
+    ring: tuple[int, ...],
+    graph: object | None = None,
 ) -> NDArray[np.int64]:
     """(K,) the closed vertex ring through the face vertices nearest the ring's landmarks."""
     from scipy.sparse.csgraph import dijkstra
@@ -28,7 +32,7 @@ def vertex_ring(
     candidates = np.flatnonzero(face)
     _, idx = cKDTree(mesh.vertices[candidates]).query(points[list(ring)])
     stops = [int(candidates[i]) for i in np.atleast_1d(idx)]
-    graph = mesh.edge_graph()
+    graph = mesh.edge_graph() if graph is None else graph
     path: list[int] = []
     for a, b in zip(stops, stops[1:] + stops[:1], strict=True):
         if a == b:
@@ -49,13 +53,19 @@ def vertex_ring(
 
 
 def closing_faces(
-    mesh: Mesh, face: NDArray[np.bool_], points: NDArray[np.float64], which: list[str]
+    mesh: Mesh,
+    face: NDArray[np.bool_],
+    points: NDArray[np.float64],
+    which: list[str],
+    graph: object | None = None,
 ) -> dict[str, NDArray[np.int64]]:
-    """Aperture name ("mouth", "left eye", "right eye") -> indices of the faces across it."""
+    """Aperture name ("mouth", "left eye", "right eye") -> indices of the faces across it
+    (``graph``: the mesh's :meth:`~server.core.mesh.Mesh.edge_graph`, when already built)."""
+    graph = mesh.edge_graph() if graph is None else graph
     out: dict[str, NDArray[np.int64]] = {}
     for name in which:
         contour = points[list(APERTURE_RINGS[name])]
-        ring = vertex_ring(mesh, face, points, APERTURE_RINGS[name])
+        ring = vertex_ring(mesh, face, points, APERTURE_RINGS[name], graph)
         faces = np.union1d(mesh.aperture_faces([ring]), _faces_on_contour(mesh, ring, contour))
         if faces.size:
             out[name] = faces.astype(np.int64)

@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 
 from protocol.feature_points import FeaturePoint
 from server.core.fdp.auto.apertures import closing_faces, open_loops
+from server.core.fdp.auto.cut import cut_open, lip_line
 from server.core.fdp.auto.eyes import PUPIL_OF, find_eyeballs
 from server.core.fdp.auto.orient import snapped_frame
 from server.core.fdp.auto.pipeline import AutoResult
@@ -32,6 +33,10 @@ from server.core.mesh import Mesh
 TOOL = "facecast fdp auto (MediaPipe Face Mesh 0.10.21 on numpy renders)"
 JAW_FOLLOWERS = {"2.10": (1.0, 0.0, 1.0)}
 """2.10 moves with the jaw sideways and forward only: FAP 18 drives it along y (docs/FDP.md)."""
+INNER_LIP_SIDES = {
+    "2.2": "upper", "2.6": "upper", "2.7": "upper", "2.3": "lower", "2.8": "lower", "2.9": "lower",
+}  # fmt: skip
+"""The inner-lip points and the lip they belong to (the corners 2.4/2.5 join both)."""
 HINGE_BEHIND_JAW_CORNER = 0.28
 """The jaw hinge lies this far (× the eye distance) behind the jaw-angle points 2.13/2.14:
 the demo face's hinge (docs/FDP.md, "Links")."""
@@ -77,8 +82,10 @@ def auto_fdp(mesh: Mesh, result: AutoResult, mesh_name: str) -> AutoOutput:
         else "no eyeballs found: the pupils 3.5/3.6 are kept off the mesh and the gaze FAPs "
         "23-28 do nothing"
     )
-    opened_mesh, opened = _opened(mesh, result, raw)
-    copy = opened_mesh
+    opening = _opened(mesh, result, raw)
+    if opening.cut:
+        _inner_lips_on_the_cut(raw, result, mesh, opening.cut)
+    copy = opening.mesh
     turned = turned and not np.allclose(frame, np.eye(3))
     if turned:
         base = copy if copy is not None else mesh
@@ -88,15 +95,22 @@ def auto_fdp(mesh: Mesh, result: AutoResult, mesh_name: str) -> AutoOutput:
             "the face did not look along +z with +y up: the mesh copy is turned into the "
             "MPEG-4 axes (+x the face's left, +y up, +z out of the face)"
         )
-    for name, count in opened.items():
+    for name, count in opening.removed.items():
+        notes.append(f"the {name} was closed: {count} faces across it removed in the mesh copy")
+    if opening.cut:
         notes.append(
-            f"the {name} was closed: {count} faces across it removed in the mesh copy"
-            if count
-            else f"the {name} is closed and the faces across it could not be told from the lips "
+            f"the mouth was closed, its lips one surface: cut open along the lip line in the "
+            f"mesh copy ({len(opening.cut)} vertices there doubled, appended after the others)"
+        )
+    for name in opening.failed:
+        notes.append(
+            f"the {name} is closed and the faces across it could not be told from the lips "
             "or lids: open it in a modelling tool (delete the faces joining the upper and lower "
             "contour), or the jaw will stretch them"
         )
-    opened = {name: count for name, count in opened.items() if count}
+    opened = dict(opening.removed)
+    if opening.cut:
+        opened["mouth"] = len(opening.cut)
     raw.auto = _auto_record(result, eyes, opened, turned)
     raw.comment = "Tagged by " + TOOL + ". " + "; ".join(notes) + "."
     return AutoOutput(raw, copy, notes, opened)
@@ -124,8 +138,21 @@ def _jaw_links(
     return links
 
 
-def _opened(mesh: Mesh, result: AutoResult, raw: RawFdp) -> tuple[Mesh | None, dict[str, int]]:
-    """The mesh with its closed apertures opened (None when none was closed or found)."""
+@dataclass
+class Opening:
+    """How the closed apertures were opened: the mesh copy (None: none was), faces removed per
+    aperture, and the lip line's vertex -> copy when the mouth was cut open instead."""
+
+    mesh: Mesh | None = None
+    removed: dict[str, int] = field(default_factory=dict)
+    cut: dict[int, int] = field(default_factory=dict)
+    failed: list[str] = field(default_factory=list)
+
+
+def _opened(mesh: Mesh, result: AutoResult, raw: RawFdp) -> Opening:
+    """Each closed aperture opened: its faces removed when that leaves every vertex with faces
+    (a mouth or eye closed by faces across it); a mouth whose lips are one surface is cut open
+    along the lip line instead (:mod:`server.core.fdp.auto.cut`)."""
     from server.core.fdp.check import check_resolved
     from server.core.fdp.model import resolve_fdp
 
@@ -137,18 +164,53 @@ def _opened(mesh: Mesh, result: AutoResult, raw: RawFdp) -> tuple[Mesh | None, d
         for n in ("mouth", "left eye", "right eye")
         if n not in already and any(f"the {n}" in m for m in closed)
     ]
+    out = Opening()
     if not which:
-        return None, {}
-    found = closing_faces(mesh, result.face_vertices, result.landmark_points, which)
-    if not found:
-        return None, {name: 0 for name in which}
-    drop = np.unique(np.concatenate(list(found.values())))
-    opened = mesh.without_faces(drop)
-    # Faces across an opening touch only its rim: a vertex left without faces means the
-    # removal cut into the lips or lids; refuse it rather than hand back a damaged face.
-    if len(opened.used_vertices()) < len(mesh.used_vertices()):
-        return None, {name: 0 for name in which}
-    return opened, {name: len(faces) for name, faces in found.items()}
+        return out
+    graph = mesh.edge_graph()
+    found = closing_faces(mesh, result.face_vertices, result.landmark_points, which, graph)
+    drop = [faces for name, faces in found.items() if not _orphans(mesh, faces) and name in which]
+    out.removed = {n: len(f) for n, f in found.items() if not _orphans(mesh, f)}
+    if drop:
+        out.mesh = mesh.without_faces(np.unique(np.concatenate(drop)))
+    if "mouth" in which and "mouth" not in out.removed:
+        base = out.mesh if out.mesh is not None else mesh
+        line = lip_line(base, result.face_vertices, result.landmark_points, graph)
+        done = None if line is None else cut_open(base, line, snapped_frame(result.frame)[0][1])
+        if done is not None:
+            out.mesh, out.cut = done
+    out.failed = [n for n in which if n not in out.removed and not (n == "mouth" and out.cut)]
+    return out
+
+
+def _orphans(mesh: Mesh, faces: NDArray[np.int64]) -> bool:
+    """Whether removing ``faces`` leaves a vertex without faces: the removal cut into the lips
+    or lids (faces across an opening touch only its rim)."""
+    keep = np.ones(mesh.face_count, dtype=bool)
+    keep[faces] = False
+    return len(np.unique(mesh.faces[keep])) < len(mesh.used_vertices())
+
+
+def _inner_lips_on_the_cut(
+    raw: RawFdp, result: AutoResult, mesh: Mesh, cut: dict[int, int]
+) -> None:
+    """The inner-lip points of a cut mouth: the upper ones on the lip line's vertices nearest
+    their landmarks, the lower ones on those vertices' copies (the lower lip's side)."""
+    from server.core.fdp.auto.landmarks import feature_landmarks
+
+    line = np.asarray(list(cut), dtype=np.int64)
+    marks = feature_landmarks()
+    taken = {p.vertex for p in raw.points if p.fp.label not in INNER_LIP_SIDES}
+    for point in raw.points:
+        side = INNER_LIP_SIDES.get(point.fp.label)
+        if side is None or point.vertex is None:
+            continue
+        at = result.landmark_points[marks[point.fp]]
+        vertex = int(line[np.argmin(np.linalg.norm(mesh.vertices[line] - at, axis=1))])
+        target = cut[vertex] if side == "lower" else vertex
+        if target not in taken:
+            point.vertex = target
+            taken.add(target)
 
 
 def _turned(mesh: Mesh, frame: NDArray[np.float64]) -> Mesh:

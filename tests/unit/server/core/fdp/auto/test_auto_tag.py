@@ -82,7 +82,10 @@ def test_a_closed_face_is_opened_without_damage_or_said_to_be_closed(detect) -> 
     for name in ("mouth", "left eye", "right eye"):
         if name in out.opened:
             assert out.mesh is not None
-            assert len(out.mesh.used_vertices()) == mesh.vertex_count
+            # nothing cut into the lips or lids: every vertex keeps its faces (a cut mouth
+            # appends the lip line's copies after them)
+            assert set(range(mesh.vertex_count)) <= set(out.mesh.used_vertices().tolist())
+            np.testing.assert_array_equal(out.mesh.vertices[: mesh.vertex_count], mesh.vertices)
         else:
             assert any(f"the {name} is closed" in note for note in out.notes), out.notes
     if out.mesh is not None and len(out.opened) == 3:
