@@ -7,6 +7,9 @@ definition where the landmark map is known to differ (the issue's feasibility te
   eye distance of landmark 4;
 * 2.10 "chin boss" is the front-most vertex of the chin within the same radius of landmark 199.
 
+The eye corners and the subnasale lie in a fold of the surface: each is the most recessed vertex
+near its landmark (:data:`CREASES`).
+
 Two feature points never share a vertex: the less confident one moves to its next nearest free
 vertex. The confidence (0-1) of a point is the product of what is known about its landmark
 (:data:`BASE_CONFIDENCE`: a sharp corner or midpoint, a contour point, or an approximate area),
@@ -46,6 +49,18 @@ RIM_POINTS: dict[str, str] = {
 }
 """Points on the rim of an aperture: on an open mouth or eye they go to the rim's nearest
 vertex (the landmark itself lies over the hole)."""
+
+
+CREASES = frozenset({"3.7", "3.8", "3.11", "3.12", "9.15"})
+"""Points defined by a fold of the surface: the eye corners (where the lids meet, in the
+canthus) and the subnasale (where the columella meets the upper lip). A landmark cast from the
+front lands on the lid or the nose in front of the fold; the point is the most recessed vertex
+near it. The mouth corners are defined by the lips' lateral end, not by depth, and keep their
+landmark's vertex (docs/FDP.md, "Automatic tagging")."""
+CREASE_RADIUS = 0.04
+"""How far across the view (× the eye distance) a crease point may lie from its landmark."""
+CREASE_DEPTH = 0.06
+"""How far behind its landmark's surface point (× the eye distance) a crease point may lie."""
 
 
 def base_confidence(fp: FeaturePoint) -> float:
@@ -89,6 +104,10 @@ def place_points(
         fp = FeaturePoint.parse(label)
         if fp in wanted:
             wanted[fp] = _front_most(mesh.vertices[candidates], fused.points[lm], front, 0.2 * iod)
+    axes = snapped_frame(frame)[0]
+    for fp in wanted:
+        if fp.label in CREASES:
+            wanted[fp] = _recessed(mesh.vertices[candidates], wanted[fp], axes, iod)
     loops = open_loops(mesh, face, fused.points, iod)
     for fp in wanted:
         aperture = RIM_POINTS.get(fp.label)
@@ -118,6 +137,24 @@ def _used(mesh: Mesh) -> NDArray[np.bool_]:
     used = np.zeros(mesh.vertex_count, dtype=bool)
     used[mesh.used_vertices()] = True
     return used
+
+
+def _recessed(
+    points: NDArray[np.float64],
+    near: NDArray[np.float64],
+    axes: NDArray[np.float64],
+    iod: float,
+) -> NDArray[np.float64]:
+    """The most recessed of (K, 3) ``points`` (furthest back along the face's front axis, the
+    third row of ``axes``) within :data:`CREASE_RADIUS` of ``near`` across the view and
+    :data:`CREASE_DEPTH` behind it; ``near`` when none is."""
+    rel = (points - near) @ axes.T
+    across = np.hypot(rel[:, 0], rel[:, 1])
+    close = (across < CREASE_RADIUS * iod) & (rel[:, 2] > -CREASE_DEPTH * iod)
+    if not close.any():
+        return near
+    depth = rel[close, 2]
+    return np.asarray(points[close][np.argmin(depth)], dtype=np.float64)
 
 
 def _front_most(
