@@ -88,7 +88,8 @@ class Mesh:
 
     def used_vertices(self) -> NDArray[np.int64]:
         """Sorted indices of the vertices referenced by at least one face, (U,) int64."""
-        return np.unique(self.faces).astype(np.int64)
+        counts = np.bincount(self.faces.ravel(), minlength=self.vertex_count)
+        return np.flatnonzero(counts).astype(np.int64)
 
     # -- topology ------------------------------------------------------------------------------
 
@@ -97,17 +98,25 @@ class Mesh:
         f = self.faces
         return np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]).astype(np.int64)
 
+    def _edge_keys(self) -> NDArray[np.int64]:
+        """(3F,) each half-edge as one int64, ``low × V + high``: sorting and counting one
+        column is several times faster than rows (``np.unique(axis=0)``), in the same order."""
+        e = np.sort(self.edges(), axis=1)
+        keys: NDArray[np.int64] = e[:, 0] * np.int64(self.vertex_count) + e[:, 1]
+        return keys
+
+    def _edges_of(self, keys: NDArray[np.int64]) -> NDArray[np.int64]:
+        n = np.int64(self.vertex_count)
+        return np.stack([keys // n, keys % n], axis=1).astype(np.int64)
+
     def edges_unique(self) -> NDArray[np.int64]:
         """Undirected edges, each once with the smaller index first, (E, 2) int64, sorted."""
-        e = np.sort(self.edges(), axis=1)
-        return np.unique(e, axis=0).astype(np.int64)
+        return self._edges_of(np.unique(self._edge_keys()))
 
     def boundary_edges(self) -> NDArray[np.int64]:
         """Undirected edges used by exactly one face, (B, 2) int64."""
-        e = np.sort(self.edges(), axis=1)
-        uniq, counts = np.unique(e, axis=0, return_counts=True)
-        boundary: NDArray[np.int64] = uniq[counts == 1].astype(np.int64)
-        return boundary
+        uniq, counts = np.unique(self._edge_keys(), return_counts=True)
+        return self._edges_of(uniq[counts == 1])
 
     def boundary_loops(self) -> list[NDArray[np.int64]]:
         """Closed boundary loops as ordered vertex index arrays, longest first.

@@ -188,7 +188,9 @@ def _orphans(mesh: Mesh, faces: NDArray[np.int64]) -> bool:
     or lids (faces across an opening touch only its rim)."""
     keep = np.ones(mesh.face_count, dtype=bool)
     keep[faces] = False
-    return len(np.unique(mesh.faces[keep])) < len(mesh.used_vertices())
+    before = np.bincount(mesh.faces.ravel(), minlength=mesh.vertex_count) > 0
+    after = np.bincount(mesh.faces[keep].ravel(), minlength=mesh.vertex_count) > 0
+    return bool((before & ~after).any())
 
 
 def _inner_lips_on_the_cut(
