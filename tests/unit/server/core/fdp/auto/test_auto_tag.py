@@ -93,3 +93,44 @@ def test_a_closed_face_is_opened_without_damage_or_said_to_be_closed(detect) -> 
     assert out.raw.auto is not None
     assert out.raw.auto["eyeballs"] == "none"
     assert all(p.confidence is not None for p in out.raw.points if p.vertex is not None)
+
+
+def test_eyeballs_in_the_sockets_become_rigid_parts_the_gaze_turns(detect) -> None:  # type: ignore[no-untyped-def]
+    import trimesh
+
+    from server.core.demo.face import LEFT_EYE_RING, RIGHT_EYE_RING, demo_mesh
+    from server.core.face import Face
+    from server.core.fdp.auto.output import auto_fdp
+    from server.core.fdp.auto.pipeline import auto_tag
+    from server.core.fdp.model import resolve_fdp
+    from server.core.mesh import Mesh
+
+    face = demo_mesh()
+    ball = trimesh.creation.icosphere(2, radius=1.2)
+    parts_v, parts_f, ranges = [face.vertices], [face.faces], {}
+    offset = face.vertex_count
+    for name, ring in (("left_eye", LEFT_EYE_RING), ("right_eye", RIGHT_EYE_RING)):
+        centre = face.vertices[list(ring)].mean(axis=0) - [0.0, 0.0, 0.9]
+        parts_v.append(np.asarray(ball.vertices) + centre)
+        parts_f.append(np.asarray(ball.faces) + offset)
+        ranges[name] = (offset, offset + len(ball.vertices))
+        offset += len(ball.vertices)
+    mesh = Mesh(np.concatenate(parts_v), np.concatenate(parts_f))
+    out = auto_fdp(mesh, auto_tag(mesh, detect), "head.obj")
+    assert out.raw.auto is not None
+    assert out.raw.auto["eyeballs"] == ["left_eye", "right_eye"]
+    parts = {p.name: p for p in out.raw.rigid_parts}
+    pupils = {p.fp.label: p for p in out.raw.points if p.fp.label in ("3.5", "3.6")}
+    for name, pupil in (("left_eye", "3.5"), ("right_eye", "3.6")):
+        lo, hi = ranges[name]
+        assert sorted(parts[name].vertices or []) == list(range(lo, hi))
+        vertex = pupils[pupil].vertex
+        assert vertex is not None
+        assert lo <= vertex < hi
+        # the pupil is the ball's front-most vertex
+        assert mesh.vertices[vertex, 2] == mesh.vertices[lo:hi, 2].max()
+    built = Face.from_parts(mesh, resolve_fdp(out.raw, mesh, strict=False))
+    d = built.deform({23: 200_000.0})  # the left eyeball turns; the skin does not
+    lo, hi = ranges["left_eye"]
+    assert np.linalg.norm(d[lo:hi], axis=1).max() > 0.1
+    assert np.abs(d[: face.vertex_count]).max() == 0
