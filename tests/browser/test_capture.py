@@ -125,6 +125,7 @@ def no_face_camera(playwright: Any, chromium: Path) -> Iterator[Browser]:
         b.browser.close()
 
 
+@pytest.mark.timeout(420)
 def test_capture_opens_and_closes_the_mouth_with_the_video(
     server: Server, face_camera: Browser
 ) -> None:
@@ -132,12 +133,13 @@ def test_capture_opens_and_closes_the_mouth_with_the_video(
     page = face_camera.open(f"{server.base}/?session={session}", permissions=["camera"])
     page.wait_for("s.ready", timeout=30)
     page.page.locator("#capture-start").click()
-    # one loop of the clip is 2.4 s; tracking in SwiftShader is slow, so allow several loops
+    # One loop of the clip is 2.4 s; tracking in SwiftShader is slow (a frame every few
+    # seconds when the 2 cores are busy with the rest of the suite), so allow many loops.
     page.wait_for(
         "s.capture && s.capture.counts.sent >= 20 && "
         "s.capture.history.some(h => h.opening > 300) && "
         "s.capture.history.some(h => h.opening < 100)",
-        timeout=120,
+        timeout=240,
     )
     snap = page.state()["capture"]
     opening = [h["opening"] for h in snap["history"]]

@@ -38,11 +38,12 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> Path:
     work = tmp_path_factory.mktemp("wheel")
     # Built from a copy: setuptools leaves a build/ folder in the tree it builds.
     source = work / "source"
-    shutil.copytree(
-        ROOT,
-        source,
-        ignore=shutil.ignore_patterns(".git", ".venv", "tests", "build", "dist", ".*_cache"),
-    )
+    top = {".git", ".venv", "tests", "build", "dist", ".mypy_cache", ".ruff_cache"}
+
+    def skipped(folder: str, names: list[str]) -> set[str]:
+        return top & set(names) if Path(folder) == ROOT else set()
+
+    shutil.copytree(ROOT, source, ignore=skipped, symlinks=True)
     _run(
         [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
          "-w", str(work / "dist"), str(source)],
