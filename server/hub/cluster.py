@@ -72,7 +72,7 @@ class ClusterLink:
             watch.latest is not None
             and session.latest is None
             and session.source is None
-            and not session.backlogged
+            and session.latest is None
         ):
             session.submit(watch.latest, time.monotonic())
 

@@ -20,6 +20,9 @@ class Packet:
     seq: int
     arrival: float
     """time.monotonic() when the source frame arrived (latency metric)."""
+    framed: bytes | None = None
+    """``data`` framed once for every viewer's transport (the hub's ``prepare_frame``), shared
+    by every slow viewer that writes it later instead of each framing its own copy."""
 
 
 class Mailbox:

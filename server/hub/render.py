@@ -8,7 +8,8 @@ every viewer of that output unchanged.
 from __future__ import annotations
 
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
+from concurrent.futures import Executor
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -42,7 +43,31 @@ class DeformableFace(Protocol):
 
 
 class FaceLookup(Protocol):
+    """The faces the hub serves (:class:`server.loading.registry.FaceRegistry`)."""
+
     def ready_face(self, face_id: str) -> DeformableFace | None: ...
+
+    def face_failed(self, face_id: str, error: str) -> None:
+        """``face_id`` failed while serving (its deformation raised): take it out of service."""
+
+
+class SessionHost(Protocol):
+    """What a session needs of the hub that owns it (:class:`server.hub.hub.Hub`)."""
+
+    @property
+    def metrics(self) -> Metrics: ...
+    @property
+    def faces(self) -> FaceLookup: ...
+    @property
+    def offload_vertices(self) -> int:
+        """Faces with more vertices are deformed in ``executor``, off the event loop."""
+
+    @property
+    def executor(self) -> Executor: ...
+    @property
+    def prepare_frame(self) -> Callable[[bytes], bytes] | None: ...
+    @property
+    def node_id(self) -> str: ...
 
 
 def compact_relay(frame: FapFrame, wire: bytes | None = None) -> bytes:

@@ -296,6 +296,17 @@ class FaceRegistry:
         entry = self._entries.get(face_id)
         return entry.face if entry is not None and entry.state == "ready" else None
 
+    def face_failed(self, face_id: str, error: str) -> None:
+        """A ready face failed while serving: it is ``failed`` from now on, with ``error``
+        (shown without the upload folder), and no viewer is sent to it any more."""
+        entry = self._entries.get(face_id)
+        if entry is None or entry.state != "ready":
+            return
+        if entry.hide:
+            error = error.replace(entry.hide, "")
+        entry.state, entry.error = "failed", f"failed while serving: {error}"[:500]
+        log.error("face failed while serving id=%s error=%s", face_id, error)
+
     def ready_ids(self) -> list[str]:
         return [i for i in self._order if self._entries[i].state == "ready"]
 

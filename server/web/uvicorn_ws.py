@@ -22,6 +22,7 @@ from collections.abc import Callable
 from typing import Any
 
 from uvicorn.protocols.websockets.websockets_sansio_impl import WebSocketsSansIOProtocol
+from websockets.frames import Frame
 from websockets.protocol import State
 from websockets.streams import StreamReader
 
@@ -29,6 +30,8 @@ try:  # the C version, as websockets itself uses it
     from websockets.speedups import apply_mask
 except ImportError:  # pragma: no cover - websockets installed without its extension
     from websockets.utils import apply_mask
+
+from server.web.ws_guards import ReadGuards
 
 DIRECT_WRITER = "facecast.direct_writer"
 """Key of the :class:`DirectWriter` in ``scope["extensions"]``."""
@@ -61,6 +64,11 @@ class DirectWriter:
             return False
         transport.write(frame)
         return True
+
+    async def writable(self) -> None:
+        """Return once the transport takes writes again (its buffer under the high-water
+        mark), or the connection is gone."""
+        await self._protocol.writable.wait()
 
     @property
     def buffered(self) -> int:
@@ -113,8 +121,11 @@ READ_BACKLOG = 4
 """Messages a connection may have waiting for the app before its reading is paused."""
 
 
-class FacecastWebSocketProtocol(WebSocketsSansIOProtocol):
+class FacecastWebSocketProtocol(ReadGuards, WebSocketsSansIOProtocol):
     """uvicorn's websockets-sansio protocol with a :class:`DirectWriter` in the ASGI scope.
+
+    What one peer can make the loop do is bounded (:mod:`server.web.ws_guards`): bytes parsed
+    per loop turn, pings and pongs per second, fragments per message.
 
     Also, reading is paused only once :data:`READ_BACKLOG` messages wait for the app, not after
     every message: uvicorn pauses after each one and resumes when the app takes it, which is
@@ -127,6 +138,9 @@ class FacecastWebSocketProtocol(WebSocketsSansIOProtocol):
     """Set through :meth:`DirectWriter.receive_directly`: takes binary messages as parsed."""
 
     def data_received(self, data: bytes) -> None:
+        self.parse_bounded(data)
+
+    def parse_now(self, data: bytes) -> None:
         # A direct source's bytes are, nearly always, whole single-frame binary messages: those
         # are unmasked and handed over here, which costs a fraction of the general parser
         # (a generator per frame, events, dispatch). Anything else — a control or text frame,
@@ -188,6 +202,26 @@ class FacecastWebSocketProtocol(WebSocketsSansIOProtocol):
             and conn.parser_exc is None
             and not self.frames
         )
+
+    def handle_ping(self) -> None:
+        if self.control_frame():
+            super().handle_ping()
+
+    def handle_pong(self, event: Frame) -> None:
+        if self.control_frame():
+            super().handle_pong(event)
+
+    def handle_text(self, event: Frame) -> None:
+        if self.fragment(first=True, fin=event.fin):
+            super().handle_text(event)
+
+    def handle_bytes(self, event: Frame) -> None:
+        if self.fragment(first=True, fin=event.fin):
+            super().handle_bytes(event)
+
+    def handle_cont(self, event: Frame) -> None:
+        if self.fragment(first=False, fin=event.fin):
+            super().handle_cont(event)
 
     def handle_connect(self, event: object) -> None:
         super().handle_connect(event)  # type: ignore[arg-type]

@@ -611,6 +611,7 @@ class Endpoints:
         box = viewer.mailbox
         session = viewer.session
         stall = self.state.config.viewer_stall_timeout if direct is not None else None
+        shared = direct if self.state.config.direct_io else None
         while True:
             item = await box.get()
             if item is None:
@@ -618,7 +619,8 @@ class Endpoints:
             try:
                 async with asyncio.timeout(stall):
                     if isinstance(item, Packet):
-                        await send({"type": "websocket.send", "bytes": item.data})
+                        if not await _write_shared(shared, item):
+                            await send({"type": "websocket.send", "bytes": item.data})
                         session.sent(viewer, item)
                     elif isinstance(item, bytes):
                         await send({"type": "websocket.send", "bytes": item})
@@ -654,6 +656,21 @@ class Endpoints:
             for event in conn.events_received():
                 if isinstance(event, Bye):
                     return True
+
+
+async def _write_shared(direct: DirectWriter | None, packet: Packet) -> bool:
+    """Write ``packet``'s pre-framed bytes once the transport takes writes; False when the
+    ASGI send must do it (no direct writer, not framed, the connection closing).
+
+    The framed bytes are one object shared by every viewer of the output: a slow viewer that
+    writes them holds a reference in its transport's buffer, not a copy framed for it alone
+    (12 stalled viewers of a 100 MB frame held 12 copies that way).
+    """
+    framed = packet.framed
+    if direct is None or framed is None:
+        return False
+    await direct.writable()
+    return direct.write(framed)
 
 
 def _write_now(send: Send, data: bytes) -> Awaitable[None] | None:

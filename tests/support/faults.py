@@ -51,6 +51,8 @@ def scale(ci: T, long: T) -> T:
 
 
 MIN_FPS = 29.5
+MAX_GAP_MS = 100.0
+"""Longest wait between two frames a well-behaved viewer may see while an attack runs."""
 """Frame rate every well-behaved viewer keeps while the source sends 30 fps."""
 
 
@@ -221,7 +223,9 @@ class Probe:
                 self.proc.stdin.close()
 
 
-def assert_fps(result: dict[str, Any], minimum: float = MIN_FPS) -> None:
+def assert_fps(
+    result: dict[str, Any], minimum: float = MIN_FPS, max_gap_ms: float | None = None
+) -> None:
     """Every probe viewer kept ``minimum`` fps (and the source really sent ~30 fps)."""
     assert result["source_fps"] >= minimum, f"the probe's source itself fell behind: {result}"
     first, last = result["window"]
@@ -234,6 +238,12 @@ def assert_fps(result: dict[str, Any], minimum: float = MIN_FPS) -> None:
         f"{len(slow)} of {len(result['viewers'])} well-behaved viewers fell below {minimum} fps "
         f"(min {result['min_fps']}, median {result['median_fps']}): {slow[:5]}"
     )
+    if max_gap_ms is not None:
+        gappy = [v for v in result["viewers"] if v["max_gap_ms"] > max_gap_ms]
+        assert not gappy, (
+            f"{len(gappy)} well-behaved viewers waited more than {max_gap_ms:g} ms for a frame "
+            f"(worst {result['max_gap_ms']} ms): {gappy[:5]}"
+        )
 
 
 # --- raw WebSocket over a plain socket -----------------------------------------------------------

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import itertools
 import json
 import math
 import sys
@@ -48,6 +49,8 @@ class ViewerLog:
     """Frame numbers one viewer received, and how its connection ended."""
 
     numbers: list[int] = field(default_factory=list)
+    arrivals: list[float] = field(default_factory=list)
+    """time.monotonic() when each of ``numbers`` arrived."""
     close_code: int | None = None
     error: str | None = None
 
@@ -77,6 +80,7 @@ async def _count(ws: ClientConnection, log: ViewerLog, stop_box: list[float]) ->
             msg = msgpack.unpackb(data, strict_map_key=False)
             if msg.get("type") == "delta":
                 log.numbers.append(int(msg["n"]))
+                log.arrivals.append(time.monotonic())
 
 
 def _frame(number: int) -> FapFrame:
@@ -125,6 +129,19 @@ async def _source(
         out["elapsed"] = time.monotonic() - start
 
 
+def max_gap_ms(log: ViewerLog, first: int, last: int, late: set[int]) -> float:
+    """The longest wait between two frames one viewer received in the window, milliseconds;
+    waits across a frame the probe's own source sent late are not the server's, and skipped."""
+    pairs = sorted(
+        (n, t) for n, t in zip(log.numbers, log.arrivals, strict=True) if first <= n <= last
+    )
+    worst = 0.0
+    for (n0, t0), (n1, t1) in itertools.pairwise(pairs):
+        if not any(n in late for n in range(n0, n1 + 1)):
+            worst = max(worst, t1 - t0)
+    return round(worst * 1e3, 1)
+
+
 def _summary(
     logs: list[ViewerLog], source: dict[str, Any], fps: float, warmup: float
 ) -> dict[str, Any]:
@@ -147,6 +164,7 @@ def _summary(
                 "received": len(log.numbers),
                 "fraction": round(fraction, 5),
                 "fps": round(fraction * sent / elapsed, 3),
+                "max_gap_ms": max_gap_ms(log, first, last, late),
                 "close_code": log.close_code,
                 "error": log.error,
             }
@@ -165,6 +183,7 @@ def _summary(
         "source_late": len(late),
         "viewers": per_viewer,
         "min_fps": fps_list[0] if fps_list else 0.0,
+        "max_gap_ms": max((float(v["max_gap_ms"]) for v in per_viewer), default=0.0),
         "median_fps": fps_list[len(fps_list) // 2] if fps_list else 0.0,
         # delivered fraction per second of the window, all viewers pooled (decay check)
         "series": [

@@ -14,6 +14,7 @@ from protocol.faps import NUM_FAPS, Fapu
 from protocol.feature_points import FeaturePoint
 from server.core.fdp.raw import (
     LINK_FACTOR_LIMIT,
+    MAX_PROFILE_VALUE,
     RIGID_PART_NAMES,
     FdpLink,
     RawFdp,
@@ -211,7 +212,7 @@ def _parse_profiles(src: str, key: str, value: Any, max_id: int) -> dict[int, di
             sub = f"{item}.{fap_key}"
             if not _is_small_decimal(fap_key) or not 3 <= int(fap_key) <= NUM_FAPS:
                 raise fdp_error(src, sub, f"FAP {fap_key!r} is not a low-level FAP", "use 3..68")
-            profile[int(fap_key)] = finite_number(src, sub, v)
+            profile[int(fap_key)] = finite_number(src, sub, v, MAX_PROFILE_VALUE)
         out[int(ident)] = profile
     return out
 

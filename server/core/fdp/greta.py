@@ -12,7 +12,7 @@ import re
 
 from protocol.errors import TableError
 from protocol.feature_points import FeaturePoint
-from server.core.fdp.raw import RawFdp, RawPoint
+from server.core.fdp.raw import MAX_MESH_VALUE, RawFdp, RawPoint
 from server.errors import FdpError
 
 # ASCII digits, bounded: ``\d+`` admits any Unicode digit and numbers int() refuses to convert.
@@ -102,8 +102,11 @@ def _parse_row(src: str, lineno: int, line: str) -> tuple[tuple[float, float, fl
         raise FdpError(f"{src}:{lineno}: expected 'x y z #vertex', got {line!r}") from exc
     if len(values) != 3:
         raise FdpError(f"{src}:{lineno}: expected 'x y z #vertex', got {line!r}")
-    if not all(math.isfinite(c) for c in values):
-        raise FdpError(f"{src}:{lineno}: non-finite coordinate in {line!r}; give numbers")
+    if not all(math.isfinite(c) and abs(c) <= MAX_MESH_VALUE for c in values):
+        raise FdpError(
+            f"{src}:{lineno}: coordinate out of range in {line!r}; give finite numbers within "
+            f"±{MAX_MESH_VALUE:g} (the mesh's own units)"
+        )
     return (values[0], values[1], values[2]), ref
 
 

@@ -22,7 +22,7 @@ from protocol.faps import DISTANCE_FAPUS, Fapu
 from protocol.feature_points import FeaturePoint
 from server.core.fdp.facecast_json import FORMAT_ID, dump_json
 from server.core.fdp.formats import parse_fdp_file
-from server.core.fdp.raw import FdpLink, RawFdp, RawPoint, RawRigidPart, check_links
+from server.core.fdp.raw import FdpLink, RawFdp, RawPoint, RawRigidPart, check_links, fdp_error
 from server.core.mesh import Mesh
 from server.errors import FdpError
 
@@ -148,6 +148,7 @@ def resolve_fdp(raw: RawFdp, mesh: Mesh, *, strict: bool = True) -> Fdp:
     (used by the lint and the importers) the later one is dropped with a warning.
     """
     src = raw.source
+    check_scale(raw, mesh)
     warnings = list(raw.warnings)
     if raw.mesh and Path(raw.mesh).name != Path(mesh.source).name:
         warnings.append(
@@ -187,6 +188,34 @@ def resolve_fdp(raw: RawFdp, mesh: Mesh, *, strict: bool = True) -> Fdp:
     for w in warnings:
         log.info("%s", w)
     return fdp
+
+
+PLAUSIBLE_REACH = 10.0
+"""How far from its mesh an FDP's positions and distances may reach, in mesh diagonals."""
+
+
+def check_scale(raw: RawFdp, mesh: Mesh) -> None:
+    """Refuse values that cannot belong to ``mesh``: FAPU0 distances longer than
+    :data:`PLAUSIBLE_REACH` mesh diagonals, and positions (points, pivots) farther than that
+    from the mesh's bounding box. Such a file was made for another mesh or another unit, and
+    serving it would deform the face by absurd amounts on every frame."""
+    lo, hi = mesh.vertices.min(axis=0), mesh.vertices.max(axis=0)
+    diagonal = float(np.linalg.norm(hi - lo)) or 1.0
+    reach = PLAUSIBLE_REACH * diagonal
+    fix = f"give values in the mesh's own units (its diagonal is {diagonal:.4g})"
+    for unit, value in raw.fapu0.items():
+        if value > reach:
+            raise fdp_error(raw.source, f"fapu0.{unit.value}", f"{value:.4g} is absurd", fix)
+    positions: list[tuple[str, tuple[float, float, float]]] = [
+        (p.item or str(p.fp), p.position) for p in raw.points if p.position is not None
+    ]
+    positions += [(r.item or r.name, r.pivot) for r in raw.rigid_parts if r.pivot is not None]
+    if raw.head_pivot is not None:
+        positions.append(("head_pivot", raw.head_pivot))
+    for item, xyz in positions:
+        outside = np.maximum(lo - np.asarray(xyz), np.asarray(xyz) - hi).max()
+        if outside > reach:
+            raise fdp_error(raw.source, item, f"{list(xyz)} is far outside the mesh", fix)
 
 
 def _resolve_points(

@@ -126,8 +126,22 @@ def parse_label(src: str, item: str, label: str) -> FeaturePoint:
         ) from exc
 
 
+MAX_MESH_VALUE = 1e9
+"""Largest magnitude a coordinate or distance of an FDP file may have, in mesh units.
+
+No face is a billion units across, whatever its unit; larger values are a broken file, and
+they would overflow later (a deformation of 1e308 x a FAP value is infinite, which the codecs
+then refuse on every frame). Whether a value is plausible for its own mesh is checked when
+the FDP is resolved against the mesh (:func:`server.core.fdp.model.resolve_fdp`)."""
+
+MAX_PROFILE_VALUE = float(2**20)
+"""Largest magnitude of a FAP value in a viseme or expression profile (the protocol's bound on
+FAP values, :data:`protocol.limits.MAX_FAP_VALUE`)."""
+
+
 def finite_triplet(src: str, item: str, value: Any) -> tuple[float, float, float]:
-    """``[x, y, z]`` as three finite floats, or an :class:`FdpError` about ``item``."""
+    """``[x, y, z]`` as three finite floats within :data:`MAX_MESH_VALUE`, or an
+    :class:`FdpError` about ``item``."""
     if not isinstance(value, list | tuple) or len(value) != 3:
         raise fdp_error(src, item, f"expected [x, y, z], got {value!r}", "give three numbers")
     try:
@@ -136,16 +150,26 @@ def finite_triplet(src: str, item: str, value: Any) -> tuple[float, float, float
         raise fdp_error(src, item, f"not numbers: {value!r}", "give three numbers") from exc
     if not all(math.isfinite(c) for c in (x, y, z)):
         raise fdp_error(src, item, f"non-finite coordinate {value!r}", "give finite numbers")
+    if not all(abs(c) <= MAX_MESH_VALUE for c in (x, y, z)):
+        raise fdp_error(
+            src,
+            item,
+            f"coordinate {value!r} is beyond ±{MAX_MESH_VALUE:g}",
+            "give the point in the mesh's own units",
+        )
     return (x, y, z)
 
 
-def finite_number(src: str, item: str, value: Any) -> float:
-    """A finite JSON number (not a bool) as a float, or an :class:`FdpError` about ``item``."""
+def finite_number(src: str, item: str, value: Any, limit: float = MAX_MESH_VALUE) -> float:
+    """A finite JSON number (not a bool) within ±``limit`` as a float, or an
+    :class:`FdpError` about ``item``."""
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise fdp_error(src, item, f"expected a number, got {value!r}", "give a number")
     v = float(value)
     if not math.isfinite(v):
         raise fdp_error(src, item, f"non-finite value {value!r}", "give a finite number")
+    if abs(v) > limit:
+        raise fdp_error(src, item, f"{value!r} is beyond ±{limit:g}", "give a plausible value")
     return v
 
 

@@ -14,6 +14,7 @@ import xml.etree.ElementTree as ET
 
 from protocol.faps import NUM_FAPS, Fapu
 from server.core.fdp.raw import (
+    MAX_MESH_VALUE,
     RawFdp,
     RawPoint,
     RawRigidPart,
@@ -77,8 +78,10 @@ def _read_fapu0(src: str, root: ET.Element, raw: RawFdp) -> None:
                 v = float(fapu.attrib[key])
             except ValueError as exc:
                 raise fdp_error(src, f"<fapu {key}>", "not a number", "fix the header") from exc
-            if not math.isfinite(v) or v <= 0:
-                raise fdp_error(src, f"<fapu {key}>", f"bad value {v}", "give a positive number")
+            if not math.isfinite(v) or not 0 < v <= MAX_MESH_VALUE:
+                raise fdp_error(
+                    src, f"<fapu {key}>", f"bad value {v}", "give a positive distance in mesh units"
+                )
             raw.fapu0[unit] = v
 
 

@@ -51,6 +51,9 @@ class Faces:
     def ready_face(self, face_id: str) -> TinyFace | None:
         return self.face if face_id == "tiny" else None
 
+    def face_failed(self, face_id: str, error: str) -> None:
+        raise AssertionError(f"face {face_id} failed: {error}")
+
 
 def fap(number: int) -> FapFrame:
     return FapFrame.from_mapping({3: float(number)}, number=number, timestamp=time.time())

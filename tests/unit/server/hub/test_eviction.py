@@ -24,6 +24,9 @@ class _NoFaces:
     def ready_face(self, face_id: str) -> None:
         return None
 
+    def face_failed(self, face_id: str, error: str) -> None:
+        raise AssertionError(f"face {face_id} failed: {error}")
+
 
 @pytest.fixture
 def no_cyclic_gc() -> Iterator[None]:

@@ -87,7 +87,7 @@ def test_greta_syntax_quirks() -> None:
         ("#START\nGROUP 2 1\nEND\n#GROUP 2\n1 2 #3\n", r"g\.txt:5: expected 'x y z #vertex'"),
         ("#START\nGROUP 2 1\nEND\n#GROUP 2\n1 2 3 #3\n1 2 3 #4\n", r"g\.txt:6: group 2 has more"),
         ("#START\nGROUP 2 1\nEND\n#GROUP 3\n1 2 3 #3\n", r"g\.txt:4: section #GROUP 3 is not"),
-        ("#START\nGROUP 2 1\nEND\n#GROUP 2\nnan 2 3 #-1\n", r"g\.txt:5: non-finite coordinate"),
+        ("#START\nGROUP 2 1\nEND\n#GROUP 2\nnan 2 3 #-1\n", r"g\.txt:5: coordinate out of range"),
     ],
 )
 def test_greta_errors(text: str, pattern: str) -> None:

@@ -1,0 +1,149 @@
+"""A session's fan-out: faces are independent. A face whose deformation fails is failed alone
+(its viewers closed with 1011, the registry told), and a slow large face drops its own frames
+while the session's other faces deliver every frame at once."""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+import time
+
+import numpy as np
+from numpy.typing import NDArray
+
+from protocol.frame import FapFrame
+from protocol.messages import Codec, DeltaFrame
+from protocol.wire import decode
+from server.hub.hub import Hub
+from server.hub.mailbox import Packet
+from server.hub.metrics import Metrics
+from server.hub.session import Viewer
+
+
+class SmallFace:
+    """Three vertices, deformed on the loop."""
+
+    vertex_count = 3
+    bbox_diagonal = 1.0
+
+    def deform_into(self, frame: FapFrame, out: NDArray[np.float32]) -> object:
+        out[:] = 0.0
+        out[:, 0] = frame.values[2] * 1e-3
+        return out
+
+
+class BrokenFace(SmallFace):
+    """Deforms to infinity, as a face with absurd FDP values did (the codec refuses it)."""
+
+    def deform_into(self, frame: FapFrame, out: NDArray[np.float32]) -> object:
+        out[:] = np.inf
+        return out
+
+
+class SlowLargeFace(SmallFace):
+    """Large enough for the hub's threads, and slow: each deformation takes ``seconds``."""
+
+    vertex_count = 50
+
+    def __init__(self, seconds: float) -> None:
+        self.seconds = seconds
+        self.rendered: list[int] = []
+        self.release = threading.Event()
+
+    def deform_into(self, frame: FapFrame, out: NDArray[np.float32]) -> object:
+        self.release.wait(self.seconds)
+        self.rendered.append(frame.number)
+        out[:] = 0.0
+        return out
+
+
+class Faces:
+    def __init__(self, **faces: SmallFace) -> None:
+        self.faces = faces
+        self.failed: dict[str, str] = {}
+
+    def ready_face(self, face_id: str) -> SmallFace | None:
+        return None if face_id in self.failed else self.faces.get(face_id)
+
+    def face_failed(self, face_id: str, error: str) -> None:
+        self.failed[face_id] = error
+
+
+def fap(number: int) -> FapFrame:
+    return FapFrame.from_mapping({3: float(number)}, number=number, timestamp=time.time())
+
+
+def received(viewer: Viewer) -> list[int]:
+    """Frame numbers of the deltas waiting in ``viewer``'s mailbox, taken out of it."""
+    numbers = []
+    box = viewer.mailbox
+    for data in (box._control, box._frame):  # what the fan-out left for a viewer not sending
+        item = data.data if isinstance(data, Packet) else data
+        if item is not None:
+            message = decode(item)
+            if isinstance(message, DeltaFrame):
+                numbers.append(message.number)
+    box._control = box._frame = None
+    return numbers
+
+
+async def test_a_face_that_fails_is_failed_alone() -> None:
+    faces = Faces(good=SmallFace(), bad=BrokenFace())
+    hub = Hub(faces, Metrics(), offload_vertices=10)
+    try:
+        lease = hub.attach_source("s", 30.0)
+        good = hub.add_viewer("s", "good", Codec.Q16, False)
+        bad = hub.add_viewer("s", "bad", Codec.Q16, False)
+        for n in range(1, 6):
+            hub.publish(lease, fap(n), time.monotonic())
+            assert received(good) == [n], "the good face's viewers get every frame"
+        assert bad.mailbox.closed
+        assert bad.mailbox.close_code == 1011
+        assert "'bad' cannot be deformed" in bad.mailbox.close_reason
+        assert not good.mailbox.closed
+        assert set(faces.failed) == {"bad"}
+    finally:
+        await hub.close()
+
+
+async def test_a_slow_large_face_drops_its_own_frames_not_the_others() -> None:
+    slow = SlowLargeFace(seconds=0.3)
+    hub = Hub(Faces(small=SmallFace(), large=slow), Metrics(), offload_vertices=10)
+    try:
+        lease = hub.attach_source("s", 30.0)
+        small = hub.add_viewer("s", "small", Codec.F32, False)
+        large = hub.add_viewer("s", "large", Codec.F32, False)
+        for n in range(1, 11):
+            hub.publish(lease, fap(n), time.monotonic())
+            # the small face's frame is out before publish returns, render or no render
+            assert received(small) == [n]
+            await asyncio.sleep(0.01)
+        slow.release.set()
+        for _ in range(100):
+            await asyncio.sleep(0.02)
+            if slow.rendered and slow.rendered[-1] == 10:
+                break
+        assert slow.rendered[0] == 1
+        assert slow.rendered[-1] == 10, "the newest frame is always rendered in the end"
+        assert len(slow.rendered) < 10, "frames that came while it rendered were skipped"
+        assert received(large) == [10]
+        assert lease.session.skipped == 10 - len(slow.rendered)
+    finally:
+        await hub.close()
+
+
+async def test_a_viewer_joining_a_large_face_gets_the_held_pose() -> None:
+    slow = SlowLargeFace(seconds=0.0)
+    hub = Hub(Faces(large=slow), Metrics(), offload_vertices=10)
+    try:
+        lease = hub.attach_source("s", 30.0)
+        hub.publish(lease, fap(7), time.monotonic())  # nobody watches: nothing is rendered
+        assert slow.rendered == []
+        late = hub.add_viewer("s", "large", Codec.F32, False)
+        for _ in range(100):
+            await asyncio.sleep(0.01)
+            if late.mailbox._frame is not None:
+                break
+        assert received(late) == [7]
+    finally:
+        await hub.close()
