@@ -90,6 +90,9 @@ class ServerConfig:
     weights_timeout: float = 600.0
     """Seconds an upload's child process may run before it is stopped and the upload fails
     (a 1M-vertex face takes 5-10 s here): one stuck upload must not hold the slot forever."""
+    handshake_timeout: float = 10.0
+    """Seconds from a TCP accept to a whole request head (a WebSocket's upgrade request):
+    a connection that sends nothing, or its head byte by byte, is closed after it."""
     hello_timeout: float = 5.0
     source_idle_timeout: float = 30.0
     direct_io: bool = True
@@ -109,8 +112,10 @@ class ServerConfig:
     """Seconds a rendered ``/metrics`` body is served again (0: render every scrape): a
     flood of scrapes then costs one render per period."""
     max_connections_per_host: int = 256
-    """Open WebSocket connections one peer address may hold (0: no limit). A load generator
-    on this machine needs more: raise it (FACECAST_MAX_CONNECTIONS_PER_HOST)."""
+    """Open WebSocket connections one peer address may hold, and, separately, connections it
+    may have in their handshake (accepted, request head not complete) (0: no limits; behind a
+    proxy every peer has its address). A load generator on this machine needs more: raise
+    it (FACECAST_MAX_CONNECTIONS_PER_HOST)."""
     max_sessions: int = 256
     """Sessions kept at once; idle ones (no source, no viewer) are evicted to make room."""
     send_buffer_bytes: int = 256 * 1024
@@ -169,6 +174,7 @@ _SIMPLE = {
 }
 _PATHS = {"record_dir", "cache_dir", "web_dir"}
 _FLOATS = {
+    "handshake_timeout",
     "hello_timeout",
     "source_idle_timeout",
     "viewer_stall_timeout",
@@ -218,6 +224,7 @@ def _check(cfg: ServerConfig) -> None:
         if getattr(cfg, name) < 0:
             raise bad(name, "must be >= 0")
     for name in (
+        "handshake_timeout",
         "hello_timeout",
         "source_idle_timeout",
         "viewer_stall_timeout",

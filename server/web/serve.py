@@ -14,6 +14,7 @@ import uvicorn
 from fastapi import FastAPI
 
 from server.config import ServerConfig
+from server.web.http_guards import PendingLimits, guarded_protocol, raise_descriptor_limit
 from server.web.lifecycle import stop_state
 from server.web.state import AppState
 from server.web.uvicorn_ws import FacecastWebSocketProtocol
@@ -104,10 +105,14 @@ def bind_socket(config: ServerConfig) -> socket.socket:
 
 def uvicorn_config(app: FastAPI, config: ServerConfig) -> uvicorn.Config:
     """uvicorn settings facecast relies on: no per-message deflate, bounded message size."""
+    limits = PendingLimits(
+        config.max_connections_per_host, raise_descriptor_limit(), config.handshake_timeout
+    )
     return uvicorn.Config(
         app,
         host=config.host,
         port=config.port,
+        http=guarded_protocol(limits),  # bounds from the TCP accept on (server/web/http_guards)
         ws=FacecastWebSocketProtocol,  # websockets-sansio + the fan-out's direct writer
         ws_per_message_deflate=False,  # compression is done once per frame by the codec
         ws_max_size=config.max_message_bytes,
