@@ -117,7 +117,9 @@ class ServerConfig:
     proxy every peer has its address). A load generator on this machine needs more: raise
     it (FACECAST_MAX_CONNECTIONS_PER_HOST)."""
     max_sessions: int = 256
-    """Sessions kept at once; idle ones (no source, no viewer) are evicted to make room."""
+    """Sessions with a source (or that had one) kept at once; idle ones (no source, no viewer)
+    are evicted to make room. Sessions that only ever had viewers do not count: they may be
+    4 times as many, so viewers on made-up names never lock sources out."""
     send_buffer_bytes: int = 256 * 1024
     """Kernel send buffer per connection: bounds what a stalled viewer can have in flight
     (memory and latency); above it the viewer's mailbox starts replacing frames."""

@@ -27,6 +27,9 @@ from server.hub.session import Session, SourceLease, Viewer
 
 log = logging.getLogger(__name__)
 
+VIEWER_SESSIONS_PER_SESSION = 4
+"""Sessions that only ever had viewers may be this many times ``max_sessions``."""
+
 REMOTE_HOLD = 1.0
 """Seconds after a frame from another node during which the local demo may not resume."""
 
@@ -89,23 +92,54 @@ class Hub:
         """Connect the backend (other nodes); a single node needs nothing."""
         await self.backend.start(self.cluster)
 
-    def session(self, name: str, *, create: bool = True) -> Session | None:
+    def session(
+        self, name: str, *, create: bool = True, for_source: bool = False
+    ) -> Session | None:
+        """Session ``name``; created when ``create``, making room by evicting idle sessions.
+
+        ``max_sessions`` bounds the sessions that have or had a source (here or on another
+        node) or are pinned; sessions that only ever had viewers are bounded separately, by
+        :data:`VIEWER_SESSIONS_PER_SESSION` times as many, so viewers on made-up names (they
+        need no credentials) can never take the places of sources. ``for_source``: the session
+        is wanted by a source (it will count as one). Raises :class:`HubFullError`.
+        """
         session = self.sessions.get(name)
         if session is None and create:
-            if len(self.sessions) >= self.max_sessions:
-                self._evict()
+            self._make_room(for_source)
             session = self.sessions[name] = Session(name, self)
+        elif session is not None and for_source and not self._with_source(session):
+            self._make_room(True)  # a viewers-only session is about to count as a source's
+        if session is not None and for_source:
+            session.had_source = True
         return session
 
-    def _evict(self) -> None:
-        idle = [
-            s
-            for s in self.sessions.values()
-            if s.source is None and not s.viewers and s.name not in self.pinned
-        ]
-        if not idle:
-            raise HubFullError(f"the server already runs {len(self.sessions)} sessions")
-        victim = min(idle, key=lambda s: s.last_activity)
+    def _with_source(self, session: Session) -> bool:
+        return (
+            session.had_source or session.remote_source is not None or session.name in self.pinned
+        )
+
+    def _make_room(self, for_source: bool) -> None:
+        while True:
+            sourced = sum(1 for s in self.sessions.values() if self._with_source(s))
+            if for_source:
+                full = sourced >= self.max_sessions
+                what = f"{sourced} sessions with a source (max_sessions)"
+            else:
+                cap = VIEWER_SESSIONS_PER_SESSION * self.max_sessions
+                full = len(self.sessions) - sourced >= cap
+                what = f"{len(self.sessions) - sourced} sessions that only have viewers"
+            if not full:
+                return
+            idle = [
+                s
+                for s in self.sessions.values()
+                if s.source is None and not s.viewers and s.name not in self.pinned
+            ]
+            if not idle:
+                raise HubFullError(f"the server already runs {what}; try again later")
+            self._evict(min(idle, key=lambda s: s.last_activity))
+
+    def _evict(self, victim: Session) -> None:
         del self.sessions[victim.name]
         victim.discard()
         self.backend.forget(victim.name)
@@ -113,8 +147,9 @@ class Hub:
     def attach_source(
         self, name: str, fps: float, *, peer: str = "", preemptible: bool = False
     ) -> SourceLease:
-        """Make a source the publisher of session ``name``; raises :class:`SessionBusyError`."""
-        session = self.session(name)
+        """Make a source the publisher of session ``name``; raises :class:`SessionBusyError`
+        (or :class:`HubFullError`)."""
+        session = self.session(name, for_source=True)
         assert session is not None
         current = session.source
         if preemptible and (
@@ -140,7 +175,7 @@ class Hub:
         Raises :class:`SessionBusyError` when this node or another one has a live source for
         the session.
         """
-        session = self.session(name)
+        session = self.session(name, for_source=True)
         assert session is not None
         if name in self._claiming or (
             session.source is not None and not session.source.preemptible

@@ -94,6 +94,8 @@ class Session:
         self.name = name
         self._hub = hub
         self.source: SourceLease | None = None
+        self.had_source = False
+        """A source published here once: the session counts against ``max_sessions``."""
         self.remote_source: SourceInfo | None = None
         """The live source of this session when it is on another node (watched sessions)."""
         self.watching = False
@@ -163,6 +165,8 @@ class Session:
     def set_source(self, lease: SourceLease | None) -> None:
         """Make ``lease`` this session's source (None: no source here)."""
         self.source = lease
+        if lease is not None:
+            self.had_source = True
         self._m_sources.set(0 if lease is None else 1)
 
     def count_rate_dropped(self) -> None:

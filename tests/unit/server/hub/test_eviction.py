@@ -12,10 +12,10 @@ from collections.abc import Iterator
 import pytest
 
 from protocol.frame import FapFrame
-from protocol.messages import FapMessage
+from protocol.messages import Codec, FapMessage
 from protocol.wire import encode
 from server.hub.backend import MemoryBackend, MemoryBroker, SourceInfo
-from server.hub.hub import Hub
+from server.hub.hub import Hub, HubFullError
 from server.hub.metrics import Metrics
 from server.hub.redis_backend import RedisBackend
 
@@ -43,7 +43,7 @@ def no_cyclic_gc() -> Iterator[None]:
 async def test_an_evicted_session_is_freed_without_the_cyclic_collector() -> None:
     hub = Hub(_NoFaces(), Metrics(), max_sessions=4)
     try:
-        refs = [weakref.ref(hub.session(f"s{i}")) for i in range(40)]  # 36 evictions
+        refs = [weakref.ref(hub.session(f"s{i}", for_source=True)) for i in range(40)]  # 36 evicted
         await asyncio.sleep(0)  # the cancelled processors run their cancellation
         await asyncio.sleep(0)  # and the done callbacks run
         alive = [i for i, ref in enumerate(refs) if ref() is not None]
@@ -63,7 +63,7 @@ async def test_eviction_tells_the_backend_to_forget_the_session() -> None:
     hub = Hub(_NoFaces(), Metrics(), max_sessions=2, backend=Spy("spy"))
     try:
         for name in ("a", "b", "c", "d"):
-            hub.session(name)
+            hub.session(name, for_source=True)
         assert forgotten == ["a", "b"]
         assert sorted(hub.sessions) == ["c", "d"]
     finally:
@@ -122,7 +122,45 @@ async def test_a_pinned_session_is_never_evicted() -> None:
         hub.pin("demo")
         hub.session("demo")
         for name in ("a", "b", "c"):
-            hub.session(name)
+            hub.session(name, for_source=True)
         assert sorted(hub.sessions) == ["c", "demo"]
+    finally:
+        await hub.close()
+
+
+async def test_viewers_on_made_up_sessions_never_lock_out_a_source() -> None:
+    hub = Hub(_NoFaces(), Metrics(), max_sessions=4)
+    try:
+        squatters = [hub.add_viewer(f"made-up-{i}", "demo", Codec.Q16Z, False) for i in range(15)]
+        lease = hub.attach_source("live", 30.0)  # squatted full: a source still gets its session
+        assert lease.session.name == "live"
+        for i in range(3):
+            hub.attach_source(f"live-{i}", 30.0)
+        with pytest.raises(HubFullError, match="4 sessions with a source"):
+            hub.attach_source("one-too-many", 30.0)  # the cap on sources' sessions still holds
+        assert all(not v.mailbox.closed for v in squatters)  # nobody was thrown out for it
+    finally:
+        await hub.close()
+
+
+async def test_sessions_with_only_viewers_are_bounded_too() -> None:
+    hub = Hub(_NoFaces(), Metrics(), max_sessions=2)
+    try:
+        for i in range(8):  # 4 x max_sessions
+            hub.add_viewer(f"v{i}", "demo", Codec.Q16Z, False)
+        with pytest.raises(HubFullError, match="8 sessions that only have viewers"):
+            hub.add_viewer("v8", "demo", Codec.Q16Z, False)
+        hub.attach_source("s", 30.0)  # and they still leave room for sources
+    finally:
+        await hub.close()
+
+
+async def test_a_viewers_only_session_counts_once_a_source_joins_it() -> None:
+    hub = Hub(_NoFaces(), Metrics(), max_sessions=1)
+    try:
+        hub.attach_source("first", 30.0)
+        hub.add_viewer("watched", "demo", Codec.Q16Z, False)
+        with pytest.raises(HubFullError, match="1 sessions with a source"):
+            hub.attach_source("watched", 30.0)
     finally:
         await hub.close()
