@@ -19,12 +19,18 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from server.core.mesh_budget import (
+    MAX_FACE_VERTICES,
+    check_vertices,
+    declared_vertices,
+    flattened_vertices,
+)
 from server.errors import MeshError
 
 log = logging.getLogger(__name__)
 
 #: File extensions :func:`load_mesh` accepts (trimesh does the parsing).
-MESH_SUFFIXES: tuple[str, ...] = (".obj", ".ply", ".glb", ".gltf", ".stl")
+MESH_SUFFIXES: tuple[str, ...] = (".obj", ".ply", ".glb", ".gltf", ".stl", ".off")
 
 
 @dataclass
@@ -286,10 +292,13 @@ def _validate(mesh: Mesh) -> None:
             raise MeshError(f"{src}: submesh {name!r} refers to a vertex out of range")
 
 
-def load_mesh(path: str | Path) -> Mesh:
+def load_mesh(path: str | Path, *, max_vertices: int = MAX_FACE_VERTICES) -> Mesh:
     """Load a triangle mesh keeping the file's vertex order.
 
-    OBJ, PLY, STL, GLB and glTF are read by trimesh with ``process=False`` (and
+    A mesh of more than ``max_vertices`` vertices (after flattening) is refused before it is
+    parsed or flattened (:mod:`server.core.mesh_budget`).
+
+    OBJ, PLY, STL, OFF, GLB and glTF are read by trimesh with ``process=False`` (and
     ``maintain_order=True``). A glTF/GLB scene is flattened: every geometry instance is
     transformed by its scene-graph node and appended, and its vertex range is recorded in
     :attr:`Mesh.submeshes` under the geometry's name (the node name when a geometry is used
@@ -314,6 +323,7 @@ def load_mesh(path: str | Path) -> Mesh:
     upfront = _stl_problem(p) if suffix == ".stl" else None
     if upfront:
         raise MeshError(f"{src}: {upfront}")
+    check_vertices(src, declared_vertices(p), max_vertices)
     try:
         loaded = trimesh.load(str(p), process=False, maintain_order=True)
     except Exception as exc:  # trimesh raises anything from ValueError to IndexError
@@ -331,19 +341,36 @@ def load_mesh(path: str | Path) -> Mesh:
         if short:  # trimesh drops such a face silently: one face fewer, no error
             raise MeshError(f"{src}: {short}")
     if isinstance(loaded, trimesh.Scene):
+        check_vertices(src, flattened_vertices(loaded), max_vertices, " once flattened")
         return _flatten_scene(loaded, src)
     if not isinstance(loaded, trimesh.Trimesh):
         raise MeshError(
             f"{src}: contains a {type(loaded).__name__}, not a triangle mesh; "
             "export the face as triangles"
         )
+    vertices = np.asarray(loaded.vertices, dtype=np.float64)
+    if suffix == ".obj":
+        _say_dropped_vertices(src, declared_vertices(p), len(vertices))
     return Mesh(
-        vertices=np.asarray(loaded.vertices, dtype=np.float64),
+        vertices=vertices,
         faces=np.asarray(loaded.faces, dtype=np.int64).reshape(-1, 3),
         uvs=_uvs_of(loaded),
         submeshes={},
         source=src,
     )
+
+
+def _say_dropped_vertices(src: str, declared: int | None, loaded: int) -> None:
+    """trimesh drops an OBJ's trailing vertices that no face uses when the file has ``vt``
+    lines; no kept vertex moves, so FDP indices stay right, but the file's count changes."""
+    if declared is not None and loaded < declared:
+        log.warning(
+            "%s: %d of its %d vertices come after the last one a face uses and were dropped "
+            "(no other vertex moved, so feature-point indices are unchanged)",
+            src,
+            declared - loaded,
+            declared,
+        )
 
 
 def _uvs_of(geom: Any) -> NDArray[np.float32] | None:

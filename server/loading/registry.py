@@ -38,7 +38,6 @@ from server.errors import ServerError
 
 log = logging.getLogger(__name__)
 
-MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".stl", ".off")
 FDP_SUFFIXES = (".json", ".fdp", ".txt", ".xml")
 GEOMETRY_FORMAT = "facecast-geometry/1"
 _ID_CHARS = re.compile(r"[^A-Za-z0-9_.-]+")

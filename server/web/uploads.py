@@ -16,10 +16,10 @@ from fastapi.responses import JSONResponse
 from starlette.datastructures import UploadFile
 
 from server.config import SESSION_NAME
+from server.core.mesh import MESH_SUFFIXES
 from server.loading.face_jobs import FaceJob, load_face
 from server.loading.registry import (
     FDP_SUFFIXES,
-    MESH_SUFFIXES,
     ServedFace,
     UploadError,
     safe_id,

@@ -242,7 +242,7 @@ def test_morph_refuses_an_output_format_it_cannot_write(
     out = tmp_path / name
     line = _fail(["morph", "demo", "--target", str(target), "--out", str(out)], capsys)
     assert line == (
-        f"facecast morph: error: --out {out}: {reason}; write .obj, .ply, .glb, .gltf or .stl"
+        f"facecast morph: error: --out {out}: {reason}; write .obj, .ply, .glb, .gltf, .stl or .off"
     )
     assert not out.exists()
 
