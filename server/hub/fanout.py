@@ -167,8 +167,8 @@ class Fanout:
         self.hub = hub
         self._renderers: dict[str, Renderer] = {}
         self._offloaded: dict[str, OffloadedFace] = {}
-        self._latest: dict[OutputKey, tuple[int, bytes]] = {}
-        """The newest output per viewer kind, with its sequence number (for joiners)."""
+        self._latest: dict[OutputKey, Packet] = {}
+        """The newest output per viewer kind (for joiners: they share its framed bytes)."""
         self._failed: set[str] = set()
         self._fanned_seq = -1
 
@@ -226,17 +226,13 @@ class Fanout:
         if latest is None:
             return
         kept = self._latest.get(viewer.key)
-        if kept is not None and kept[0] == latest.seq:
+        if kept is not None and kept.seq == latest.seq:
             viewer.last_seq = latest.seq
-            viewer.mailbox.put_frame(self._packet(kept[1], latest))
+            viewer.mailbox.put_frame(kept)
             return
         self._build(latest, [viewer.key])
 
     # -- delivering -------------------------------------------------------------------------
-    def _packet(self, data: bytes, item: Accepted) -> Packet:
-        prepare = self.hub.prepare_frame
-        return Packet(data, item.seq, item.arrival, prepare(data) if prepare is not None else None)
-
     def deliver(self, item: Accepted, outputs: dict[OutputKey, bytes]) -> None:
         """Fan ``outputs`` of ``item`` out to the viewers that have not had ``item`` yet.
 
@@ -250,31 +246,36 @@ class Fanout:
         drops = written = direct = 0
         reached = False
         for key, data in outputs.items():
+            # Framed once per output: every viewer gets the same transport bytes, and so does
+            # a viewer joining later (the kept packet): viewers stuck on one frame share it.
+            framed = prepare(data) if prepare is not None else None
+            packet = Packet(data, seq, item.arrival, framed)
             kept = self._latest.get(key)
-            if kept is None or kept[0] <= seq:
-                self._latest[key] = (seq, data)
+            if kept is None or kept.seq <= seq:
+                self._latest[key] = packet
             group = session.groups.get(key)
             if not group:
                 continue
-            packet: Packet | None = None  # only a busy viewer's mailbox needs one
-            # Framed once per output: every viewer gets the same transport bytes.
-            framed = prepare(data) if prepare is not None else None
             for viewer in group.values():
                 if viewer.last_seq >= seq:
                     continue
                 viewer.last_seq = seq
                 reached = True
                 box = viewer.mailbox
-                if framed is not None and box.write_framed(framed):
-                    viewer.sent += 1
-                    direct += 1
+                if framed is not None and box.direct is not None:
+                    # Pre-framed, shared bytes only: a transport that cannot take them now gets
+                    # them from the mailbox once it drains, still shared (an ASGI send would
+                    # frame a copy for this viewer alone: 12 slow viewers of a 3.6 MB frame
+                    # held 48 MB that way).
+                    if box.write_framed(framed):
+                        viewer.sent += 1
+                        direct += 1
+                        continue
                 elif box.write_now(data):
                     viewer.sent += 1
                     written += 1
-                else:
-                    if packet is None:
-                        packet = Packet(data, seq, item.arrival, framed)
-                    drops += box.put_frame(packet)
+                    continue
+                drops += box.put_frame(packet)
         session.count_fan_out(seq, reached, written, direct, drops, item.arrival)
 
     # -- failures and life ------------------------------------------------------------------
