@@ -133,6 +133,14 @@ class ServerConfig:
     """This node's name among the nodes sharing a Redis (default: host name and pid)."""
     redis_heartbeat: float = 1.0
     """Seconds between registry/claim refreshes; a dead node's claims lapse after ~3 of them."""
+    allowed_hosts: str | None = None
+    """Comma-separated names the ``Host`` header may carry (default: the bound address, plus
+    ``localhost`` names on loopback; any when bound to all addresses). Others get 421: a DNS
+    rebinding page reaches the server under its own name."""
+    allowed_origins: str | None = None
+    """Comma-separated origins (``https://app.example``) whose pages may open WebSockets and
+    send state-changing requests, beside the server's own origin (and, in dev mode, pages
+    served from localhost). ``*`` allows any."""
 
     def __post_init__(self) -> None:
         _check(self)

@@ -16,6 +16,7 @@ from server.config import ServerConfig
 from server.loading.registry import ServedFace
 from server.web.auth import Authenticator
 from server.web.lifecycle import FaceFactory, build_state, load_startup_faces, stop_state
+from server.web.origins import OriginGuard, OriginPolicy
 from server.web.routes import api_routes
 from server.web.state import AppState, app_state
 from server.web.static import default_web_dir, mount_static
@@ -67,4 +68,6 @@ def create_app(
         await Endpoints(app_state(websocket)).viewer(websocket)
 
     mount_static(app, config.web_dir or default_web_dir())
+    dev_mode = config.loopback and not config.any_token
+    app.add_middleware(OriginGuard, policy=OriginPolicy(config, dev_mode))
     return app

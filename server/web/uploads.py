@@ -14,6 +14,7 @@ from pathlib import Path
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
 from starlette.datastructures import UploadFile
+from starlette.types import Message, Receive
 
 from server.config import SESSION_NAME
 from server.core.mesh import MESH_SUFFIXES
@@ -42,7 +43,9 @@ def upload_routes(app: FastAPI) -> None:
 
 
 async def _upload(st: AppState, request: Request) -> JSONResponse:
-    _check_length(request, st.config.max_upload_bytes)
+    limit = st.config.max_upload_bytes
+    _check_length(request, limit)
+    request = Request(request.scope, _counted(request.receive, limit))
     async with request.form(max_files=2, max_fields=4, max_part_size=1024) as form:
         mesh, fdp = form.get("mesh"), form.get("fdp")
         if not isinstance(mesh, UploadFile) or not isinstance(fdp, UploadFile):
@@ -78,11 +81,34 @@ async def _upload(st: AppState, request: Request) -> JSONResponse:
 
 
 def _check_length(request: Request, limit: int) -> None:
+    if "transfer-encoding" in request.headers and "content-length" in request.headers:
+        # RFC 9112 §6.3: the two disagree on where the body ends; a proxy and this server may
+        # read different bodies (request smuggling), and the length alone was what was checked.
+        raise UploadError(
+            "a request with both Content-Length and Transfer-Encoding is ambiguous; send one", 400
+        )
     length = request.headers.get("content-length")
     if length is None:
         raise UploadError("uploads need a Content-Length header", 411)
     if not length.isdigit() or int(length) > limit:
         raise UploadError(f"upload larger than the limit of {limit} bytes", 413)
+
+
+def _counted(receive: Receive, limit: int) -> Receive:
+    """``receive`` that counts the body bytes actually received and stops past ``limit``:
+    a declared length is only a claim."""
+    received = 0
+
+    async def counted() -> Message:
+        nonlocal received
+        message = await receive()
+        if message["type"] == "http.request":
+            received += len(message.get("body", b""))
+            if received > limit:
+                raise UploadError(f"upload larger than the limit of {limit} bytes", 413)
+        return message
+
+    return counted
 
 
 def _face_id(given: str | None, mesh_filename: str) -> str:

@@ -397,3 +397,26 @@ def test_oversized_uploads_are_refused_before_the_body_is_read(
     assert alive(server)
     with httpx.Client(base_url=server.base, trust_env=False) as client:
         assert client.get("/healthz").status_code == 200
+
+
+@pytest.mark.timeout(60)
+def test_an_upload_with_both_length_headers_is_refused(
+    secure: tuple[ServerProcess, Path],
+) -> None:
+    # Content-Length: 1000 passed the size check while the chunked body went on: 81 MB were
+    # stored past a 64 MiB limit. Both headers at once is refused (RFC 9112 6.3), unread.
+    server, uploads = secure
+    headers = [
+        f"Authorization: Bearer {ADMIN}",
+        "Content-Type: multipart/form-data; boundary=xx",
+        "Content-Length: 1000",
+        "Transfer-Encoding: chunked",
+    ]
+    chunk = b"v 0 0 0\n" * 8192
+    body = b"".join(b"%x\r\n%s\r\n" % (len(chunk), chunk) for _ in range(LIMIT // len(chunk) + 4))
+    status = _raw_post(server.port, headers, body + b"0\r\n\r\n")
+    assert status.startswith("HTTP/1.1 400"), status[:60]
+    assert "Content-Length and Transfer-Encoding" in status
+    stored = sum(p.stat().st_size for p in uploads.rglob("*") if p.is_file())
+    assert stored < LIMIT
+    assert alive(server)
