@@ -16,6 +16,7 @@ from server.config import ServerConfig
 from server.loading.registry import ServedFace
 from server.web.auth import Authenticator
 from server.web.lifecycle import FaceFactory, build_state, load_startup_faces, stop_state
+from server.web.log_redaction import install_secret_filter
 from server.web.origins import OriginGuard, OriginPolicy
 from server.web.routes import api_routes
 from server.web.state import AppState, app_state
@@ -32,6 +33,7 @@ def create_app(
 ) -> FastAPI:
     """The facecast app. ``faces`` (already built) skip ``face_factory`` (tests, embedding)."""
     Authenticator.check_startup(config)
+    install_secret_filter()  # before any connection: debug logs print frames
 
     async def start_state() -> AppState:
         return await build_state(config, face_factory, faces)
