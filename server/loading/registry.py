@@ -17,6 +17,7 @@ import contextlib
 import hashlib
 import inspect
 import logging
+import os
 import re
 import threading
 import time
@@ -122,8 +123,16 @@ class FaceEntry:
     error: str | None = None
     face: ServedFace | None = None
     hide: str | None = None
-    """A path prefix cut from error messages (an upload's folder: the API is readable by
-    every viewer, and this machine's paths are not theirs to see)."""
+    """A folder whose path is cut from error messages (an upload's folder: the API is
+    readable by every viewer, and this machine's paths are not theirs to see)."""
+
+    def shown(self, message: str) -> str:
+        """``message`` without :attr:`hide`: files in it by their own names, the folder itself
+        (say, in a glTF resolver's "escapes resolver root ...") as ``<upload folder>``."""
+        if not self.hide:
+            return message
+        folder = self.hide.rstrip("/\\")
+        return message.replace(folder + os.sep, "").replace(folder, "<upload folder>")
     started: float = field(default_factory=time.time)
     finished: float | None = None
     _cache: dict[str, tuple[bytes, str]] = field(default_factory=dict)
@@ -301,8 +310,7 @@ class FaceRegistry:
         entry = self._entries.get(face_id)
         if entry is None or entry.state != "ready":
             return
-        if entry.hide:
-            error = error.replace(entry.hide, "")
+        error = entry.shown(error)
         entry.state, entry.error = "failed", f"failed while serving: {error}"[:500]
         log.error("face failed while serving id=%s error=%s", face_id, error)
 
@@ -334,8 +342,7 @@ class FaceRegistry:
             warm_up(face)  # it can fail too (memory, a compile): then the face failed
         except Exception as exc:
             message = str(exc) or type(exc).__name__
-            if entry.hide:
-                message = message.replace(entry.hide, "")
+            message = entry.shown(message)
             entry.state, entry.error = "failed", message
             entry.finished = time.time()
             log.error("face failed id=%s error=%s", entry.id, exc)

@@ -7,6 +7,7 @@ import asyncio
 import contextlib
 import gc
 import logging
+import math
 import shutil
 import tempfile
 import time
@@ -40,18 +41,38 @@ LOOP_TICK = 0.1
 probe cost 0.009 of a core on an idle server (measured), a 100 ms one a tenth of that."""
 
 
+STALL_WARN_SECONDS = 0.1
+"""A loop lag past this is a stall every viewer sees (three frames at 30 fps): logged."""
+STALL_WARN_EVERY = 1.0
+"""Seconds between two stall warnings at most (a stalling server must not flood its log)."""
+
+
 async def watch_loop(st: AppState) -> None:
-    """Measure event-loop lag: how late a periodic timer fires (CPU work on the loop shows here)."""
+    """Measure event-loop lag: how late a periodic timer fires (CPU work on the loop shows here).
+
+    Every stall past :data:`STALL_WARN_SECONDS` is logged, at most one line a second with the
+    count since the last one (only a new maximum used to be, so repeated stalls went unseen).
+    """
     observe = st.metrics.loop_lag_seconds.observe
+    unreported = 0
+    last_warning = -math.inf
     while True:
         before = time.monotonic()
         await asyncio.sleep(LOOP_TICK)
-        lag = max(0.0, time.monotonic() - before - LOOP_TICK)
+        now = time.monotonic()
+        lag = max(0.0, now - before - LOOP_TICK)
         observe(lag)
-        if lag > st.loop_lag_max:
-            st.loop_lag_max = lag
-            if lag > 0.1:
-                log.warning("event loop stalled seconds=%.3f", lag)
+        st.loop_lag_max = max(st.loop_lag_max, lag)
+        if lag > STALL_WARN_SECONDS:
+            unreported += 1
+            if now - last_warning >= STALL_WARN_EVERY:
+                log.warning(
+                    "event loop stalled seconds=%.3f stalls=%d max=%.3f",
+                    lag,
+                    unreported,
+                    st.loop_lag_max,
+                )
+                unreported, last_warning = 0, now
 
 
 FaceFactory = Callable[[ServerConfig, FaceRegistry], None]

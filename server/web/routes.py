@@ -237,7 +237,14 @@ def _session_routes(app: FastAPI) -> None:
         st.auth.check_admin(bearer(request.headers.get("authorization")), client_host(request))
         if not SESSION_NAME.fullmatch(session_id):
             raise HTTPException(400, "session ids are 1..64 of [A-Za-z0-9_.-]")
-        return {"session": session_id, "token": st.auth.issue_source_token(session_id)}
+        token = st.auth.issue_source_token(session_id)
+        # A new token revokes the old one, and with it the source connected on it (a leaked
+        # token is why one re-issues).
+        session = st.hub.session(session_id, create=False)
+        lease = None if session is None else session.source
+        if lease is not None and not lease.preemptible:
+            lease.end(1008, "the session's source token was replaced; connect with the new one")
+        return {"session": session_id, "token": token}
 
 
 def _check_findings(face: ServedFace) -> list[dict[str, Any]]:

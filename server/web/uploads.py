@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import os
 import shutil
 from collections.abc import Callable
 from pathlib import Path
@@ -62,7 +61,7 @@ async def _upload(st: AppState, request: Request) -> JSONResponse:
         # Reserved before the first await, so two uploads of one id cannot share its folder.
         entry = st.faces.reserve(face_id, "upload")
         folder = st.upload_dir / face_id
-        entry.hide = f"{folder}{os.sep}"
+        entry.hide = str(folder)
         mesh_path = folder / f"mesh{mesh_suffix}"
         fdp_path = folder / f"fdp{fdp_suffix}"
         try:

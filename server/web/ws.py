@@ -316,6 +316,8 @@ class Endpoints:
                 reader.cancel()
                 if conn.is_open:
                     conn.send(Status(False, 0.0, message=lease.end_reason))
+                    if lease.end_code != CloseCode.NORMAL:  # PROTOCOL.md §5: error, then close
+                        conn.fail(lease.end_code, lease.end_reason)
                 await self._close(ws, conn, "source", lease.end_code, lease.end_reason)
             else:
                 ended.cancel()
@@ -596,6 +598,8 @@ class Endpoints:
                 reader.cancel()
         if sender.done() and not sender.cancelled() and sender.exception() is None:
             # The mailbox was closed (shutdown) and drained: close with its code.
+            if box.close_code != CloseCode.NORMAL:  # PROTOCOL.md §5: error, then close
+                conn.fail(box.close_code, box.close_reason)
             await self._close(ws, conn, "viewer", box.close_code, box.close_reason)
         elif reader.done() and not reader.cancelled() and reader.result():
             await self._close(ws, conn, "viewer")

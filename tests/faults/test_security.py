@@ -18,10 +18,10 @@ import msgpack
 import pytest
 from websockets.exceptions import ConnectionClosed
 
-from protocol.messages import Codec, MeshInfo, SourceHello, ViewerHello, Welcome
+from protocol.messages import Codec, ErrorMessage, MeshInfo, SourceHello, ViewerHello, Welcome
 from protocol.wire import encode
 from tests.support.faults import alive, http, start_server
-from tests.support.live_server import ServerProcess, ws_connect
+from tests.support.live_server import ServerProcess, recv_until, ws_connect
 
 FALLBACK = "fallback-src-Qw9x7Tz"
 ALPHA = "alpha-only-Lm3v8Rk"
@@ -197,6 +197,28 @@ async def test_an_issued_token_opens_its_session_until_it_is_replaced(
     assert await _source_outcome(server, "gamma", token) == 1008  # the old token is revoked
     assert await _source_outcome(server, "gamma", newer) == "welcome"
     _assert_no_secrets(server, [FALLBACK, ALPHA, VIEWER, ADMIN, WRONG, token, newer])
+
+
+@pytest.mark.timeout(60)
+async def test_a_replaced_token_disconnects_the_source_using_it(
+    secure: tuple[ServerProcess, Path],
+) -> None:
+    server, _ = secure
+    admin = {"Authorization": f"Bearer {ADMIN}"}
+    with http(server) as client:
+        token = client.post("/api/sessions/delta/token", headers=admin).json()["token"]
+    async with ws_connect(f"{server.ws}/ws/source") as ws:
+        await ws.send(encode(SourceHello("delta", 30.0, token)))
+        await recv_until(ws, Welcome)
+        with http(server) as client:
+            assert client.post("/api/sessions/delta/token", headers=admin).status_code == 200
+        error = await recv_until(ws, ErrorMessage)
+        assert error.code == 1008
+        assert "token was replaced" in error.message
+        with pytest.raises(ConnectionClosed) as closed:
+            await asyncio.wait_for(ws.recv(), 5)
+        assert closed.value.rcvd is not None
+        assert closed.value.rcvd.code == 1008
 
 
 def _assert_no_secrets(server: ServerProcess, secrets: list[str]) -> None:

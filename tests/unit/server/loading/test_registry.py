@@ -21,7 +21,7 @@ def test_a_face_whose_warm_up_fails_is_failed_not_loading_forever() -> None:
 
     registry = FaceRegistry()
     entry = registry.reserve("broken", "upload")
-    entry.hide = "/srv/facecast/uploads/broken/"
+    entry.hide = "/srv/facecast/uploads/broken"
     with pytest.raises(MemoryError):
         registry.load_now(entry, lambda progress: Broken())  # type: ignore[arg-type,return-value]
     assert entry.state == "failed"
@@ -37,7 +37,30 @@ def test_load_errors_hide_the_upload_folder() -> None:
 
     registry = FaceRegistry()
     entry = registry.reserve("scan", "upload")
-    entry.hide = "/srv/facecast/uploads/scan/"
+    entry.hide = "/srv/facecast/uploads/scan"
     with pytest.raises(MeshError):
         registry.load_now(entry, fails)  # type: ignore[arg-type]
     assert entry.error == "mesh.obj: no triangle geometry found"
+
+
+def test_load_errors_hide_the_upload_folder_even_without_a_file_name() -> None:
+    # A glTF buffer URI outside the folder: trimesh names the folder itself ("escapes
+    # resolver root /srv/.../scan"), which a prefix with a trailing separator missed.
+    from server.errors import MeshError
+    from server.loading.registry import FaceRegistry
+
+    def fails(progress: object) -> object:
+        raise MeshError(
+            "/srv/facecast/uploads/scan/mesh.gltf: not readable ('../x' escapes resolver root "
+            "'/srv/facecast/uploads/scan')"
+        )
+
+    registry = FaceRegistry()
+    entry = registry.reserve("scan", "upload")
+    entry.hide = "/srv/facecast/uploads/scan"
+    with pytest.raises(MeshError):
+        registry.load_now(entry, fails)  # type: ignore[arg-type]
+    assert entry.error is not None
+    assert "/srv" not in entry.error
+    assert entry.error.startswith("mesh.gltf: ")
+    assert "'<upload folder>'" in entry.error
