@@ -57,13 +57,21 @@ class SourceInfo:
     node: str
     fps: float
     peer: str = ""
+    claim: str = ""
+    """The claim this source holds the session by (a token per claim): frames carry it, and a
+    node takes frames only of the claim it knows, so after a split two sources never mix."""
 
     def to_dict(self) -> dict[str, Any]:
-        return {"node": self.node, "fps": self.fps, "peer": self.peer}
+        return {"node": self.node, "fps": self.fps, "peer": self.peer, "token": self.claim}
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> SourceInfo:
-        return cls(str(data["node"]), float(data["fps"]), str(data.get("peer", "")))
+        return cls(
+            str(data["node"]),
+            float(data["fps"]),
+            str(data.get("peer", "")),
+            str(data.get("token", "")),
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -85,6 +93,10 @@ class BackendListener(Protocol):
 
     def backend_changed(self, up: bool) -> None:
         """The shared backend became unreachable (False) or reachable again (True)."""
+
+    def source_lost(self, session: str) -> None:
+        """Another node holds the claim this node's live source of ``session`` had (after a
+        split, when the backend came back): that source must stop."""
 
     def node_summary(self) -> dict[str, SessionSummary]:
         """This node's sessions for the cluster registry (session id -> summary)."""

@@ -112,6 +112,13 @@ class ClusterLink:
                 s.broadcast_status("source gone")
             log.info("remote source gone session=%s node=%s", session, previous.node)
 
+    def source_lost(self, session: str) -> None:
+        s = self._hub.sessions.get(session)
+        lease = None if s is None else s.source
+        if lease is not None and not lease.preemptible:
+            log.warning("source lost its claim session=%s: another node holds it", session)
+            lease.end(1013, "another node holds this session's source now; try again later")
+
     def backend_changed(self, up: bool) -> None:
         """Nothing to undo: sessions keep their pose and local sources while Redis is away."""
 

@@ -29,6 +29,7 @@ import logging
 import time
 import uuid
 from collections import deque
+from dataclasses import replace
 from typing import Any
 from urllib.parse import parse_qsl, urlencode, urlsplit, urlunsplit
 
@@ -147,6 +148,8 @@ class RedisBackend(HubBackend):
         self._down_since: float | None = time.monotonic()
         self._watched: set[str] = set()
         self._held: dict[str, bytes] = {}
+        self._claims: dict[str, str] = {}
+        """Session -> the claim token of the live source this node holds it by."""
         self._remote: dict[str, SourceInfo | None] = {}
         self._outbox: deque[tuple[str, bytes, bytes]] = deque()
         self._wake = asyncio.Event()
@@ -155,6 +158,9 @@ class RedisBackend(HubBackend):
         self.published = 0
         self.received = 0
         self.dropped = 0
+        self.fenced = 0
+        """Frames from another node dropped: not of the claim this node knows holds their
+        session."""
         self.reconnects = 0
         self._set_gauge()
 
@@ -222,6 +228,7 @@ class RedisBackend(HubBackend):
             "frames_published": self.published,
             "frames_received": self.received,
             "frames_dropped": self.dropped,
+            "frames_fenced": self.fenced,
             "reconnects": self.reconnects,
         }
 
@@ -335,6 +342,13 @@ class RedisBackend(HubBackend):
         if node == self.node_id or session not in self._watched:
             return  # our own frames come back on channels we watch
         if kind == "f":
+            holder = self._remote.get(session)
+            if holder is None or envelope.get("c", "") != holder.claim:
+                # Not the claim this node knows holds the session: after a split, the other
+                # side's source until it hears it lost. Its frames must not mix with these.
+                self.fenced += 1
+                self._count("fenced")
+                return
             frame = decode_fap(envelope.get("d", b""))
             if frame is not None:
                 self.received += 1
@@ -354,7 +368,9 @@ class RedisBackend(HubBackend):
             self._outbox.popleft()
             self.dropped += 1
             self._count("dropped")
-        envelope = msgpack.packb({"k": "f", "n": self.node_id, "d": fap})
+        envelope = msgpack.packb(
+            {"k": "f", "n": self.node_id, "c": self._claims.get(session, ""), "d": fap}
+        )
         self._outbox.append((session, envelope, fap))
         self._wake.set()
 
@@ -393,7 +409,8 @@ class RedisBackend(HubBackend):
         pipe.publish(self.channel(session), envelope)
 
     async def claim_source(self, session: str, source: SourceInfo) -> SourceInfo | None:
-        value = msgpack.packb({**source.to_dict(), "token": uuid.uuid4().hex})
+        source = replace(source, claim=uuid.uuid4().hex)
+        value = msgpack.packb(source.to_dict())
         key = self._source_key(session)
         if self._up:
             try:
@@ -410,11 +427,14 @@ class RedisBackend(HubBackend):
                 await pipe.execute()
             except _FAILURES as exc:
                 self._set_up(False, exc)
-        # Unreachable: granted, so this node keeps serving; the heartbeat registers it later.
+        # Unreachable: granted, so this node keeps serving; the heartbeat registers it later
+        # (or, if another node claimed the session meanwhile, finds it lost: source_lost).
         self._held[session] = value
+        self._claims[session] = source.claim
         return None
 
     def release_source(self, session: str) -> None:
+        self._claims.pop(session, None)
         value = self._held.pop(session, None)
         if value is not None:
             self._spawn(self._release(session, value))
@@ -509,11 +529,18 @@ class RedisBackend(HubBackend):
             ok = await self._refresh_script(
                 keys=[self._source_key(session)], args=[value, self.ttl]
             )
-            if not ok and session in self._held:
+            if not ok and self._held.get(session) == value:
+                # Another node claimed the session while Redis was away from one of us: one
+                # claim stands in Redis, and it is not ours. Our source stops (1013).
                 log.warning(
-                    "redis: another node claimed session=%s while this one held its source",
+                    "redis: another node claimed session=%s while this one held its source; "
+                    "closing this node's source",
                     session,
                 )
+                self._held.pop(session, None)
+                self._claims.pop(session, None)
+                if self.listener is not None:
+                    self.listener.source_lost(session)
         watched = sorted(self._watched)
         if not watched:
             return

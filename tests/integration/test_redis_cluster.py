@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import itertools
 import shutil
 import socket
 import subprocess
@@ -22,6 +23,8 @@ from pathlib import Path
 
 import httpx
 import pytest
+from websockets.asyncio.client import ClientConnection
+from websockets.exceptions import ConnectionClosed
 
 from protocol.messages import Codec, DeltaFrame, FapMessage, SourceHello, Status, Welcome
 from protocol.wire import encode
@@ -404,3 +407,62 @@ async def test_node_starts_and_serves_alone_when_redis_is_unreachable(
         assert "facecast_redis_up 0.0" in metrics
     finally:
         lone.stop()
+
+
+async def _stream(ws: ClientConnection, first: int, stop: asyncio.Event) -> int | None:
+    """Send frames numbered from ``first`` at 30 fps until ``stop`` or the server closes the
+    connection; the close code then (None while still open)."""
+    n = first
+    try:
+        while not stop.is_set():
+            await ws.send(encode(FapMessage(frame(n))))
+            n += 1
+            await asyncio.sleep(1 / 30)
+    except ConnectionClosed as exc:
+        return exc.rcvd.code if exc.rcvd is not None else None
+    return None
+
+
+@pytest.mark.timeout(120)
+async def test_after_a_split_exactly_one_source_wins_and_viewers_never_mix_streams(
+    cluster: tuple[ServerProcess, ...], redis: RedisProcess, weights_cache: Path
+) -> None:
+    # Redis dies; a second source connects to the same session on another node (granted
+    # locally: it cannot know); Redis comes back. One claim stands, the other source is closed
+    # with 1013, and a compact viewer on a third node sees one stream, then maybe the other:
+    # never the two interleaved (it used to get both at 60 fps for 24 s).
+    a, b = cluster
+    c = node(weights_cache, redis, "node-c")
+    session = "split-brain"
+    stop = asyncio.Event()
+    numbers: list[int] = []
+    try:
+        async with viewer(c, session, Codec.F32, compact=True) as (v, _), source(a, session) as sa:
+            first = asyncio.create_task(_stream(sa, 1_000, stop))
+            await asyncio.sleep(1.0)
+            redis.kill()
+            await wait_for(lambda: _redis_down(b), 5.0)
+            async with source(b, session) as sb:
+                second = asyncio.create_task(_stream(sb, 500_000, stop))
+                await asyncio.sleep(1.0)
+                redis.start()
+                deadline = time.monotonic() + 6.0
+                while time.monotonic() < deadline:
+                    with contextlib.suppress(TimeoutError):
+                        msg = await recv_message(v, 0.2)
+                        if isinstance(msg, FapMessage) and msg.frame.number is not None:
+                            numbers.append(msg.frame.number)
+                stop.set()
+                codes = await asyncio.gather(first, second)
+    finally:
+        c.stop()
+    print(f"\nsplit: source codes {codes}; viewer got {len(numbers)} frames")
+    assert sorted(code for code in codes if code is not None) == [1013], codes
+    streams = [n >= 500_000 for n in numbers]
+    switches = sum(1 for x, y in itertools.pairwise(streams) if x != y)
+    assert numbers, "the viewer on node c got no frame after Redis came back"
+    assert switches <= 1, f"the viewer saw the two streams interleaved ({switches} switches)"
+
+
+async def _redis_down(server: ServerProcess) -> bool:
+    return (await health(server)).get("redis") == "down"
