@@ -73,6 +73,8 @@ class SourceLease:
     """How the connection reads frames: "direct" (below ASGI) or "asgi"."""
     id: int = field(default_factory=lambda: next(_ids))
     ended: asyncio.Event = field(default_factory=asyncio.Event)
+    status_changed: asyncio.Event = field(default_factory=asyncio.Event)
+    """Set when the session's viewers change: the source is sent a ``status`` (coalesced)."""
     end_code: int = 1000
     end_reason: str = ""
 
@@ -214,19 +216,21 @@ class Session:
         self.skipped += 1
         self._m_skipped.inc()
 
-    def status_bytes(self, message: str | None = None) -> bytes:
-        """The ``status`` message, encoded once for every viewer: so its ``fps_out`` is the
-        rate of frames fanned out to each viewer (PROTOCOL.md §3.7), not one viewer's own."""
+    def status(self, message: str | None = None) -> Status:
+        """The session's ``status``: its ``fps_out`` is the rate of frames fanned out to each
+        viewer (PROTOCOL.md §3.7), not one viewer's own."""
         now = time.monotonic()
-        return encode(
-            Status(
-                source_present=self.source_present,
-                fps=self.fps_in.rate(now),
-                fps_out=self.fps_per_viewer.rate(now),
-                viewers=len(self.viewers),
-                message=message,
-            )
+        return Status(
+            source_present=self.source_present,
+            fps=self.fps_in.rate(now),
+            fps_out=self.fps_per_viewer.rate(now),
+            viewers=len(self.viewers),
+            message=message,
         )
+
+    def status_bytes(self, message: str | None = None) -> bytes:
+        """:meth:`status`, encoded once for every viewer."""
+        return encode(self.status(message))
 
     @property
     def source_present(self) -> bool:
@@ -246,6 +250,8 @@ class Session:
         self._m_viewers.set(len(self.viewers))
         viewer.mailbox.put_control(self.status_bytes())
         self.fanout.joined(viewer)
+        if self.source is not None:
+            self.source.status_changed.set()
 
     def remove_viewer(self, viewer: Viewer) -> None:
         if self.viewers.pop(viewer.id, None) is None:
@@ -258,6 +264,8 @@ class Session:
         self._m_viewers.set(len(self.viewers))
         self.drops += viewer.mailbox.drops
         self.last_activity = time.monotonic()
+        if self.source is not None:
+            self.source.status_changed.set()
 
     def viewer_drops(self) -> int:
         return self.drops + sum(v.mailbox.drops for v in self.viewers.values())

@@ -133,6 +133,7 @@ class FaceEntry:
             return message
         folder = self.hide.rstrip("/\\")
         return message.replace(folder + os.sep, "").replace(folder, "<upload folder>")
+
     started: float = field(default_factory=time.time)
     finished: float | None = None
     _cache: dict[str, tuple[bytes, str]] = field(default_factory=dict)

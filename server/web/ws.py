@@ -68,6 +68,9 @@ TRANSPORT_FAULTS = frozenset({1002, 1007, 1009})
 DENIAL_EXTENSION = "websocket.http.response"
 """The ASGI extension that lets an app answer an upgrade with a plain HTTP response."""
 
+SOURCE_STATUS_EVERY = 1.0
+"""Seconds between two ``status`` messages to a source at most (viewers come in bursts)."""
+
 DRAIN_RETRY_AFTER = 1
 """Seconds a refused upgrade is told to wait (``Retry-After``) while the server drains."""
 
@@ -303,6 +306,7 @@ class Endpoints:
         joining.done()  # the session counts it now
         if st.hub.closing:  # the shutdown began during the claim: it missed this lease
             lease.end(CloseCode.GOING_AWAY, "server shutting down")
+        status: asyncio.Task[None] | None = None
         try:
             conn.send(Welcome(hello.session, budget))
             # If the source left right after its hello, what it sent before leaving is queued
@@ -310,6 +314,7 @@ class Endpoints:
             with contextlib.suppress(*_GONE):
                 await self._flush(ws, conn)
             reader = asyncio.create_task(self._source_reader(ws, conn, lease, budget))
+            status = asyncio.create_task(self._source_status(ws, conn, lease))
             ended = asyncio.create_task(lease.ended.wait())
             await asyncio.wait({reader, ended}, return_when=asyncio.FIRST_COMPLETED)
             if not reader.done():  # shutdown or preemption
@@ -327,9 +332,24 @@ class Endpoints:
         except _GONE:
             pass
         finally:
+            if status is not None:
+                status.cancel()
             st.hub.detach_source(lease)
             if st.recorder is not None:
                 st.recorder.finish(lease.id)
+
+    async def _source_status(
+        self, ws: WebSocket, conn: ServerConnection, lease: SourceLease
+    ) -> None:
+        """The session's ``status`` to its source: at once, then whenever its viewers change,
+        at most one every :data:`SOURCE_STATUS_EVERY` seconds (PROTOCOL.md §3.7)."""
+        with contextlib.suppress(*_GONE):
+            while conn.is_open and lease.active:
+                lease.status_changed.clear()
+                conn.send(lease.session.status())
+                await self._flush(ws, conn)
+                await asyncio.sleep(SOURCE_STATUS_EVERY)
+                await lease.status_changed.wait()
 
     async def _source_reader(
         self, ws: WebSocket, conn: ServerConnection, lease: SourceLease, budget: float

@@ -16,6 +16,7 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 from protocol.frame import FapFrame
 from protocol.messages import Codec, FapMessage, MeshInfo, SourceHello, ViewerHello, Welcome
 from protocol.wire import encode
+from server.hub.hub import VIEWER_SESSIONS_PER_SESSION
 from tests.support.faults import (
     Probe,
     Spawn,
@@ -28,6 +29,8 @@ from tests.support.faults import (
 )
 from tests.support.live_server import ServerProcess, recv_until, ws_connect
 
+VIEWER_ONLY = VIEWER_SESSIONS_PER_SESSION * 256
+"""Sessions with only viewers a default server keeps (server/hub/hub.py)."""
 DECLARED = 30.0
 RATE_SLACK = 1.5  # server default: a source may exceed its declared fps by this factor
 BUDGET = DECLARED * RATE_SLACK
@@ -208,9 +211,9 @@ async def test_thousands_of_session_names_do_not_grow_memory(spawn: Spawn) -> No
             await ws.send(encode(ViewerHello(name, None, Codec.Q16Z)))
             await recv_until(ws, MeshInfo)
 
-    # Fill the 256-session table and the allocator's high-water mark first: later names evict
-    # older sessions, so from here on memory must stay flat.
-    for start in range(0, 1000, 10):
+    # Fill the table of viewer-only sessions (4 x max_sessions) and the allocator's high-water
+    # mark first: later names evict older sessions, so from here on memory must stay flat.
+    for start in range(0, VIEWER_ONLY + 100, 10):
         await asyncio.gather(*(one(f"warm{i}") for i in range(start, start + 10)))
     before = rss_mb(server)
     for start in range(0, 1500, 10):
@@ -224,7 +227,7 @@ async def test_thousands_of_session_names_do_not_grow_memory(spawn: Spawn) -> No
         if 'session="' in line
     }
     print(f"\nsession names: RSS {before:.1f} -> {after:.1f} MB, {len(labelled)} label values")
-    assert len(labelled) <= 256 + 8, f"{len(labelled)} session label values in /metrics"
+    assert len(labelled) <= VIEWER_ONLY + 8, f"{len(labelled)} session label values in /metrics"
     assert after - before <= 4.0, f"RSS grew {after - before:.1f} MB for 1,500 session names"
 
 

@@ -9,7 +9,7 @@ import msgpack
 import pytest
 from websockets.exceptions import InvalidStatus
 
-from protocol.messages import Codec, DeltaFrame, FapMessage, SourceHello
+from protocol.messages import Codec, DeltaFrame, FapMessage, SourceHello, Status
 from protocol.wire import encode
 from tests.support.live_server import (
     ServerProcess,
@@ -167,3 +167,16 @@ async def test_oversized_messages_are_counted_and_logged(dev_server: ServerProce
         await asyncio.sleep(0.2)
         assert await closed_1009() == before + 1
     assert dev_server.logged("protocol fault role=viewer")
+
+
+async def test_a_source_gets_status_when_its_viewers_change(dev_server: ServerProcess) -> None:
+    # PROTOCOL.md §3.7 promised it; sources never got one (only viewers did).
+    async with source(dev_server, "status-to-source") as src:
+        first = await recv_until(src, Status, seconds=3.0)
+        assert first.source_present
+        assert first.viewers == 0
+        async with viewer(dev_server, "status-to-source", Codec.Q16Z):
+            joined = await recv_until(src, Status, seconds=3.0)
+            assert joined.viewers == 1
+        left = await recv_until(src, Status, seconds=3.0)
+        assert left.viewers == 0
