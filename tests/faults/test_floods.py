@@ -178,7 +178,14 @@ async def _hold(server: ServerProcess, session: str, count: int, hold: float) ->
         except InvalidStatus:
             outcome["refused"] += 1
 
-    await asyncio.gather(*(one() for _ in range(count)))
+    # In waves of 100: an address may also have at most max_connections_per_host connections
+    # in their handshake at once (server/web/http_guards.py), and this counts the limit on open
+    # WebSockets, which refuses with 1013.
+    tasks = []
+    for wave in range(0, count, 100):
+        tasks += [asyncio.create_task(one()) for _ in range(min(100, count - wave))]
+        await asyncio.sleep(0.5)
+    await asyncio.gather(*tasks)
     assert set(codes) <= {1013}, codes
     return outcome
 

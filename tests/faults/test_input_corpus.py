@@ -421,7 +421,7 @@ MESH_CASES: dict[str, tuple[str, MeshMaker, str]] = {
     "ply declares 10^12 vertices": (
         "a.ply",
         lambda: _export("ply").replace(b"element vertex 4", b"element vertex 1000000000000"),
-        "PLY",
+        "1,000,000,000,000 vertices is more than a face may have",
     ),
     "ply declares 10^12 faces": (
         "a.ply",
@@ -433,7 +433,7 @@ MESH_CASES: dict[str, tuple[str, MeshMaker, str]] = {
         lambda: _export("ply", encoding="ascii").replace(
             b"element vertex 4", b"element vertex 1000000000000"
         ),
-        "a.ply",
+        "1,000,000,000,000 vertices is more than a face may have",
     ),
     "ascii ply face out of range": (
         "a.ply",
