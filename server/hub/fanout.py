@@ -28,6 +28,7 @@ from collections.abc import Iterable, Mapping
 from typing import Protocol
 
 from protocol.errors import CloseCode
+from server.errors import ServerError
 from server.hub.mailbox import Mailbox, Packet
 from server.hub.render import (
     FAP_KEY,
@@ -193,6 +194,9 @@ class Fanout:
         for face_id, codecs in wanted.items():
             face = hub.faces.ready_face(face_id)
             if face is None:
+                failure = hub.faces.failure(face_id)
+                if failure is not None:  # it failed in another session: its viewers here too
+                    self.fail_face(face_id, ServerError(failure))
                 continue
             if face.vertex_count > hub.offload_vertices:
                 self._offloaded_face(face_id, face).request(item, codecs)
@@ -277,6 +281,21 @@ class Fanout:
                     continue
                 drops += box.put_frame(packet)
         session.count_fan_out(seq, reached, written, direct, drops, item.arrival)
+
+    def unwatched(self, key: OutputKey) -> None:
+        """No viewer wants ``key`` any more: drop its kept output, and the face's render state
+        (buffer, encoders, worker) once no viewer of the session watches that face."""
+        self._latest.pop(key, None)
+        face_id = key[0]
+        if any(k[0] == face_id for k in self.session.groups):
+            renderer = self._renderers.get(face_id)
+            if renderer is not None:
+                renderer.encoders.pop(key[1], None)
+            return
+        self._renderers.pop(face_id, None)
+        worker = self._offloaded.pop(face_id, None)
+        if worker is not None:
+            worker.cancel()
 
     # -- failures and life ------------------------------------------------------------------
     def fail_face(self, face_id: str, exc: BaseException) -> None:

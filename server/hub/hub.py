@@ -130,10 +130,15 @@ class Hub:
                 what = f"{len(self.sessions) - sourced} sessions that only have viewers"
             if not full:
                 return
+            # Room for one kind is made from idle sessions of that kind: a viewers-only
+            # session never costs an idle session its held pose, and vice versa.
             idle = [
                 s
                 for s in self.sessions.values()
-                if s.source is None and not s.viewers and s.name not in self.pinned
+                if s.source is None
+                and not s.viewers
+                and s.name not in self.pinned
+                and self._with_source(s) == for_source
             ]
             if not idle:
                 raise HubFullError(f"the server already runs {what}; try again later")

@@ -40,7 +40,7 @@ class RateLimiter:
 
     Frames over the budget are dropped. ``abusive`` turns True when drops persist: each drop
     adds one to a score that drains at ``rate`` per second, and the source is closed once the
-    score passes ``2 × rate`` (a short burst over budget is only trimmed, a sustained flood
+    score passes ``2 × rate + 10`` (a short burst over budget is only trimmed, a sustained flood
     well above the declared rate is cut off within a fraction of a second).
     """
 

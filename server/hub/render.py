@@ -50,6 +50,9 @@ class FaceLookup(Protocol):
     def face_failed(self, face_id: str, error: str) -> None:
         """``face_id`` failed while serving (its deformation raised): take it out of service."""
 
+    def failure(self, face_id: str) -> str | None:
+        """Why ``face_id`` failed, or None (ready, loading, or unknown)."""
+
 
 class SessionHost(Protocol):
     """What a session needs of the hub that owns it (:class:`server.hub.hub.Hub`)."""

@@ -261,6 +261,7 @@ class Session:
             group.pop(viewer.id, None)
             if not group:
                 del self.groups[viewer.key]
+                self.fanout.unwatched(viewer.key)
         self._m_viewers.set(len(self.viewers))
         self.drops += viewer.mailbox.drops
         self.last_activity = time.monotonic()

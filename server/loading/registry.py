@@ -315,6 +315,10 @@ class FaceRegistry:
         entry.state, entry.error = "failed", f"failed while serving: {error}"[:500]
         log.error("face failed while serving id=%s error=%s", face_id, error)
 
+    def failure(self, face_id: str) -> str | None:
+        entry = self._entries.get(face_id)
+        return entry.error if entry is not None and entry.state == "failed" else None
+
     def ready_ids(self) -> list[str]:
         return [i for i in self._order if self._entries[i].state == "ready"]
 

@@ -89,6 +89,8 @@ class GuardedH11Protocol(H11Protocol):
 
     _pending_host: str | None = None
     _handshake_timer: asyncio.TimerHandle | None = None
+    _started_cycle: Any = None
+    """The request cycle in place when the current handshake timer was armed."""
 
     def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
         super().connection_made(transport)
@@ -120,15 +122,24 @@ class GuardedH11Protocol(H11Protocol):
 
     def _handshake_expired(self) -> None:
         self._handshake_timer = None
-        if self._pending_host is not None and not self.transport.is_closing():
-            log.info(
-                "closed peer=%s reason=no-request-within-handshake-timeout", self._pending_host
-            )
+        if not self.transport.is_closing():
+            log.info("closed peer=%s reason=no-request-within-handshake-timeout", self.client)
             self.transport.close()
+
+    def data_received(self, data: bytes) -> None:
+        cycle = self.cycle
+        if self._handshake_timer is None and (cycle is None or cycle.response_complete):
+            # A keep-alive connection starting its next request: that head is due in time too.
+            self._started_cycle = cycle
+            self._handshake_timer = self.loop.call_later(
+                self.limits.handshake_timeout, self._handshake_expired
+            )
+        super().data_received(data)
 
     def handle_events(self) -> None:
         super().handle_events()
-        if self.cycle is not None or self.transport.is_closing():
+        started = self.cycle is not None and self.cycle is not self._started_cycle
+        if started or self.transport.is_closing():
             self._request_started()
 
     def handle_websocket_upgrade(self, event: Any) -> None:

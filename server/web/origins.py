@@ -12,8 +12,10 @@ too) applies:
   when bound to all addresses, where the names are not known). Others: 421.
 * **Origin**, on WebSocket upgrades and on state-changing requests (POST, PUT, PATCH, DELETE):
   absent (not a browser), the request's own origin (``scheme://Host``), one of
-  ``allowed_origins``, or, in dev mode, a page served from a loopback host. Others: 403 (a
-  refused upgrade: HTTP 403 before the handshake completes).
+  ``allowed_origins``, or, in dev mode, a page served from a loopback host. Others: 403.
+
+A refused WebSocket upgrade gets the same HTTP status (421 or 403) and reason as a request,
+through the ASGI denial-response extension.
 """
 
 from __future__ import annotations
@@ -86,13 +88,13 @@ class OriginGuard:
         if kind not in ("http", "websocket"):
             await self.app(scope, receive, send)
             return
-        headers = {k.decode("latin-1").lower(): v.decode("latin-1") for k, v in scope["headers"]}
-        host = headers.get("host")
+        sent = {k.decode("latin-1").lower(): v.decode("latin-1") for k, v in scope["headers"]}
+        host = sent.get("host")
         problem = None
         if not self.policy.host_allowed(host):
             problem = (421, f"this server does not answer to the name {host!r}")
         else:
-            origin = headers.get("origin")
+            origin = sent.get("origin")
             checked = kind == "websocket" or scope.get("method") in UNSAFE_METHODS
             scheme = "http" if scope.get("scheme") in ("http", "ws") else "https"
             if checked and origin and not self.policy.origin_allowed(origin, scheme, host):
@@ -105,18 +107,17 @@ class OriginGuard:
         log.warning(
             "refused %s path=%s peer=%s: %s", kind, scope.get("path"), client and client[0], reason
         )
-        if kind == "websocket":
-            await send({"type": "websocket.close", "code": 1008, "reason": reason[:120]})
-            return
         body = reason.encode()
-        await send(
-            {
-                "type": "http.response.start",
-                "status": status,
-                "headers": [
-                    (b"content-type", b"text/plain; charset=utf-8"),
-                    (b"content-length", str(len(body)).encode()),
-                ],
-            }
-        )
-        await send({"type": "http.response.body", "body": body})
+        headers = [
+            (b"content-type", b"text/plain; charset=utf-8"),
+            (b"content-length", str(len(body)).encode()),
+        ]
+        if kind == "websocket":
+            if "websocket.http.response" not in scope.get("extensions", {}):
+                await send({"type": "websocket.close", "code": 1008, "reason": reason[:120]})
+                return  # refused before the handshake completes: HTTP 403
+            prefix = "websocket.http.response"
+        else:
+            prefix = "http.response"
+        await send({"type": f"{prefix}.start", "status": status, "headers": headers})
+        await send({"type": f"{prefix}.body", "body": body})

@@ -8,6 +8,8 @@ uploaded a face (202). Now ``Origin`` is checked on upgrades and state-changing 
 
 from __future__ import annotations
 
+import socket
+
 import httpx
 import pytest
 from websockets.exceptions import InvalidStatus
@@ -88,3 +90,15 @@ async def test_outside_dev_mode_localhost_pages_need_allowed_origins(spawn: Spaw
     ) as ws:
         await ws.send(encode(SourceHello("app", 30.0, "origin-token-123")))
         await recv_until(ws, Welcome)
+
+
+def test_a_rebound_host_name_cannot_open_a_websocket(hard_server: ServerProcess) -> None:
+    request = (
+        "GET /ws/source HTTP/1.1\r\nHost: attacker-rebind.example\r\nUpgrade: websocket\r\n"
+        "Connection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n"
+        "Sec-WebSocket-Version: 13\r\nSec-WebSocket-Protocol: facecast.v1\r\n\r\n"
+    )
+    with socket.create_connection(("127.0.0.1", hard_server.port), timeout=5) as sock:
+        sock.sendall(request.encode())
+        head = sock.recv(4096).decode("latin-1")
+    assert head.startswith("HTTP/1.1 421"), head[:80]

@@ -54,6 +54,9 @@ class Faces:
     def face_failed(self, face_id: str, error: str) -> None:
         raise AssertionError(f"face {face_id} failed: {error}")
 
+    def failure(self, face_id: str) -> str | None:
+        return None
+
 
 def fap(number: int) -> FapFrame:
     return FapFrame.from_mapping({3: float(number)}, number=number, timestamp=time.time())

@@ -27,6 +27,9 @@ class _NoFaces:
     def face_failed(self, face_id: str, error: str) -> None:
         raise AssertionError(f"face {face_id} failed: {error}")
 
+    def failure(self, face_id: str) -> str | None:
+        return None
+
 
 @pytest.fixture
 def no_cyclic_gc() -> Iterator[None]:
@@ -162,5 +165,18 @@ async def test_a_viewers_only_session_counts_once_a_source_joins_it() -> None:
         hub.add_viewer("watched", "demo", Codec.Q16Z, False)
         with pytest.raises(HubFullError, match="1 sessions with a source"):
             hub.attach_source("watched", 30.0)
+    finally:
+        await hub.close()
+
+
+async def test_viewers_only_sessions_never_evict_a_sessions_held_pose() -> None:
+    hub = Hub(_NoFaces(), Metrics(), max_sessions=1)
+    try:
+        lease = hub.attach_source("sourced", 30.0)
+        hub.detach_source(lease)  # idle now, its pose held for the next viewer
+        for i in range(12):  # 3 x the 4 viewer-only places: each wave evicts the idle ones
+            viewer = hub.add_viewer(f"made-up-{i}", "demo", Codec.Q16Z, False)
+            hub.remove_viewer(viewer)
+        assert "sourced" in hub.sessions
     finally:
         await hub.close()

@@ -68,6 +68,9 @@ class Faces:
     def face_failed(self, face_id: str, error: str) -> None:
         self.failed[face_id] = error
 
+    def failure(self, face_id: str) -> str | None:
+        return self.failed.get(face_id)
+
 
 def fap(number: int) -> FapFrame:
     return FapFrame.from_mapping({3: float(number)}, number=number, timestamp=time.time())
@@ -145,5 +148,39 @@ async def test_a_viewer_joining_a_large_face_gets_the_held_pose() -> None:
             if late.mailbox._frame is not None:
                 break
         assert received(late) == [7]
+    finally:
+        await hub.close()
+
+
+async def test_a_failed_face_closes_its_viewers_in_every_session() -> None:
+    faces = Faces(bad=BrokenFace())
+    hub = Hub(faces, Metrics(), offload_vertices=10)
+    try:
+        first = hub.attach_source("one", 30.0)
+        second = hub.attach_source("two", 30.0)
+        here = hub.add_viewer("one", "bad", Codec.Q16, False)
+        there = hub.add_viewer("two", "bad", Codec.Q16, False)
+        hub.publish(first, fap(1), time.monotonic())  # fails in session one
+        assert here.mailbox.closed
+        assert not there.mailbox.closed
+        hub.publish(second, fap(1), time.monotonic())  # session two learns it from the registry
+        assert there.mailbox.closed
+        assert there.mailbox.close_code == 1011
+    finally:
+        await hub.close()
+
+
+async def test_render_state_goes_with_the_last_viewer_of_a_face() -> None:
+    hub = Hub(Faces(small=SmallFace()), Metrics(), offload_vertices=10)
+    try:
+        lease = hub.attach_source("s", 30.0)
+        viewer = hub.add_viewer("s", "small", Codec.Q16, False)
+        hub.publish(lease, fap(1), time.monotonic())
+        fanout = lease.session.fanout
+        assert fanout._renderers
+        assert fanout._latest
+        hub.remove_viewer(viewer)
+        assert not fanout._renderers
+        assert not fanout._latest
     finally:
         await hub.close()
