@@ -6,10 +6,13 @@ back off instead of retrying at the initial delay)."""
 from __future__ import annotations
 
 from collections.abc import Callable
+from contextlib import ExitStack
 from typing import Any
 
 import pytest
 
+from protocol.messages import Codec, ViewerHello
+from protocol.wire import encode
 from tests.support.browser import (
     JAW,
     Browser,
@@ -20,6 +23,7 @@ from tests.support.browser import (
     stop_server,
     wait_positions,
 )
+from tests.support.faults import raw_ws, ws_frame
 
 pytestmark = pytest.mark.browser
 
@@ -43,11 +47,19 @@ def test_compact_page_with_a_stale_mesh_parameter_animates(
 def test_page_backs_off_from_a_full_server(
     pages: Browser, tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """max_sessions=1 and the demo session holds the slot: every hello for another session
-    gets mesh_info, then error 1013 and a close."""
+    """max_sessions=1: the demo holds the one place of a session with a source, and 4 viewers
+    hold the 4 places of sessions with only viewers: every hello for another session gets
+    mesh_info, then error 1013 and a close."""
     monkeypatch.setenv("FACECAST_MAX_SESSIONS", "1")
     srv = start_server(tmp_path_factory.mktemp("full-cache"))
+    squatters = ExitStack()
     try:
+        for n in range(4):
+            sock, head = squatters.enter_context(
+                raw_ws(int(srv.base.rsplit(":", 1)[1]), "/ws/viewer")
+            )
+            assert b" 101 " in head.split(b"\r\n", 1)[0], head[:80]
+            sock.sendall(ws_frame(encode(ViewerHello(f"full-{n}", None, Codec.Q16Z))))
         context = pages.browser.new_context()
         pages.contexts.append(context)
         raw = context.new_page()
@@ -71,4 +83,5 @@ def test_page_backs_off_from_a_full_server(
         assert state["connection"] in ("retrying", "connecting", "live"), state["connection"]
         assert all("1013" in e for e in state["errors"]), state["errors"]
     finally:
+        squatters.close()
         stop_server(srv)

@@ -159,7 +159,7 @@ class App {
         onDelta: (msg, bytes) => this.onDelta(msg, bytes),
         onFap: (msg, bytes) => this.onFap(msg, bytes),
         onStatus: (msg) => this.onStatus(msg),
-        onError: (msg) => this.reportError(`server: ${msg.message} (${msg.code})`),
+        onError: (msg) => this.onServerError(msg),
         onState: (state, detail) => this.onConnState(state, detail),
       },
     );
@@ -304,6 +304,20 @@ class App {
       this.banner(`viewer ${state}: ${detail}`);
     } else if (state === 'live') {
       this.banner(null);
+    }
+  }
+
+  /**
+   * The server's `error` before it closes. 1001 (the server going away: a restart, a drain) is
+   * a notice the reconnect answers (PROTOCOL.md §5), not a fault of this page or its user.
+   */
+  onServerError(msg) {
+    const text = `server: ${msg.message} (${msg.code})`;
+    if (msg.code === 1001) {
+      console.info(`facecast: ${text}`);
+      this.banner(text);
+    } else {
+      this.reportError(text);
     }
   }
 
