@@ -1,11 +1,17 @@
-"""``facecast track``: tracked points (C3D markers, MediaPipe, OpenFace) -> FAPs.
+"""``facecast track``: tracked points (C3D markers, MediaPipe, OpenFace) or video -> FAPs.
 
 Examples::
 
+    facecast track video take.mp4 --out take.fap --npz take.npz
+    facecast track video --camera 0 --url ws://127.0.0.1:8765 --session live
     facecast track mediapipe take.npz --out take.fap
     facecast track openface take.csv --method linear --neutral 12 --out take.fap
     facecast track c3d take.c3d --map face_markers.json --out take.fap
     facecast track mediapipe take.npz --url ws://127.0.0.1:8765 --session demo
+
+FAPs are chosen by the model fit under the server's semantics (``--semantics``, default the
+shipped calibrated one; docs/TRACKING.md §10); ``--fit direct --semantics standard`` reads each
+FAP off its own feature point as MPEG-4's one-axis semantics defines it (§5).
 
 ``--neutral N`` picks the neutral frame (0-based). Without it the frame with the most closed
 mouth and, among those, the most open eyes is used (see ``client.tracking.pipeline``); a
@@ -37,8 +43,39 @@ def register(subparsers: Any) -> None:
         "feature points' displacements from a neutral frame as MPEG-4 FAPs (plus head "
         "rotation FAPs 48-50).",
     )
-    parser.add_argument("kind", choices=("c3d", "mediapipe", "openface"), help="input format")
-    parser.add_argument("input", metavar="INPUT", help="the track file")
+    parser.add_argument(
+        "kind", choices=("c3d", "mediapipe", "openface", "video"), help="input format"
+    )
+    parser.add_argument(
+        "input", metavar="INPUT", nargs="?", help="the track or video file (not with --camera)"
+    )
+    parser.add_argument(
+        "--camera", type=int, metavar="N", help="video: track camera N live instead of a file"
+    )
+    parser.add_argument(
+        "--seconds", type=float, help="--camera: stop after this many seconds (default: Ctrl-C)"
+    )
+    parser.add_argument("--npz", metavar="OUT.npz", help="video: also keep the landmarks")
+    parser.add_argument(
+        "--semantics",
+        metavar="NAME|FILE",
+        help="the FAP semantics the FAPs are chosen under: calibrated (default, the server's "
+        "default), standard, or a facecast-semantics/1 file",
+    )
+    parser.add_argument(
+        "--fit",
+        choices=("model", "direct"),
+        default="model",
+        help="model: FAPs whose deformation best matches every tracked point (default); "
+        "direct: each FAP read off its own feature point (standard semantics only)",
+    )
+    parser.add_argument(
+        "--smooth",
+        type=float,
+        default=0.0,
+        metavar="SECONDS",
+        help="causal smoothing time constant (default 0: none)",
+    )
     parser.add_argument(
         "--neutral",
         type=int,
@@ -75,10 +112,7 @@ def _progress(done: int, total: int) -> None:
     print(f"\rtracking: {done}/{total} frames", end=end, file=sys.stderr, flush=True)
 
 
-def track_command(args: argparse.Namespace) -> int:
-    from client.tracking.pipeline import rounded, track_faps
-    from client.tracking.sources import read_track
-
+def _check_args(args: argparse.Namespace) -> None:
     if args.url is not None and not args.session:
         raise TrackingError("--url needs --session SESSION (the session to animate)")
     if args.url is not None:
@@ -87,11 +121,61 @@ def track_command(args: argparse.Namespace) -> int:
         check_url(args.url)  # before the tracking, which can take a while
     if args.fps is not None and not args.fps > 0:
         raise TrackingError(f"--fps {args.fps} must be a positive frame rate")
-    refuse_overwriting_inputs(
-        args.out, {"the input file": args.input, "the --map file": args.map}, "--out"
+    if args.camera is not None and (args.kind != "video" or args.input is not None):
+        raise TrackingError("--camera N is for `facecast track video` without an input file")
+    if args.camera is None and args.input is None:
+        raise TrackingError(f"`facecast track {args.kind}` needs the INPUT file")
+    if args.kind != "video" and args.npz is not None:
+        raise TrackingError("--npz keeps the landmarks of `facecast track video`")
+    outputs = {"the input file": args.input, "the --map file": args.map}
+    refuse_overwriting_inputs(args.out, outputs, "--out")
+    refuse_overwriting_inputs(args.npz, outputs, "--npz")
+
+
+def _read(args: argparse.Namespace) -> Any:
+    """The :class:`~client.tracking.sources.Track` of the input (a video is tracked first)."""
+    from client.tracking.sources import read_track
+
+    if args.kind != "video":
+        return read_track(args.kind, args.input, args.map)
+    from client.tracking.video import track_video
+
+    landmarks = track_video(args.input, progress=_video_progress)
+    print(
+        f"video {args.input}: {len(landmarks.landmarks)} frames, {landmarks.faces} with a face, "
+        f"{landmarks.fps:g} fps",
+        file=sys.stderr,
     )
-    track = read_track(args.kind, args.input, args.map)
-    result = track_faps(track, neutral=args.neutral, method=args.method, progress=_progress)
+    if args.npz is not None:
+        landmarks.save(args.npz)
+        print(f"wrote the landmarks to {args.npz}", file=sys.stderr)
+    return landmarks.track()
+
+
+def _video_progress(done: int, total: int) -> None:
+    of = f"/{total}" if total else ""
+    end = "\n" if done == total else ""
+    print(f"\rface mesh: {done}{of} frames", end=end, file=sys.stderr, flush=True)
+
+
+def track_command(args: argparse.Namespace) -> int:
+    from client.tracking.pipeline import rounded, track_faps
+
+    _check_args(args)
+    if args.camera is not None:
+        from client.cli.camera import camera_command
+
+        return camera_command(args)
+    track = _read(args)
+    result = track_faps(
+        track,
+        neutral=args.neutral,
+        method=args.method,
+        progress=_progress,
+        semantics=args.semantics,
+        fit=args.fit,
+        smoothing=args.smooth,
+    )
     for line in result.summary.lines():
         print(line, file=sys.stderr)
     fps = float(args.fps or track.fps)

@@ -36,10 +36,13 @@ from numpy.typing import NDArray
 from client.errors import TrackingError
 from client.tracking.faps_from_points import HEAD_FAPS, FapExtractor, face_axes, measure_fapu
 from client.tracking.headmotion import DegenerateFrame, HeadTracker, Method, RigidPose
+from client.tracking.solver import smooth
 from client.tracking.sources import Track
-from protocol.faps import FAPS, NUM_FAPS, Fapu, fap_index
+from client.tracking.summary import TrackResult, TrackSummary
+from protocol.faps import FAPS, NUM_FAPS, fap_index
 from protocol.feature_points import FeaturePoint
 from protocol.frame import FapFrame
+from protocol.semantics import FapSemantics
 
 Array = NDArray[np.float64]
 Progress = Callable[[int, int], None]
@@ -50,108 +53,6 @@ NEUTRAL_MOUTH_TOLERANCE = 0.01
 
 NEUTRAL_SMOOTHING = 5
 """Frames of the running median applied to the mouth and eye measures before choosing."""
-
-
-@dataclass(slots=True)
-class TrackSummary:
-    """What a tracking run did, for the user and for tests.
-
-    Attributes:
-        kind, source: the track's reader and file.
-        frames: frames in and out (always equal).
-        fps: the track's frame rate.
-        method: head-motion estimator.
-        neutral: frame index used as neutral; ``neutral_reason`` says how it was chosen.
-        fapu0: FAPU0 measured on the neutral frame (capture units); ``units`` names them.
-        produced: FAP numbers in every output frame's mask.
-        derived: inner-lip FAP -> outer-lip FAP copied from.
-        skipped: FAP -> why it is not produced although its FP is tracked.
-        no_face: frames with no tracked point (previous FAPs repeated).
-        head_held: frame -> why its head pose was held.
-        points_held: FP -> number of frames it was lost while the face was tracked.
-        head_rms: median RMS residual of the head fit over fitted frames (capture units),
-            a measure of how rigid the chosen head points really were.
-        out_of_range: FAP -> frames whose value left the FAP's standard I-frame range.
-        notes: reader and FAPU remarks.
-    """
-
-    kind: str
-    source: str
-    frames: int
-    fps: float
-    method: str
-    neutral: int
-    neutral_reason: str
-    fapu0: dict[Fapu, float]
-    units: str
-    produced: tuple[int, ...]
-    derived: dict[int, int]
-    skipped: dict[int, str]
-    no_face: list[int] = field(default_factory=list)
-    head_held: dict[int, str] = field(default_factory=dict)
-    points_held: dict[FeaturePoint, int] = field(default_factory=dict)
-    head_rms: float = math.nan
-    out_of_range: dict[int, int] = field(default_factory=dict)
-    notes: list[str] = field(default_factory=list)
-
-    def lines(self) -> list[str]:
-        """Human-readable report lines."""
-        fapu = ", ".join(f"{u.value}0={v:.4g}" for u, v in self.fapu0.items())
-        out = [
-            f"{self.kind} track {self.source}: {self.frames} frames at {self.fps:g} fps",
-            f"neutral frame {self.neutral} ({self.neutral_reason}); head motion: {self.method}",
-            f"FAPU0 [{self.units}]: {fapu}",
-            f"FAPs produced ({len(self.produced)}): {_ranges(self.produced)}",
-            f"head-fit residual (median RMS): {self.head_rms:.3g} {self.units}",
-        ]
-        if self.derived:
-            pairs = ", ".join(f"{i}<-{o}" for i, o in sorted(self.derived.items()))
-            out.append(f"inner lip derived from outer lip: {pairs}")
-        for n, why in sorted(self.skipped.items()):
-            out.append(f"FAP {n} not produced: {why}")
-        if self.no_face:
-            out.append(
-                f"{len(self.no_face)} frames without a face held the previous FAPs: "
-                f"{_ranges(tuple(self.no_face))}"
-            )
-        if self.head_held:
-            out.append(
-                f"{len(self.head_held)} frames held the last head pose: "
-                f"{_ranges(tuple(self.head_held))}"
-            )
-            reasons = sorted(set(self.head_held.values()))
-            out.extend(f"  reason: {r}" for r in reasons[:5])
-        for fp, count in sorted(self.points_held.items()):
-            out.append(f"FP {fp} lost in {count} frames (its FAPs held)")
-        for n, count in sorted(self.out_of_range.items()):
-            out.append(f"FAP {n} outside its standard range in {count} frames")
-        out.extend(self.notes)
-        return out
-
-
-def _ranges(numbers: tuple[int, ...]) -> str:
-    """``(1, 2, 3, 7)`` -> ``"1-3, 7"``."""
-    if not numbers:
-        return "none"
-    nums = sorted(numbers)
-    parts: list[str] = []
-    start = prev = nums[0]
-    for n in [*nums[1:], None]:
-        if n is not None and n == prev + 1:
-            prev = n
-            continue
-        parts.append(f"{start}" if start == prev else f"{start}-{prev}")
-        if n is not None:
-            start = prev = n
-    return ", ".join(parts)
-
-
-@dataclass(slots=True)
-class TrackResult:
-    """FAP frames (values in FAP units, floats; timestamps = capture times) and the summary."""
-
-    frames: list[FapFrame]
-    summary: TrackSummary
 
 
 def _distance(track: Track, a: str, b: str) -> Array | None:
@@ -327,13 +228,14 @@ class _Held:
 
 def _frame_values(
     track: Track, f: int, neutral: int, setup: _Setup, held: _Held, summary: TrackSummary
-) -> Array:
+) -> tuple[Array, Array | None]:
     """(68,) FAP values of frame ``f``, lost data held from earlier frames (see the module
-    doc); what was held is noted in ``summary``."""
+    doc), and its (K, 3) compensated feature points (None without a face); what was held is
+    noted in ``summary``."""
     pts, head = track.points[f], track.head[f]
     if not (np.isfinite(pts).any() or np.isfinite(head).any()):
         summary.no_face.append(f)
-        return held.values.copy()
+        return held.values.copy(), None
     if f == neutral:  # R(f0) = I by definition; a fit would leave 1e-16 residues
         held.pose = RigidPose.identity()
     else:
@@ -351,7 +253,82 @@ def _frame_values(
         if not bool(np.all(np.isfinite(pts[row]))):
             fp = track.labels[row]
             summary.points_held[fp] = summary.points_held.get(fp, 0) + 1
-    return values
+    return values, comp
+
+
+def _track_points(
+    track: Track, index: int, method: Method, progress: Progress | None
+) -> tuple[Array, NDArray[np.bool_], TrackSummary, Array]:
+    """The one-axis readout of every frame: (F, 68) values, the (68,) mask, the summary and
+    the (F, K, 3) compensated feature points (NaN without a face)."""
+    setup, summary = _setup(track, index, method)
+    frames_in = len(track)
+    values = np.zeros((frames_in, NUM_FAPS))
+    comp = np.full(track.points.shape, np.nan)
+    held = _Held()
+    step = max(1, frames_in // 50)
+    for f in range(frames_in):
+        row, points = _frame_values(track, f, index, setup, held, summary)
+        row[~setup.expected] = 0.0
+        held.values = values[f] = row
+        if points is not None:
+            comp[f] = points
+        if progress is not None and (f % step == 0 or f == frames_in - 1):
+            progress(f + 1, frames_in)
+    if held.residuals:
+        summary.head_rms = float(np.nanmedian(held.residuals))
+    return values, setup.expected, summary, comp
+
+
+def _refit_points(
+    track: Track,
+    index: int,
+    semantics: FapSemantics,
+    readout: tuple[Array, NDArray[np.bool_], Array],
+    summary: TrackSummary,
+) -> tuple[Array, NDArray[np.bool_]]:
+    """The translational FAPs of a feature-point track chosen by the model fit under
+    ``semantics`` (``client.tracking.model_tracking.point_fit``); gaze and head FAPs kept."""
+    from client.tracking.model_tracking import point_fit, translation_mask
+
+    values, expected, comp = readout
+    fit = point_fit(
+        comp - comp[index], track.labels, summary.fapu0, semantics, use_depth=track.use_depth
+    )
+    moved = translation_mask()
+    out = np.where(moved, 0.0, values)
+    cols = [n - 1 for n in fit.faps]
+    out[:, cols] = fit.values[:, cols]
+    mask = expected & ~moved
+    mask[cols] = True
+    summary.produced = tuple(int(i) + 1 for i in np.flatnonzero(mask))
+    summary.derived = {}
+    summary.skipped = {n: why for n, why in summary.skipped.items() if not moved[n - 1]}
+    summary.model_points = f"{len(track.labels)} feature points"
+    summary.model_rms = float(np.nanmedian(fit.rms))
+    return out, mask
+
+
+def _frames(
+    track: Track, values: Array, expected: NDArray[np.bool_], summary: TrackSummary
+) -> list[FapFrame]:
+    """One frame per row at its capture time, every frame with the same mask; values outside
+    a FAP's standard range are counted in ``summary``."""
+    ranges = np.array([FAPS[i].value_range for i in range(NUM_FAPS)], dtype=np.float64)
+    out: list[FapFrame] = []
+    for f, row in enumerate(values):
+        outside = expected & ((row < ranges[:, 0]) | (row > ranges[:, 1]))
+        for i in np.flatnonzero(outside):
+            summary.out_of_range[int(i) + 1] = summary.out_of_range.get(int(i) + 1, 0) + 1
+        out.append(
+            FapFrame(
+                np.where(expected, row, 0.0).astype(np.float32),
+                expected.copy(),
+                number=f,
+                timestamp=float(track.times[f]),
+            )
+        )
+    return out
 
 
 def track_faps(
@@ -360,38 +337,39 @@ def track_faps(
     neutral: int | None = None,
     method: Method = "kabsch",
     progress: Progress | None = None,
+    semantics: str | FapSemantics | None = None,
+    fit: str | None = None,
+    smoothing: float = 0.0,
 ) -> TrackResult:
-    """FAP frames for every frame of ``track`` (see the module doc for the rules)."""
-    frames_in = len(track)
-    if frames_in == 0:
+    """FAP frames for every frame of ``track`` (see the module doc for the rules).
+
+    ``fit`` ``"model"`` (default) chooses the FAPs under ``semantics`` (default: the shipped
+    calibrated one) by the model fit of docs/TRACKING.md §10, over all landmarks when the track
+    has them; ``"direct"`` reads each FAP off its feature point (standard semantics, §5).
+    ``smoothing`` > 0: a causal exponential smoothing of that time constant (seconds).
+    """
+    from client.tracking.model_tracking import resolve_fit
+
+    if len(track) == 0:
         raise TrackingError(f"{track.source}: the track has no frames")
+    kind, chosen = resolve_fit(fit, semantics)
     index, reason = _neutral(track, neutral)
-    setup, summary = _setup(track, index, method)
-    summary.neutral_reason = reason
-    expected, ranges = setup.expected, setup.ranges
-    out: list[FapFrame] = []
-    held = _Held()
-    step = max(1, frames_in // 50)
-    for f in range(frames_in):
-        values = _frame_values(track, f, index, setup, held, summary)
-        values[~expected] = 0.0
-        outside = expected & ((values < ranges[:, 0]) | (values > ranges[:, 1]))
-        for i in np.flatnonzero(outside):
-            summary.out_of_range[int(i) + 1] = summary.out_of_range.get(int(i) + 1, 0) + 1
-        held.values = values
-        out.append(
-            FapFrame(
-                values.astype(np.float32),
-                expected.copy(),
-                number=f,
-                timestamp=float(track.times[f]),
+    if kind == "model" and track.landmarks is not None:
+        from client.tracking.model_pipeline import track_landmarks
+
+        values, expected, summary = track_landmarks(track, index, chosen, method, progress)
+    else:
+        values, expected, summary, comp = _track_points(track, index, method, progress)
+        if kind == "model":
+            values, expected = _refit_points(
+                track, index, chosen, (values, expected, comp), summary
             )
-        )
-        if progress is not None and (f % step == 0 or f == frames_in - 1):
-            progress(f + 1, frames_in)
-    if held.residuals:
-        summary.head_rms = float(np.nanmedian(held.residuals))
-    return TrackResult(out, summary)
+    summary.neutral_reason = reason
+    summary.fit, summary.semantics = kind, chosen.name
+    if smoothing:
+        values = smooth(values, track.times, smoothing)
+        summary.smoothing = smoothing
+    return TrackResult(_frames(track, values, expected, summary), summary)
 
 
 def rounded(frames: list[FapFrame]) -> list[FapFrame]:

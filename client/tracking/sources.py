@@ -111,6 +111,9 @@ class Track:
         gaze: the pupil FPs (3.5/3.6) are tracked irises that follow the eyeballs' rotation
             (MediaPipe's refined iris landmarks 468-477), so eyeball FAPs 23-26 can be measured.
         notes: reader remarks for the summary (dropped map entries, unit mismatches).
+        landmarks: (F, N, 3) float64 every landmark (face axes of the camera, capture units)
+            when the tracker reports the canonical face's vertices (MediaPipe: N = 468 or
+            478), for the model fit over all of them (docs/TRACKING.md §10); else None.
     """
 
     kind: str
@@ -127,6 +130,7 @@ class Track:
     up: Array | None = None
     gaze: bool = False
     notes: list[str] = field(default_factory=list)
+    landmarks: Array | None = None
 
     def __len__(self) -> int:
         return int(self.points.shape[0])
@@ -463,6 +467,11 @@ def read_mediapipe(path: str | Path, landmark_map: LandmarkMap | None = None) ->
             raw = np.asarray(npz["landmarks"], dtype=np.float64)
             fps = float(npz["fps"])
             width, height = float(npz["width"]), float(npz["height"])
+            stamps = (
+                np.asarray(npz["timestamps"], dtype=np.float64)
+                if "timestamps" in npz.files
+                else None
+            )
     except OSError as exc:
         raise TrackingError(f"{p}: cannot read the MediaPipe track: {exc}") from None
     except (EOFError, zipfile.BadZipFile) as exc:
@@ -472,10 +481,36 @@ def read_mediapipe(path: str | Path, landmark_map: LandmarkMap | None = None) ->
             f"{p}: the .npz holds pickled (object) arrays, which are not loaded for safety; "
             f"save landmarks, fps, width and height as numeric arrays ({exc})"
         ) from None
+    return mediapipe_track(
+        raw, fps, width, height, source=str(p), landmark_map=landmark_map, timestamps=stamps
+    )
+
+
+def mediapipe_track(
+    raw: Array,
+    fps: float,
+    width: float,
+    height: float,
+    *,
+    source: str,
+    landmark_map: LandmarkMap | None = None,
+    timestamps: Array | None = None,
+) -> Track:
+    """A :class:`Track` from MediaPipe landmarks ((F, 468 or 478, 3), normalised image
+    coordinates, NaN rows where no face) of a ``width`` × ``height`` video; ``timestamps``
+    (F,) seconds keep a variable frame rate's real timing (default i / fps)."""
     if raw.ndim != 3 or raw.shape[2] != 3 or raw.shape[1] < 468:
-        raise TrackingError(f"{p}: landmarks must be frames x 468 (or 478) x 3, got {raw.shape}")
+        raise TrackingError(
+            f"{source}: landmarks must be frames x 468 (or 478) x 3, got {raw.shape}"
+        )
     if not (fps > 0 and width > 0 and height > 0):
-        raise TrackingError(f"{p}: fps={fps}, width={width}, height={height} must be positive")
+        raise TrackingError(f"{source}: fps={fps}, width={width}, height={height} must be positive")
+    times = np.arange(raw.shape[0], dtype=np.float64) / fps
+    if timestamps is not None:
+        stamps = np.asarray(timestamps, dtype=np.float64).reshape(-1)
+        if stamps.shape != times.shape or not np.all(np.isfinite(stamps)):
+            raise TrackingError(f"{source}: timestamps must be {len(times)} finite seconds")
+        times = stamps - stamps[0] if len(stamps) else stamps
     # Pixels in all three axes (z is in x's normalised scale), then camera -> face axes.
     lm = raw * np.array([width, height, width]) * _CAMERA_TO_FACE
     lmap = landmark_map or shipped_map("mediapipe")
@@ -487,12 +522,12 @@ def read_mediapipe(path: str | Path, landmark_map: LandmarkMap | None = None) ->
     gaze = bool(pupils) and all(all(i in MEDIAPIPE_IRIS for i in lmap.points[fp]) for fp in pupils)
     return Track(
         kind="mediapipe",
-        source=str(p),
+        source=source,
         labels=labels,
         points=points,
         head=head,
         head_names=head_names,
-        times=np.arange(raw.shape[0], dtype=np.float64) / fps,
+        times=times,
         fps=fps,
         units="px",
         with_scale=True,
@@ -500,6 +535,7 @@ def read_mediapipe(path: str | Path, landmark_map: LandmarkMap | None = None) ->
         up=_IMAGE_UP.copy(),
         gaze=gaze,
         notes=notes,
+        landmarks=lm,
     )
 
 

@@ -25,6 +25,7 @@ BENCH_MODULES: tuple[tuple[str, str], ...] = (
     ("codec", "server.bench.codec"),
     ("messages", "server.bench.messages"),
     ("fidelity", "server.bench.fidelity.bench"),
+    ("capture", "server.bench.capture.bench"),
     ("fanout", "server.bench.fanout.bench"),
     ("upload", "server.bench.upload.bench"),
 )
@@ -95,10 +96,10 @@ def _run_all(args: argparse.Namespace) -> int:
         if args.only and name not in args.only:
             continue
         argv = [name, *(["--quick"] if args.quick else [])]
-        if name == "fidelity":
+        if name in ("fidelity", "capture"):
             if not args.track:
                 report["benchmarks"][name] = {"skipped": "no --track FILE.npz given"}
-                print("== bench fidelity skipped: it needs --track FILE.npz", file=sys.stderr)
+                print(f"== bench {name} skipped: it needs --track FILE.npz", file=sys.stderr)
                 continue
             argv += ["--track", args.track]
         sub_args = parser.parse_args(argv)

@@ -19,6 +19,8 @@ from typing import Any
 COMMAND_MODULES: tuple[str, ...] = (
     "client.cli.fap",  # fap info, fap convert
     "client.cli.track",  # track
+    "client.cli.takes",  # takes list, takes fetch
+    "client.cli.calibrate",  # calibrate
     "client.cli.clients",  # replay, view, loadtest
     "server.cli.fdp",  # fdp check, fdp import
     "server.cli.weights",  # weights, morph
@@ -28,7 +30,7 @@ COMMAND_MODULES: tuple[str, ...] = (
 
 # Commands whose actions are subparsers that do not name themselves in ``command`` (as
 # ``fap info`` does with ``set_defaults(command=...)``): the attribute holding the action.
-ACTION_DESTS: dict[str, str] = {"fdp": "fdp_command", "bench": "bench"}
+ACTION_DESTS: dict[str, str] = {"fdp": "fdp_command", "bench": "bench", "takes": "takes_command"}
 
 
 def build_parser() -> argparse.ArgumentParser:

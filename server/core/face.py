@@ -32,6 +32,7 @@ from protocol.errors import ProtocolError
 from protocol.faps import AU_RADIANS, DISTANCE_FAPUS, FAPS, NUM_FAPS, Fapu, Motion
 from protocol.feature_points import FeaturePoint
 from protocol.frame import FapFrame
+from protocol.semantics import FapSemantics, resolve_semantics, standard_semantics
 from server.core.fdp.model import Fdp
 from server.core.highlevel import HighLevel
 from server.core.mesh import MESH_SUFFIXES, Mesh
@@ -63,6 +64,8 @@ class Face:
         fdp: the feature point definition.
         fapu: FAPU units: FAPU0 / 1024 mesh units for distances, AU = 1e-5 rad.
         params: weights parameters (mode, angle limit).
+        semantics: what each FAP does to the feature points (:mod:`protocol.semantics`):
+            the shipped calibrated semantics unless ``"standard"`` (or a file) was asked for.
         weights: the skin weights.
         operator: the compiled FAP -> delta operator.
         feature_points: the K FPs on the mesh, in operator column order.
@@ -80,6 +83,7 @@ class Face:
         fapu: dict[Fapu, float],
         init_seconds: float = 0.0,
         weights_cached: bool = False,
+        semantics: FapSemantics | None = None,
     ) -> None:
         self.id = face_id
         self.mesh = mesh
@@ -93,8 +97,13 @@ class Face:
         self.feature_points: tuple[FeaturePoint, ...] = tuple(fdp.points)
         self._fp_pos = {fp: k for k, fp in enumerate(self.feature_points)}
         self.weights = _attach_rigid_rows(weights, fdp, self._fp_pos)
+        self.semantics = semantics or standard_semantics()
         self.operator = DeformOperator(
-            self.weights, self.feature_points, self.fapu, links=fdp.links
+            self.weights,
+            self.feature_points,
+            self.fapu,
+            links=fdp.links,
+            semantics=self.semantics,
         )
         self.highlevel = HighLevel(fdp.viseme_profiles, fdp.expression_profiles, fdp.source)
         pivot = fdp.head_pivot
@@ -131,8 +140,13 @@ class Face:
         progress: ProgressFn | None = None,
         weights: Weights | None = None,
         weights_cached: bool = False,
+        semantics: str | FapSemantics | None = None,
     ) -> Face:
         """Build a face from a loaded mesh and FDP.
+
+        ``semantics``: ``None`` or ``"calibrated"`` (the shipped calibrated semantics),
+        ``"standard"`` (MPEG-4's one point, one axis per FAP, as Xface and Greta play it), a
+        ``facecast-semantics/1`` file, or a :class:`~protocol.semantics.FapSemantics`.
 
         With ``use_cache`` the weights go through :mod:`server.core.cache` (``cache_dir`` or its
         default). ``weights`` given (computed elsewhere by :func:`face_weights` for this mesh,
@@ -157,7 +171,14 @@ class Face:
         if face_id is None:
             src = Path(mesh.source)
             face_id = src.stem if src.suffix.lower() in MESH_SUFFIXES else "face"
-        face = cls(face_id=face_id, mesh=mesh, fdp=fdp, weights=weights, fapu=fapu)
+        face = cls(
+            face_id=face_id,
+            mesh=mesh,
+            fdp=fdp,
+            weights=weights,
+            fapu=fapu,
+            semantics=resolve_semantics(semantics),
+        )
         face.init_seconds = time.perf_counter() - started
         face.weights_cached = cached
         return face
@@ -174,8 +195,12 @@ class Face:
         angle_limit: float = math.pi / 2,
         face_id: str | None = None,
         progress: ProgressFn | None = None,
+        semantics: str | FapSemantics | None = None,
     ) -> Face:
-        """Load a mesh file and its FDP file; weights come from the cache when possible."""
+        """Load a mesh file and its FDP file; weights come from the cache when possible.
+
+        ``semantics`` as for :meth:`from_parts` (default: the shipped calibrated semantics).
+        """
         from server.core.fdp.model import load_fdp
         from server.core.mesh import load_mesh
 
@@ -190,6 +215,7 @@ class Face:
             cache_dir=cache_dir,
             use_cache=use_cache,
             progress=progress,
+            semantics=semantics,
         )
 
     @classmethod
@@ -200,11 +226,13 @@ class Face:
         *,
         use_cache: bool | None = None,
         progress: ProgressFn | None = None,
+        semantics: str | FapSemantics | None = None,
     ) -> Face:
         """The embedded demo face (MediaPipe canonical mesh, mouth and eyes open).
 
         Cached only when ``cache_dir`` is given (or ``use_cache=True``): the computation
-        itself takes ~20 ms.
+        itself takes ~20 ms. ``semantics`` as for :meth:`from_parts` (default: the shipped
+        calibrated semantics).
         """
         from server.core.demo.face import demo_fdp, demo_mesh
 
@@ -219,6 +247,7 @@ class Face:
             cache_dir=cache_dir,
             use_cache=cached,
             progress=progress,
+            semantics=semantics,
         )
 
     # -- sizes and lookups -------------------------------------------------------------------

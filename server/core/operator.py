@@ -20,8 +20,9 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from protocol.faps import FAPS, NUM_FAPS, Fapu, Motion
+from protocol.faps import FAPS, Fapu
 from protocol.feature_points import FeaturePoint
+from protocol.semantics import FapSemantics, fap_rows, standard_semantics
 from server.core.fdp.raw import FdpLink
 from server.core.geodesic import unique_int
 from server.core.weights.tables import Weights
@@ -37,58 +38,48 @@ def fap_matrix(
     *,
     links: Mapping[FeaturePoint, FdpLink] | None = None,
     masks: NDArray[np.bool_] | None = None,
+    semantics: FapSemantics | None = None,
 ) -> NDArray[np.float64]:
     """A (3K, 68) float64: FAP values (FAP units) -> FP displacements (mesh units).
 
-    Row ``3 k + axis`` is FP ``feature_points[k]`` along x/y/z. Translation FAP n moves its FP
-    along ``sign x axis`` by ``value x fapu[unit]`` (``fapu`` holds FAPU0/1024 per unit).
-    FAPs whose FP is not on this face, rotations, and pupil scaling get zero columns.
+    Row ``3 k + axis`` is FP ``feature_points[k]`` along x/y/z. ``semantics`` (default: the
+    standard one) says what each FAP does (:mod:`protocol.semantics`): under the standard
+    semantics translation FAP n moves its FP along ``sign x axis`` by ``value x fapu[unit]``
+    (``fapu`` holds FAPU0/1024 per unit); a calibrated semantics moves many FPs in 3-D, each
+    coefficient times the FAP's unit. FAPs whose FP is not on this face, rotations, and pupil
+    scaling get zero columns.
 
     ``masks`` (K, 3) bool: an FP is a control point only along its masked axes
     (docs/ALGORITHM.md §4), so its rows on the other axes are zero. ``links`` (follower ->
     :class:`FdpLink`): then ``row(follower, a) += factor[a] x row(leader, a)``, where the
     leader's rows are what its own FAPs and mask give it (one level: links never feed each
-    other). Both points must be in ``feature_points`` (FdpError otherwise;
-    :class:`~server.core.fdp.model.Fdp` guarantees it).
+    other), except for followers whose whole motion a calibrated semantics gives. Both points
+    must be in ``feature_points`` (FdpError otherwise; :class:`~server.core.fdp.model.Fdp`
+    guarantees it).
     """
     pos = {fp: k for k, fp in enumerate(feature_points)}
-    a = np.zeros((3 * len(feature_points), NUM_FAPS))
-    for f in FAPS:
-        if f.motion is not Motion.TRANSLATION or f.axis is None:
-            continue
-        fp = f.feature_point
-        if fp is None or fp not in pos:
-            continue
-        unit = fapu.get(f.fapu)
-        if unit is None:
-            continue
-        a[3 * pos[fp] + int(f.axis), f.index] += f.sign * unit
-    keep: NDArray[np.float64] | None = None
     if masks is not None:
-        m = np.asarray(masks, dtype=np.bool_)
-        if m.shape != (len(feature_points), 3):
-            raise WeightsError(f"masks must be ({len(feature_points)}, 3) bool, got {m.shape}")
-        keep = m.reshape(-1, 1).astype(np.float64)
-        a *= keep
-    if links:
-        own = a.copy()  # leaders contribute their own FAPs only, whatever the link order
-        for follower, link in links.items():
-            missing = [k for k in (follower, link.leader) if k not in pos]
-            if missing:
-                raise FdpError(
-                    f"link {follower} -> {link.leader}: feature point {missing[0]} is not on "
-                    "this face; link two feature points that are on the mesh"
-                )
-            if link.leader in links:
-                raise FdpError(
-                    f"link {follower} -> {link.leader}: {link.leader} itself follows "
-                    f"{links[link.leader].leader}; links are one level deep"
-                )
-            f3, l3 = 3 * pos[follower], 3 * pos[link.leader]
-            a[f3 : f3 + 3] += np.asarray(link.factor, dtype=np.float64)[:, None] * own[l3 : l3 + 3]
-        if keep is not None:
-            a *= keep  # a follower does not move along an axis it is not a control point on
-    return a
+        masks = np.asarray(masks, dtype=np.bool_)
+        if masks.shape != (len(feature_points), 3):
+            raise WeightsError(
+                f"masks must be ({len(feature_points)}, 3) bool, got {masks.shape}"
+            )
+    for follower, link in (links or {}).items():
+        missing = [k for k in (follower, link.leader) if k not in pos]
+        if missing:
+            raise FdpError(
+                f"link {follower} -> {link.leader}: feature point {missing[0]} is not on "
+                "this face; link two feature points that are on the mesh"
+            )
+        if link.leader in (links or {}):
+            raise FdpError(
+                f"link {follower} -> {link.leader}: {link.leader} itself follows "
+                f"{(links or {})[link.leader].leader}; links are one level deep"
+            )
+    pairs = {f: (link.leader, link.factor) for f, link in (links or {}).items()}
+    return fap_rows(
+        semantics or standard_semantics(), feature_points, fapu, links=pairs, masks=masks
+    )
 
 
 UNIDIRECTIONAL: NDArray[np.bool_] = np.array([f.unidirectional for f in FAPS], dtype=np.bool_)
@@ -349,6 +340,8 @@ class DeformOperator:
         fapu: unit per FAPU (FAPU0 / 1024; AU = 1e-5). FAPs whose unit is missing are ignored.
         links: the FDP's FP links (follower -> :class:`~server.core.fdp.raw.FdpLink`), folded
             into the FAP matrix; the weights do not depend on them.
+        semantics: what each FAP does to the FPs (:mod:`protocol.semantics`), folded into
+            the FAP matrix; default the standard semantics.
     """
 
     def __init__(
@@ -358,6 +351,7 @@ class DeformOperator:
         fapu: dict[Fapu, float],
         *,
         links: Mapping[FeaturePoint, FdpLink] | None = None,
+        semantics: FapSemantics | None = None,
     ) -> None:
         if len(feature_points) != weights.fp_count:
             raise WeightsError(
@@ -368,7 +362,10 @@ class DeformOperator:
         self.vertex_count = weights.vertex_count
         # An FP that is not a control point on an axis is an ordinary vertex there
         # (docs/ALGORITHM.md §4): FAPs cannot move it along that axis, directly or through a link.
-        a = fap_matrix(self.feature_points, fapu, links=links, masks=weights.masks)
+        self.semantics = semantics or standard_semantics()
+        a = fap_matrix(
+            self.feature_points, fapu, links=links, masks=weights.masks, semantics=self.semantics
+        )
         self.fap_matrix: NDArray[np.float32] = np.ascontiguousarray(a, dtype=np.float32)
         self._fap_matrix64 = a
         self.ell = build_ell(weights)

@@ -4,6 +4,10 @@
 * ``client/web/src/capture/mediapipe_map.json``: the MediaPipe landmark → feature point map and
   the rigid head landmarks of the Python tracker (:mod:`client.tracking.sources`), so the
   in-page capture measures the same points.
+* ``client/web/src/capture/capture_model.json``: the Python tracker's landmark model
+  (``client/tracking/landmark_model.json``, the server's deformation of the demo face at its 468
+  vertices, written by ``python -m server.core.demo.landmark_model``) with the standard and the
+  shipped calibrated FAP semantics (:mod:`protocol.semantics`), for the in-page tracker.
 
 The browser cannot import Python, so the tables are exported once and checked for freshness by
 ``tests/browser/test_tables.py``. Run from the repository root::
@@ -38,6 +42,8 @@ from protocol.faps import (  # noqa: E402
 SRC = Path(__file__).resolve().parent.parent / "src"
 FAP_TABLE = SRC / "fap_table.json"
 CAPTURE_MAP = SRC / "capture" / "mediapipe_map.json"
+LANDMARK_MODEL = ROOT / "client" / "tracking" / "landmark_model.json"
+CAPTURE_MODEL = SRC / "capture" / "capture_model.json"
 FORMAT = "facecast-fap-table/1"
 MAP_FORMAT = "facecast-landmark-map/1"
 
@@ -95,13 +101,31 @@ def build_capture_map() -> dict[str, Any]:
     }
 
 
+def build_capture_model() -> dict[str, Any]:
+    """The Python tracker's landmark model and the two FAP semantics the in-page tracker may
+    fit under."""
+    from protocol.semantics import semantics_to_json, shipped_semantics, standard_semantics
+
+    model = json.loads(LANDMARK_MODEL.read_text(encoding="utf-8"))
+    return {
+        **model,
+        "semantics": {
+            s.name: semantics_to_json(s) for s in (standard_semantics(), shipped_semantics())
+        },
+    }
+
+
 def _dump(data: dict[str, Any]) -> str:
     return json.dumps(data, indent=1, ensure_ascii=False) + "\n"
 
 
 def outputs() -> dict[Path, str]:
     """Each generated file and its exact text (stable key order, trailing newline)."""
-    return {FAP_TABLE: _dump(build_table()), CAPTURE_MAP: _dump(build_capture_map())}
+    return {
+        FAP_TABLE: _dump(build_table()),
+        CAPTURE_MAP: _dump(build_capture_map()),
+        CAPTURE_MODEL: json.dumps(build_capture_model(), separators=(",", ":")) + "\n",
+    }
 
 
 def stale() -> list[Path]:

@@ -35,7 +35,7 @@ SHIFTS = [[0.0, 0.0, 0.0], [12.0, -30.0, 25.0], [-40.0, 8.0, -15.0]]
 @pytest.mark.parametrize("method", METHODS)
 def test_neutral_frame_gives_all_faps_zero(method: Method) -> None:
     track = synth_track(load_face(), [{}] * 3, HEAD_MOTIONS, SHIFTS)
-    result = track_faps(track, neutral=0, method=method)
+    result = track_faps(track, neutral=0, method=method, fit="direct")
     assert not result.frames[0].values.any()
     assert result.frames[0].mask.sum() == len(result.summary.produced) > 40
 
@@ -43,7 +43,7 @@ def test_neutral_frame_gives_all_faps_zero(method: Method) -> None:
 @pytest.mark.parametrize("method", METHODS)
 def test_rigid_motion_of_the_neutral_face_gives_no_translational_faps(method: Method) -> None:
     track = synth_track(load_face(), [{}] * 3, HEAD_MOTIONS, SHIFTS)
-    result = track_faps(track, neutral=0, method=method)
+    result = track_faps(track, neutral=0, method=method, fit="direct")
     for frame, angles in zip(result.frames, HEAD_MOTIONS, strict=True):
         values = frame.values.astype(np.float64)
         head = values[[47, 48, 49]]
@@ -63,7 +63,7 @@ def test_moving_8_3_by_k_mw_units_along_x_gives_fap_53_equal_k(k: int, method: M
     # FAP 53, so that the measurement is tested independently of the synthesiser).
     r = head_rotation(*(a * AU_RADIANS for a in HEAD_MOTIONS[2]))
     track.points[2, row] += r @ np.array([k * mw0 / 1024.0, 0.0, 0.0])
-    result = track_faps(track, neutral=0, method=method)
+    result = track_faps(track, neutral=0, method=method, fit="direct")
     frame = rounded(result.frames)[2]
     assert frame.get(53) == k
     values = frame.values.copy()
@@ -74,7 +74,7 @@ def test_moving_8_3_by_k_mw_units_along_x_gives_fap_53_equal_k(k: int, method: M
 def test_inner_lip_faps_copy_the_outer_lip_when_only_outer_markers_exist() -> None:
     face = load_face(outer_lip_only=True)
     track = synth_track(face, [{}, {52: -300.0, 53: 120.0}], HEAD_MOTIONS[:2], SHIFTS[:2])
-    result = track_faps(track, neutral=0)
+    result = track_faps(track, neutral=0, fit="direct")
     assert result.summary.derived == INNER_FROM_OUTER
     frame = result.frames[1]
     assert frame.get(5) == pytest.approx(-300.0, abs=0.01)  # raise_b_midlip <- 52
@@ -95,7 +95,7 @@ def test_inner_outer_pairs_share_unit_axis_and_sign() -> None:
 def test_unidirectional_faps_are_clamped_at_zero() -> None:
     face = load_face()
     track = synth_track(face, [{}, {3: -200.0, 41: -50.0, 19: -80.0}], HEAD_MOTIONS[:2], SHIFTS[:2])
-    frame = track_faps(track, neutral=0).frames[1]
+    frame = track_faps(track, neutral=0, fit="direct").frames[1]
     assert frame.get(3) == 0.0  # open_jaw cannot close past neutral
     assert frame.get(41) == 0.0
     assert frame.get(19) == pytest.approx(-80.0, abs=0.01)  # bidirectional: kept

@@ -67,7 +67,7 @@ def _run(
     faps = _known_faps(rng, _measurable(face), frames, outer_only=outer_only)
     angles, shifts = random_motion(rng, frames)
     track = synth_track(face, faps, angles, shifts, noise_mm=noise, seed=seed + 1)
-    result = track_faps(track, neutral=0, method=method)
+    result = track_faps(track, neutral=0, method=method, fit="direct")
     known = np.zeros((frames, 68))
     for i, (values, a) in enumerate(zip(faps, angles, strict=True)):
         for n, v in values.items():

@@ -38,12 +38,12 @@ FRAMES: list[dict[int, float]] = [
 @pytest.mark.parametrize("method", METHODS)
 def test_server_deformed_demo_face_tracks_back_to_its_faps(tmp_path: Path, method: Method) -> None:
     face_module = pytest.importorskip("server.core.face")
-    face = face_module.Face.demo()
+    face = face_module.Face.demo(semantics="standard")
     verts = np.array([face.neutral + face.deform(f) for f in FRAMES], dtype=np.float64)
     # as MediaPipe writes it: x right, y down, z away from the camera, normalised by width
     path = tmp_path / "demo.npz"
     np.savez(path, landmarks=verts * [1, -1, -1] / 10.0, fps=30.0, width=10, height=10)
-    result = track_faps(read_mediapipe(path), neutral=0, method=method)
+    result = track_faps(read_mediapipe(path), neutral=0, method=method, fit="direct")
     for unit in ("IRISD", "MNS", "MW"):  # same definitions on the same points
         mine = {u.value: v for u, v in result.summary.fapu0.items()}[unit]
         server = {u.value: v for u, v in face.fapu.items()}[unit] * 1024

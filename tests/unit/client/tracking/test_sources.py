@@ -58,7 +58,7 @@ def test_mediapipe_track_opens_the_mouth_where_the_lips_part(
     open_, closed = gap > 10.0, gap < 1.0
     assert open_.sum() > 30
     assert closed.sum() > 10
-    result = track_faps(read_mediapipe(mediapipe_npz), method=method)
+    result = track_faps(read_mediapipe(mediapipe_npz), method=method, fit="direct")
     v = _values(result.frames)
     mns = result.summary.fapu0[fap(4).fapu] / 1024.0
     # lip gap change in pixels from FAPs 4 (2.2 down) and 5 (2.3 up)
@@ -366,7 +366,7 @@ def test_synthetic_c3d_full_path(
     assert track.fps == 100.0
     assert track.units == "mm"
     assert np.isnan(track.points[7, track.labels.index(FP("8.3"))]).all()
-    result = track_faps(track, neutral=0)
+    result = track_faps(track, neutral=0, fit="direct")
     s = result.summary
     assert s.points_held == {FP("8.3"): 3}
     assert list(s.head_held) == [9]
@@ -426,7 +426,7 @@ def test_synthetic_c3d_through_the_command_line(
 
     c3d_path, map_path, faps, _ = synthetic_c3d
     out = tmp_path / "take.fap"
-    argv = ["track", "c3d", str(c3d_path), "--map", str(map_path), "--neutral", "0"]
+    argv = ["track", "c3d", str(c3d_path), "--map", str(map_path), "--neutral", "0", "--fit", "direct"]
     assert main([*argv, "--out", str(out)]) == 0
     err = capsys.readouterr().err
     assert "1 frames held the last head pose: 9" in err

@@ -21,8 +21,9 @@ from tests.support.faces import synthetic_face
 
 @pytest.fixture(scope="module")
 def demo() -> Face:
+    """The demo face under the standard semantics (one FP, one axis per FAP)."""
     try:
-        return Face.demo()
+        return Face.demo(semantics="standard")
     except MeshError as exc:  # the npm package with the mesh is not installed
         pytest.skip(str(exc))
 
@@ -118,7 +119,7 @@ def test_retargeting_uses_each_faces_fapu(demo: Face) -> None:
     if big_fdp.head_pivot is not None:
         big_fdp.head_pivot = big_fdp.head_pivot * 2.5
     big_fdp.reference_points = {k: v * 2.5 for k, v in big_fdp.reference_points.items()}
-    big = Face.from_parts(big_mesh, big_fdp)
+    big = Face.from_parts(big_mesh, big_fdp, semantics=demo.semantics)
     frame = {3: 400, 12: 100, 31: -200, 53: 60}
     np.testing.assert_allclose(big.deform(frame), 2.5 * demo.deform(frame), rtol=1e-5, atol=1e-6)
     assert big.fapu[Fapu.MNS] == pytest.approx(2.5 * demo.fapu[Fapu.MNS])

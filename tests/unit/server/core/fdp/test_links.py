@@ -242,12 +242,15 @@ def test_the_matrix_refuses_links_it_cannot_apply() -> None:
 
 @pytest.fixture(scope="module")
 def faces() -> tuple[Face, Face]:
-    """The demo face with its links, and the same face without them."""
+    """The demo face with its links, and the same face without them, under the standard
+    semantics (a calibrated semantics gives the linked points their own rows)."""
     try:
-        linked = Face.demo()
+        linked = Face.demo(semantics="standard")
     except MeshError as exc:
         pytest.skip(str(exc))
-    bare = Face.from_parts(linked.mesh, dataclasses.replace(linked.fdp, links={}))
+    bare = Face.from_parts(
+        linked.mesh, dataclasses.replace(linked.fdp, links={}), semantics="standard"
+    )
     return linked, bare
 
 
