@@ -194,6 +194,9 @@ class MeshInfo:
         bbox_diagonal: neutral mesh bounding-box diagonal, mesh units.
         compact: True when the server sends ``operator`` + ``fap`` frames instead of deltas.
         faces: mesh ids the session offers (a viewer may reconnect asking for another).
+        semantics: the FAP semantics the face plays (``protocol.semantics``): ``"standard"``,
+            ``"calibrated"`` or a calibrated semantics' own name; None when not said (older
+            servers, which play the standard semantics).
     """
 
     mesh: str
@@ -203,6 +206,7 @@ class MeshInfo:
     bbox_diagonal: float
     compact: bool = False
     faces: tuple[str, ...] | None = None
+    semantics: str | None = None
 
     def __post_init__(self) -> None:
         check_ident(self.mesh, "mesh")
@@ -219,6 +223,8 @@ class MeshInfo:
             if not isinstance(self.faces, tuple | list) or len(self.faces) > MAX_FACES:
                 raise bad_field(f"expected a list of at most {MAX_FACES} mesh ids", "faces")
             set_field(self, "faces", tuple(check_ident(f, "faces") for f in self.faces))
+        if self.semantics is not None:
+            check_ident(self.semantics, "semantics")
 
 
 @dataclass(frozen=True, slots=True)

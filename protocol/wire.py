@@ -107,7 +107,7 @@ def to_wire(msg: Message) -> dict[str, Any]:
                 out["reason"] = reason
         case Welcome(session, max_fps):
             out = {"type": "welcome", "session": session, "max_fps": max_fps}
-        case MeshInfo(mesh, vertices, codec, step, diag, compact, faces):
+        case MeshInfo(mesh, vertices, codec, step, diag, compact, faces, semantics):
             out = {
                 "type": "mesh_info",
                 "mesh": mesh,
@@ -119,6 +119,8 @@ def to_wire(msg: Message) -> dict[str, Any]:
             }
             if faces is not None:
                 out["faces"] = list(faces)
+            if semantics is not None:
+                out["semantics"] = semantics
         case CompactOperator():
             out = _operator_wire(msg)
         case Status(source, fps, fps_out, viewers, message):
@@ -313,6 +315,7 @@ def _from_wire(kind: str, obj: Mapping[str, Any]) -> Message:
                 required(obj, "bbox_diagonal"),
                 optional_flag(obj, "compact"),
                 _faces(obj.get("faces")),
+                obj.get("semantics"),
             )
         case "delta":
             return DeltaFrame(
@@ -358,7 +361,17 @@ _KNOWN_KEYS: Final[Mapping[str, frozenset[str]]] = {
     "bye": frozenset({"type", "reason"}),
     "welcome": frozenset({"type", "session", "max_fps"}),
     "mesh_info": frozenset(
-        {"type", "mesh", "vertices", "codec", "step", "bbox_diagonal", "compact", "faces"}
+        {
+            "type",
+            "mesh",
+            "vertices",
+            "codec",
+            "step",
+            "bbox_diagonal",
+            "compact",
+            "faces",
+            "semantics",
+        }
     ),
     "delta": frozenset({"type", "n", "t_src", "t_srv", "codec", "d"}),
     "operator": frozenset(

@@ -32,6 +32,9 @@ CODECS = ("f32", "q16", "q16z")
 REDIS_SCHEMES = ("redis://", "rediss://", "unix://")
 WEIGHT_MODES = ("faithful", "robust", "continuous")
 """The modes of ``server.core.weights.params.Mode`` (kept here: reading a config stays light)."""
+
+SEMANTICS: tuple[str, ...] = ("calibrated", "standard")
+"""The named FAP semantics (``protocol.semantics``); any other value is a file."""
 EVENT_LOOPS = ("auto", "asyncio", "uvloop")
 
 
@@ -72,6 +75,11 @@ class ServerConfig:
     cache_dir: Path | None = None
     web_dir: Path | None = None
     weights_mode: str = "robust"
+    semantics: str = "calibrated"
+    """What each FAP does to the feature points (protocol.semantics): ``calibrated`` (the
+    shipped semantics fitted on real takes, docs/TRACKING.md §11), ``standard`` (MPEG-4's one
+    point, one axis per FAP, as Xface and Greta players have it), or a facecast-semantics/1
+    file. ``mesh_info.semantics`` tells viewers which."""
     default_codec: str = "q16z"
     max_message_bytes: int = 64 * 1024
     """Largest WebSocket message accepted from a client (a FAP frame is a few hundred bytes)."""
@@ -205,6 +213,11 @@ def _check(cfg: ServerConfig) -> None:
         raise bad("default_codec", f"must be one of {', '.join(CODECS)}")
     if cfg.weights_mode not in WEIGHT_MODES:
         raise bad("weights_mode", f"must be one of {', '.join(WEIGHT_MODES)}")
+    if cfg.semantics not in SEMANTICS and not Path(cfg.semantics).is_file():
+        raise bad(
+            "semantics",
+            f"must be {' or '.join(SEMANTICS)}, or a facecast-semantics/1 file that exists",
+        )
     for name in (
         "max_message_bytes",
         "max_upload_bytes",

@@ -63,6 +63,12 @@ def register(subparsers: Any) -> None:
     p.add_argument("--viewer-token", help="require this token from viewers")
     p.add_argument("--admin-token", help="token for uploads and issuing session tokens")
     p.add_argument("--weights-mode", choices=("faithful", "robust", "continuous"))
+    p.add_argument(
+        "--semantics",
+        metavar="NAME|FILE",
+        help="FAP semantics: calibrated (default), standard (Xface/Greta conformance), or a "
+        "facecast-semantics/1 file (facecast calibrate)",
+    )
     p.add_argument("--log-level", choices=("debug", "info", "warning", "error"))
     p.add_argument(
         "--event-loop",
@@ -106,6 +112,7 @@ def build_config(args: argparse.Namespace, env: dict[str, str] | None = None) ->
             "viewer_token",
             "admin_token",
             "weights_mode",
+            "semantics",
             "log_level",
             "event_loop",
             "redis",

@@ -40,6 +40,9 @@ class FaceJob:
     mode: str = "robust"
     cache_dir: Path | None = None
     use_cache: bool = True
+    semantics: str = "calibrated"
+    """The FAP semantics the face plays (``protocol.semantics``); the weights do not depend
+    on it, so it never travels to the child."""
 
     def args(self) -> tuple[str, str, str, str | None, bool]:
         """The job as :func:`face_job`'s arguments (msgpack types)."""
@@ -215,6 +218,7 @@ def load_face(
             use_cache=job.use_cache,
             face_id=face_id,
             progress=progress,
+            semantics=job.semantics,
         )
         log.info(
             "face built in-thread id=%s seconds=%.2f cached=%s",
@@ -239,6 +243,7 @@ def load_face(
         face_id=face_id,
         weights=weights,
         weights_cached=cached,
+        semantics=job.semantics,
     )
     here = time.perf_counter() - t
     face.init_seconds = seconds["weights"] + here

@@ -33,6 +33,7 @@ from protocol.codecs import step_for
 from protocol.compact_operator import CompactOperator, RigidPivot
 from protocol.faps import Fapu
 from protocol.feature_points import FeaturePoint
+from protocol.semantics import FapSemantics
 from protocol.wire import encode
 from server.errors import ServerError
 
@@ -51,6 +52,7 @@ class ServedFace(Protocol):
     triangles: NDArray[np.int32]
     uvs: NDArray[np.float32] | None
     fdp: Any
+    semantics: FapSemantics
 
     @property
     def fapu(self) -> Mapping[Fapu, float]: ...  # read-only: a Face's dict is one

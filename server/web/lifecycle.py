@@ -83,7 +83,9 @@ def load_startup_faces(config: ServerConfig, registry: FaceRegistry) -> None:
         entry = registry.reserve(DEMO_FACE, "demo")
         registry.load_now(
             entry,
-            lambda progress: call_with_progress(Face.demo, progress, mode=config.weights_mode),
+            lambda progress: call_with_progress(
+                Face.demo, progress, mode=config.weights_mode, semantics=config.semantics
+            ),
         )
     for spec in config.faces:
         entry = registry.reserve(spec.face_id(), "config")
@@ -97,6 +99,7 @@ def load_startup_faces(config: ServerConfig, registry: FaceRegistry) -> None:
                 spec.fdp,
                 mode=config.weights_mode,
                 cache_dir=config.cache_dir,
+                semantics=config.semantics,
             )
             return face
 

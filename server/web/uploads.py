@@ -67,7 +67,13 @@ async def _upload(st: AppState, request: Request) -> JSONResponse:
         except OSError as exc:
             entry.state, entry.error = "failed", f"cannot store the upload: {exc.strerror}"
             raise UploadError(entry.error, 507) from None
-    job = FaceJob(mesh_path, fdp_path, st.config.weights_mode, st.config.cache_dir)
+    job = FaceJob(
+        mesh_path,
+        fdp_path,
+        st.config.weights_mode,
+        st.config.cache_dir,
+        semantics=st.config.semantics,
+    )
     st.faces.load_in_background(entry, _loader(st, job, face_id, folder))
     log.info("upload accepted id=%s bytes=%d", face_id, size)
     return JSONResponse(

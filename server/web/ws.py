@@ -549,6 +549,7 @@ class Endpoints:
                     bbox_diagonal=face.bbox_diagonal,
                     compact=hello.compact,
                     faces=tuple(st.faces.ready_ids()),
+                    semantics=face.semantics.name,
                 )
             )
             await self._flush(ws, conn)

@@ -1,17 +1,20 @@
 """Golden vectors shared by the Python tracker and the in-page capture (capture/fapmath.js).
 
 ``tests/vectors/tracking/mediapipe_single_face.json`` holds a slice of a real MediaPipe track
-(only the landmarks the FP map and the head fit read) and the FAPs the Python pipeline makes of
-it; ``client/web/test/capture.test.js`` replays the landmarks through the JavaScript port and
-must reproduce the FAPs. This test keeps the file honest: it recomputes the vectors from the
-real track with the current Python tracker and compares. Regenerate after a deliberate change
-to the tracker with::
+(only the landmarks the FP map and the head fit read) and the FAPs the Python pipeline's
+one-axis readout (``fit="direct"``) makes of it; ``mediapipe_single_face_model.json`` holds the
+same frames with all 478 landmarks (float32, base64) and the FAPs of the model fit under the
+shipped calibrated semantics (docs/TRACKING.md §10). ``client/web/test/capture.test.js``
+replays the landmarks through the JavaScript port and must reproduce the FAPs. This test keeps
+the files honest: it recomputes the vectors from the real track with the current Python tracker
+and compares. Regenerate after a deliberate change to the tracker with::
 
     FACECAST_WRITE_VECTORS=1 .venv/bin/python -m pytest -q tests/browser/test_tracking_vectors.py
 """
 
 from __future__ import annotations
 
+import base64
 import json
 import os
 from dataclasses import replace
@@ -25,6 +28,7 @@ from client.tracking.sources import MEDIAPIPE_HEAD, Track, read_mediapipe, shipp
 
 ROOT = Path(__file__).resolve().parents[2]
 VECTORS = ROOT / "tests" / "vectors" / "tracking" / "mediapipe_single_face.json"
+MODEL_VECTORS = VECTORS.with_name("mediapipe_single_face_model.json")
 TRACK = Path("tracks") / "single_face_mediapipe478.npz"
 FORMAT = "facecast-tracking-vectors/1"
 FRAME_STEP = 3  # every third frame of the 72: the closed and the open mouth, 24 frames
@@ -39,6 +43,7 @@ def _slice(track: Track, frames: np.ndarray) -> Track:
         head=track.head[frames],
         times=track.times[frames],
         notes=list(track.notes),
+        landmarks=None if track.landmarks is None else track.landmarks[frames],
     )
 
 
@@ -49,7 +54,7 @@ def build_vectors(npz: Path) -> dict[str, Any]:
         width, height = float(data["width"]), float(data["height"])
     frames = np.arange(0, raw.shape[0], FRAME_STEP)
     track = _slice(read_mediapipe(npz), frames)
-    result = track_faps(track)
+    result = track_faps(track, fit="direct")
     lmap = shipped_map("mediapipe")
     used = sorted({i for idx in lmap.points.values() for i in idx} | set(MEDIAPIPE_HEAD))
     return {
@@ -61,6 +66,34 @@ def build_vectors(npz: Path) -> dict[str, Any]:
         "landmark_indices": used,
         # frames × len(used) × 3, normalised MediaPipe coordinates as the page receives them
         "landmarks": [[[float(c) for c in raw[f, i]] for i in used] for f in frames],
+        "neutral": int(result.summary.neutral),
+        "fapu0": {unit.value: value for unit, value in result.summary.fapu0.items()},
+        "produced": [int(n) for n in result.summary.produced],
+        "faps": [
+            {str(int(n)): float(fr.values[n - 1]) for n in result.summary.produced}
+            for fr in result.frames
+        ],
+    }
+
+
+def build_model_vectors(npz: Path) -> dict[str, Any]:
+    """The model fit's vectors for the real track ``npz`` (see the module doc)."""
+    with np.load(npz, allow_pickle=False) as data:
+        raw = np.asarray(data["landmarks"], dtype=np.float32)
+        width, height = float(data["width"]), float(data["height"])
+    frames = np.arange(0, raw.shape[0], FRAME_STEP)
+    track = _slice(read_mediapipe(npz), frames)
+    result = track_faps(track, semantics="calibrated")
+    return {
+        "format": FORMAT,
+        "source": f"realdata/{TRACK.as_posix()} frames {frames[0]}..{frames[-1]} step {FRAME_STEP}",
+        "fit": "model",
+        "semantics": result.summary.semantics,
+        "width": width,
+        "height": height,
+        "landmark_count": int(raw.shape[1]),
+        # frames × 478 × 3 float32, little-endian, normalised MediaPipe coordinates
+        "landmarks_f32": base64.b64encode(raw[frames].astype("<f4").tobytes()).decode("ascii"),
         "neutral": int(result.summary.neutral),
         "fapu0": {unit.value: value for unit, value in result.summary.fapu0.items()},
         "produced": [int(n) for n in result.summary.produced],
@@ -101,6 +134,19 @@ def test_tracking_vectors_match_the_python_tracker(realdata: Path) -> None:
     assert not diffs, (
         f"{VECTORS.name} no longer matches the Python tracker ({len(diffs)} differences, first: "
         f"{diffs[:3]}); if the tracker changed on purpose, regenerate (see the module doc)"
+    )
+
+
+def test_model_vectors_match_the_python_tracker(realdata: Path) -> None:
+    fresh = build_model_vectors(realdata / TRACK)
+    if os.environ.get("FACECAST_WRITE_VECTORS") == "1":
+        MODEL_VECTORS.write_text(json.dumps(fresh, indent=None, separators=(",", ":")) + "\n")
+    assert MODEL_VECTORS.exists(), f"{MODEL_VECTORS} is missing: regenerate it (module doc)"
+    stored = json.loads(MODEL_VECTORS.read_text(encoding="utf-8"))
+    diffs = _close(stored, fresh)
+    assert not diffs, (
+        f"{MODEL_VECTORS.name} no longer matches the Python tracker ({len(diffs)} differences, "
+        f"first: {diffs[:3]}); if the tracker changed on purpose, regenerate (module doc)"
     )
 
 

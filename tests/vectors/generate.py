@@ -159,8 +159,17 @@ def valid_messages() -> list[tuple[str, str, Message, Codec | None]]:
         ("welcome", "the server accepts a source", Welcome("demo", 60.0), None),
         (
             "mesh_info",
-            "the server announces a 5-vertex mesh in q16z",
-            MeshInfo("demo", DELTA_V, Codec.Q16Z, DELTA_STEP, 5.0, False, ("demo", "alt_face")),
+            "the server announces a 5-vertex mesh in q16z, played under the calibrated semantics",
+            MeshInfo(
+                "demo",
+                DELTA_V,
+                Codec.Q16Z,
+                DELTA_STEP,
+                5.0,
+                False,
+                ("demo", "alt_face"),
+                "calibrated",
+            ),
             None,
         ),
         (

@@ -52,6 +52,7 @@ class App {
     this.sendTimer = null;
     this.lastSend = 0;
     this.capture = null;
+    this.semantics = null; // mesh_info.semantics of the face watched (null: not yet said)
   }
 
   /** The face on screen (a FaceModel) and its id; the link decides when they change. */
@@ -256,6 +257,7 @@ class App {
   onMeshInfo(msg) {
     if ($('mesh').value !== msg.mesh) $('mesh').value = msg.mesh;
     this.stats.codec = msg.compact ? 'compact (fap)' : msg.codec;
+    this.semantics = msg.semantics ?? 'standard'; // what the in-page tracker fits under
     this.stats.resetSequence();
   }
 

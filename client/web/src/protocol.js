@@ -210,6 +210,8 @@ export function validateMessage(obj) {
       } else {
         m.faces = null;
       }
+      // the FAP semantics the face plays (protocol/semantics.py); null: not said (standard)
+      m.semantics = optional(obj, 'semantics', ident);
       break;
     }
     case 'delta':

@@ -76,3 +76,50 @@ test('Kabsch with scale recovers a similarity transform, and refuses collinear p
 test("camera axes: image right is the face's left, image down is face down", () => {
   assert.deepEqual(toFaceAxes({ x: 0.5, y: 0.25, z: -0.1 }, 640, 360), [320, -90, 64]);
 });
+
+// The model fit (docs/TRACKING.md §10): all 478 landmarks, the calibrated semantics.
+const model = json('../src/capture/capture_model.json');
+const modelVectors = json('../../../tests/vectors/tracking/mediapipe_single_face_model.json');
+const raw = Buffer.from(modelVectors.landmarks_f32, 'base64');
+const f32 = new Float32Array(raw.buffer, raw.byteOffset, raw.byteLength / 4);
+
+/** Frame k of the model vectors as MediaPipe gives it: {x, y, z} per landmark. */
+function modelFrame(k) {
+  const n = modelVectors.landmark_count;
+  return Array.from({ length: n }, (_, i) => {
+    const o = (k * n + i) * 3;
+    return { x: f32[o], y: f32[o + 1], z: f32[o + 2] };
+  });
+}
+
+let worstModel = 0;
+test('the model fit gives the Python FAPs on every frame (calibrated semantics)', () => {
+  const tracker = new FapTracker(table, map, { model, semantics: modelVectors.semantics });
+  const fapu0 = tracker.setNeutral(modelFrame(modelVectors.neutral), modelVectors.width, modelVectors.height);
+  for (const [unit, value] of Object.entries(modelVectors.fapu0)) {
+    assert.ok(Math.abs(fapu0[unit] - value) < 1e-9, `${unit}0 ${fapu0[unit]} vs Python ${value}`);
+  }
+  assert.deepEqual(tracker.produced, modelVectors.produced);
+  modelVectors.faps.forEach((expected, k) => {
+    const got = tracker.faps(modelFrame(k), modelVectors.width, modelVectors.height);
+    for (const [n, value] of Object.entries(expected)) {
+      // float32 frames on the Python side, and a Cholesky start against an inverse: 1e-5
+      const err = Math.abs(got.get(Number(n)) - value) / (1 + Math.abs(value));
+      worstModel = Math.max(worstModel, err);
+      assert.ok(err < 1e-5, `frame ${k} FAP ${n}: JS ${got.get(Number(n))}, Python ${value}`);
+    }
+  });
+});
+
+test('under the model fit an open mouth opens the jaw and lowers the lower lip', () => {
+  const tracker = new FapTracker(table, map, { model });
+  tracker.setNeutral(modelFrame(modelVectors.neutral), modelVectors.width, modelVectors.height);
+  const open = modelVectors.faps.map((f) => f['3']);
+  const k = open.indexOf(Math.max(...open));
+  const got = tracker.faps(modelFrame(k), modelVectors.width, modelVectors.height);
+  assert.ok(got.get(3) > 100, `open_jaw ${got.get(3)}`);
+});
+
+test('the model fit agrees to float32 rounding, not merely within the tolerance', () => {
+  assert.ok(worstModel < 1e-6, `worst relative difference ${worstModel}`);
+});

@@ -29,10 +29,17 @@ function loadScript(src) {
   });
 }
 
-async function loadMap() {
-  const response = await fetch(new URL('./mediapipe_map.json', import.meta.url));
-  if (!response.ok) throw new Error(`landmark map: HTTP ${response.status}`);
+async function loadJson(name) {
+  const response = await fetch(new URL(`./${name}`, import.meta.url));
+  if (!response.ok) throw new Error(`${name}: HTTP ${response.status}`);
   return response.json();
+}
+
+/** The semantics the FAPs are fitted under: the watched face's (mesh_info), else the
+ *  server's default. */
+function semanticsOf(app, model) {
+  const said = app.semantics;
+  return said && model.semantics[said] ? said : 'calibrated';
 }
 
 export class Capture {
@@ -70,8 +77,14 @@ export class Capture {
     this.dom.start.disabled = true;
     try {
       this.setStatus('loading the face tracker…', 'loading');
-      const [table, map] = await Promise.all([loadFapTable(), loadMap()]);
-      this.tracker = new FapTracker(table, map);
+      const [table, map, model] = await Promise.all([
+        loadFapTable(),
+        loadJson('mediapipe_map.json'),
+        loadJson('capture_model.json'),
+      ]);
+      // The model fit of docs/TRACKING.md §10: FAPs whose deformation of the demo face under
+      // the server's semantics best matches all 468 landmarks (modelfit.js).
+      this.tracker = new FapTracker(table, map, { model, semantics: semanticsOf(this.app, model) });
       await loadScript(`${MEDIAPIPE_DIR}face_mesh.js`);
       if (!this.faceMesh) {
         // eslint-disable-next-line no-undef

@@ -19,10 +19,16 @@
 // landmarks of an upright face. Inferring it from the face (eyes minus mouth) would lean with
 // the face's profile and tilt every axis by about a degree on a real clip.
 //
+// With a capture model (capture_model.json: the model fit of docs/TRACKING.md §10, modelfit.js)
+// the head pose is fitted on the stable landmarks, R0 is the canonical face's axes, and the
+// translational FAPs are those whose deformation under the server's semantics best matches all
+// 468 landmarks (client/tracking/model_pipeline.py); eyeball and head FAPs are read as above.
+//
 // The node test replays tests/vectors/tracking/*.json (written by the Python tracker) through
 // this module and compares the FAPs.
 
 import { fitKabsch, undoPose } from './kabsch.js';
+import { ModelFit } from './modelfit.js';
 
 const AU_RADIANS = 1e-5;
 const HEAD_FAPS = [48, 49, 50];
@@ -167,13 +173,16 @@ export class FapTracker {
   /**
    * @param {object} table fap_table.json
    * @param {object} map capture/mediapipe_map.json
-   * @param {{useDepth?: boolean, up?: number[] | null}} options `up`: see faceAxes
+   * @param {{useDepth?: boolean, up?: number[] | null, model?: object | null,
+   *          semantics?: string}} options `up`: see faceAxes; `model`: capture_model.json for
+   *   the model fit under `semantics` ('calibrated' or 'standard'), else the one-axis readout
    */
-  constructor(table, map, { useDepth = false, up = IMAGE_UP } = {}) {
+  constructor(table, map, { useDepth = false, up = IMAGE_UP, model = null, semantics = 'calibrated' } = {}) {
     this.table = table;
     this.points = map.points.slice().sort((a, b) => fpKey(a.fp) - fpKey(b.fp));
     this.info = new Map(this.points.map((p) => [p.fp, { side: p.side, mirror: p.mirror }]));
-    this.headIndices = map.head;
+    this.fit = model ? new ModelFit(model, table, semantics) : null;
+    this.headIndices = this.fit ? this.fit.stable : map.head;
     this.useDepth = useDepth;
     this.up = up;
     // Only iris landmarks follow the eyeball (sources.py, `Track.gaze`).
@@ -199,14 +208,21 @@ export class FapTracker {
     return { fps, head };
   }
 
+  /** The model's V landmarks in face-axes pixels. */
+  modelPoints(landmarks, width, height) {
+    return landmarks.slice(0, this.fit.V).map((p) => toFaceAxes(p, width, height));
+  }
+
   /** Take this frame as the neutral face: R0, FAPU0 and the FAP plan. Returns the FAPU0. */
   setNeutral(landmarks, width, height) {
     const { fps, head } = this.gather(landmarks, width, height);
-    const r0 = faceAxes(fps, this.info, this.up);
+    const all = this.fit ? this.modelPoints(landmarks, width, height) : null;
+    const r0 = all ? this.fit.faceAxes(all) : faceAxes(fps, this.info, this.up);
     const face = new Map([...fps].map(([fp, p]) => [fp, mulRows(r0, p)]));
     const fapu0 = measureFapu(face);
     const plan = [];
-    for (const f of this.table.faps) {
+    if (this.fit) this.fit.prepare(fapu0);
+    for (const f of this.fit ? [] : this.table.faps) {
       if (f.motion !== 'translation' || f.feature_points.length === 0) continue;
       const fp = f.feature_points[0];
       if (!face.has(fp)) continue;
@@ -216,7 +232,7 @@ export class FapTracker {
       plan.push({ number: f.number, fp, axis: f.axis, coef: (f.sign * 1024) / unit });
     }
     const measured = new Set(plan.map((p) => p.number));
-    const derived = [...INNER_FROM_OUTER].filter(([inner, outer]) => !measured.has(inner) && measured.has(outer));
+    const derived = this.fit ? [] : [...INNER_FROM_OUTER].filter(([inner, outer]) => !measured.has(inner) && measured.has(outer));
     const unidirectional = this.table.faps.filter((f) => f.unidirectional).map((f) => f.number);
     const eyes = [];
     for (const eye of this.gaze ? EYES : []) {
@@ -235,7 +251,8 @@ export class FapTracker {
     }
     // The gaze a closed eye holds (the Python pipeline holds a FAP it cannot measure).
     const lastGaze = new Map(eyes.flatMap((e) => [[e.yaw, 0], [e.pitch, 0]]));
-    this.neutral = { head, face, r0, fapu0, plan, derived, unidirectional, eyes, lastGaze };
+    const base = all ? all.map((p) => mulRows(r0, p)) : null;
+    this.neutral = { head, face, r0, fapu0, plan, derived, unidirectional, eyes, lastGaze, base };
     return fapu0;
   }
 
@@ -244,7 +261,7 @@ export class FapTracker {
     if (!this.neutral) return [];
     const { plan, derived, eyes } = this.neutral;
     return [
-      ...plan.map((p) => p.number),
+      ...(this.fit ? this.fit.faps : plan.map((p) => p.number)),
       ...derived.map(([inner]) => inner),
       ...eyes.flatMap((e) => [e.yaw, e.pitch]),
       ...HEAD_FAPS,
@@ -276,6 +293,15 @@ export class FapTracker {
     }
     for (const [inner, outer] of derived) values.set(inner, values.get(outer));
     for (const n of unidirectional) if (values.has(n)) values.set(n, Math.max(0, values.get(n)));
+    if (this.fit) {
+      const { base } = this.neutral;
+      const delta = new Float64Array(3 * this.fit.V);
+      this.modelPoints(landmarks, width, height).forEach((p, v) => {
+        const q = mulRows(r0, undoPose(pose, p));
+        for (let a = 0; a < 3; a++) delta[3 * v + a] = q[a] - base[v][a];
+      });
+      for (const [n, v] of this.fit.solve(delta)) values.set(n, v);
+    }
     for (const eye of eyes) {
       // A closed eye's iris is the tracker's guess under the lid: its last gaze is held.
       const gap = eye.gap0 === null ? NaN : compensated(eye.lids[0])[1] - compensated(eye.lids[1])[1];
