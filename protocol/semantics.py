@@ -328,7 +328,6 @@ def resolve_semantics(spec: str | FapSemantics | None) -> FapSemantics:
     path = Path(spec)
     if not path.is_file():
         raise SemanticsError(
-            f"semantics {spec!r}: not 'calibrated', 'standard' or an existing "
-            f"{FORMAT} file"
+            f"semantics {spec!r}: not 'calibrated', 'standard' or an existing {FORMAT} file"
         )
     return load_semantics(path)

@@ -61,9 +61,7 @@ def fap_matrix(
     if masks is not None:
         masks = np.asarray(masks, dtype=np.bool_)
         if masks.shape != (len(feature_points), 3):
-            raise WeightsError(
-                f"masks must be ({len(feature_points)}, 3) bool, got {masks.shape}"
-            )
+            raise WeightsError(f"masks must be ({len(feature_points)}, 3) bool, got {masks.shape}")
     for follower, link in (links or {}).items():
         missing = [k for k in (follower, link.leader) if k not in pos]
         if missing:

@@ -426,7 +426,17 @@ def test_synthetic_c3d_through_the_command_line(
 
     c3d_path, map_path, faps, _ = synthetic_c3d
     out = tmp_path / "take.fap"
-    argv = ["track", "c3d", str(c3d_path), "--map", str(map_path), "--neutral", "0", "--fit", "direct"]
+    argv = [
+        "track",
+        "c3d",
+        str(c3d_path),
+        "--map",
+        str(map_path),
+        "--neutral",
+        "0",
+        "--fit",
+        "direct",
+    ]
     assert main([*argv, "--out", str(out)]) == 0
     err = capsys.readouterr().err
     assert "1 frames held the last head pose: 9" in err
