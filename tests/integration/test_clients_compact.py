@@ -88,6 +88,7 @@ async def test_compact_and_q16z_viewers_agree_frame_by_frame(dev_server: ServerP
         geometry = await compact.geometry()
     info = deltas.mesh_info
     assert info is not None
+    assert info.semantics == "calibrated"  # the default semantics, folded into the operator
     by_compact, by_delta, by_count = got
     common = sorted(set(by_compact) & set(by_delta))
     assert last in common

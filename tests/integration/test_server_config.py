@@ -73,6 +73,7 @@ def test_file_then_environment_then_command_line(tmp_path: Path) -> None:
         # infinite or beyond what a timer can wait: the upload timeout silently stopped working
         ("weights_timeout = inf\n", {}, {}, "weights_timeout = inf: must be a positive, finite"),
         ("", {"FACECAST_HELLO_TIMEOUT": "1e12"}, {}, "hello_timeout"),
+        ('semantics = "loose"\n', {}, {}, "semantics = 'loose': must be calibrated or standard"),
     ],
 )
 def test_bad_values_are_config_errors_naming_the_setting(
@@ -82,6 +83,15 @@ def test_bad_values_are_config_errors_naming_the_setting(
     path.write_text(toml, encoding="utf-8")
     with pytest.raises(ConfigError, match=match):
         load_config(path, env=env, overrides=overrides)
+
+
+def test_the_fap_semantics_is_one_setting_away(tmp_path: Path) -> None:
+    assert load_config(None, env={}).semantics == "calibrated"
+    assert load_config(None, env={"FACECAST_SEMANTICS": "standard"}).semantics == "standard"
+    mine = tmp_path / "mine.json"
+    mine.write_text("{}", encoding="utf-8")
+    cfg = load_config(None, env={}, overrides={"semantics": str(mine)})
+    assert cfg.semantics == str(mine)
 
 
 @pytest.mark.parametrize(

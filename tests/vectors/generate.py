@@ -113,6 +113,11 @@ def _operator_full() -> CompactOperator:
     )
 
 
+def _mesh_info() -> MeshInfo:
+    faces = ("demo", "alt_face")
+    return MeshInfo("demo", DELTA_V, Codec.Q16Z, DELTA_STEP, 5.0, False, faces, "calibrated")
+
+
 def valid_messages() -> list[tuple[str, str, Message, Codec | None]]:
     """(name, description, message, codec of its delta payload or None)."""
     frame = FapFrame.from_mapping(
@@ -160,16 +165,7 @@ def valid_messages() -> list[tuple[str, str, Message, Codec | None]]:
         (
             "mesh_info",
             "the server announces a 5-vertex mesh in q16z, played under the calibrated semantics",
-            MeshInfo(
-                "demo",
-                DELTA_V,
-                Codec.Q16Z,
-                DELTA_STEP,
-                5.0,
-                False,
-                ("demo", "alt_face"),
-                "calibrated",
-            ),
+            _mesh_info(),
             None,
         ),
         (

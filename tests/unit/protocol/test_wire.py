@@ -24,6 +24,7 @@ from protocol.messages import (
     Codec,
     DeltaFrame,
     FapMessage,
+    MeshInfo,
     Message,
     SourceHello,
     ViewerHello,
@@ -247,6 +248,19 @@ FIELD_FAULTS: list[tuple[dict[str, Any], int, str]] = [
         1007,
         "faces",
     ),
+    (
+        {
+            "type": "mesh_info",
+            "mesh": "m",
+            "vertices": 3,
+            "codec": "q16",
+            "step": 1,
+            "bbox_diagonal": 1,
+            "semantics": "not an id!",
+        },
+        1007,
+        "semantics",
+    ),
     ({"type": "delta", "n": 1, "t_srv": 1.0, "codec": "q16", "d": "text"}, 1007, "d"),
     ({"type": "delta", "n": 1, "codec": "q16", "d": b""}, 1007, "t_srv"),
     ({"type": "status", "source": 1, "fps_in": 1.0}, 1007, "source"),
@@ -318,3 +332,13 @@ def test_python_decodes_what_the_javascript_mirror_encodes() -> None:
         {3: 512, 19: -0.25}, viseme=Viseme(1, 2, 3, 0), number=9, timestamp=0.5
     )
     assert bye == Bye("done")
+
+
+def test_mesh_info_says_which_fap_semantics_is_in_force() -> None:
+    info = MeshInfo("m", 3, Codec.Q16, 1.0, 1.0, semantics="calibrated")
+    back = decode(encode(info))
+    assert isinstance(back, MeshInfo)
+    assert back.semantics == "calibrated"
+    older = decode(encode(MeshInfo("m", 3, Codec.Q16, 1.0, 1.0)))
+    assert isinstance(older, MeshInfo)
+    assert older.semantics is None  # not said: an older server, the standard semantics

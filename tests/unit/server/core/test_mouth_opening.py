@@ -3,7 +3,8 @@
 Drive FAP 3 (open_jaw) = 315 and the lower-lip raisers 5, 10, 11, 52, 57, 58 = -368 (all else 0).
 No upper-lip vertex in the middle half of the mouth's width (inner or outer contour, FPs
 excluded; plus the whole upper-lip skin there) may move more than 5 % of the lower lip's motion
-(FP 2.3). Checked on the demo face and on the Greta head, in all three modes; a
+(FP 2.3). Checked on the demo face and on the Greta head, in all three modes, under the default
+(calibrated) FAP semantics and, on the demo face, the standard one; a
 Euclidean-radius raised-cosine deformer (Xface's kind), given the smallest radius at which it
 moves the lower lip usefully (every middle lower-lip vertex by >= 50 % of FP 2.3's motion),
 fails the same check.
@@ -33,10 +34,21 @@ from tests.support.lips import (
 
 @pytest.fixture(scope="module")
 def demo_faces() -> dict[Mode, Face]:
+    """The demo face in every mode, under the default (calibrated) semantics."""
     try:
         return {m: Face.demo(m) for m in Mode}
     except MeshError as exc:
         pytest.skip(str(exc))
+
+
+@pytest.mark.parametrize("semantics", ["standard", "calibrated"])
+def test_demo_face_under_either_semantics(semantics: str) -> None:
+    """The invariant holds whatever the semantics: the calibrated one's jaw and lower-lip
+    FAPs never move an upper-lip point (client/tracking/calibration_prior.py)."""
+    face = Face.demo(semantics=semantics)
+    d = face.deform(FRAME)
+    assert_upper_lip_still(face, inner_lips(face), d)
+    assert_upper_lip_still(face, Lips(upper_lip_band(face), []), d)
 
 
 @pytest.fixture(scope="module")
