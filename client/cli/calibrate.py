@@ -37,8 +37,8 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--out", required=True, metavar="semantics.json", help="where to write it")
     p.add_argument("--name", default="calibrated", help="the semantics' name (mesh_info says it)")
-    p.add_argument("--shrinkage", type=float, help="λ toward the standard (default 0.1)")
-    p.add_argument("--iterations", type=int, help="alternations (default 4)")
+    p.add_argument("--shrinkage", type=float, help="λ toward the standard (default 0.3)")
+    p.add_argument("--iterations", type=int, help="alternations (default 16)")
     p.set_defaults(func=calibrate_command, command="calibrate")
 
 

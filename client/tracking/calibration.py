@@ -48,9 +48,11 @@ class CalibrationParams:
     """The fit's settings (module doc); the defaults were chosen by leave-one-take-out on the
     shipped takes (``facecast bench capture``, BENCHMARKS.md)."""
 
-    shrinkage: float = 0.1
-    """λ, for displacements measured in ES0 of each take."""
-    iterations: int = 4
+    shrinkage: float = 0.3
+    """λ, for displacements measured in ES0 of each take (leave-one-take-out on the six fit
+    takes: 0.01 .. 1 within 0.005 of each other, 3 loses 0.01)."""
+    iterations: int = 16
+    """Alternations (leave-one-take-out: 2 → 0.664, 4 → 0.671, 8 → 0.677, 16 → 0.681)."""
     robust: float = 2.0
     """k of the Cauchy weights (in medians of the frame residuals); 0 turns them off."""
     turn_degrees: float = 30.0

@@ -33,8 +33,8 @@ from protocol.faps import FAPS, NUM_FAPS
 Array = NDArray[np.float64]
 
 RIDGE = 1e-3
-"""ρ: measured on the capture bench, 1e-4 .. 1e-3 give the same motion captured; 1e-2 loses
-~0.02 of it."""
+"""ρ: measured on the capture bench (BENCHMARKS.md), 1e-4 and 1e-3 give the same motion
+captured; 1e-2 loses 0.004 of it."""
 
 SWEEPS = 40
 """Projected coordinate-descent sweeps after the clipped unbounded start."""
