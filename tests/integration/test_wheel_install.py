@@ -38,11 +38,14 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> Path:
     work = tmp_path_factory.mktemp("wheel")
     # Built from a copy: setuptools leaves a build/ folder in the tree it builds.
     source = work / "source"
-    shutil.copytree(
-        ROOT,
-        source,
-        ignore=shutil.ignore_patterns(".git", ".venv", "tests", "build", "dist", ".*_cache"),
-    )
+    anywhere = shutil.ignore_patterns(".git", ".venv", ".*_cache")
+
+    def ignore(folder: str, names: list[str]) -> set[str]:
+        # build/ and dist/ only at the top: three.js ships its modules in node_modules/three/build
+        top = {"tests", "build", "dist"} if Path(folder) == ROOT else set()
+        return set(anywhere(folder, names)) | (top & set(names))
+
+    shutil.copytree(ROOT, source, ignore=ignore)
     _run(
         [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
          "-w", str(work / "dist"), str(source)],
