@@ -113,6 +113,11 @@ def _operator_full() -> CompactOperator:
     )
 
 
+def _mesh_info() -> MeshInfo:
+    faces = ("demo", "alt_face")
+    return MeshInfo("demo", DELTA_V, Codec.Q16Z, DELTA_STEP, 5.0, False, faces, "calibrated")
+
+
 def valid_messages() -> list[tuple[str, str, Message, Codec | None]]:
     """(name, description, message, codec of its delta payload or None)."""
     frame = FapFrame.from_mapping(
@@ -159,8 +164,8 @@ def valid_messages() -> list[tuple[str, str, Message, Codec | None]]:
         ("welcome", "the server accepts a source", Welcome("demo", 60.0), None),
         (
             "mesh_info",
-            "the server announces a 5-vertex mesh in q16z",
-            MeshInfo("demo", DELTA_V, Codec.Q16Z, DELTA_STEP, 5.0, False, ("demo", "alt_face")),
+            "the server announces a 5-vertex mesh in q16z, played under the calibrated semantics",
+            _mesh_info(),
             None,
         ),
         (
