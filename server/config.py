@@ -32,6 +32,9 @@ CODECS = ("f32", "q16", "q16z")
 REDIS_SCHEMES = ("redis://", "rediss://", "unix://")
 WEIGHT_MODES = ("faithful", "robust", "continuous")
 """The modes of ``server.core.weights.params.Mode`` (kept here: reading a config stays light)."""
+
+SEMANTICS: tuple[str, ...] = ("calibrated", "standard")
+"""The named FAP semantics (``protocol.semantics``); any other value is a file."""
 EVENT_LOOPS = ("auto", "asyncio", "uvloop")
 
 
@@ -72,6 +75,11 @@ class ServerConfig:
     cache_dir: Path | None = None
     web_dir: Path | None = None
     weights_mode: str = "robust"
+    semantics: str = "calibrated"
+    """What each FAP does to the feature points (protocol.semantics): ``calibrated`` (the
+    shipped semantics fitted on real takes, docs/TRACKING.md §11), ``standard`` (MPEG-4's one
+    point, one axis per FAP, as Xface and Greta players have it), or a facecast-semantics/1
+    file. ``mesh_info.semantics`` tells viewers which."""
     default_codec: str = "q16z"
     max_message_bytes: int = 64 * 1024
     """Largest WebSocket message accepted from a client (a FAP frame is a few hundred bytes)."""
@@ -90,6 +98,9 @@ class ServerConfig:
     weights_timeout: float = 600.0
     """Seconds an upload's child process may run before it is stopped and the upload fails
     (a 1M-vertex face takes 5-10 s here): one stuck upload must not hold the slot forever."""
+    handshake_timeout: float = 10.0
+    """Seconds from a TCP accept to a whole request head (a WebSocket's upgrade request):
+    a connection that sends nothing, or its head byte by byte, is closed after it."""
     hello_timeout: float = 5.0
     source_idle_timeout: float = 30.0
     direct_io: bool = True
@@ -109,10 +120,14 @@ class ServerConfig:
     """Seconds a rendered ``/metrics`` body is served again (0: render every scrape): a
     flood of scrapes then costs one render per period."""
     max_connections_per_host: int = 256
-    """Open WebSocket connections one peer address may hold (0: no limit). A load generator
-    on this machine needs more: raise it (FACECAST_MAX_CONNECTIONS_PER_HOST)."""
+    """Open WebSocket connections one peer address may hold, and, separately, connections it
+    may have in their handshake (accepted, request head not complete) (0: no limits; behind a
+    proxy every peer has its address). A load generator on this machine needs more: raise
+    it (FACECAST_MAX_CONNECTIONS_PER_HOST)."""
     max_sessions: int = 256
-    """Sessions kept at once; idle ones (no source, no viewer) are evicted to make room."""
+    """Sessions with a source (or that had one) kept at once; idle ones (no source, no viewer)
+    are evicted to make room. Sessions that only ever had viewers do not count: they may be
+    4 times as many, so viewers on made-up names never lock sources out."""
     send_buffer_bytes: int = 256 * 1024
     """Kernel send buffer per connection: bounds what a stalled viewer can have in flight
     (memory and latency); above it the viewer's mailbox starts replacing frames."""
@@ -126,6 +141,14 @@ class ServerConfig:
     """This node's name among the nodes sharing a Redis (default: host name and pid)."""
     redis_heartbeat: float = 1.0
     """Seconds between registry/claim refreshes; a dead node's claims lapse after ~3 of them."""
+    allowed_hosts: str | None = None
+    """Comma-separated names the ``Host`` header may carry (default: the bound address, plus
+    ``localhost`` names on loopback; any when bound to all addresses). Others get 421: a DNS
+    rebinding page reaches the server under its own name."""
+    allowed_origins: str | None = None
+    """Comma-separated origins (``https://app.example``) whose pages may open WebSockets and
+    send state-changing requests, beside the server's own origin (and, in dev mode, pages
+    served from localhost). ``*`` allows any."""
 
     def __post_init__(self) -> None:
         _check(self)
@@ -169,6 +192,7 @@ _SIMPLE = {
 }
 _PATHS = {"record_dir", "cache_dir", "web_dir"}
 _FLOATS = {
+    "handshake_timeout",
     "hello_timeout",
     "source_idle_timeout",
     "viewer_stall_timeout",
@@ -205,6 +229,11 @@ def _check(cfg: ServerConfig) -> None:
         raise bad("default_codec", f"must be one of {', '.join(CODECS)}")
     if cfg.weights_mode not in WEIGHT_MODES:
         raise bad("weights_mode", f"must be one of {', '.join(WEIGHT_MODES)}")
+    if cfg.semantics not in SEMANTICS and not Path(cfg.semantics).is_file():
+        raise bad(
+            "semantics",
+            f"must be {' or '.join(SEMANTICS)}, or a facecast-semantics/1 file that exists",
+        )
     for name in (
         "max_message_bytes",
         "max_upload_bytes",
@@ -218,6 +247,7 @@ def _check(cfg: ServerConfig) -> None:
         if getattr(cfg, name) < 0:
             raise bad(name, "must be >= 0")
     for name in (
+        "handshake_timeout",
         "hello_timeout",
         "source_idle_timeout",
         "viewer_stall_timeout",

@@ -51,6 +51,9 @@ class FaceJob:
     mode: str = "robust"
     cache_dir: Path | None = None
     use_cache: bool = True
+    semantics: str = "calibrated"
+    """The FAP semantics the face plays (``protocol.semantics``); the weights do not depend
+    on it, so it never travels to the child."""
 
     def args(self) -> tuple[str, str, str, str | None, bool]:
         """The job as :func:`face_job`'s arguments (msgpack types)."""
@@ -313,6 +316,7 @@ def load_face(
             use_cache=job.use_cache,
             face_id=face_id,
             progress=progress,
+            semantics=job.semantics,
         )
         log.info(
             "face built in-thread id=%s seconds=%.2f cached=%s",
@@ -333,10 +337,10 @@ def load_face(
         data = processes.run(auto_face_job, *args, progress=progress, on_queued=queued)
     else:
         data = processes.run(face_job, *job.args(), progress=progress, on_queued=queued)
-    return _face_of(decode_child_face(data), job.mode, face_id)
+    return _face_of(decode_child_face(data), job.mode, face_id, job.semantics)
 
 
-def _face_of(child: ChildFace, mode: str, face_id: str) -> Face:
+def _face_of(child: ChildFace, mode: str, face_id: str, semantics: str) -> Face:
     """The parent's half: the FDP parsed again for the mesh, and the operator built."""
     from server.core.face import Face
     from server.core.fdp.model import load_fdp
@@ -349,6 +353,7 @@ def _face_of(child: ChildFace, mode: str, face_id: str) -> Face:
         face_id=face_id,
         weights=child.weights,
         weights_cached=child.weights_cached,
+        semantics=semantics,
     )
     here = time.perf_counter() - t
     face.init_seconds = child.seconds["weights"] + here
@@ -373,6 +378,7 @@ def rebuild_face(
     mode: str,
     cache_dir: Path | None,
     face_id: str,
+    semantics: str = "calibrated",
     progress: ProgressFn | None = None,
 ) -> Face:
     """A served face built again with the FDP at ``fdp_path``: ``mesh`` is the one it has
@@ -404,4 +410,5 @@ def rebuild_face(
         face_id=face_id,
         weights=weights_from_arrays(arrays),
         weights_cached=bool(meta["weights_cached"]),
+        semantics=semantics,
     )

@@ -17,6 +17,7 @@ import contextlib
 import hashlib
 import inspect
 import logging
+import os
 import re
 import threading
 import time
@@ -33,12 +34,12 @@ from protocol.codecs import step_for
 from protocol.compact_operator import CompactOperator, RigidPivot
 from protocol.faps import Fapu
 from protocol.feature_points import FeaturePoint
+from protocol.semantics import FapSemantics
 from protocol.wire import encode
 from server.errors import ServerError
 
 log = logging.getLogger(__name__)
 
-MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".stl", ".off")
 FDP_SUFFIXES = (".json", ".fdp", ".txt", ".xml")
 MATERIAL_SUFFIXES = (".mtl", ".png", ".jpg", ".jpeg", ".bmp", ".tga", ".tif", ".tiff", ".webp")
 """Files an OBJ's material needs: the ``.mtl`` its ``mtllib`` names, the images that names."""
@@ -58,6 +59,7 @@ class ServedFace(Protocol):
     """A :class:`server.core.texture.Texture` (``data``, ``media_type``, ``width``,
     ``height``) or None."""
     fdp: Any
+    semantics: FapSemantics
 
     @property
     def fapu(self) -> Mapping[Fapu, float]: ...  # read-only: a Face's dict is one
@@ -144,8 +146,17 @@ class FaceEntry:
     error: str | None = None
     face: ServedFace | None = None
     hide: str | None = None
-    """A path prefix cut from error messages (an upload's folder: the API is readable by
-    every viewer, and this machine's paths are not theirs to see)."""
+    """A folder whose path is cut from error messages (an upload's folder: the API is
+    readable by every viewer, and this machine's paths are not theirs to see)."""
+
+    def shown(self, message: str) -> str:
+        """``message`` without :attr:`hide`: files in it by their own names, the folder itself
+        (say, in a glTF resolver's "escapes resolver root ...") as ``<upload folder>``."""
+        if not self.hide:
+            return message
+        folder = self.hide.rstrip("/\\")
+        return message.replace(folder + os.sep, "").replace(folder, "<upload folder>")
+
     started: float = field(default_factory=time.time)
     finished: float | None = None
     revision: int = 0
@@ -372,6 +383,20 @@ class FaceRegistry:
         entry = self._entries.get(face_id)
         return entry.face if entry is not None and entry.state == "ready" else None
 
+    def face_failed(self, face_id: str, error: str) -> None:
+        """A ready face failed while serving: it is ``failed`` from now on, with ``error``
+        (shown without the upload folder), and no viewer is sent to it any more."""
+        entry = self._entries.get(face_id)
+        if entry is None or entry.state != "ready":
+            return
+        error = entry.shown(error)
+        entry.state, entry.error = "failed", f"failed while serving: {error}"[:500]
+        log.error("face failed while serving id=%s error=%s", face_id, error)
+
+    def failure(self, face_id: str) -> str | None:
+        entry = self._entries.get(face_id)
+        return entry.error if entry is not None and entry.state == "failed" else None
+
     def ready_ids(self) -> list[str]:
         return [i for i in self._order if self._entries[i].state == "ready"]
 
@@ -400,8 +425,7 @@ class FaceRegistry:
             warm_up(face)  # it can fail too (memory, a compile): then the face failed
         except Exception as exc:
             message = str(exc) or type(exc).__name__
-            if entry.hide:
-                message = message.replace(entry.hide, "")
+            message = entry.shown(message)
             entry.state, entry.error = "failed", message
             entry.finished = time.time()
             log.error("face failed id=%s error=%s", entry.id, exc)

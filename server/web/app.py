@@ -17,6 +17,8 @@ from server.loading.registry import ServedFace
 from server.web.auth import Authenticator
 from server.web.face_routes import face_routes
 from server.web.lifecycle import FaceFactory, build_state, load_startup_faces, stop_state
+from server.web.log_redaction import install_secret_filter
+from server.web.origins import OriginGuard, OriginPolicy
 from server.web.routes import api_routes
 from server.web.state import AppState, app_state
 from server.web.static import default_web_dir, mount_static
@@ -32,6 +34,7 @@ def create_app(
 ) -> FastAPI:
     """The facecast app. ``faces`` (already built) skip ``face_factory`` (tests, embedding)."""
     Authenticator.check_startup(config)
+    install_secret_filter()  # before any connection: debug logs print frames
 
     async def start_state() -> AppState:
         return await build_state(config, face_factory, faces)
@@ -69,4 +72,6 @@ def create_app(
         await Endpoints(app_state(websocket)).viewer(websocket)
 
     mount_static(app, config.web_dir or default_web_dir())
+    dev_mode = config.loopback and not config.any_token
+    app.add_middleware(OriginGuard, policy=OriginPolicy(config, dev_mode))
     return app

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import os
 import shutil
 from collections.abc import Callable
 from pathlib import Path
@@ -14,12 +13,13 @@ from pathlib import Path
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
 from starlette.datastructures import UploadFile
+from starlette.types import Message, Receive
 
 from server.config import SESSION_NAME
+from server.core.mesh import MESH_SUFFIXES
 from server.loading.face_jobs import FaceJob, load_face
 from server.loading.registry import (
     FDP_SUFFIXES,
-    MESH_SUFFIXES,
     ServedFace,
     UploadError,
     material_name,
@@ -47,9 +47,11 @@ def upload_routes(app: FastAPI) -> None:
 
 
 async def _upload(st: AppState, request: Request) -> JSONResponse:
-    _check_length(request, st.config.max_upload_bytes)
-    limit = 2 + MAX_MATERIAL_FILES
-    async with request.form(max_files=limit, max_fields=4, max_part_size=1024) as form:
+    limit = st.config.max_upload_bytes
+    _check_length(request, limit)
+    request = Request(request.scope, _counted(request.receive, limit))
+    parts = 2 + MAX_MATERIAL_FILES
+    async with request.form(max_files=parts, max_fields=4, max_part_size=1024) as form:
         mesh, fdp = form.get("mesh"), form.get("fdp")
         if not isinstance(mesh, UploadFile) or not isinstance(fdp, UploadFile | None):
             raise UploadError("send multipart form file 'mesh' (and 'fdp', or none to tag it)")
@@ -67,7 +69,7 @@ async def _upload(st: AppState, request: Request) -> JSONResponse:
         # Reserved before the first await, so two uploads of one id cannot share its folder.
         entry = st.faces.reserve(face_id, "upload")
         folder = st.upload_dir / face_id
-        entry.hide = f"{folder}{os.sep}"
+        entry.hide = str(folder)
         mesh_path = folder / f"mesh{mesh_suffix}"
         fdp_path = None if fdp is None else folder / f"fdp{fdp_suffix}"
         files = [
@@ -81,7 +83,13 @@ async def _upload(st: AppState, request: Request) -> JSONResponse:
         except OSError as exc:
             entry.state, entry.error = "failed", f"cannot store the upload: {exc.strerror}"
             raise UploadError(entry.error, 507) from None
-    job = FaceJob(mesh_path, fdp_path, st.config.weights_mode, st.config.cache_dir)
+    job = FaceJob(
+        mesh_path,
+        fdp_path,
+        st.config.weights_mode,
+        st.config.cache_dir,
+        semantics=st.config.semantics,
+    )
     st.faces.load_in_background(entry, _loader(st, job, face_id, folder))
     log.info("upload accepted id=%s bytes=%d", face_id, size)
     return JSONResponse(
@@ -92,11 +100,34 @@ async def _upload(st: AppState, request: Request) -> JSONResponse:
 
 
 def _check_length(request: Request, limit: int) -> None:
+    if "transfer-encoding" in request.headers and "content-length" in request.headers:
+        # RFC 9112 §6.3: the two disagree on where the body ends; a proxy and this server may
+        # read different bodies (request smuggling), and the length alone was what was checked.
+        raise UploadError(
+            "a request with both Content-Length and Transfer-Encoding is ambiguous; send one", 400
+        )
     length = request.headers.get("content-length")
     if length is None:
         raise UploadError("uploads need a Content-Length header", 411)
     if not length.isdigit() or int(length) > limit:
         raise UploadError(f"upload larger than the limit of {limit} bytes", 413)
+
+
+def _counted(receive: Receive, limit: int) -> Receive:
+    """``receive`` that counts the body bytes actually received and stops past ``limit``:
+    a declared length is only a claim."""
+    received = 0
+
+    async def counted() -> Message:
+        nonlocal received
+        message = await receive()
+        if message["type"] == "http.request":
+            received += len(message.get("body", b""))
+            if received > limit:
+                raise UploadError(f"upload larger than the limit of {limit} bytes", 413)
+        return message
+
+    return counted
 
 
 def _face_id(given: str | None, mesh_filename: str) -> str:

@@ -68,6 +68,9 @@ TRANSPORT_FAULTS = frozenset({1002, 1007, 1009})
 DENIAL_EXTENSION = "websocket.http.response"
 """The ASGI extension that lets an app answer an upgrade with a plain HTTP response."""
 
+SOURCE_STATUS_EVERY = 1.0
+"""Seconds between two ``status`` messages to a source at most (viewers come in bursts)."""
+
 DRAIN_RETRY_AFTER = 1
 """Seconds a refused upgrade is told to wait (``Retry-After``) while the server drains."""
 
@@ -303,6 +306,7 @@ class Endpoints:
         joining.done()  # the session counts it now
         if st.hub.closing:  # the shutdown began during the claim: it missed this lease
             lease.end(CloseCode.GOING_AWAY, "server shutting down")
+        status: asyncio.Task[None] | None = None
         try:
             conn.send(Welcome(hello.session, budget))
             # If the source left right after its hello, what it sent before leaving is queued
@@ -310,12 +314,15 @@ class Endpoints:
             with contextlib.suppress(*_GONE):
                 await self._flush(ws, conn)
             reader = asyncio.create_task(self._source_reader(ws, conn, lease, budget))
+            status = asyncio.create_task(self._source_status(ws, conn, lease))
             ended = asyncio.create_task(lease.ended.wait())
             await asyncio.wait({reader, ended}, return_when=asyncio.FIRST_COMPLETED)
             if not reader.done():  # shutdown or preemption
                 reader.cancel()
                 if conn.is_open:
                     conn.send(Status(False, 0.0, message=lease.end_reason))
+                    if lease.end_code != CloseCode.NORMAL:  # PROTOCOL.md §5: error, then close
+                        conn.fail(lease.end_code, lease.end_reason)
                 await self._close(ws, conn, "source", lease.end_code, lease.end_reason)
             else:
                 ended.cancel()
@@ -325,9 +332,24 @@ class Endpoints:
         except _GONE:
             pass
         finally:
+            if status is not None:
+                status.cancel()
             st.hub.detach_source(lease)
             if st.recorder is not None:
                 st.recorder.finish(lease.id)
+
+    async def _source_status(
+        self, ws: WebSocket, conn: ServerConnection, lease: SourceLease
+    ) -> None:
+        """The session's ``status`` to its source: at once, then whenever its viewers change,
+        at most one every :data:`SOURCE_STATUS_EVERY` seconds (PROTOCOL.md §3.7)."""
+        with contextlib.suppress(*_GONE):
+            while conn.is_open and lease.active:
+                lease.status_changed.clear()
+                conn.send(lease.session.status())
+                await self._flush(ws, conn)
+                await asyncio.sleep(SOURCE_STATUS_EVERY)
+                await lease.status_changed.wait()
 
     async def _source_reader(
         self, ws: WebSocket, conn: ServerConnection, lease: SourceLease, budget: float
@@ -549,6 +571,7 @@ class Endpoints:
                     bbox_diagonal=face.bbox_diagonal,
                     compact=hello.compact,
                     faces=tuple(st.faces.ready_ids()),
+                    semantics=face.semantics.name,
                 )
             )
             await self._flush(ws, conn)
@@ -596,6 +619,8 @@ class Endpoints:
                 reader.cancel()
         if sender.done() and not sender.cancelled() and sender.exception() is None:
             # The mailbox was closed (shutdown) and drained: close with its code.
+            if box.close_code != CloseCode.NORMAL:  # PROTOCOL.md §5: error, then close
+                conn.fail(box.close_code, box.close_reason)
             await self._close(ws, conn, "viewer", box.close_code, box.close_reason)
         elif reader.done() and not reader.cancelled() and reader.result():
             await self._close(ws, conn, "viewer")
@@ -611,6 +636,7 @@ class Endpoints:
         box = viewer.mailbox
         session = viewer.session
         stall = self.state.config.viewer_stall_timeout if direct is not None else None
+        shared = direct if self.state.config.direct_io else None
         while True:
             item = await box.get()
             if item is None:
@@ -618,7 +644,8 @@ class Endpoints:
             try:
                 async with asyncio.timeout(stall):
                     if isinstance(item, Packet):
-                        await send({"type": "websocket.send", "bytes": item.data})
+                        if not await _write_shared(shared, item):
+                            await send({"type": "websocket.send", "bytes": item.data})
                         session.sent(viewer, item)
                     elif isinstance(item, bytes):
                         await send({"type": "websocket.send", "bytes": item})
@@ -654,6 +681,21 @@ class Endpoints:
             for event in conn.events_received():
                 if isinstance(event, Bye):
                     return True
+
+
+async def _write_shared(direct: DirectWriter | None, packet: Packet) -> bool:
+    """Write ``packet``'s pre-framed bytes once the transport takes writes; False when the
+    ASGI send must do it (no direct writer, not framed, the connection closing).
+
+    The framed bytes are one object shared by every viewer of the output: a slow viewer that
+    writes them holds a reference in its transport's buffer, not a copy framed for it alone
+    (12 stalled viewers of a 100 MB frame held 12 copies that way).
+    """
+    framed = packet.framed
+    if direct is None or framed is None:
+        return False
+    await direct.writable()
+    return direct.write(framed)
 
 
 def _write_now(send: Send, data: bytes) -> Awaitable[None] | None:

@@ -16,6 +16,7 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 from protocol.frame import FapFrame
 from protocol.messages import Codec, FapMessage, MeshInfo, SourceHello, ViewerHello, Welcome
 from protocol.wire import encode
+from server.hub.hub import VIEWER_SESSIONS_PER_SESSION
 from tests.support.faults import (
     Probe,
     Spawn,
@@ -28,6 +29,8 @@ from tests.support.faults import (
 )
 from tests.support.live_server import ServerProcess, recv_until, ws_connect
 
+VIEWER_ONLY = VIEWER_SESSIONS_PER_SESSION * 256
+"""Sessions with only viewers a default server keeps (server/hub/hub.py)."""
 DECLARED = 30.0
 RATE_SLACK = 1.5  # server default: a source may exceed its declared fps by this factor
 BUDGET = DECLARED * RATE_SLACK
@@ -175,7 +178,14 @@ async def _hold(server: ServerProcess, session: str, count: int, hold: float) ->
         except InvalidStatus:
             outcome["refused"] += 1
 
-    await asyncio.gather(*(one() for _ in range(count)))
+    # In waves of 100: an address may also have at most max_connections_per_host connections
+    # in their handshake at once (server/web/http_guards.py), and this counts the limit on open
+    # WebSockets, which refuses with 1013.
+    tasks = []
+    for wave in range(0, count, 100):
+        tasks += [asyncio.create_task(one()) for _ in range(min(100, count - wave))]
+        await asyncio.sleep(0.5)
+    await asyncio.gather(*tasks)
     assert set(codes) <= {1013}, codes
     return outcome
 
@@ -208,9 +218,9 @@ async def test_thousands_of_session_names_do_not_grow_memory(spawn: Spawn) -> No
             await ws.send(encode(ViewerHello(name, None, Codec.Q16Z)))
             await recv_until(ws, MeshInfo)
 
-    # Fill the 256-session table and the allocator's high-water mark first: later names evict
-    # older sessions, so from here on memory must stay flat.
-    for start in range(0, 1000, 10):
+    # Fill the table of viewer-only sessions (4 x max_sessions) and the allocator's high-water
+    # mark first: later names evict older sessions, so from here on memory must stay flat.
+    for start in range(0, VIEWER_ONLY + 100, 10):
         await asyncio.gather(*(one(f"warm{i}") for i in range(start, start + 10)))
     before = rss_mb(server)
     for start in range(0, 1500, 10):
@@ -224,7 +234,7 @@ async def test_thousands_of_session_names_do_not_grow_memory(spawn: Spawn) -> No
         if 'session="' in line
     }
     print(f"\nsession names: RSS {before:.1f} -> {after:.1f} MB, {len(labelled)} label values")
-    assert len(labelled) <= 256 + 8, f"{len(labelled)} session label values in /metrics"
+    assert len(labelled) <= VIEWER_ONLY + 8, f"{len(labelled)} session label values in /metrics"
     assert after - before <= 4.0, f"RSS grew {after - before:.1f} MB for 1,500 session names"
 
 

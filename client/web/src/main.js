@@ -59,6 +59,7 @@ class App {
     this.sendTimer = null;
     this.lastSend = 0;
     this.capture = null;
+    this.semantics = null; // mesh_info.semantics of the face watched (null: not yet said)
   }
 
   /** The face on screen (a FaceModel) and its id; the link decides when they change. */
@@ -177,7 +178,7 @@ class App {
         onDelta: (msg, bytes) => this.onDelta(msg, bytes),
         onFap: (msg, bytes) => this.onFap(msg, bytes),
         onStatus: (msg) => this.onStatus(msg),
-        onError: (msg) => this.reportError(`server: ${msg.message} (${msg.code})`),
+        onError: (msg) => this.onServerError(msg),
         onState: (state, detail) => this.onConnState(state, detail),
       },
     );
@@ -303,6 +304,7 @@ class App {
   onMeshInfo(msg) {
     if ($('mesh').value !== msg.mesh) $('mesh').value = msg.mesh;
     this.stats.codec = msg.compact ? 'compact (fap)' : msg.codec;
+    this.semantics = msg.semantics ?? 'standard'; // what the in-page tracker fits under
     this.stats.resetSequence();
   }
 
@@ -351,6 +353,20 @@ class App {
       this.banner(`viewer ${state}: ${detail}`);
     } else if (state === 'live') {
       this.banner(null);
+    }
+  }
+
+  /**
+   * The server's `error` before it closes. 1001 (the server going away: a restart, a drain) is
+   * a notice the reconnect answers (PROTOCOL.md §5), not a fault of this page or its user.
+   */
+  onServerError(msg) {
+    const text = `server: ${msg.message} (${msg.code})`;
+    if (msg.code === 1001) {
+      console.info(`facecast: ${text}`);
+      this.banner(text);
+    } else {
+      this.reportError(text);
     }
   }
 
