@@ -25,7 +25,13 @@ from server.core.mesh_budget import (
     declared_vertices,
     flattened_vertices,
 )
-from server.core.texture import Texture, material_texture, obj_corner_uvs, write_material
+from server.core.texture import (
+    Texture,
+    material_texture,
+    obj_corner_uvs,
+    obj_original_texture,
+    write_material,
+)
 from server.errors import MeshError
 
 log = logging.getLogger(__name__)
@@ -378,7 +384,10 @@ def load_mesh(path: str | Path, *, max_vertices: int = MAX_FACE_VERTICES) -> Mes
         _say_dropped_vertices(src, declared_vertices(p), len(vertices))
     faces = np.asarray(loaded.faces, dtype=np.int64).reshape(-1, 3)
     texture = material_texture(loaded, src)
-    corners = obj_corner_uvs(p, len(faces)) if suffix == ".obj" and texture is not None else None
+    corners = None
+    if suffix == ".obj" and texture is not None:
+        corners = obj_corner_uvs(p, len(faces))
+        texture = obj_original_texture(p, texture)
     return Mesh(
         vertices=vertices,
         faces=faces,

@@ -5,7 +5,8 @@ splits such vertices in the file. A :class:`~server.core.mesh.Mesh` keeps its ve
 file has them (FDP files name them by index) and carries the UVs per corner,
 ``corner_uvs`` (F, 3, 2): a renderer splits vertices where it must, and the face still moves
 as one (docs/FDP.md, "Meshes"). The image is kept encoded (PNG or JPEG bytes, as the file had
-it) so that the server can send it as is; :meth:`Texture.pixels` decodes it.
+it: an OBJ's image file is kept byte for byte, a glTF's decoded image is re-encoded) so that the
+server can send it as is; :meth:`Texture.pixels` decodes it.
 """
 
 from __future__ import annotations
@@ -144,6 +145,53 @@ def _fanned(counts: NDArray[np.int64], flat: NDArray[np.int64]) -> NDArray[np.in
     first = np.repeat(starts, per)
     k = np.arange(int(per.sum())) - np.repeat(np.cumsum(per) - per, per) + 1
     return np.stack([flat[first], flat[first + k], flat[first + k + 1]], axis=1)
+
+
+def obj_original_texture(obj_path: Path, texture: Texture) -> Texture:
+    """``texture`` with the image file's own bytes when the OBJ's ``.mtl`` names a PNG or JPEG
+    of the same size (trimesh hands over decoded pixels, which would otherwise be re-encoded:
+    slower, and lossy for a JPEG); ``texture`` itself when that file cannot be found."""
+    image = _map_kd_file(obj_path)
+    if image is None:
+        return texture
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        data = image.read_bytes()
+        with Image.open(io.BytesIO(data)) as opened:
+            fmt, size = (opened.format or "").upper(), opened.size
+    except (OSError, UnidentifiedImageError):
+        return texture
+    media = {"PNG": "image/png", "JPEG": "image/jpeg"}.get(fmt)
+    if media is None or size != (texture.width, texture.height):
+        return texture
+    return Texture(data, media, texture.width, texture.height)
+
+
+def _map_kd_file(obj_path: Path) -> Path | None:
+    """The image file the first ``map_Kd`` of the OBJ's material library names, if it exists
+    (its name is the line's last token: options such as ``-s 1 1 1`` come before it)."""
+    try:
+        text = obj_path.read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return None
+    libraries: list[str] = re.findall(r"^mtllib[ \t]+(.+?)\s*$", text, re.MULTILINE)
+    for lib in libraries:
+        mtl = obj_path.parent / lib.strip()
+        try:
+            names: list[str] = re.findall(
+                r"^\s*map_Kd[ \t]+(.+?)\s*$",
+                mtl.read_text(encoding="utf-8", errors="replace"),
+                re.MULTILINE,
+            )
+        except OSError:
+            continue
+        for name in names:
+            for candidate in (name.strip(), name.split()[-1]):
+                for where in (mtl.parent / candidate, mtl.parent / Path(candidate).name):
+                    if where.is_file():
+                        return where
+    return None
 
 
 def write_material(texture: Texture, mtl_path: Path) -> list[Path]:

@@ -97,3 +97,27 @@ def test_an_obj_whose_material_file_is_missing_has_no_texture(tmp_path: Path) ->
     mesh = load_mesh(obj)  # trimesh puts a four-pixel stand-in image there
     assert mesh.texture is None
     assert mesh.corner_uvs is None
+
+
+def test_an_obj_texture_keeps_its_image_files_bytes(tmp_path: Path) -> None:
+    import io
+
+    from PIL import Image
+
+    buffer = io.BytesIO()
+    Image.new("RGB", (16, 8), (30, 60, 90)).save(buffer, format="JPEG", quality=75)
+    jpeg = buffer.getvalue()
+    (tmp_path / "maps").mkdir()
+    (tmp_path / "maps" / "skin.jpg").write_bytes(jpeg)
+    (tmp_path / "head.mtl").write_text("newmtl skin\nmap_Kd maps/skin.jpg\n", encoding="utf-8")
+    obj = tmp_path / "head.obj"
+    obj.write_text(
+        "mtllib head.mtl\nusemtl skin\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\n"
+        "f 1/1 2/2 3/3\n",
+        encoding="utf-8",
+    )
+    mesh = load_mesh(obj)
+    assert mesh.texture is not None
+    assert mesh.texture.media_type == "image/jpeg"
+    assert mesh.texture.data == jpeg  # not decoded and encoded again
+    assert (mesh.texture.width, mesh.texture.height) == (16, 8)
