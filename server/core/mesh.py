@@ -29,6 +29,7 @@ from server.core.texture import (
     Texture,
     material_texture,
     obj_corner_uvs,
+    obj_file_texture,
     obj_original_texture,
     write_material,
 )
@@ -384,10 +385,9 @@ def load_mesh(path: str | Path, *, max_vertices: int = MAX_FACE_VERTICES) -> Mes
         _say_dropped_vertices(src, declared_vertices(p), len(vertices))
     faces = np.asarray(loaded.faces, dtype=np.int64).reshape(-1, 3)
     texture = material_texture(loaded, src)
-    corners = None
-    if suffix == ".obj" and texture is not None:
-        corners = obj_corner_uvs(p, len(faces))
-        texture = obj_original_texture(p, texture)
+    if suffix == ".obj":
+        texture = obj_file_texture(p, src) if texture is None else obj_original_texture(p, texture)
+    corners = obj_corner_uvs(p, len(faces)) if texture is not None else None
     return Mesh(
         vertices=vertices,
         faces=faces,

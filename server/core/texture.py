@@ -14,7 +14,7 @@ from __future__ import annotations
 import io
 import re
 from dataclasses import dataclass
-from pathlib import Path
+from pathlib import Path, PureWindowsPath
 from typing import Any
 
 import numpy as np
@@ -188,10 +188,29 @@ def _map_kd_file(obj_path: Path) -> Path | None:
             continue
         for name in names:
             for candidate in (name.strip(), name.split()[-1]):
-                for where in (mtl.parent / candidate, mtl.parent / Path(candidate).name):
+                # an exporter's absolute or Windows path: the image beside the .mtl will do
+                base = PureWindowsPath(candidate).name
+                for where in (mtl.parent / candidate, mtl.parent / base):
                     if where.is_file():
                         return where
     return None
+
+
+def obj_file_texture(obj_path: Path, src: str) -> Texture | None:
+    """The image the OBJ's material names, read here when trimesh found none (it does not
+    follow a Windows path such as ``textures\\skin.png`` to the image beside the ``.mtl``)."""
+    image = _map_kd_file(obj_path)
+    if image is None:
+        return None
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(image) as opened:
+            opened.load()
+            texture = texture_from_image(opened, src)
+    except (OSError, UnidentifiedImageError):
+        return None
+    return None if texture is None else obj_original_texture(obj_path, texture)
 
 
 def write_material(texture: Texture, mtl_path: Path) -> list[Path]:

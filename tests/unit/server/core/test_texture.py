@@ -121,3 +121,15 @@ def test_an_obj_texture_keeps_its_image_files_bytes(tmp_path: Path) -> None:
     assert mesh.texture.media_type == "image/jpeg"
     assert mesh.texture.data == jpeg  # not decoded and encoded again
     assert (mesh.texture.width, mesh.texture.height) == (16, 8)
+
+
+def test_a_windows_path_in_the_material_finds_the_image_beside_it(tmp_path: Path) -> None:
+    obj = _textured_obj(tmp_path)
+    (tmp_path / "head.mtl").write_text(
+        "newmtl skin\nKd 1 1 1\nmap_Kd C:\\Users\\artist\\textures\\skin.png\n", encoding="utf-8"
+    )
+    mesh = load_mesh(obj)
+    assert mesh.texture is not None
+    assert mesh.texture.data == (tmp_path / "skin.png").read_bytes()
+    assert mesh.corner_uvs is not None
+    assert mesh.corner_uvs.shape == (2, 3, 2)
