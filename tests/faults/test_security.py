@@ -6,6 +6,7 @@ uploads â€” all refused (or neutralised to a safe id inside the upload folder) â
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import re
 import socket
 from collections.abc import Iterator
@@ -383,11 +384,35 @@ def _details_failed(client: Any, face_id: str) -> bool:
 def _raw_post(port: int, headers: list[str], body: bytes = b"", read: float = 5.0) -> str:
     with socket.create_connection(("127.0.0.1", port), timeout=read) as sock:
         head = "\r\n".join(["POST /api/meshes HTTP/1.1", f"Host: 127.0.0.1:{port}", *headers])
-        sock.sendall(head.encode() + b"\r\n\r\n" + body)
-        try:
-            return sock.recv(4096).decode("latin-1")
-        except TimeoutError:
-            return ""
+        # refused unread, the server may close while the body is still going: its answer waits
+        with contextlib.suppress(BrokenPipeError, ConnectionResetError):
+            sock.sendall(head.encode() + b"\r\n\r\n" + body)
+        return _read_response(sock)
+
+
+def _read_response(sock: socket.socket) -> str:
+    """One HTTP response's head and body (by its content-length), or what came before a stall.
+
+    The head and the body may come in separate segments, so one recv is not enough.
+    """
+    data = b""
+    try:
+        while b"\r\n\r\n" not in data:
+            part = sock.recv(4096)
+            if not part:
+                return data.decode("latin-1")
+            data += part
+        head, _, rest = data.partition(b"\r\n\r\n")
+        match = re.search(rb"(?im)^content-length:\s*(\d+)", head)
+        wanted = int(match.group(1)) if match else 0
+        while len(rest) < wanted:
+            part = sock.recv(4096)
+            if not part:
+                break
+            rest += part
+        return (head + b"\r\n\r\n" + rest).decode("latin-1")
+    except (TimeoutError, ConnectionResetError):
+        return data.decode("latin-1")
 
 
 @pytest.mark.timeout(60)
