@@ -15,6 +15,9 @@ BGR → RGB reproduce MediaPipe's own Python output exactly.
 from __future__ import annotations
 
 import contextlib
+import os
+import sys
+import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -76,6 +79,48 @@ def opencv() -> ModuleType:
     return _import("cv2")
 
 
+STARTUP_NOTES = (
+    "Created TensorFlow Lite XNNPACK delegate",
+    "All log messages before absl::InitializeLog()",
+    "inference_feedback_manager.cc",
+    "landmark_projection_calculator.cc",
+)
+"""What MediaPipe's C++ side prints on every start, which no user can act on."""
+
+
+class StartupNotesHeldBack:
+    """File descriptor 2 caught from :meth:`__init__` to :meth:`release`, which passes on all
+    that was written there except :data:`STARTUP_NOTES`.
+
+    MediaPipe writes its notes from C++ straight to descriptor 2, past ``sys.stderr`` and any
+    logging set-up, from its own threads and a moment after the call that caused them; no
+    environment variable of 0.10.21 quiets them. So the descriptor stays caught while the graph
+    starts up, and anything else said meanwhile (a real error, progress) still reaches the user,
+    in order, when it is released.
+    """
+
+    def __init__(self) -> None:
+        sys.stderr.flush()
+        self._caught: Any = tempfile.TemporaryFile()  # noqa: SIM115 (closed by release)
+        self._saved: int | None = os.dup(2)
+        os.dup2(self._caught.fileno(), 2)
+
+    def release(self) -> None:
+        if self._saved is None:
+            return
+        sys.stderr.flush()
+        os.dup2(self._saved, 2)
+        os.close(self._saved)
+        self._saved = None
+        with self._caught:
+            self._caught.seek(0)
+            said = self._caught.read().decode("utf-8", errors="replace").splitlines(keepends=True)
+        kept = [line for line in said if not any(note in line for note in STARTUP_NOTES)]
+        if kept:
+            sys.stderr.write("".join(kept))
+            sys.stderr.flush()
+
+
 class FaceMesh:
     """One Face Mesh graph; :meth:`landmarks` per RGB image. Use as a context manager.
 
@@ -86,19 +131,46 @@ class FaceMesh:
     def __init__(self, settings: dict[str, Any] | None = None) -> None:
         mp = mediapipe()
         self.settings = dict(VIDEO_SETTINGS if settings is None else settings)
-        self._graph: Any = mp.solutions.face_mesh.FaceMesh(**self.settings)
+        self._held: StartupNotesHeldBack | None = StartupNotesHeldBack()
+        try:
+            self._graph: Any = mp.solutions.face_mesh.FaceMesh(**self.settings)
+        except BaseException:
+            self._release_notes()
+            raise
+        self._images_to_hold = 0
+        """Images still to run held back once a face was found (0: none found yet)."""
+        self._images_held = 0
 
     def landmarks(self, rgb: NDArray[np.uint8]) -> NDArray[np.float32] | None:
         """(478, 3) float32 landmarks of the first face in ``rgb`` ((H, W, 3) uint8), or None
         when no face is found."""
         result = self._graph.process(rgb)
+        if self._held is not None:
+            # The landmark model starts on the first image with a face and says so a moment
+            # later, from its own thread: a few more images run held back. Without a face for
+            # long, the notes are let through rather than the user's progress held up.
+            self._images_held += 1
+            if self._images_to_hold == 0 and result.multi_face_landmarks:
+                self._images_to_hold = 4
+            elif self._images_to_hold > 0:
+                self._images_to_hold -= 1
+            if self._images_to_hold == 1 or self._images_held >= 30:
+                self._release_notes()
         faces = result.multi_face_landmarks
         if not faces:
             return None
         return np.array([(p.x, p.y, p.z) for p in faces[0].landmark], dtype=np.float32)
 
+    def _release_notes(self) -> None:
+        if self._held is not None:
+            self._held.release()
+            self._held = None
+
     def close(self) -> None:
-        self._graph.close()
+        try:
+            self._graph.close()
+        finally:
+            self._release_notes()
 
     def __enter__(self) -> FaceMesh:
         return self
