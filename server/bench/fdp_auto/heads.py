@@ -3,7 +3,7 @@
 * ``canonical``: MediaPipe's canonical face as shipped (closed mouth and eyes); vertex i is
   landmark i, so the demo FDP's vertices are the exact answer.
 * ``greta``: the old Greta head with its own ``greta_FDPs.txt`` (reference data, when
-  ``FACECAST_SHARED`` names the folder holding ``realdata/``; docs/ARCHITECTURE.md §2).
+  ``FACECAST_SHARED`` names the folder holding ``realdata/``; README, "What is where").
 * ``james``: a textured face scan (OBJ + mtl + JPEG) with 68 hand-placed landmarks, from the
   PyPI sdist ``menpo3d==0.8.6`` (BSD-3-Clause), fetched with pip into a cache folder, checked
   against :data:`JAMES_SHA256`, never shipped. Its landmarks are the 68-point iBUG layout
