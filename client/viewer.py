@@ -35,7 +35,9 @@ time). ``server_latency`` uses the server's stamp taken when it deformed the fra
 Counters: ``received`` frames, ``gaps`` (frame numbers skipped between consecutive frames: drops
 the viewer saw, by the server's latest-frame policy or the network), ``reconnects`` and bytes.
 A frame number going backwards (the source restarted or looped) resets the gap baseline rather
-than counting a gap, and so does a reconnect (the outage shows in ``reconnects``).
+than counting a gap, and so do a ``status`` (the session's source came or went: the next source
+numbers its frames its own way, PROTOCOL.md §3.7) and a reconnect (the outage shows in
+``reconnects``).
 
 On a lost connection the client reconnects with back-off and continues the iteration (a fresh
 ``mesh_info`` replaces :attr:`ViewerClient.mesh_info`; a compact client asks for, and waits for,
@@ -370,6 +372,7 @@ class ViewerClient(ReconnectingClient):
                 log.warning("%s: server error %d: %s", self.url, msg.code, msg.message)
             elif isinstance(msg, Status):
                 self.status = msg
+                self._last_number = None  # a new source's numbering starts: not a gap
             elif isinstance(msg, Bye):
                 log.info("%s: server said bye (%s)", self.url, msg.reason)
         return None

@@ -45,6 +45,7 @@ class Mailbox:
         "_control",
         "_event",
         "_frame",
+        "_frame_first",
         "_idle",
         "_pending",
         "close_code",
@@ -56,6 +57,10 @@ class Mailbox:
 
     def __init__(self) -> None:
         self._frame: Packet | None = None
+        self._frame_first = False
+        """The stored frame was stored before the stored control message: it goes first, so
+        a frame of a session's previous source never follows the status announcing the
+        change (PROTOCOL.md §3.7)."""
         self._control: bytes | None = None
         self._pending: Awaitable[None] | None = None
         self._event = asyncio.Event()
@@ -108,11 +113,13 @@ class Mailbox:
         if replaced:
             self.drops += 1
         self._frame = packet
+        self._frame_first = False
         self._idle = False
         self._event.set()
         return replaced
 
     def put_control(self, data: bytes) -> None:
+        self._frame_first = self._frame is not None
         self._control = data
         self._idle = False
         self._event.set()
@@ -131,11 +138,16 @@ class Mailbox:
 
     async def get(self) -> Packet | bytes | Awaitable[None] | None:
         """The next thing to send: the rest of a direct write that had to wait first, then a
-        control message, then the frame; None once closed and drained."""
+        control message, then the frame (the frame first when it was stored before the
+        control message); None once closed and drained."""
         while True:
             if self._pending is not None:
                 pending, self._pending = self._pending, None
                 return pending
+            if self._frame_first and self._frame is not None:
+                packet, self._frame = self._frame, None
+                self._frame_first = False
+                return packet
             if self._control is not None:
                 data, self._control = self._control, None
                 return data

@@ -238,8 +238,13 @@ class Session:
         return self.source is not None or self.remote_source is not None
 
     def broadcast_status(self, message: str | None = None) -> None:
+        """Tell every viewer the source came or went. A viewer counts frame numbers afresh
+        after it (a new source numbers its own frames: PROTOCOL.md §3.7), so no frame accepted
+        before it reaches a viewer after it: one still rendering (a large face) is skipped
+        for the viewers, and one waiting in a mailbox goes out first."""
         data = self.status_bytes(message)
         for viewer in self.viewers.values():
+            viewer.last_seq = max(viewer.last_seq, self._seq)
             viewer.mailbox.put_control(data)
 
     def add_viewer(self, viewer: Viewer) -> None:

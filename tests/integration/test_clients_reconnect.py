@@ -36,6 +36,7 @@ from protocol.messages import (
     FapMessage,
     MeshInfo,
     SourceHello,
+    Status,
     ViewerHello,
     Welcome,
 )
@@ -411,6 +412,30 @@ async def test_viewer_counts_gaps_decodes_and_reconnects() -> None:
             continue
         assert u.latency is not None
         assert 0 <= u.latency < 5
+
+
+async def test_viewer_counts_no_gap_across_a_source_change() -> None:
+    # The page's source (frames 40..42) releases control and the demo (frames 2611..) resumes:
+    # the server says so with a status, and the demo's numbering is not 2568 drops.
+    async def handler(ws: ServerConnection) -> None:
+        hello = decode(await ws.recv())  # type: ignore[arg-type]
+        assert isinstance(hello, ViewerHello)
+        await ws.send(encode(MeshInfo("m", V, hello.codec, STEP, 1.0)))
+        payload = encode_deltas(hello.codec, np.zeros((V, 3), np.float32), STEP)
+        for n in (40, 42):
+            await ws.send(encode(DeltaFrame(n, time.time(), time.time(), hello.codec, payload)))
+        await ws.send(encode(Status(True, 30.0, message="source connected")))
+        for n in (2611, 2612, 2614):
+            await ws.send(encode(DeltaFrame(n, time.time(), time.time(), hello.codec, payload)))
+        await ws.wait_closed()
+
+    async with scripted(handler) as url, ViewerClient(url, "s1", codec="q16") as viewer:
+        async for update in viewer:
+            if update.number == 2614:
+                break
+        counters = viewer.counters
+    assert counters.received == 5
+    assert counters.gaps == 2, "41 and 2613: one missing frame in each source's numbering"
 
 
 async def test_viewer_policy_close_raises_instead_of_retrying() -> None:

@@ -66,7 +66,8 @@ export class FrameStats {
     if (!first && number > this.lastNumber + 1) {
       this.drops += number - this.lastNumber - 1;
     }
-    // number <= last: the stream restarted (server restart or source change); not a drop.
+    // number <= last: the stream restarted (a server restart); not a drop. A source change
+    // comes with a status, and the app calls resetSequence() for it (PROTOCOL.md §3.7).
     this.lastNumber = number;
     // The first frame after joining is the session's held pose, deformed whenever the source
     // last sent: its age is not a latency.

@@ -18,6 +18,16 @@ test('frame-number gaps count as drops; a restart of the numbering does not', ()
   assert.equal(s.drops, 2, 'the first frame after a reconnect is never a gap');
 });
 
+test('a source change starts a new numbering: the jump to the next source is no drop', () => {
+  const s = new FrameStats();
+  s.frame(0, 40, 100); // the page's own frames
+  s.frame(33, 42, 100); // 41 lost
+  s.resetSequence(); // status: the page released control, the demo resumes
+  s.frame(66, 2611, 100); // the demo counts by its clock
+  s.frame(99, 2613, 100); // 2612 lost
+  assert.equal(s.drops, 2);
+});
+
 test('rates count the last second only', () => {
   const s = new FrameStats();
   for (let i = 0; i < 30; i += 1) s.frame(i * 33.3, i, 10);

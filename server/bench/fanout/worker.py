@@ -355,7 +355,8 @@ class Viewer(_Conn):
         self.last = 0.0
         self.max_interval = 0.0
         self.gaps = 0
-        self.last_number = -1
+        self.last_number: int | None = None
+        """The previous frame's number; None before the first and after a ``status``."""
         self.bytes = 0
         self.opened_at: float | None = None
 
@@ -374,6 +375,8 @@ class Viewer(_Conn):
         else:
             if kind == "error":
                 self.shared.error(f"error message: {msg.get('message')}")
+            elif kind == "status":  # the source came or went: its numbering is not the last one's
+                self.last_number = None
             return
         self.streaming = True
         shared = self.shared
@@ -385,8 +388,9 @@ class Viewer(_Conn):
         if self.frames == 0:
             self.first = now
         else:
-            if number > self.last_number + 1:
-                self.gaps += number - self.last_number - 1
+            last = self.last_number
+            if last is not None and number > last + 1:
+                self.gaps += number - last - 1
             if now - self.last > self.max_interval:
                 self.max_interval = now - self.last
         self.last_number = number

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import time
 
+import msgpack
 import pytest
 
 import server.bench.fanout.worker as worker
@@ -136,3 +137,16 @@ async def test_viewers_read_the_window_as_the_parent_arms_it(clock: FakeClock) -
     viewer.data_received(server_frame(0x2, delta_body(2, clock.now)))
     assert viewer.frames == 1
     assert viewer.first == T0 + 0.001
+
+
+async def test_viewer_counts_no_gap_across_a_source_change() -> None:
+    shared = Shared(window=[0.0, float("inf")])
+    viewer = Viewer(shared, "127.0.0.1", 1, "s", None, "q16z")
+    viewer.transport = FakeTransport()
+    viewer.open = True
+    now = time.time()
+    status = msgpack.packb({"type": "status", "source": True, "fps_in": 30.0}, use_bin_type=True)
+    for body in (delta_body(10, now), delta_body(12, now), status, delta_body(2611, now)):
+        viewer.data_received(server_frame(0x2, body))
+    assert viewer.frames == 3
+    assert viewer.gaps == 1, "only frame 11 is missing: 2611 is the next source's numbering"
