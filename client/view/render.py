@@ -46,7 +46,7 @@ class SoftwareRenderer:
 
     Args:
         triangles: (F, 3) integer vertex indices.
-        neutral: (V, 3) float, mesh units; fixes the framing.
+        neutral: (V, 3) float, mesh units; its vertices the triangles use fix the framing.
         width, height: image size in pixels.
         corner_uvs: (F, 3, 2) float UV of each triangle corner (v up the image), with
         texture: (H, W, 3) uint8 RGB image (row 0 at the top): the face is drawn textured.
@@ -91,8 +91,11 @@ class SoftwareRenderer:
         self.vertex_count = len(base)
         self.width = width
         self.height = height
-        lo = base.min(axis=0)
-        hi = base.max(axis=0)
+        # Framed on the vertices the triangles use: a head's file may carry unused points
+        # (the Greta head's bounding-box corners) that would shrink the face on screen.
+        used = base[np.unique(tri)] if len(tri) else base
+        lo = used.min(axis=0)
+        hi = used.max(axis=0)
         self._center = (lo + hi) / 2.0
         extent = max(float(hi[0] - lo[0]), float(hi[1] - lo[1]), 1e-9)
         self._scale = (1.0 - 2 * margin) * min(width, height) / extent

@@ -7,6 +7,7 @@ import pytest
 
 from client.errors import ClientError
 from client.view.render import SoftwareRenderer, check_image_size
+from tests.support.cornered import with_far_corners
 
 BACKGROUND = (24, 26, 32)
 """The renderer's default background."""
@@ -91,3 +92,17 @@ def test_a_textured_quad_samples_its_image_per_corner_across_a_seam() -> None:
     assert tuple(plain[48, 48]) == tuple(plain[16, 16])  # no texture: one skin tone
     with pytest.raises(ValueError, match="corner_uvs"):
         SoftwareRenderer(triangles, vertices, 64, 64, corner_uvs=corner_uvs[:1], texture=image)
+
+
+def test_far_unused_vertices_do_not_shrink_the_framed_face() -> None:
+    vertices, triangles = _two_triangles()
+    cornered = with_far_corners(vertices)
+    alone = SoftwareRenderer(triangles, vertices, 64, 64).render(vertices)
+    framed = SoftwareRenderer(triangles, cornered, 64, 64).render(cornered)
+    assert np.array_equal(framed, alone), "the corners no triangle uses change nothing"
+    # what framing every vertex did: two opposite corners in zero-area triangles (drawn as
+    # nothing) make the whole box framed, and the face shrinks to the middle of the image
+    pinned = np.vstack([triangles, [[6, 6, 6], [13, 13, 13]]])
+    every = SoftwareRenderer(pinned, cornered, 64, 64)
+    covered = np.any(every.render(cornered) != BACKGROUND, axis=2)
+    assert covered.mean() < np.any(alone != BACKGROUND, axis=2).mean() / 2
