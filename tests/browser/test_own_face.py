@@ -155,7 +155,7 @@ def test_drop_drag_preview_save_and_animate(
     # Animate at once: the page's sliders raise the inner brow on its new vertex...
     page.wait_for("s.source && s.source.ready", 30)
     y0 = page.page.evaluate(f"window.__facecast.positions()[{3 * target + 1}]")
-    page.page.evaluate("window.__facecast.setFap(31, 400)")
+    page.page.evaluate("window.__facecast.setFap(31, 300)")
     page.wait_for(f"window.__facecast.positions()[{3 * target + 1}] > {y0} + 1e-4", 20)
     # ...and, control released, a .fap replay opens the jaw.
     page.page.click("#become-source")

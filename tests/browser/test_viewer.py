@@ -115,10 +115,10 @@ def test_slider_drives_a_second_viewer(server: Server, pages: Browser) -> None:
     neutral = expected_positions({})
     wait_positions(watcher, neutral, 1e-3)
 
-    puppeteer.page.locator("#fap-3").fill("1000")  # a person dragging open_jaw
-    assert puppeteer.page.locator('output[for="fap-3"]').inner_text() == "1000"
+    puppeteer.page.locator("#fap-3").fill("800")  # a person dragging open_jaw
+    assert puppeteer.page.locator('output[for="fap-3"]').inner_text() == "800"
     tolerance = watcher.state()["info"]["step"] / 2 + 1e-5
-    wait_positions(watcher, expected_positions({3: 1000.0}), tolerance)
+    wait_positions(watcher, expected_positions({3: 800.0}), tolerance)
 
     puppeteer.page.locator("#neutral").click()
     wait_positions(watcher, neutral, tolerance)

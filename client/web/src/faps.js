@@ -24,6 +24,35 @@ export function validateFapTable(table) {
   return table;
 }
 
+/** Load the default slider ranges (slider_ranges.json, beside this module). */
+export async function loadSliderRanges(table, url = new URL('./slider_ranges.json', import.meta.url)) {
+  const response = await fetch(url);
+  if (!response.ok) throw new Error(`slider ranges ${url}: HTTP ${response.status}`);
+  return validateSliderRanges(await response.json(), table);
+}
+
+/**
+ * The default range of every low-level FAP's slider, checked against the standard range of
+ * the FAP table: a Map FAP number -> {min, max}, FAP units, with min <= 0 < max.
+ */
+export function validateSliderRanges(ranges, table) {
+  if (ranges.format !== 'facecast-slider-ranges/1') {
+    throw new Error(`slider ranges format ${ranges.format}, expected facecast-slider-ranges/1`);
+  }
+  const out = new Map();
+  for (const f of table.faps) {
+    if (f.number < 3) continue;
+    const range = ranges.ranges[String(f.number)];
+    if (!range) throw new Error(`slider ranges: FAP ${f.number} has none`);
+    const [min, max] = range;
+    if (!(f.min <= min && min <= 0 && 0 < max && max <= f.max)) {
+      throw new Error(`slider range of FAP ${f.number} ${min}..${max} is not within ${f.min}..${f.max}`);
+    }
+    out.set(f.number, { min, max });
+  }
+  return out;
+}
+
 /** Low-level groups (2..10) with their FAP records, in table order, for the sliders. */
 export function sliderGroups(table) {
   return table.groups

@@ -1,9 +1,9 @@
 // facecast in the browser: watch a session, puppeteer it, inspect weights, capture a webcam.
 
 import { api } from './api.js';
-import { ControlPanel } from './control.js';
+import { ControlPanel, sliderHint } from './control.js';
 import { ErrorLog, FaceLink, sameGeometry } from './face_link.js';
-import { loadFapTable } from './faps.js';
+import { loadFapTable, loadSliderRanges } from './faps.js';
 import { fillUniform, weightsToColors } from './heatmap.js';
 import { hudText } from './hud.js';
 import { OwnFace } from './own_face.js';
@@ -60,6 +60,8 @@ class App {
     this.lastSend = 0;
     this.capture = null;
     this.semantics = null; // mesh_info.semantics of the face watched (null: not yet said)
+    this.sessionList = null; // /api/sessions, as last fetched
+    this.panelEnabled = false; // the sliders are this session's source
   }
 
   /** The face on screen (a FaceModel) and its id; the link decides when they change. */
@@ -73,6 +75,7 @@ class App {
 
   async init() {
     const table = await loadFapTable();
+    const ranges = await loadSliderRanges(table);
     this.panel = new ControlPanel(
       table,
       {
@@ -81,10 +84,12 @@ class App {
         expression: $('expression'),
         intensity: $('expression-intensity'),
         neutral: $('neutral'),
+        fullRange: $('full-range'),
       },
       () => this.scheduleSend(),
+      ranges,
     );
-    this.panel.setEnabled(false);
+    this.setPanelEnabled(false);
     $('become-source').addEventListener('click', () => this.toggleSource());
     $('feature-point').addEventListener('change', (e) => {
       this.showWeights(e.target.value || null).catch((err) => this.reportError(err.message));
@@ -139,6 +144,7 @@ class App {
 
   /** Session options, keeping the current choice (or the URL's, or "demo") selected. */
   fillSessions(sessions) {
+    this.sessionList = sessions;
     const select = $('session');
     const want = select.value || this.params.get('session') || 'demo';
     select.replaceChildren();
@@ -148,6 +154,7 @@ class App {
     // A session that does not exist yet is created by the first viewer or source to join it.
     if (![...select.options].some((o) => o.value === want)) select.append(option(want, `${want} (new)`));
     select.value = want;
+    if (this.panel) this.showSliderHint();
   }
 
   async refreshSessions() {
@@ -336,10 +343,14 @@ class App {
 
   onStatus(msg) {
     this.lastStatus = msg;
+    // the source came or went: the next one numbers its frames its own way (PROTOCOL.md §3.7)
+    this.stats.resetSequence();
     const text = msg.source
       ? `source live, ${msg.fps_in.toFixed(1)} fps in${msg.viewers !== undefined ? `, ${msg.viewers} viewers` : ''}`
       : 'no source: the face rests';
     $('source-status').textContent = msg.message ? `${text} (${msg.message})` : text;
+    this.showSliderHint();
+    this.refreshSessions(); // whether the source now is the server's demo: the list says
   }
 
   onConnState(state, detail) {
@@ -383,12 +394,36 @@ class App {
   }
 
   // --- being a source -------------------------------------------------------------------
+  /** Enable the sliders (this page is the session's source) or not, and say why not. */
+  setPanelEnabled(enabled) {
+    this.panel.setEnabled(enabled);
+    this.panelEnabled = enabled;
+    this.showSliderHint();
+  }
+
+  showSliderHint() {
+    const session = $('session').value;
+    const live = this.lastStatus ? this.lastStatus.source : false;
+    const listed = this.sessionList?.find((s) => s.id === session);
+    // the list says whether the source is the server's own demo; "demo" is its session
+    const builtin = listed?.source ? listed.source.builtin === true : session === 'demo';
+    const text = sliderHint({
+      controlling: Boolean(this.panelEnabled),
+      sourceKind: this.source ? this.sourceKind : null,
+      sourceLive: Boolean(live),
+      builtin,
+    });
+    const hint = $('slider-hint');
+    hint.hidden = text === null;
+    hint.textContent = text ?? '';
+  }
+
   /** Take control of the session as its source (or give it back). */
   toggleSource() {
     if (this.source) {
       this.source.stop();
       this.source = null;
-      this.panel.setEnabled(false);
+      this.setPanelEnabled(false);
       $('become-source').textContent = 'Take control';
       $('control-status').textContent = 'viewing only';
       return;
@@ -400,6 +435,7 @@ class App {
   restartSource(kind = 'panel') {
     if (this.source) this.source.stop();
     this.sourceKind = kind;
+    this.setPanelEnabled(false); // until the server's welcome
     const session = $('session').value;
     this.source = new SourceStream(
       wsUrl('/ws/source'),
@@ -407,7 +443,7 @@ class App {
       {
         onWelcome: () => {
           $('control-status').textContent = `source of session ${session} (${kind})`;
-          this.panel.setEnabled(kind === 'panel');
+          this.setPanelEnabled(kind === 'panel');
           if (kind === 'panel') this.sendNow();
         },
         onError: (msg) => {
@@ -415,7 +451,7 @@ class App {
         },
         onState: (state, detail) => {
           if (state === 'live') return;
-          this.panel.setEnabled(false);
+          this.setPanelEnabled(false);
           const status = $('control-status');
           // keep the server's reason ("refused: …") rather than the bare close code
           if (state === 'failed' && status.textContent.startsWith('refused')) return;
@@ -474,6 +510,8 @@ class App {
       capture: this.capture ? this.capture.snapshot() : null,
       own: this.ownFace ? this.ownFace.snapshot() : null,
       pointsShown: this.points.enabled ? this.points.points.length : 0,
+      sliderHint: $('slider-hint').hidden ? null : $('slider-hint').textContent,
+      slidersEnabled: this.panelEnabled,
       updateMs: this.updateMs,
       camera: this.viewer.camera.position.toArray(),
       texture: this.face && this.face.texture

@@ -6,6 +6,7 @@ import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 
 import { DeltaApplier } from './deltas.js';
 import { computeNormalsInto } from './normals.js';
+import { frameDistance, usedBounds } from './framing.js';
 import { fillUniform } from './heatmap.js';
 import { copyToSplits, splitCorners } from './seams.js';
 
@@ -252,7 +253,8 @@ export class Viewer {
     this.requestRender();
   }
 
-  /** Show a new face (disposes the previous one) and frame the camera on it. */
+  /** Show a new face (disposes the previous one) and frame the camera on the vertices its
+   *  triangles use (framing.js). */
   setFace(face) {
     if (this.mesh) {
       this.scene.remove(this.mesh);
@@ -266,12 +268,13 @@ export class Viewer {
     this.heatmapOn = false;
     this.mesh = new THREE.Mesh(face.geometry, this.textured ?? this.material);
     this.scene.add(this.mesh);
-    const sphere = face.geometry.boundingSphere;
-    const distance = sphere.radius / Math.sin(THREE.MathUtils.degToRad(this.camera.fov / 2));
-    this.controls.target.copy(sphere.center);
-    this.camera.near = sphere.radius / 100;
+    const { center, radius } = usedBounds(face.neutral, face.indices);
+    const distance = frameDistance(radius, this.camera.fov, this.camera.aspect);
+    this.framed = { center, radius };
+    this.controls.target.set(center[0], center[1], center[2]);
+    this.camera.near = radius / 100;
     this.camera.far = distance * 10;
-    this.camera.position.set(sphere.center.x, sphere.center.y, sphere.center.z + distance);
+    this.camera.position.set(center[0], center[1], center[2] + distance);
     this.camera.updateProjectionMatrix();
     this.controls.update();
     this.requestRender();

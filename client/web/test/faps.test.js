@@ -2,7 +2,7 @@ import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import { readFileSync } from 'node:fs';
 
-import { FapState, sliderGroups, validateFapTable } from '../src/faps.js';
+import { FapState, sliderGroups, validateFapTable, validateSliderRanges } from '../src/faps.js';
 
 const table = validateFapTable(JSON.parse(readFileSync(new URL('../src/fap_table.json', import.meta.url))));
 
@@ -43,4 +43,26 @@ test('FapState sends integer-keyed maps, and a FAP put back to 0 once as 0', () 
   assert.equal(frame.vis, undefined);
   assert.throws(() => s.set(2, 1), RangeError);
   assert.throws(() => s.set(3, Number.NaN), RangeError);
+});
+
+const rangesFile = JSON.parse(readFileSync(new URL('../src/slider_ranges.json', import.meta.url)));
+
+test('every low-level FAP has a default slider range inside its standard range', () => {
+  const ranges = validateSliderRanges(rangesFile, table);
+  assert.equal(ranges.size, 66);
+  const jaw = ranges.get(3);
+  assert.equal(jaw.min, 0);
+  assert.ok(jaw.max < 3544 && jaw.max >= 600, `open_jaw's default range ends at ${jaw.max}`);
+  for (const f of table.faps.slice(2)) {
+    const { min, max } = ranges.get(f.number);
+    assert.equal(Math.abs(min % f.quant_step), 0, `FAP ${f.number}: 0 is on the slider's grid`);
+  }
+});
+
+test('a slider range past the standard one is refused, naming the FAP', () => {
+  const broken = structuredClone(rangesFile);
+  broken.ranges['3'] = [0, 5000];
+  assert.throws(() => validateSliderRanges(broken, table), /FAP 3 0\.\.5000 is not within 0\.\.4320/);
+  delete broken.ranges['3'];
+  assert.throws(() => validateSliderRanges(broken, table), /FAP 3 has none/);
 });
