@@ -40,9 +40,13 @@ export function usedBounds(positions, indices) {
   return { center, radius: Math.max(Math.sqrt(r2), 1e-6), used: count };
 }
 
+/** Room around the framed sphere: the face's front is nearer the camera than the sphere's
+ *  centre, so perspective draws it larger than the sphere's outline. */
+export const FRAME_MARGIN = 1.1;
+
 /**
- * How far a perspective camera stands from a sphere's centre to fit it whole, across the
- * narrower of the view's two angles.
+ * How far a perspective camera stands from a sphere's centre to fit it whole, with
+ * FRAME_MARGIN to spare, across the narrower of the view's two angles.
  * @param {number} radius mesh units
  * @param {number} fovDeg vertical field of view, degrees
  * @param {number} aspect width / height
@@ -51,5 +55,5 @@ export function usedBounds(positions, indices) {
 export function frameDistance(radius, fovDeg, aspect) {
   const halfV = (fovDeg * Math.PI) / 360;
   const halfH = Math.atan(Math.tan(halfV) * aspect);
-  return radius / Math.sin(Math.min(halfV, halfH));
+  return (FRAME_MARGIN * radius) / Math.sin(Math.min(halfV, halfH));
 }

@@ -1,7 +1,7 @@
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
 
-import { frameDistance, usedBounds } from '../src/framing.js';
+import { FRAME_MARGIN, frameDistance, usedBounds } from '../src/framing.js';
 
 // a unit square of two triangles at z = 0, and two unused vertices far away (bounding-box
 // corners a head's file may carry)
@@ -27,6 +27,6 @@ test('without triangles every vertex is framed', () => {
 test('a portrait view stands further back than a landscape one', () => {
   const wide = frameDistance(1, 35, 1.5);
   const tall = frameDistance(1, 35, 0.5);
-  assert.ok(Math.abs(wide - 1 / Math.sin((17.5 * Math.PI) / 180)) < 1e-9);
+  assert.ok(Math.abs(wide - FRAME_MARGIN / Math.sin((17.5 * Math.PI) / 180)) < 1e-9);
   assert.ok(tall > wide * 1.9, `${tall} vs ${wide}`);
 });
