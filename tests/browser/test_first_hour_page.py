@@ -7,6 +7,7 @@ from __future__ import annotations
 import io
 import json
 from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -74,6 +75,7 @@ def test_taking_and_releasing_control_counts_no_drops(server: Server, pages: Bro
     jump = after["lastFrame"] - own
     assert jump > 150, "the demo's numbering is far from the page's: the test means something"
     drops = after["stats"]["drops"] - before
+    print(f"take + release: {drops} drops counted across a numbering jump of {jump}")
     assert drops < 20, f"{drops} drops across a take and a release of control"
     assert f"drops       {after['stats']['drops']}" in page.page.locator("#hud").inner_text()
     page.assert_clean()
@@ -117,10 +119,38 @@ def test_a_face_with_far_unused_vertices_fills_the_view_as_the_face_alone(
     assert cornered.state()["info"]["vertices"] == alone.state()["info"]["vertices"] + 8
     shares_alone = face_box(alone)
     shares = face_box(cornered)
+    print(
+        f"cornered demo: {shares[0]:.2f} x {shares[1]:.2f} of the view; "
+        f"alone {shares_alone[0]:.2f} x {shares_alone[1]:.2f}"
+    )
     assert max(shares) > 0.6, f"the face spans {shares} of the view"
     assert shares == pytest.approx(shares_alone, abs=0.02)
     alone.assert_clean()
     cornered.assert_clean()
+
+
+def test_the_greta_head_fills_the_view(
+    realdata: Path, tmp_path_factory: pytest.TempPathFactory, pages: Browser
+) -> None:
+    # Its file carries its bounding-box corners, unused: framed, they left it 29 % of the
+    # view's height (the issue saw 40 % on a wider window).
+    head = realdata / "meshes" / "greta_head"
+    srv = start_server(
+        tmp_path_factory.mktemp("greta-cache"),
+        "--mesh",
+        str(head / "greta_head.obj"),
+        "--fdp",
+        str(head / "greta_FDPs.txt"),
+    )
+    try:
+        page = pages.open(f"{srv.base}/?session=greta-frame&mesh=greta_head")
+        page.wait_for("s.ready", timeout=60)
+        width, height = face_box(page)
+        print(f"greta_head: {width:.2f} of the view's width, {height:.2f} of its height")
+        assert height > 0.7
+        page.assert_clean()
+    finally:
+        stop_server(srv)
 
 
 # --- slider ranges ---------------------------------------------------------------------------
