@@ -10,5 +10,8 @@ ROOT = Path(__file__).resolve().parents[2]
 DATA = ROOT / "tests" / "data"
 """Small test inputs kept in the repository (``.fap`` files, tracking tables)."""
 
+SAMPLES = ROOT / "docs" / "samples"
+"""The sample files the README uses, shipped with their licences (the Greta head, Xface .fap)."""
+
 WEB = ROOT / "client" / "web"
 """The web client (its ``node_modules`` exist after ``make install``)."""

@@ -7,7 +7,6 @@ from __future__ import annotations
 import io
 import json
 from collections.abc import Iterator
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,7 +14,7 @@ from numpy.typing import NDArray
 
 from tests.support.browser import Browser, Page, Server, start_server, stop_server
 from tests.support.cornered import write_cornered_demo
-from tests.support.paths import ROOT
+from tests.support.paths import ROOT, SAMPLES
 
 pytestmark = pytest.mark.browser
 
@@ -130,11 +129,11 @@ def test_a_face_with_far_unused_vertices_fills_the_view_as_the_face_alone(
 
 
 def test_the_greta_head_fills_the_view(
-    realdata: Path, tmp_path_factory: pytest.TempPathFactory, pages: Browser
+    tmp_path_factory: pytest.TempPathFactory, pages: Browser
 ) -> None:
     # Its file carries its bounding-box corners, unused: framed, they left it 29 % of the
     # view's height (the issue saw 40 % on a wider window).
-    head = realdata / "meshes" / "greta_head"
+    head = SAMPLES / "greta"
     srv = start_server(
         tmp_path_factory.mktemp("greta-cache"),
         "--mesh",
