@@ -22,6 +22,7 @@ from client.source import SourceClient
 from protocol.errors import FapFileError
 from protocol.fapfile.model import FapFile
 from protocol.fapfile.reader import read_fap
+from protocol.files import os_error_reason
 from protocol.frame import FapFrame
 
 MAX_FAP_BYTES = 256 * 1024 * 1024
@@ -77,7 +78,7 @@ def load_fap(path: Path) -> FapFile:
     try:
         size = path.stat().st_size
     except OSError as exc:
-        raise ClientError(f"{path}: cannot read ({exc.strerror})") from exc
+        raise ClientError(f"{path}: {os_error_reason(exc)}") from exc
     if size > MAX_FAP_BYTES:
         raise ClientError(f"{path}: {size} bytes is larger than the {MAX_FAP_BYTES}-byte limit")
     fap = read_fap(path.read_bytes(), source=str(path))

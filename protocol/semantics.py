@@ -43,6 +43,7 @@ from numpy.typing import NDArray
 from protocol.errors import ProtocolError
 from protocol.faps import FAPS, NUM_FAPS, Fapu, Motion
 from protocol.feature_points import FeaturePoint
+from protocol.files import os_error_reason
 from protocol.limits import SESSION_RE
 
 FORMAT = "facecast-semantics/1"
@@ -299,7 +300,8 @@ def load_semantics(path: str | Path) -> FapSemantics:
     try:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
-        raise SemanticsError(f"{p}: cannot read the semantics file: {exc.strerror}") from None
+        reason = os_error_reason(exc)
+        raise SemanticsError(f"{p}: cannot read the semantics file: {reason}") from None
     except UnicodeDecodeError:
         raise SemanticsError(f"{p}: not a UTF-8 JSON semantics file") from None
     try:

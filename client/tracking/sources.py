@@ -62,6 +62,7 @@ from numpy.typing import NDArray
 from client.errors import TrackingError
 from protocol.errors import TableError
 from protocol.feature_points import FeaturePoint
+from protocol.files import os_error_reason
 
 Kind = Literal["c3d", "mediapipe", "openface"]
 KINDS: tuple[Kind, ...] = ("c3d", "mediapipe", "openface")
@@ -187,7 +188,8 @@ class MarkerMap:
         try:
             data = json.loads(p.read_text(encoding="utf-8"))
         except OSError as exc:
-            raise TrackingError(f"{p}: cannot read the marker map: {exc.strerror}") from None
+            reason = os_error_reason(exc)
+            raise TrackingError(f"{p}: cannot read the marker map: {reason}") from None
         except UnicodeDecodeError:
             raise TrackingError(
                 f"{p}: not a text (UTF-8 JSON) map file; --map takes a marker map such as "
@@ -241,7 +243,8 @@ class LandmarkMap:
         try:
             text = p.read_text(encoding="utf-8")
         except OSError as exc:
-            raise TrackingError(f"{p}: cannot read the landmark map: {exc.strerror}") from None
+            reason = os_error_reason(exc)
+            raise TrackingError(f"{p}: cannot read the landmark map: {reason}") from None
         except UnicodeDecodeError:
             raise TrackingError(
                 f"{p}: not a text (UTF-8 JSON/TSV) map file; --map takes a landmark TSV like "
@@ -439,7 +442,8 @@ def _check_npz(p: Path) -> None:
         with p.open("rb") as fh:
             magic = fh.read(4)
     except OSError as exc:
-        raise TrackingError(f"{p}: cannot read the MediaPipe track: {exc.strerror}") from None
+        reason = os_error_reason(exc)
+        raise TrackingError(f"{p}: cannot read the MediaPipe track: {reason}") from None
     if magic in _ZIP_MAGIC:
         return
     kind = _OTHER_KINDS.get(p.suffix.lower())
@@ -550,7 +554,8 @@ def read_openface(path: str | Path, landmark_map: LandmarkMap | None = None) -> 
         with p.open(newline="", encoding="utf-8") as fh:
             rows = list(csv.reader(fh))
     except OSError as exc:
-        raise TrackingError(f"{p}: cannot read the OpenFace CSV: {exc.strerror}") from None
+        reason = os_error_reason(exc)
+        raise TrackingError(f"{p}: cannot read the OpenFace CSV: {reason}") from None
     except UnicodeDecodeError:
         raise TrackingError(f"{p}: not a text CSV file") from None
     if len(rows) < 2:

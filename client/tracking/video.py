@@ -30,6 +30,7 @@ from client.tracking.facemesh import (
     video_frames,
 )
 from client.tracking.sources import Track, mediapipe_track
+from protocol.files import missing_file
 
 Progress = Callable[[int, int], None]
 """``progress(done, total)``: frames tracked and the container's frame count (0 if unknown)."""
@@ -105,7 +106,7 @@ def track_video(
     """Face Mesh landmarks of every frame of a video file (module doc)."""
     p = Path(path)
     if not p.is_file():
-        raise TrackingError(f"{p}: no such video file")
+        raise TrackingError(f"{p}: {missing_file(p, 'video file')}")
     capture, info = open_video(str(p))
     rows: list[NDArray[np.float32]] = []
     stamps: list[float] = []

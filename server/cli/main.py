@@ -84,7 +84,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             client_error = ClientError
         except ImportError:
             pass
-        if isinstance(exc, ProtocolError | ServerError | client_error | OSError):
+        if isinstance(exc, OSError):
+            from server.cli.error_lines import os_error_line
+
+            print(
+                f"facecast {command_label(args)}: error: {os_error_line(exc, parser, args)}",
+                file=sys.stderr,
+            )
+            return 1
+        if isinstance(exc, ProtocolError | ServerError | client_error):
             print(f"facecast {command_label(args)}: error: {exc}", file=sys.stderr)
             return 1
         raise

@@ -93,9 +93,11 @@ def build_config(args: argparse.Namespace, env: dict[str, str] | None = None) ->
             f"--mesh given {len(args.mesh)} times but --fdp {len(args.fdp)} times: "
             "pass one --fdp per --mesh, in the same order"
         )
-    for path in [*args.mesh, *args.fdp]:
+    from protocol.files import missing_file
+
+    for option, path in [*(("--mesh", m) for m in args.mesh), *(("--fdp", f) for f in args.fdp)]:
         if not path.is_file():
-            raise ConfigError(f"{path}: no such file")
+            raise ConfigError(f"{option} {path}: {missing_file(path)}")
     config_path = args.config
     if config_path is None and Path("facecast.toml").is_file():
         config_path = Path("facecast.toml")

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from protocol.files import binary_kind, missing_file, os_error_reason, read_head, wrong_content
 from server.core.mesh_budget import (
     MAX_FACE_VERTICES,
     check_vertices,
@@ -344,7 +345,7 @@ def load_mesh(path: str | Path, *, max_vertices: int = MAX_FACE_VERTICES) -> Mes
     if p.is_dir():
         raise MeshError(f"{src}: is a directory, not a mesh file; give the mesh file inside it")
     if not p.is_file():
-        raise MeshError(f"{src}: no such mesh file")
+        raise MeshError(f"{src}: {missing_file(p, 'mesh file')}")
     if p.suffix.lower() not in MESH_SUFFIXES:
         raise MeshError(
             f"{src}: unsupported mesh format {p.suffix!r}; use one of {', '.join(MESH_SUFFIXES)}"
@@ -352,7 +353,7 @@ def load_mesh(path: str | Path, *, max_vertices: int = MAX_FACE_VERTICES) -> Mes
     suffix = p.suffix.lower()
     # trimesh falls back to charset_normalizer (not a dependency) for text that is not UTF-8 and
     # reads a malformed binary STL as ASCII: check what trimesh cannot report usefully first.
-    upfront = _stl_problem(p) if suffix == ".stl" else None
+    upfront = _stl_problem(p) if suffix == ".stl" else _content_problem(p, suffix)
     if upfront:
         raise MeshError(f"{src}: {upfront}")
     check_vertices(src, declared_vertices(p), max_vertices)
@@ -502,6 +503,37 @@ _STL_HEADER_BYTES = 84
 """80-byte free-form header plus the little-endian uint32 triangle count."""
 _STL_TRIANGLE_BYTES = 50
 """Normal and three vertices (12 float32) plus a 2-byte attribute per triangle."""
+
+
+_TEXT_MESHES: dict[str, str] = {
+    ".obj": "an OBJ mesh",
+    ".off": "an OFF mesh",
+    ".gltf": "a glTF mesh",
+}
+"""The mesh formats that are always text, by suffix: binary content there is another file."""
+
+
+def _content_problem(path: Path, suffix: str) -> str | None:
+    """What a text mesh file really is when its bytes are binary (a PNG saved as ``.obj``), with
+    what to give instead; None when it looks like text (trimesh then reports its own errors)."""
+    expected = _TEXT_MESHES.get(suffix)
+    if expected is None:
+        return None
+    try:
+        head = read_head(path)
+    except OSError as exc:
+        return f"cannot be read ({os_error_reason(exc)})"
+    kind = binary_kind(head) or ""
+    if kind.endswith("image"):
+        fix = (
+            "an image is a face's texture: give the mesh file (OBJ, PLY, GLB, glTF, STL or OFF) "
+            "and name the image in the .mtl beside an OBJ (map_Kd)"
+        )
+    elif kind in ("a PLY mesh", "a binary glTF (.glb) mesh"):
+        fix = f"rename it to {'.ply' if 'PLY' in kind else '.glb'}"
+    else:
+        fix = "give the face's mesh file (OBJ, PLY, GLB, glTF, STL or OFF)"
+    return wrong_content(head, expected, fix)
 
 
 def _utf8_problem(path: Path, chunk_bytes: int = 1 << 20) -> str | None:

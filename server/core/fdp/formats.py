@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from protocol.files import SNIFF_BYTES, missing_file, wrong_content
 from server.core.fdp.facecast_json import parse_json
 from server.core.fdp.greta import parse_greta
 from server.core.fdp.raw import RawFdp
@@ -46,13 +47,19 @@ def parse_fdp_file(path: str | Path) -> RawFdp:
     try:
         text = p.read_text(encoding="utf-8-sig")
     except FileNotFoundError as exc:
-        raise FdpError(f"{p}: no such FDP file") from exc
+        raise FdpError(f"{p}: {missing_file(p, 'FDP file')}") from exc
     except IsADirectoryError as exc:
         raise FdpError(
             f"{p}: is a directory, not an FDP file; give the FDP file inside it"
         ) from exc
     except UnicodeDecodeError as exc:
-        raise FdpError(f"{p}: not a text file ({exc.reason} at byte {exc.start})") from exc
+        wrong = wrong_content(
+            exc.object[:SNIFF_BYTES],
+            "an FDP file",
+            "give the facecast-fdp/1 JSON, Xface .fdp or old-Greta _FDPs.txt file of the face",
+        )
+        text_problem = f"not a text file ({exc.reason} at byte {exc.start}); save it as UTF-8"
+        raise FdpError(f"{p}: {wrong or text_problem}") from exc
     try:
         kind = sniff_format(text)
     except FdpError as exc:

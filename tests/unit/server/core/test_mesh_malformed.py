@@ -71,3 +71,37 @@ def test_obj_quads_and_triangles_still_load(tmp_path: Path) -> None:
     path = tmp_path / "quad.obj"
     path.write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\n", encoding="utf-8")
     assert load_mesh(path).face_count == 2
+
+
+@pytest.mark.parametrize(
+    ("name", "content", "expected"),
+    [
+        ("head.obj", b"\x89PNG\r\n\x1a\n" + bytes(40), "is a PNG image, not an OBJ mesh; an image"),
+        ("head.obj", b"\xff\xd8\xff\xe0" + bytes(40), "is a JPEG image, not an OBJ mesh"),
+        (
+            "head.obj",
+            b"ply\nformat ascii 1.0\n",
+            "is a PLY mesh, not an OBJ mesh; rename it to .ply",
+        ),
+        ("head.gltf", b"glTF\x02\x00\x00\x00" + bytes(40), "rename it to .glb"),
+        ("head.off", b"\x01\x02\x00\x00" * 10, "is a binary file, not an OFF mesh; give the"),
+    ],
+)
+def test_binary_content_in_a_text_mesh_says_what_the_file_is(
+    tmp_path: Path, name: str, content: bytes, expected: str
+) -> None:
+    path = tmp_path / name
+    path.write_bytes(content)
+    with pytest.raises(MeshError) as info:
+        load_mesh(path)
+    message = str(info.value)
+    assert message.startswith(f"{path}: "), message
+    assert expected in message, message
+    assert "UTF-8" not in message
+
+
+def test_a_latin1_obj_is_still_told_to_be_saved_as_utf8(tmp_path: Path) -> None:
+    path = tmp_path / "face.obj"
+    path.write_bytes(("# caf\u00e9\n" + OBJ).encode("latin-1"))
+    with pytest.raises(MeshError, match=r"not UTF-8 text \(byte 0xe9 at offset 5\); save the file"):
+        load_mesh(path)
