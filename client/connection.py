@@ -39,6 +39,7 @@ from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidSta
 from websockets.typing import Subprotocol
 
 from client.backoff import Backoff, BackoffPolicy
+from client.endpoints import unreachable
 from client.errors import ConnectError, ServerRefused
 from protocol.connection import ClientConnection
 from protocol.errors import CloseCode, WireError
@@ -288,7 +289,7 @@ async def _open_websocket(url: str, deadline: float, open_timeout: float) -> Web
     except InvalidHandshake as exc:
         raise ServerRefused(url, f"WebSocket handshake failed: {exc}") from exc
     except (OSError, TimeoutError) as exc:
-        raise ConnectError(f"{url}: cannot connect ({exc})") from exc
+        raise ConnectError(f"{url}: cannot connect: {unreachable(url, exc)}") from exc
 
 
 async def _reply_to_hello(link: Link, hello: SourceHello | ViewerHello) -> Message:

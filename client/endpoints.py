@@ -9,6 +9,7 @@ server it was given for and nowhere else).
 
 from __future__ import annotations
 
+import errno
 import urllib.error
 import urllib.request
 from typing import Any, Final
@@ -76,3 +77,40 @@ class _NoRedirect(urllib.request.HTTPRedirectHandler):
 LOOPBACK_OPENER: Final = urllib.request.build_opener(urllib.request.ProxyHandler({}), _NoRedirect())
 """HTTP as the WebSocket side does it (``proxy=None``): straight to the server, whatever
 ``http_proxy`` says, and no redirects."""
+
+
+def server_address(url: str) -> str:
+    """``host:port`` of a ws/http URL, the default port filled in (``127.0.0.1:8765``)."""
+    parts = urlsplit(url)
+    port = parts.port or (443 if parts.scheme in ("wss", "https") else 80)
+    host = parts.hostname or "?"
+    return f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
+
+
+def unreachable(url: str, exc: BaseException) -> str:
+    """Why ``url``'s server could not be reached, with what to check, in words: e.g.
+    ``"connection refused; is `facecast serve` running on 127.0.0.1:8765?"``.
+
+    ``exc`` is the connect's error (an OSError, a TimeoutError or urllib's URLError around one).
+    """
+    import socket
+    import ssl
+
+    reason = exc.reason if isinstance(exc, urllib.error.URLError) else exc
+    where = server_address(url)
+    running = f"is `facecast serve` running on {where}?"
+    if isinstance(reason, socket.gaierror):
+        return f"unknown host {urlsplit(url).hostname!r}; check the host in the URL"
+    if isinstance(reason, ssl.SSLError):
+        return (
+            f"TLS handshake failed ({reason.reason or reason}); a wss:// or https:// URL needs a "
+            "server started with TLS, a plain server takes ws:// or http://"
+        )
+    if isinstance(reason, TimeoutError):
+        return f"no answer in time; {running} (a firewall may also be dropping the connection)"
+    if isinstance(reason, ConnectionRefusedError) or (
+        isinstance(reason, OSError) and reason.errno == errno.ECONNREFUSED
+    ):
+        return f"connection refused; {running} (start it, or fix the port in the URL)"
+    text = reason.strerror if isinstance(reason, OSError) and reason.strerror else str(reason)
+    return f"{text}; {running}"

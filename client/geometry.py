@@ -21,7 +21,7 @@ import msgpack
 import numpy as np
 from numpy.typing import NDArray
 
-from client.endpoints import LOOPBACK_OPENER
+from client.endpoints import LOOPBACK_OPENER, unreachable
 from client.errors import ConnectError
 
 GEOMETRY_TIMEOUT: Final = 30.0
@@ -128,7 +128,7 @@ def _get(url: str, accept: str, token: str | None, limit: int) -> tuple[bytes, s
     except urllib.error.HTTPError as exc:
         raise ConnectError(f"GET {url}: HTTP {exc.code} {exc.reason}") from exc
     except (urllib.error.URLError, OSError) as exc:
-        raise ConnectError(f"GET {url}: {exc}") from exc
+        raise ConnectError(f"GET {url}: {unreachable(url, exc)}") from exc
     if len(body) > limit:
         raise ConnectError(f"GET {url}: larger than {limit} bytes")
     return body, content_type

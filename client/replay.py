@@ -73,15 +73,16 @@ class ReplayResult:
         }
 
 
-def load_fap(path: Path) -> FapFile:
-    """Read a ``.fap`` file (any quirk-tolerant form) into memory; errors name the file."""
+def load_fap(path: Path, *, strict: bool = False, vreng_v20: bool = False) -> FapFile:
+    """Read a ``.fap`` file into memory (quirks repaired unless ``strict``; ``vreng_v20`` as
+    :func:`protocol.fapfile.reader.read_fap`); errors name the file."""
     try:
         size = path.stat().st_size
     except OSError as exc:
         raise ClientError(f"{path}: {os_error_reason(exc)}") from exc
     if size > MAX_FAP_BYTES:
         raise ClientError(f"{path}: {size} bytes is larger than the {MAX_FAP_BYTES}-byte limit")
-    fap = read_fap(path.read_bytes(), source=str(path))
+    fap = read_fap(path.read_bytes(), source=str(path), strict=strict, vreng_v20=vreng_v20)
     if not fap.frames:
         raise FapFileError("the file holds no frames", source=str(path))
     return fap

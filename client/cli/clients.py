@@ -14,6 +14,8 @@ import sys
 from pathlib import Path
 from typing import Any, TypeAlias
 
+from protocol.fapfile.options import add_reader_flags
+
 DEFAULT_URL = "ws://127.0.0.1:8765"
 
 
@@ -37,7 +39,9 @@ def _add_replay(subparsers: Subparsers) -> None:
     )
     replay.add_argument("file", type=Path, help="the .fap file")
     replay.add_argument("--url", default=DEFAULT_URL, help="server URL (default %(default)s)")
-    replay.add_argument("--session", default="replay", help="session id (default %(default)s)")
+    replay.add_argument(
+        "--session", default=None, help="session id (default: the URL's ?session=, else replay)"
+    )
     replay.add_argument("--token", default=None, help="source token, if the server needs one")
     replay.add_argument("--loop", action="store_true", help="start over at the end")
     replay.add_argument("--speed", type=float, default=1.0, help="playback speed factor")
@@ -48,6 +52,7 @@ def _add_replay(subparsers: Subparsers) -> None:
         help="pace the frames without a server (measures pacing drift only)",
     )
     replay.add_argument("--json", type=Path, default=None, help="write the result as JSON")
+    add_reader_flags(replay)
     replay.set_defaults(func=_replay)
 
 
@@ -59,8 +64,12 @@ def _add_view(subparsers: Subparsers) -> None:
         "to receive frames and save a PNG rendered by the built-in software rasteriser.",
     )
     view.add_argument("--url", default=DEFAULT_URL, help="server URL (default %(default)s)")
-    view.add_argument("--session", default="demo", help="session id (default %(default)s)")
-    view.add_argument("--mesh", default=None, help="mesh id (default: the session's)")
+    view.add_argument(
+        "--session", default=None, help="session id (default: the URL's ?session=, else demo)"
+    )
+    view.add_argument(
+        "--mesh", default=None, help="mesh id (default: the URL's ?mesh=, else the session's)"
+    )
     view.add_argument("--codec", default="q16z", choices=("f32", "q16", "q16z"))
     view.add_argument(
         "--compact",
@@ -104,7 +113,9 @@ def _add_loadtest(subparsers: Subparsers) -> None:
         default=None,
         help="server URL (loopback); repeat for the nodes of one cluster, tested at once",
     )
-    load.add_argument("--session", default="demo", help="session id (default %(default)s)")
+    load.add_argument(
+        "--session", default=None, help="session id (default: the URL's ?session=, else demo)"
+    )
     counts = load.add_mutually_exclusive_group()
     counts.add_argument(
         "--viewers", type=int, default=100, help="viewers of the one step (default %(default)s)"
@@ -157,9 +168,11 @@ def _check_replay_args(args: argparse.Namespace) -> None:
     from client.endpoints import check_url
     from client.errors import ClientError
     from client.replay import MAX_SPEED, MIN_SPEED
+    from client.sessions import session_of
 
     if not args.dry_run:
         check_url(args.url)
+    args.session = session_of(args.url, args.session, "replay")
 
     if not (math.isfinite(args.speed) and args.speed > 0):
         raise ClientError(f"--speed must be a positive number, got {args.speed}")
@@ -176,10 +189,11 @@ def _check_replay_args(args: argparse.Namespace) -> None:
 def _replay(args: argparse.Namespace) -> int:
     from client.errors import ClientError
     from client.replay import load_fap
+    from protocol.fapfile.options import reader_options
     from protocol.limits import MAX_FPS
 
     _check_replay_args(args)
-    fap = load_fap(args.file)
+    fap = load_fap(args.file, **reader_options(args))
     for warning in fap.warnings:
         print(f"warning: {warning}", file=sys.stderr)
     rate = fap.fps * args.speed
@@ -241,6 +255,7 @@ async def _stream(args: argparse.Namespace, fap: Any, rate: float) -> Any:
 def _view(args: argparse.Namespace) -> int:
     from client.endpoints import check_url
     from client.errors import ClientError
+    from client.sessions import check_session_exists, session_of, url_query_value
     from client.view.headless import MAX_HEADLESS_FRAMES, MAX_WAIT_SECONDS, run_headless
     from client.view.render import check_image_size
     from client.view.window import run_window
@@ -248,6 +263,8 @@ def _view(args: argparse.Namespace) -> int:
     # Checked before connecting: the image size was otherwise refused only once the frames
     # had arrived, after the whole wait.
     check_url(args.url)
+    args.session = session_of(args.url, args.session, "demo")
+    args.mesh = args.mesh or url_query_value(args.url, "mesh")
     check_image_size(args.size)
     if not (math.isfinite(args.wait) and 0 <= args.wait <= MAX_WAIT_SECONDS):
         raise ClientError(f"--wait must be 0..{MAX_WAIT_SECONDS:g} seconds, got {args.wait:g}")
@@ -259,6 +276,15 @@ def _view(args: argparse.Namespace) -> int:
     # fail now, not after the whole --wait.
     if args.snapshot is not None:
         check_snapshot(args.snapshot)
+    # Asked before connecting: a viewer's connection would create the session, and a headless
+    # view would learn that nobody streams to it only after the whole --wait.
+    entry = check_session_exists(args.url, args.session, args.token)
+    if entry is not None and not entry.get("source_present") and (args.frames or args.headless):
+        print(
+            f"session {args.session!r} has no source yet; waiting for one"
+            + (f" (up to {args.wait:g} s)" if args.headless else ""),
+            file=sys.stderr,
+        )
     try:
         if args.headless:
             frames = 1 if args.frames is None else args.frames
@@ -350,8 +376,13 @@ def _loadtest(args: argparse.Namespace) -> int:
     from client.load.config import LoadtestConfig
     from client.load.report import plot_path, stderr_progress, write_json, write_plot
     from client.load.runner import run_loadtest
+    from client.sessions import session_of
 
     urls = args.url or [None]
+    session = args.session
+    for url in args.url or []:  # the nodes of one cluster serve one session
+        session = session_of(url, session, "") or None
+    session = session or "demo"
     if args.ramp is not None:
         try:
             steps = tuple(int(x) for x in args.ramp.split(",") if x.strip())
@@ -374,7 +405,7 @@ def _loadtest(args: argparse.Namespace) -> int:
     cfg = LoadtestConfig(
         url=urls[0],
         extra_urls=tuple(urls[1:]),
-        session=args.session,
+        session=session,
         steps=steps,
         sources=args.sources,
         seconds=args.seconds,

@@ -27,6 +27,7 @@ from typing import Any, TextIO
 import numpy as np
 from numpy.typing import NDArray
 
+from protocol.fapfile.options import add_reader_flags
 from protocol.fapfile.quirks import FapWarning
 from protocol.fapfile.reader import FapReader, read_fap
 from protocol.fapfile.writer import FapWriter
@@ -54,7 +55,7 @@ def register(subparsers: Any) -> None:
     )
     info.add_argument("file", metavar="FILE", help="the .fap file ('-' for stdin)")
     info.add_argument("--json", action="store_true", help="print one JSON object")
-    _reader_options(info)
+    add_reader_flags(info)
     info.set_defaults(func=info_command, command="fap info")
 
     convert = sub.add_parser(
@@ -67,21 +68,8 @@ def register(subparsers: Any) -> None:
     convert.add_argument("input", metavar="IN", help="the .fap file to read ('-' for stdin)")
     convert.add_argument("output", metavar="OUT", help="the file to write ('-' for stdout)")
     convert.add_argument("--name", help="header name to write (default: the input's)")
-    _reader_options(convert)
+    add_reader_flags(convert)
     convert.set_defaults(func=convert_command, command="fap convert")
-
-
-def _reader_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--strict",
-        action="store_true",
-        help="refuse any deviation from the standard form instead of repairing it",
-    )
-    parser.add_argument(
-        "--vreng-v20",
-        action="store_true",
-        help="read version-2.0 files as VREng does (values divided by 20)",
-    )
 
 
 def _print_help(parser: argparse.ArgumentParser) -> int:

@@ -113,12 +113,17 @@ def _progress(done: int, total: int) -> None:
 
 
 def _check_args(args: argparse.Namespace) -> None:
-    if args.url is not None and not args.session:
-        raise TrackingError("--url needs --session SESSION (the session to animate)")
     if args.url is not None:
         from client.endpoints import check_url
+        from client.sessions import fetch_sessions, session_of
 
+        args.session = session_of(args.url, args.session, "") or None
+        if not args.session:
+            raise TrackingError(
+                "--url needs --session SESSION (or the URL's ?session=): the session to animate"
+            )
         check_url(args.url)  # before the tracking, which can take a while
+        fetch_sessions(args.url, args.token)  # a server that is not there says so now, too
     if args.fps is not None and not args.fps > 0:
         raise TrackingError(f"--fps {args.fps} must be a positive frame rate")
     if args.camera is not None and (args.kind != "video" or args.input is not None):

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from protocol.fapfile.options import add_reader_flags
 from protocol.frame import FapFrame
 from server.errors import BenchError
 
@@ -56,6 +57,7 @@ def register_bench(subparsers: argparse._SubParsersAction[argparse.ArgumentParse
     )
     parser.add_argument("--quick", action="store_true", help="CI-sized run")
     parser.add_argument("--json", metavar="OUT", help="also write the report to OUT")
+    add_reader_flags(parser.add_argument_group("reading the --fap-dir files"))
     parser.set_defaults(func=_handler)
 
 
@@ -74,7 +76,9 @@ def _handler(args: argparse.Namespace) -> int:
 
 
 # --- inputs --------------------------------------------------------------------------------
-def _fap_frames(fap_dir: Path) -> tuple[list[FapFrame], dict[str, int], dict[str, str]]:
+def _fap_frames(
+    fap_dir: Path, reading: dict[str, bool] | None = None
+) -> tuple[list[FapFrame], dict[str, int], dict[str, str]]:
     """Every frame of the ``.fap`` files under ``fap_dir``, the frames per file used, and the
     files skipped with why."""
     from protocol.errors import ProtocolError
@@ -91,7 +95,7 @@ def _fap_frames(fap_dir: Path) -> tuple[list[FapFrame], dict[str, int], dict[str
     skipped: dict[str, str] = {}
     for path in files:
         try:
-            fap = read_fap(path.read_bytes(), source=str(path))
+            fap = read_fap(path.read_bytes(), source=str(path), **(reading or {}))
         except ProtocolError as exc:
             skipped[path.name] = str(exc)
             continue
@@ -109,7 +113,7 @@ def _demo_frames() -> list[FapFrame]:
 
 
 def _real_deltas(
-    fap_dir: Path | None, max_frames: int
+    fap_dir: Path | None, max_frames: int, reading: dict[str, bool] | None = None
 ) -> tuple[NDArray[np.float32], float, dict[str, Any]]:
     from server.core.face import Face
 
@@ -119,7 +123,7 @@ def _real_deltas(
         frames = _demo_frames()
         used = {"demo animation": len(frames)}
     else:
-        frames, used, skipped = _fap_frames(fap_dir)
+        frames, used, skipped = _fap_frames(fap_dir, reading)
     frames = frames[:max_frames]
     out = np.empty((len(frames), face.vertex_count, 3), dtype=np.float32)
     for i, frame in enumerate(frames):
@@ -267,7 +271,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if args.synthetic:
         deltas, diag, info = _synthetic_deltas(max_frames)
     else:
-        deltas, diag, info = _real_deltas(args.fap_dir, max_frames)
+        from protocol.fapfile.options import reader_options
+
+        deltas, diag, info = _real_deltas(args.fap_dir, max_frames, reader_options(args))
     if len(deltas) == 0:
         raise BenchError(
             f"no frames to measure: the .fap files under {args.fap_dir} have no frames "

@@ -85,9 +85,11 @@ class _FakeSource:
 def test_track_streams_live_at_capture_timing(
     realdata: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
+    import client.sessions
     import client.source
 
     monkeypatch.setattr(client.source, "SourceClient", _FakeSource)
+    monkeypatch.setattr(client.sessions, "fetch_sessions", lambda *args: [])  # the server is up
     _FakeSource.instances.clear()
     src = realdata / "tracks" / "OpenFace_Test.csv"  # 100 frames 1 ms apart: a 0.1 s stream
     argv = ["track", "openface", str(src), "--url", "ws://h:1", "--session", "s1", "--token", "t"]

@@ -31,6 +31,15 @@ def refused_url() -> Iterator[str]:
         yield f"ws://127.0.0.1:{sock.getsockname()[1]}"
 
 
+@pytest.fixture
+def no_session_list(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The server is not asked for its sessions (``view`` asks before connecting; here the
+    connection itself is faked)."""
+    import client.sessions
+
+    monkeypatch.setattr(client.sessions, "fetch_sessions", lambda *args: None)
+
+
 def view_error(capsys: pytest.CaptureFixture[str], *argv: str) -> str:
     code = main(["view", *argv])
     err = capsys.readouterr().err
@@ -87,6 +96,7 @@ def test_writable_paths_pass(tmp_path: Path) -> None:
     check_snapshot(Path("relative-name.png"))
 
 
+@pytest.mark.usefixtures("no_session_list")
 def test_a_write_that_fails_after_the_check_names_the_option(
     capsys: pytest.CaptureFixture[str],
     monkeypatch: pytest.MonkeyPatch,
@@ -109,6 +119,7 @@ def test_a_write_that_fails_after_the_check_names_the_option(
     assert line.startswith(f"facecast view: error: --snapshot {target}: cannot write (")
 
 
+@pytest.mark.usefixtures("no_session_list")
 def test_an_unrelated_os_error_is_not_blamed_on_the_snapshot(
     capsys: pytest.CaptureFixture[str],
     monkeypatch: pytest.MonkeyPatch,
