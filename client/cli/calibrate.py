@@ -48,14 +48,15 @@ def _inputs(args: argparse.Namespace) -> list[tuple[str, Path, str]]:
 
     out = [(Path(t).stem, Path(t), f"file {Path(t).name}") for t in args.track]
     if args.takes:
-        from client.cli.takes import download_progress, frame_progress
+        from client.cli.takes import TakeProgress
 
         names = (
             [t.name for t in TAKES if t.role == "fit"]
             if args.takes == "fit"
             else [n.strip() for n in args.takes.split(",") if n.strip()]
         )
-        paths = tracked(names, download_progress, frame_progress)
+        progress = TakeProgress()
+        paths = tracked(names, progress.download, progress.frames)
         out += [(n, p, take(n).pin) for n, p in zip(names, paths, strict=True)]
     if not out:
         raise TrackingError("give --track T.npz (one or more) or --takes NAMES")

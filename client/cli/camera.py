@@ -16,6 +16,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from client.cli.progress import StderrProgress
 from client.errors import TrackingError
 from protocol.frame import FapFrame
 
@@ -32,6 +33,7 @@ class _Camera:
             raise TrackingError("--camera tracks with the model fit only (drop --fit direct)")
         capture, info = open_video(args.camera)
         self.info = info
+        self.status = StderrProgress()
         self.frames: Iterator[tuple[float, Any]] = video_frames(capture)
         self.mesh = FaceMesh(VIDEO_SETTINGS)
         self.tracker = LiveTracker(
@@ -66,7 +68,7 @@ def _status(camera: _Camera, sent: int) -> None:
     neutral = f"neutral frame {t.neutral_frame}"
     if t.neutral_frame is None:
         neutral = "waiting for a face"
-    print(f"\rcamera: {t.frames} frames, {sent} sent, {neutral}", end="", file=sys.stderr)
+    camera.status.update(f"camera: {t.frames} frames, {sent} sent, {neutral}", stage="camera")
 
 
 async def _live(camera: _Camera, url: str, session: str, token: str | None) -> int:
@@ -96,7 +98,8 @@ def camera_command(args: argparse.Namespace) -> int:
     try:
         if args.url is not None:
             sent = asyncio.run(_live(camera, args.url, args.session, args.token))
-            print(f"\nsent {sent} frames to {args.url}", file=sys.stderr)
+            camera.status.end()
+            print(f"sent {sent} frames to {args.url}", file=sys.stderr)
             return 0
         try:
             while True:
@@ -118,7 +121,7 @@ def _write(args: argparse.Namespace, camera: _Camera, frames: list[FapFrame]) ->
     from client.tracking.pipeline import rounded
     from protocol.fapfile.writer import write_fap
 
-    print(file=sys.stderr)
+    camera.status.end()
     if not frames:
         raise TrackingError(f"camera {args.camera}: no face was seen; nothing to write")
     fps = float(args.fps or camera.info.fps or 30.0)

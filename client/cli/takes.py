@@ -10,8 +10,9 @@ Examples::
 from __future__ import annotations
 
 import argparse
-import sys
 from typing import Any
+
+from client.cli.progress import StderrProgress
 
 
 def register(subparsers: Any) -> None:
@@ -49,18 +50,23 @@ def list_command(args: argparse.Namespace) -> int:
     return 0
 
 
-def download_progress(what: str, done: int, total: int) -> None:
-    """Bytes received, on one stderr line."""
-    of = f"/{total / 1e6:.1f}" if total else ""
-    end = "\n" if total and done >= total else ""
-    print(f"\rdownloading {what}: {done / 1e6:.1f}{of} MB", end=end, file=sys.stderr, flush=True)
+class TakeProgress:
+    """Fetching and tracking the takes, on one progress line (:mod:`client.cli.progress`):
+    pass :meth:`download` and :meth:`frames` as the callbacks."""
 
+    def __init__(self) -> None:
+        self.line = StderrProgress()
 
-def frame_progress(done: int, total: int) -> None:
-    """Frames tracked, on one stderr line."""
-    of = f"/{total}" if total else ""
-    end = "\n" if done == total else ""
-    print(f"\rface mesh: {done}{of} frames", end=end, file=sys.stderr, flush=True)
+    def download(self, what: str, done: int, total: int) -> None:
+        """Bytes received of ``what`` (``total`` 0 when the size is unknown)."""
+        of = f"/{total / 1e6:.1f}" if total else ""
+        stage = f"downloading {what}"
+        final = bool(total) and done >= total
+        self.line.update(f"{stage}: {done / 1e6:.1f}{of} MB", stage=stage, final=final)
+
+    def frames(self, done: int, total: int) -> None:
+        """Frames tracked of a take."""
+        self.line.count("face mesh", done, total, "frames")
 
 
 def fetch_command(args: argparse.Namespace) -> int:
@@ -68,9 +74,10 @@ def fetch_command(args: argparse.Namespace) -> int:
 
     names = args.names or None
     if args.track:
-        paths = tracked(names, download_progress, frame_progress)
+        progress = TakeProgress()
+        paths = tracked(names, progress.download, progress.frames)
     else:
-        paths = fetch(names, download_progress)
+        paths = fetch(names, TakeProgress().download)
     for p in paths:
         print(p)
     return 0

@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from client.cli.outputs import refuse_overwriting_inputs
+from client.cli.progress import StderrProgress
 from client.errors import ClientError, TrackingError
 
 
@@ -107,11 +108,6 @@ def register(subparsers: Any) -> None:
     parser.set_defaults(func=track_command, command="track")
 
 
-def _progress(done: int, total: int) -> None:
-    end = "\n" if done == total else ""
-    print(f"\rtracking: {done}/{total} frames", end=end, file=sys.stderr, flush=True)
-
-
 def _check_args(args: argparse.Namespace) -> None:
     if args.url is not None:
         from client.endpoints import check_url
@@ -145,7 +141,11 @@ def _read(args: argparse.Namespace) -> Any:
         return read_track(args.kind, args.input, args.map)
     from client.tracking.video import track_video
 
-    landmarks = track_video(args.input, progress=_video_progress)
+    line = StderrProgress()
+    landmarks = track_video(
+        args.input, progress=lambda done, total: line.count("face mesh", done, total, "frames")
+    )
+    line.end()
     print(
         f"video {args.input}: {len(landmarks.landmarks)} frames, {landmarks.faces} with a face, "
         f"{landmarks.fps:g} fps",
@@ -157,12 +157,6 @@ def _read(args: argparse.Namespace) -> Any:
     return landmarks.track()
 
 
-def _video_progress(done: int, total: int) -> None:
-    of = f"/{total}" if total else ""
-    end = "\n" if done == total else ""
-    print(f"\rface mesh: {done}{of} frames", end=end, file=sys.stderr, flush=True)
-
-
 def track_command(args: argparse.Namespace) -> int:
     from client.tracking.pipeline import rounded, track_faps
 
@@ -172,15 +166,17 @@ def track_command(args: argparse.Namespace) -> int:
 
         return camera_command(args)
     track = _read(args)
+    status = StderrProgress()
     result = track_faps(
         track,
         neutral=args.neutral,
         method=args.method,
-        progress=_progress,
+        progress=lambda done, total: status.count("tracking", done, total, "frames"),
         semantics=args.semantics,
         fit=args.fit,
         smoothing=args.smooth,
     )
+    status.end()
     for line in result.summary.lines():
         print(line, file=sys.stderr)
     fps = float(args.fps or track.fps)

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from protocol.fapfile.options import add_reader_flags
+from protocol.fapfile.options import add_reader_flags, reader_options
 from protocol.frame import FapFrame
 from server.errors import BenchError
 
@@ -271,8 +271,6 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if args.synthetic:
         deltas, diag, info = _synthetic_deltas(max_frames)
     else:
-        from protocol.fapfile.options import reader_options
-
         deltas, diag, info = _real_deltas(args.fap_dir, max_frames, reader_options(args))
     if len(deltas) == 0:
         raise BenchError(

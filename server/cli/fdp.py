@@ -9,8 +9,11 @@ defaults to the shipped demo FDP). ``import IN --mesh MESH --out OUT.json`` conv
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import logging
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +29,7 @@ def register(subparsers: Any) -> None:
     check.add_argument("mesh", help=f"mesh file (OBJ/PLY/GLB/glTF/STL) or {DEMO!r}")
     check.add_argument("fdp", nargs="?", help="FDP file (facecast-fdp/1 JSON, Xface, Greta)")
     check.add_argument("--json", action="store_true", help="print the findings as JSON")
-    check.set_defaults(func=_check)
+    check.set_defaults(func=lambda args: _quietly(_check, args))
 
     imp = sub.add_parser("import", help="convert an Xface/Greta FDP to facecast-fdp/1 JSON")
     imp.add_argument("input", help="Xface .fdp or old-Greta *_FDPs.txt")
@@ -39,16 +42,35 @@ def register(subparsers: Any) -> None:
         metavar="FP=VERTEX",
         help="add or replace a feature point, e.g. --point 9.15=2151 (repeatable)",
     )
-    imp.set_defaults(func=_import)
+    imp.set_defaults(func=lambda args: _quietly(_import, args))
 
     from server.cli.fdp_auto import register_auto
 
     register_auto(sub)
 
 
+@contextlib.contextmanager
+def notes_printed_here() -> Iterator[None]:
+    """Hold back the FDP model's log line for each note it records, for a command that prints
+    the notes itself (``serve`` has only its log, so the model logs them): said once, not twice.
+    """
+    logger = logging.getLogger("server.core.fdp.model")
+    level = logger.level
+    logger.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        logger.setLevel(level)
+
+
 def _usage(parser: argparse.ArgumentParser) -> int:
     parser.print_help()
     return 2
+
+
+def _quietly(command: Any, args: argparse.Namespace) -> int:
+    with notes_printed_here():
+        return int(command(args))
 
 
 def _load_mesh(spec: str) -> Any:

@@ -38,17 +38,14 @@ def mesh_copy_path(out: Path, given: str | None) -> Path:
 
 
 def _progress(quiet: bool) -> Any:
-    last_stage = [""]
-    last_time = [0.0]
+    from client.cli.progress import StderrProgress
+
+    line = StderrProgress()
 
     def report(stage: str, done: int, total: int) -> None:
-        now = time.monotonic()
-        if quiet or (stage == last_stage[0] and now - last_time[0] < 0.2 and done < total):
-            return
-        last_stage[0], last_time[0] = stage, now
-        print(f"\r{stage:<7} {done}/{total}   ", end="", file=sys.stderr, flush=True)
-        if done >= total:
-            print(file=sys.stderr)
+        if not quiet:
+            final = done >= total
+            line.update(f"{stage:<7} {done}/{total}", stage=stage, final=final)
 
     return report
 

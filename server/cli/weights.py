@@ -113,26 +113,16 @@ def _load(mesh_spec: str, fdp_path: str | None) -> tuple[Any, Any]:
 
 
 class _Progress:
-    """Progress on stderr: one self-overwriting line on a terminal, else a line per quarter."""
+    """Weights progress per stage, as ``stage: done/total feature points``
+    (:mod:`client.cli.progress`: in place on a terminal, a few plain lines elsewhere)."""
 
     def __init__(self) -> None:
-        self._last = 0.0
-        self._quarter = -1
-        self._tty = sys.stderr.isatty()
+        from client.cli.progress import StderrProgress
+
+        self._line = StderrProgress()
 
     def __call__(self, stage: str, done: int, total: int) -> None:
-        if not self._tty:
-            quarter = 4 * done // max(total, 1)
-            if quarter != self._quarter:
-                self._quarter = quarter
-                print(f"{stage}: {done}/{total} feature points", file=sys.stderr, flush=True)
-            return
-        now = time.perf_counter()
-        if done < total and now - self._last < 0.1:
-            return
-        self._last = now
-        end = "\n" if done >= total else ""
-        print(f"\r{stage}: {done}/{total} feature points", end=end, file=sys.stderr, flush=True)
+        self._line.count(stage, done, total, "feature points")
 
 
 def _weights(args: argparse.Namespace) -> int:

@@ -178,7 +178,7 @@ def _inputs(args: argparse.Namespace) -> list[tuple[str, str, Path]]:
     out = [(Path(p).stem, "fit", Path(p)) for p in args.track]
     out += [(Path(p).stem, "check", Path(p)) for p in args.check_track]
     if args.takes:
-        from client.cli.takes import download_progress, frame_progress
+        from client.cli.takes import TakeProgress
         from client.tracking.takes import TAKES, take, tracked
 
         names = (
@@ -186,7 +186,8 @@ def _inputs(args: argparse.Namespace) -> list[tuple[str, str, Path]]:
             if args.takes in ("all", "fit", "check")
             else [n.strip() for n in args.takes.split(",") if n.strip()]
         )
-        paths = tracked(names, download_progress, frame_progress)
+        progress = TakeProgress()
+        paths = tracked(names, progress.download, progress.frames)
         out += [(n, take(n).role, p) for n, p in zip(names, paths, strict=True)]
     if not out:
         raise BenchError(

@@ -135,8 +135,32 @@ def check_fdp(mesh: Mesh, fdp: RawFdp | str | Path) -> list[Finding]:
             )
         )
     findings += check_resolved(mesh, resolved)
+    findings += _resolution_notes(raw, resolved, findings)
     findings.sort(key=lambda f: (_ORDER[f.severity], f.code, _fp_key(f.point)))
     return findings
+
+
+def _resolution_notes(raw: RawFdp, resolved: Fdp, findings: list[Finding]) -> list[Finding]:
+    """The notes resolving and measuring the FDP recorded (a substitute nose bottom, a mesh name
+    that differs) that no finding says yet: the table is their one place (``fdp check`` does
+    not log them too)."""
+    said = {f.message for f in findings}
+    out = []
+    for note in resolved.warnings:
+        if note in raw.warnings or note in said or "no head pivot" in note:
+            continue  # the raw notes and the pivot are findings of their own above
+        message, sep, fix = note.partition("; give ")
+        m = _FP_IN_MESSAGE.search(message)
+        out.append(
+            _find(
+                Severity.INFO,
+                "import",
+                message,
+                f"give {fix}" if sep else "nothing to do unless the value is wrong",
+                point=FeaturePoint.parse(m.group(1)) if m else None,
+            )
+        )
+    return out
 
 
 def _fp_key(label: str | None) -> tuple[int, int]:
