@@ -224,21 +224,36 @@ def _replay(args: argparse.Namespace) -> int:
 
 async def _stream(args: argparse.Namespace, fap: Any, rate: float) -> Any:
     """Replay ``fap`` at ``rate`` fps (to nobody in a dry run), printing progress."""
-    from client.errors import ClientError
+    from client.cli.progress import StderrProgress
     from client.replay import ReplayProgress, replay
-    from client.source import SourceClient
+
+    line = StderrProgress()
 
     def progress(p: ReplayProgress) -> None:
         extra = f", {p.dropped} dropped, {p.reconnects} reconnects" if p.dropped else ""
-        print(
+        line.update(
             f"  {p.frames} frames sent, {p.achieved_fps:.2f} fps (target {p.target_fps:g})"
             f"{f', loop {p.loops + 1}' if args.loop else ''}{extra}",
-            file=sys.stderr,
+            stage="replay",
         )
 
     options = {"speed": args.speed, "loop": args.loop, "max_frames": args.frames}
-    if args.dry_run:
-        return await replay(fap.frames, fap.fps, None, progress=progress, **options)
+    try:
+        if args.dry_run:
+            return await replay(fap.frames, fap.fps, None, progress=progress, **options)
+        return await _stream_to_server(args, fap, rate, progress, options)
+    finally:
+        line.end()
+
+
+async def _stream_to_server(
+    args: argparse.Namespace, fap: Any, rate: float, progress: Any, options: dict[str, Any]
+) -> Any:
+    """Replay ``fap`` to the server at ``rate`` fps (``options``: speed, loop, max_frames)."""
+    from client.errors import ClientError
+    from client.replay import replay
+    from client.source import SourceClient
+
     async with SourceClient(args.url, args.session, args.token, fps=rate) as source:
         accepted = source.welcome.max_fps if source.welcome is not None else rate
         if accepted < rate:
@@ -253,6 +268,7 @@ async def _stream(args: argparse.Namespace, fap: Any, rate: float) -> Any:
 
 
 def _view(args: argparse.Namespace) -> int:
+    from client.cli.progress import StderrProgress
     from client.endpoints import check_url
     from client.errors import ClientError
     from client.sessions import check_session_exists, session_of, url_query_value
@@ -285,6 +301,7 @@ def _view(args: argparse.Namespace) -> int:
             + (f" (up to {args.wait:g} s)" if args.headless else ""),
             file=sys.stderr,
         )
+    waiting = StderrProgress()
     try:
         if args.headless:
             frames = 1 if args.frames is None else args.frames
@@ -301,7 +318,7 @@ def _view(args: argparse.Namespace) -> int:
                     wait=args.wait,
                     overlay=args.overlay,
                     compact=args.compact,
-                    progress=lambda line: print(line, file=sys.stderr, flush=True),
+                    progress=lambda text: waiting.update(text, stage="view"),
                 )
             )
         else:
@@ -325,6 +342,7 @@ def _view(args: argparse.Namespace) -> int:
         raise ClientError(
             f"--snapshot {args.snapshot}: cannot write ({exc.strerror or exc})"
         ) from exc
+    waiting.end()
     print(result.summary(), file=sys.stderr)
     if result.snapshot:
         print(f"snapshot: {result.snapshot}", file=sys.stderr)
@@ -374,7 +392,7 @@ def _loadtest(args: argparse.Namespace) -> int:
     from client.cli.outputs import refuse_overwriting_inputs
     from client.errors import ClientError
     from client.load.config import LoadtestConfig
-    from client.load.report import plot_path, stderr_progress, write_json, write_plot
+    from client.load.report import plot_path, write_json, write_plot
     from client.load.runner import run_loadtest
     from client.sessions import session_of
 
@@ -399,7 +417,7 @@ def _loadtest(args: argparse.Namespace) -> int:
     processes = args.processes if args.processes is not None else max(2, os.cpu_count() or 2)
     if args.plot is not None:
         refuse_overwriting_inputs(plot_path(args.plot), {"the --json file": args.json}, "--plot")
-    progress = stderr_progress()
+    progress = LoadProgress()
     # Several --url: nodes of one cluster (facecast serve --redis), measured at the same time;
     # the synthetic sources connect to the first, so the others' viewers get frames via Redis.
     cfg = LoadtestConfig(
@@ -446,3 +464,21 @@ def _loadtest(args: argparse.Namespace) -> int:
     if args.plot is not None:
         print(f"wrote {write_plot(report, args.plot)}", file=sys.stderr)
     return 0
+
+
+class LoadProgress:
+    """The load test's progress on stderr: each event a line, and the once-a-second status of
+    a step through :class:`client.cli.progress.StderrProgress` (redrawn on a terminal, a line
+    every few seconds in a log)."""
+
+    def __init__(self) -> None:
+        from client.cli.progress import StderrProgress
+
+        self.line = StderrProgress()
+
+    def __call__(self, text: str) -> None:
+        self.line.end()
+        print(text, file=sys.stderr, flush=True)
+
+    def status(self, text: str, stage: str) -> None:
+        self.line.update(text, stage=stage)

@@ -7,10 +7,8 @@ from __future__ import annotations
 
 import json
 import math
-import sys
-from collections.abc import Callable
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any
 
 from client.errors import ClientError
 from client.load.held import HELD_FPS
@@ -82,15 +80,3 @@ def write_plot(report: dict[str, Any], path: Path) -> Path:
 def write_json(report: dict[str, Any], path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(report, indent=2, sort_keys=False) + "\n", encoding="utf-8")
-
-
-def stderr_progress(stream: TextIO | None = None) -> Callable[[str], None]:
-    """Progress lines to ``stream``, by default whatever ``sys.stderr`` is when a line is
-    written (a default bound at import would keep writing to a stream replaced since)."""
-
-    def emit(line: str) -> None:
-        out = sys.stderr if stream is None else stream
-        out.write(line + "\n")
-        out.flush()
-
-    return emit

@@ -274,7 +274,11 @@ class StepRun:
         connected, failed, ended = self.reports.counts()
         fps_total = sum(p.fps_total for p in latest)
         worker_cpu = "/".join(f"{p.cpu:.0f}" for p in latest) or "-"
-        self.progress(
+        # A progress sink with a ``status`` method (the CLI's) redraws this line in place
+        # on a terminal and thins it out in a log; any other gets every line.
+        status = getattr(self.progress, "status", None)
+        show = self.progress if status is None else lambda text: status(text, self.phase.value)
+        show(
             f"[{self.viewers:>5} viewers] {self.phase.value:<10} connected "
             f"{connected}/{self.viewers}{f' failed {failed}' if failed else ''}"
             f"{f' ended {ended}' if ended else ''}  "
