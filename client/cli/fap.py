@@ -29,9 +29,10 @@ from numpy.typing import NDArray
 
 from protocol.fapfile.options import add_reader_flags
 from protocol.fapfile.quirks import FapWarning
-from protocol.fapfile.reader import FapReader, read_fap
+from protocol.fapfile.reader import FapReader, check_fap_content, read_fap
 from protocol.fapfile.writer import FapWriter
 from protocol.faps import EXPRESSIONS, FAPS, NUM_FAPS, VISEMES
+from protocol.files import SNIFF_BYTES
 from protocol.frame import FapFrame
 
 STDIO = "-"
@@ -87,6 +88,8 @@ def _open_input(path: str) -> Iterator[TextIO]:
         finally:
             stream.detach()
     else:
+        with open(path, "rb") as raw:
+            check_fap_content(raw.read(SNIFF_BYTES), path)
         with open(path, encoding="utf-8", errors="replace", newline="") as stream:
             yield stream
 

@@ -27,6 +27,7 @@ from protocol.fapfile.lines import LineSource
 from protocol.fapfile.model import DEFAULT_FPS, FapFile, FapHeader
 from protocol.fapfile.quirks import FapWarning, Quirk, QuirkLog
 from protocol.fapfile.values import parse_mask, parse_values
+from protocol.files import SNIFF_BYTES, wrong_content
 from protocol.frame import FapFrame
 
 
@@ -158,7 +159,26 @@ def read_fap(
     Line terminators are kept (CRLF, LF, or a lone CR all end a line), so line numbers match
     what an editor shows. Raises :class:`FapFileError` when the file cannot be read.
     """
+    if isinstance(data, bytes):
+        check_fap_content(data[:SNIFF_BYTES], source)
     text = data.decode("utf-8", errors="replace") if isinstance(data, bytes) else data
     reader = FapReader(io.StringIO(text, newline=""), source, strict, vreng_v20=vreng_v20)
     frames = list(reader)
     return FapFile(reader.header, frames, reader.warnings, reader.counts)
+
+
+def check_fap_content(head: bytes, source: str = "<fap>") -> None:
+    """Refuse a file whose first bytes show another kind of file (an image, an archive, a
+    video) before its header is read as text: the header error would not say what it is.
+
+    Raises:
+        FapFileError: ``"take.fap: is a PNG image, not a .fap animation; give ..."``.
+    """
+    wrong = wrong_content(
+        head,
+        "a .fap animation",
+        "give an ASCII MPEG-4 .fap file (header 'version name fps nframes', then mask and value "
+        "lines); a video or a track becomes one with facecast track",
+    )
+    if wrong is not None:
+        raise FapFileError(wrong, source=source)

@@ -48,10 +48,20 @@ def test_short_header_of_numbers_is_still_a_quirk() -> None:
 
 
 @pytest.mark.parametrize(
-    "data",
-    [bytes([0x8F, 0x3C, 0xE1, 0x9A, 0x07, 0xFF, 0x6B, 0x30, 0xC4, 0x12]), b"PK\x03\x04 x"],
+    ("data", "kind"),
+    [
+        (bytes([0x8F, 0x3C, 0xE1, 0x9A, 0x07, 0xFF, 0x6B, 0x30, 0xC4, 0x12]), "a binary file"),
+        (b"PK\x03\x04 x", "a ZIP archive"),
+        (b"\x89PNG\r\n\x1a\n\x00\x00", "a PNG image"),
+    ],
 )
-def test_short_header_that_is_not_numbers_is_refused(data: bytes) -> None:
-    with pytest.raises(FapFileError, match="is not a number") as info:
+def test_binary_content_is_named_for_what_it_is(data: bytes, kind: str) -> None:
+    with pytest.raises(FapFileError, match=f"^garbage.fap: is {kind}") as info:
         read_fap(data, "garbage.fap")
+    assert "not a .fap animation; give an ASCII MPEG-4 .fap file" in str(info.value)
+
+
+def test_short_header_that_is_not_numbers_is_refused() -> None:
+    with pytest.raises(FapFileError, match="is not a number") as info:
+        read_fap(b"\xe9t\xe9 x\n", "garbage.fap")
     assert info.value.line == 1
