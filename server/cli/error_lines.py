@@ -41,11 +41,16 @@ def _names(value: object) -> list[str]:
 
 def option_for(parser: argparse.ArgumentParser, args: argparse.Namespace, filename: str) -> str:
     """The option that gave ``filename`` (``"--mesh"``), or ``""`` for a positional argument
-    (its place says which it is) or a file no argument names (one the command found)."""
-    for action in _chosen_actions(parser, args):
-        if action.option_strings and filename in _names(getattr(args, action.dest, None)):
-            return max(action.option_strings, key=len)
-    return ""
+    (its place says which it is), a file given to several arguments, or a file no argument
+    names (one the command found)."""
+    holders = [
+        action
+        for action in _chosen_actions(parser, args)
+        if filename in _names(getattr(args, action.dest, None))
+    ]
+    if len(holders) != 1 or not holders[0].option_strings:
+        return ""  # a positional, or given twice: naming one option could blame the wrong one
+    return str(max(holders[0].option_strings, key=len))
 
 
 def os_error_line(exc: OSError, parser: argparse.ArgumentParser, args: argparse.Namespace) -> str:
@@ -59,3 +64,13 @@ def os_error_line(exc: OSError, parser: argparse.ArgumentParser, args: argparse.
     option = option_for(parser, args, filename)
     where = f"{option} {filename}" if option else filename
     return f"{where}: {os_error_reason(exc)}"
+
+
+def with_option(message: str, parser: argparse.ArgumentParser, args: argparse.Namespace) -> str:
+    """``message`` (``"t.json: no such FDP file"``) led by the option that named its file
+    (``"--target t.json: ..."``) when a library said which file but could not know the option."""
+    head, sep, _ = message.partition(": ")
+    if not sep or head.startswith("-"):
+        return message
+    option = option_for(parser, args, head)
+    return f"{option} {message}" if option else message

@@ -93,7 +93,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             )
             return 1
         if isinstance(exc, ProtocolError | ServerError | client_error):
-            print(f"facecast {command_label(args)}: error: {exc}", file=sys.stderr)
+            from server.cli.error_lines import with_option
+
+            line = with_option(str(exc), parser, args)
+            print(f"facecast {command_label(args)}: error: {line}", file=sys.stderr)
             return 1
         raise
     return int(result or 0)

@@ -136,7 +136,7 @@ def test_bench_fidelity_refuses_a_track_too_short_to_fit_and_score(
 ) -> None:
     one = _track(tmp_path / "one.npz", 1)
     line = _fail(["bench", "fidelity", "--track", str(one)], capsys)
-    assert line.startswith(f"facecast bench fidelity: error: {one}: 0 usable frame(s)")
+    assert line.startswith(f"facecast bench fidelity: error: --track {one}: 0 usable frame(s)")
     assert "need at least 4" in line
     # three faces in five frames: 2 usable besides the neutral, still too few to split
     short = _track(tmp_path / "short.npz", 5, valid=3)
@@ -150,7 +150,7 @@ def test_bench_fidelity_refuses_a_fit_track_without_frames(
     fit = _track(tmp_path / "fit.npz", 1)
     argv = ["bench", "fidelity", "--track", str(scored), "--fit-track", str(fit)]
     line = _fail(argv, capsys)
-    assert f"error: {fit}: 0 usable frame(s)" in line
+    assert f"error: --fit-track {fit}: 0 usable frame(s)" in line
     assert "need at least 2 to fit on" in line
 
 
@@ -264,7 +264,7 @@ def test_morph_blames_the_empty_target_not_the_generic(
     line = _fail(argv, capsys)
     if "demo face" in line and "node_modules" in line:  # pragma: no cover - assets absent
         pytest.skip(line)
-    assert line.startswith(f"facecast morph: error: {target}: gives 0 feature point(s)")
+    assert line.startswith(f"facecast morph: error: --target {target}: gives 0 feature point(s)")
     assert "demo_face" not in line
     assert not (tmp_path / "m.obj").exists()
 

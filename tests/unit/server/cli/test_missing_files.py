@@ -108,3 +108,32 @@ def test_an_error_naming_no_file_loses_only_its_errno() -> None:
     args = parser.parse_args(["run", "a.fap"])
     exc = ConnectionRefusedError(111, "Connection refused")
     assert os_error_line(exc, parser, args) == "Connection refused"
+
+
+def test_a_library_error_about_a_file_is_led_by_the_option_that_named_it() -> None:
+    from server.cli.error_lines import with_option
+
+    parser = _parser()
+    args = parser.parse_args(["run", "a.fap", "--mesh", "face.obj"])
+    assert with_option("face.obj: no such mesh file", parser, args) == (
+        "--mesh face.obj: no such mesh file"
+    )
+    assert with_option("a.fap:3: bad mask", parser, args) == "a.fap:3: bad mask"
+    assert with_option("--mesh face.obj: x", parser, args) == "--mesh face.obj: x"
+    assert with_option("no colon here", parser, args) == "no colon here"
+
+
+def test_morph_names_the_target_option(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from server.cli.main import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["morph", "demo", "--target", "t.json", "--out", "o.obj"]) == 1
+    assert "error: --target t.json: no such FDP file" in capsys.readouterr().err
+
+
+def test_a_file_given_to_two_arguments_names_no_option() -> None:
+    parser = _parser()
+    args = parser.parse_args(["run", "face.obj", "--mesh", "face.obj"])
+    assert option_for(parser, args, "face.obj") == ""
