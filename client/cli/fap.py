@@ -27,10 +27,12 @@ from typing import Any, TextIO
 import numpy as np
 from numpy.typing import NDArray
 
+from protocol.fapfile.options import add_reader_flags
 from protocol.fapfile.quirks import FapWarning
-from protocol.fapfile.reader import FapReader, read_fap
+from protocol.fapfile.reader import FapReader, check_fap_content, read_fap
 from protocol.fapfile.writer import FapWriter
 from protocol.faps import EXPRESSIONS, FAPS, NUM_FAPS, VISEMES
+from protocol.files import SNIFF_BYTES
 from protocol.frame import FapFrame
 
 STDIO = "-"
@@ -54,7 +56,7 @@ def register(subparsers: Any) -> None:
     )
     info.add_argument("file", metavar="FILE", help="the .fap file ('-' for stdin)")
     info.add_argument("--json", action="store_true", help="print one JSON object")
-    _reader_options(info)
+    add_reader_flags(info)
     info.set_defaults(func=info_command, command="fap info")
 
     convert = sub.add_parser(
@@ -67,21 +69,8 @@ def register(subparsers: Any) -> None:
     convert.add_argument("input", metavar="IN", help="the .fap file to read ('-' for stdin)")
     convert.add_argument("output", metavar="OUT", help="the file to write ('-' for stdout)")
     convert.add_argument("--name", help="header name to write (default: the input's)")
-    _reader_options(convert)
+    add_reader_flags(convert)
     convert.set_defaults(func=convert_command, command="fap convert")
-
-
-def _reader_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--strict",
-        action="store_true",
-        help="refuse any deviation from the standard form instead of repairing it",
-    )
-    parser.add_argument(
-        "--vreng-v20",
-        action="store_true",
-        help="read version-2.0 files as VREng does (values divided by 20)",
-    )
 
 
 def _print_help(parser: argparse.ArgumentParser) -> int:
@@ -99,6 +88,8 @@ def _open_input(path: str) -> Iterator[TextIO]:
         finally:
             stream.detach()
     else:
+        with open(path, "rb") as raw:
+            check_fap_content(raw.read(SNIFF_BYTES), path)
         with open(path, encoding="utf-8", errors="replace", newline="") as stream:
             yield stream
 
