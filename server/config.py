@@ -149,6 +149,16 @@ class ServerConfig:
     """Comma-separated origins (``https://app.example``) whose pages may open WebSockets and
     send state-changing requests, beside the server's own origin (and, in dev mode, pages
     served from localhost). ``*`` allows any."""
+    tls_cert: Path | None = None
+    """PEM certificate (chain) to serve HTTPS and WSS with, given with ``tls_key``."""
+    tls_key: Path | None = None
+    """The unencrypted PEM private key of ``tls_cert``."""
+    tls_self_signed: bool = False
+    """Serve HTTPS with a self-signed certificate made for this machine (its names and LAN
+    addresses) and kept in ``tls_dir``: browsers warn once, then allow the camera."""
+    tls_dir: Path | None = None
+    """Where the self-signed certificate is kept (default: the per-user data folder,
+    ``$XDG_DATA_HOME/facecast/tls`` or ``~/.local/share/facecast/tls``)."""
 
     def __post_init__(self) -> None:
         _check(self)
@@ -167,13 +177,22 @@ class ServerConfig:
             or any(s.source_token for s in self.sessions.values())
         )
 
+    @property
+    def tls(self) -> bool:
+        """True when the server speaks HTTPS (a certificate given or self-signed)."""
+        return self.tls_self_signed or self.tls_cert is not None
+
+    @property
+    def scheme(self) -> str:
+        return "https" if self.tls else "http"
+
     def url(self, port: int | None = None, session: str = "demo") -> str:
         host = self.host
         if host in ("0.0.0.0", "::", ""):
             host = "127.0.0.1"
         elif ":" in host:
             host = f"[{host}]"
-        return f"http://{host}:{self.port if port is None else port}/?session={session}"
+        return f"{self.scheme}://{host}:{self.port if port is None else port}/?session={session}"
 
 
 def is_loopback(host: str) -> bool:
@@ -190,7 +209,7 @@ _SIMPLE = {
     for f in fields(ServerConfig)
     if f.name not in ("faces", "sessions")  # structured, handled separately
 }
-_PATHS = {"record_dir", "cache_dir", "web_dir"}
+_PATHS = {"record_dir", "cache_dir", "web_dir", "tls_cert", "tls_key", "tls_dir"}
 _FLOATS = {
     "handshake_timeout",
     "hello_timeout",
@@ -214,7 +233,7 @@ _INTS = {
     "max_sessions",
     "max_connections_per_host",
 }
-_BOOLS = {"demo", "direct_io", "weights_standby"}
+_BOOLS = {"demo", "direct_io", "weights_standby", "tls_self_signed"}
 
 
 def _check(cfg: ServerConfig) -> None:
@@ -273,6 +292,7 @@ def _check(cfg: ServerConfig) -> None:
         raise bad("log_level", "must be debug, info, warning or error")
     if cfg.event_loop not in EVENT_LOOPS:
         raise bad("event_loop", f"must be one of {', '.join(EVENT_LOOPS)}")
+    _check_tls(cfg)
     for name, session in cfg.sessions.items():
         if not SESSION_NAME.fullmatch(name):
             raise ConfigError(
@@ -290,6 +310,22 @@ def _check(cfg: ServerConfig) -> None:
             raise ConfigError(f"face id {face_id!r} (from the mesh file name) is not a safe id")
     if len(set(ids)) != len(ids):
         raise ConfigError(f"two faces share an id: {sorted(ids)}; rename one mesh file")
+
+
+def _check_tls(cfg: ServerConfig) -> None:
+    """Certificate and key come together, and not with a self-signed certificate (whether
+    the files are usable is checked when the server starts: server.web.tls)."""
+    if (cfg.tls_cert is None) != (cfg.tls_key is None):
+        given, missing = ("tls_cert", "tls_key") if cfg.tls_key is None else ("tls_key", "tls_cert")
+        raise ConfigError(
+            f"setting {given} is given without {missing}: give both --tls-cert FILE and "
+            "--tls-key FILE (the certificate and its private key), or --tls-self-signed"
+        )
+    if cfg.tls_self_signed and cfg.tls_cert is not None:
+        raise ConfigError(
+            "settings tls_self_signed and tls_cert are both given: use your certificate "
+            "(--tls-cert/--tls-key) or a self-signed one (--tls-self-signed), not both"
+        )
 
 
 def _coerce(name: str, value: Any, origin: str) -> Any:

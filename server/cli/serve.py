@@ -8,6 +8,11 @@ With ``--redis redis://HOST:PORT/DB`` (``FACECAST_REDIS``) the server is one nod
 sources and viewers may connect to any node, frames travel between nodes through Redis, and
 ``/api/sessions`` lists the sessions of every node (see ``server.hub.backend``). ``--node-id``
 (``FACECAST_NODE_ID``) names the node; the default is the host name and process id.
+
+HTTPS (which browsers want before they allow the camera anywhere but on localhost):
+``--tls-cert FILE --tls-key FILE``, or ``--tls-self-signed`` for a LAN (a certificate for this
+machine's names and addresses, made once and kept; friends accept the browser's warning once).
+With ``--host 0.0.0.0`` (or ``::``) the URLs at this machine's LAN addresses are printed too.
 """
 
 from __future__ import annotations
@@ -81,6 +86,16 @@ def register(subparsers: Any) -> None:
         help="redis://HOST:PORT/DB: run as one node of several sharing sessions (FACECAST_REDIS)",
     )
     p.add_argument("--node-id", help="this node's name (FACECAST_NODE_ID; default host-pid)")
+    p.add_argument("--tls-cert", type=Path, metavar="FILE", help="PEM certificate: serve HTTPS")
+    p.add_argument("--tls-key", type=Path, metavar="FILE", help="the certificate's PEM key")
+    p.add_argument(
+        "--tls-self-signed",
+        action="store_const",
+        const=True,
+        help="serve HTTPS with a certificate made for this machine (kept in FACECAST_TLS_DIR, "
+        "default ~/.local/share/facecast/tls): friends' browsers warn once, then the camera "
+        "works",
+    )
     p.set_defaults(func=serve)
 
 
@@ -117,6 +132,9 @@ def build_config(args: argparse.Namespace, env: dict[str, str] | None = None) ->
             "event_loop",
             "redis",
             "node_id",
+            "tls_cert",
+            "tls_key",
+            "tls_self_signed",
         )
     }
     overrides["faces"] = [FaceSpec(m, f) for m, f in zip(args.mesh, args.fdp, strict=True)]
@@ -161,6 +179,8 @@ def serve(args: argparse.Namespace) -> int:
 
     from server.web.app import create_app
     from server.web.serve import FacecastServer, bind_socket, uvicorn_config
+    from server.web.tls import tls_for
+    from server.web.urls import lan_addresses, startup_lines
 
     config = build_config(args)
     check_web_dir(config.web_dir)
@@ -171,14 +191,18 @@ def serve(args: argparse.Namespace) -> int:
         base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
         config = replace(config, cache_dir=base / "facecast")
     logging.getLogger().setLevel(config.log_level.upper())
+    addresses = lan_addresses()
+    tls = tls_for(config, addresses, os.environ)
     app = create_app(config)
 
     def started(port: int) -> None:
         # The first line is the contract scripts and tests read: the viewer URL.
-        print(f"facecast serving: {config.url(port, 'demo')}", flush=True)
-        print(f"  API docs: {config.url(port).split('/?')[0]}/docs", flush=True)
+        for line in startup_lines(config, port, addresses):
+            print(line, flush=True)
+        for line in tls.notes if tls is not None else ():
+            print(line, flush=True)
 
-    server = FacecastServer(uvicorn_config(app, config), app, on_started=started)
+    server = FacecastServer(uvicorn_config(app, config, tls), app, on_started=started)
     sock = bind_socket(config)
     try:
         with asyncio.Runner(loop_factory=loop_factory(config.event_loop)) as runner:

@@ -122,7 +122,9 @@ class RigidMotion:
         """Turn ``out`` (V, 3) float32 local deltas into final deltas for FAP vector ``values``."""
         if any_nonzero(values, _EYE_FAP_INDICES):
             if not self.eyes and not self._warned_no_eyes:
-                log.warning(
+                # debug, once: a face without eyeballs is often so by design (the demo face,
+                # a mask), and `fdp check` reports it where a user looks for it
+                log.debug(
                     "face %s has no eyeball parts (left_eye/right_eye): eyeball FAPs 23-28 "
                     "are ignored",
                     self.face_id,

@@ -85,6 +85,15 @@ class UploadError(ServerError):
         self.status = status
 
 
+FACE_ID_RULE = (
+    "a face's id is its mesh file name without the extension, greta_head.obj -> greta_head; "
+    "an upload's is the id it was given, else its file name's"
+)
+"""How face ids are formed, said wherever an unknown id is refused."""
+FACES_LISTED = 20
+"""Face ids an unknown-id message lists at most."""
+
+
 def safe_id(name: str) -> str:
     """A face id from a client-supplied name: base name only, stem, safe characters, ≤ 64."""
     base = PureWindowsPath(PurePosixPath(name).name).name
@@ -404,6 +413,24 @@ class FaceRegistry:
     def default_id(self) -> str | None:
         ready = self.ready_ids()
         return ready[0] if ready else None
+
+    def unknown(self, face_id: str, where: str = "on this server") -> str:
+        """What to tell a client that asked for ``face_id``, which does not exist: the ids that
+        do, and how an id is formed (a name with its file extension gets the likely id)."""
+        ids = [i for i in self._order if self._entries[i].state != "failed"]
+        shown = ", ".join(ids[:FACES_LISTED]) + (
+            f" and {len(ids) - FACES_LISTED} more" if len(ids) > FACES_LISTED else ""
+        )
+        said = f"no mesh {face_id!r} {where}; " + (
+            f"its faces: {shown}" if ids else "it has no faces (serve --mesh M --fdp F)"
+        )
+        try:
+            stem = safe_id(face_id)
+        except UploadError:  # nothing id-like in it
+            stem = face_id
+        if stem != face_id and stem in self._entries:
+            said += f"; did you mean {stem!r}?"
+        return f"{said} ({FACE_ID_RULE})"
 
     def reserve(self, face_id: str, origin: str) -> FaceEntry:
         if face_id in self._entries:

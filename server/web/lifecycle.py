@@ -25,6 +25,7 @@ from server.hub.recording import Recorder
 from server.loading.face_jobs import warm_face_job
 from server.loading.processes import WeightsProcesses
 from server.loading.registry import FaceEntry, FaceRegistry, Loader, ServedFace, call_with_progress
+from server.loading.startup_check import warn_fdp_errors
 from server.web.auth import Authenticator
 from server.web.limits import HostLimits
 from server.web.state import AppState
@@ -113,7 +114,7 @@ def load_startup_faces(config: ServerConfig, registry: FaceRegistry) -> None:
         log.info("loading face id=%s mesh=%s fdp=%s", entry.id, spec.mesh, spec.fdp)
 
         def load(progress: Progress, spec: FaceSpec = spec) -> ServedFace:
-            face: ServedFace = call_with_progress(
+            face: Face = call_with_progress(
                 Face.load,
                 progress,
                 spec.mesh,
@@ -122,6 +123,8 @@ def load_startup_faces(config: ServerConfig, registry: FaceRegistry) -> None:
                 cache_dir=config.cache_dir,
                 semantics=config.semantics,
             )
+            # said before the face is ready, so it is above the URL the user will open
+            warn_fdp_errors(spec.face_id(), face.mesh, spec.mesh, spec.fdp)
             return face
 
         registry.load_now(entry, _with_log(entry, load))

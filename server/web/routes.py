@@ -73,7 +73,7 @@ def _check_reader(request: Request) -> None:
 def _entry(st: AppState, mesh_id: str) -> FaceEntry:
     entry = st.faces.get(mesh_id)
     if entry is None:
-        raise HTTPException(404, f"no mesh {mesh_id!r}; see /api/meshes")
+        raise HTTPException(404, st.faces.unknown(mesh_id, "on this server (GET /api/meshes)"))
     return entry
 
 

@@ -17,6 +17,7 @@ from server.config import ServerConfig
 from server.web.http_guards import PendingLimits, guarded_protocol, raise_descriptor_limit
 from server.web.lifecycle import stop_state
 from server.web.state import AppState
+from server.web.tls import TlsFiles
 from server.web.uvicorn_ws import FacecastWebSocketProtocol
 
 log = logging.getLogger(__name__)
@@ -103,8 +104,11 @@ def bind_socket(config: ServerConfig) -> socket.socket:
     return sock
 
 
-def uvicorn_config(app: FastAPI, config: ServerConfig) -> uvicorn.Config:
-    """uvicorn settings facecast relies on: no per-message deflate, bounded message size."""
+def uvicorn_config(
+    app: FastAPI, config: ServerConfig, tls: TlsFiles | None = None
+) -> uvicorn.Config:
+    """uvicorn settings facecast relies on: no per-message deflate, bounded message size;
+    HTTPS and WSS with ``tls`` (uvicorn's own ``ssl_certfile``/``ssl_keyfile``)."""
     limits = PendingLimits(
         config.max_connections_per_host, raise_descriptor_limit(), config.handshake_timeout
     )
@@ -124,4 +128,6 @@ def uvicorn_config(app: FastAPI, config: ServerConfig) -> uvicorn.Config:
         proxy_headers=False,  # peer addresses decide dev mode: never take them from headers
         timeout_graceful_shutdown=5,
         log_level=config.log_level,
+        ssl_certfile=None if tls is None else tls.certfile,
+        ssl_keyfile=None if tls is None or tls.keyfile is None else tls.keyfile,
     )

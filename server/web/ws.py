@@ -553,7 +553,7 @@ class Endpoints:
         face_id = hello.mesh or st.faces.default_id or ""
         entry = st.faces.get(face_id)
         if entry is None or entry.state == "failed":
-            conn.fail(CloseCode.POLICY_VIOLATION, f"no mesh {face_id!r} on this server")
+            conn.fail(CloseCode.POLICY_VIOLATION, st.faces.unknown(face_id))
             await self._close(ws, conn, "viewer")
             return
         face = entry.face

@@ -9,6 +9,7 @@ from typing import Any
 
 import pytest
 
+from tests.support import camera
 from tests.support.browser import (
     CHROMIUM,
     Browser,
@@ -35,6 +36,12 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
         yield srv
     finally:
         stop_server(srv)
+
+
+@pytest.fixture(scope="session")
+def face_y4m(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The face video Chromium's fake camera plays (see :mod:`tests.support.camera`)."""
+    return camera.face_y4m(tmp_path_factory.mktemp("camera"))
 
 
 @pytest.fixture(scope="session")

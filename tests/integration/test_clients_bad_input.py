@@ -15,6 +15,7 @@ def test_view_unknown_mesh_has_no_token_hint(
     err = capsys.readouterr().err
     assert code == 1, err
     assert "no mesh 'nosuch' on this server" in err
+    assert "its faces: demo" in err  # the WebSocket refusal lists the ids that exist
     assert "--token" not in err
 
 

@@ -63,6 +63,16 @@ async def test_mesh_list_and_details(http: httpx.AsyncClient) -> None:
     assert (await http.get("/api/meshes/nope")).status_code == 404
 
 
+async def test_an_unknown_face_id_lists_the_ids_that_exist(http: httpx.AsyncClient) -> None:
+    response = await http.get("/api/meshes/demo.obj/geometry")
+    assert response.status_code == 404
+    detail = response.json()["detail"]
+    assert detail.startswith("no mesh 'demo.obj' on this server")
+    assert "its faces: demo" in detail
+    assert "did you mean 'demo'?" in detail
+    assert "without the extension" in detail  # how ids are formed
+
+
 async def test_geometry_is_msgpack_with_an_etag(http: httpx.AsyncClient) -> None:
     response = await http.get("/api/meshes/demo/geometry")
     assert response.status_code == 200

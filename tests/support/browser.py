@@ -15,6 +15,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
@@ -66,8 +67,10 @@ class Server:
         return "\n".join(self.log[-n:])
 
 
-def start_server(cache_dir: Path, *extra: str) -> Server:
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+def start_server(cache_dir: Path, *extra: str, env: Mapping[str, str] | None = None) -> Server:
+    """``facecast serve`` on 127.0.0.1 with ``extra`` arguments and ``env`` added to the
+    environment; returns once it printed its URL (``https`` when it speaks TLS)."""
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
     env.pop("FACECAST_CONFIG", None)
     proc = subprocess.Popen(
         [
@@ -98,8 +101,8 @@ def start_server(cache_dir: Path, *extra: str) -> Server:
                 server.log.append(line.rstrip("\n"))
                 if line.startswith("facecast serving: "):
                     url = line.split(": ", 1)[1].strip()
-                    server.base = url.split("/?", 1)[0]
-                    server.ws = server.base.replace("http://", "ws://", 1)
+                    server.base = url.split("?", 1)[0].rstrip("/")
+                    server.ws = "ws" + server.base.removeprefix("http")  # https: wss
                     ready.set()
 
     threading.Thread(target=read, daemon=True).start()
@@ -167,9 +170,14 @@ class Browser:
         *,
         viewport: tuple[int, int] = (960, 640),
         permissions: list[str] | None = None,
+        ignore_https_errors: bool = False,
     ) -> Page:
+        """``ignore_https_errors``: accept a self-signed certificate (as a user who clicked
+        through the browser's warning)."""
         context = self.browser.new_context(
-            viewport={"width": viewport[0], "height": viewport[1]}, permissions=permissions or []
+            viewport={"width": viewport[0], "height": viewport[1]},
+            permissions=permissions or [],
+            ignore_https_errors=ignore_https_errors,
         )
         self.contexts.append(context)
         page = Page(context.new_page())

@@ -94,9 +94,9 @@ class ServerProcess:
         if not ready.wait(START_TIMEOUT) or not self.url:
             self.stop()
             raise RuntimeError("server did not start:\n" + "\n".join(self.log[-40:]))
-        self.base = self.url.split("/?")[0]
+        self.base = self.url.split("?")[0].rstrip("/")  # "/" alone with --no-demo
         self.port = int(self.base.rsplit(":", 1)[1])
-        self.ws = self.base.replace("http://", "ws://")
+        self.ws = "ws" + self.base.removeprefix("http")  # https: wss
         return self
 
     def rss(self) -> int:
@@ -171,9 +171,13 @@ def frame(number: int, jaw: float = 0.0, t: float | None = None) -> FapFrame:
 
 @asynccontextmanager
 async def source(
-    server: ServerProcess, session: str, fps: float = 30.0, token: str | None = None
+    server: ServerProcess,
+    session: str,
+    fps: float = 30.0,
+    token: str | None = None,
+    **kwargs: Any,
 ) -> AsyncIterator[ClientConnection]:
-    async with ws_connect(f"{server.ws}/ws/source") as ws:
+    async with ws_connect(f"{server.ws}/ws/source", **kwargs) as ws:
         await ws.send(encode(SourceHello(session, fps, token)))
         welcome = await recv_until(ws, Welcome)
         assert welcome.session == session

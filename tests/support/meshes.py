@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
@@ -92,3 +93,19 @@ def slit_grid(
         verts, triangles, fps, mirror, fp_mirror, upper, lower, len(fp_list) - 2,
         len(fp_list) - 1, mid,
     )  # fmt: skip
+
+
+def closed_mouth_face(folder: Path) -> tuple[Path, Path]:
+    """MediaPipe's canonical face as it ships (mouth and eyes closed by faces across them)
+    with the demo FDP, written as ``canonical_face.obj`` and ``canonical_face.fdp.json``:
+    a face ``fdp check`` finds errors in (``closed``: mouth, left eye, right eye)."""
+    from server.core.demo import face as demo
+
+    mesh = demo.canonical_mesh()
+    obj = folder / "canonical_face.obj"
+    lines = [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in mesh.vertices]
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in mesh.faces]
+    obj.write_text("\n".join(lines) + "\n", encoding="ascii")
+    fdp = folder / "canonical_face.fdp.json"
+    fdp.write_text(demo.demo_fdp_text(), encoding="utf-8")
+    return obj, fdp

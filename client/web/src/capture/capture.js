@@ -7,6 +7,7 @@
 
 import { loadFapTable } from '../faps.js';
 import { MAX_FAP_VALUE } from '../wire.js';
+import { cameraBlocked, cameraFailure } from './camera_access.js';
 import { FapTracker } from './fapmath.js';
 
 const MEDIAPIPE_DIR = '/node_modules/@mediapipe/face_mesh/';
@@ -65,6 +66,18 @@ export class Capture {
     dom.start.addEventListener('click', () => this.start());
     dom.stop.addEventListener('click', () => this.stop());
     dom.neutral.addEventListener('click', () => { this.wantNeutral = true; });
+    // Said before anyone presses the button: a friend on http://<lan-ip> should not have to.
+    const blocked = this.blocked();
+    if (blocked) this.setStatus(blocked, 'blocked');
+  }
+
+  /** Why this page cannot have the camera (camera_access.js), or null. */
+  blocked() {
+    return cameraBlocked({
+      isSecureContext: globalThis.isSecureContext,
+      mediaDevices: globalThis.navigator?.mediaDevices,
+      location: globalThis.location,
+    });
   }
 
   setStatus(text, state = this.state) {
@@ -74,6 +87,11 @@ export class Capture {
 
   async start() {
     if (this.running) return;
+    const blocked = this.blocked();
+    if (blocked) {
+      this.setStatus(blocked, 'blocked'); // nothing to load: the browser will refuse
+      return;
+    }
     this.dom.start.disabled = true;
     try {
       this.setStatus('loading the face tracker…', 'loading');
@@ -117,7 +135,7 @@ export class Capture {
       this.setStatus('looking for a face…', 'running');
       this.loop();
     } catch (err) {
-      this.setStatus(`capture failed: ${err.message}`, 'failed');
+      this.setStatus(cameraFailure(err), 'failed');
       this.dom.start.disabled = false;
       this.stopStream();
     }

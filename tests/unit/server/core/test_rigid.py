@@ -142,11 +142,14 @@ def test_eyes_and_teeth_are_not_skin(face: Face) -> None:
     np.testing.assert_allclose(jaw[teeth.vertices], np.tile(chin, (6, 1)), atol=1e-7)
 
 
-def test_missing_eyes_warn_once(caplog: pytest.LogCaptureFixture) -> None:
+def test_missing_eyes_are_said_once_at_debug_level_only(caplog: pytest.LogCaptureFixture) -> None:
+    # A face without eyeballs is often so by design (the demo face): no warning on every
+    # start; `fdp check` reports the missing eye parts.
     face = synthetic_face(eyes=False)
-    with caplog.at_level(logging.WARNING, logger="server.core.rigid"):
+    with caplog.at_level(logging.DEBUG, logger="server.core.rigid"):
         for _ in range(3):
             assert not np.any(face.deform({23: 10000, 26: -5000}))
-    warnings = [r for r in caplog.records if "eyeball" in r.getMessage()]
-    assert len(warnings) == 1
-    assert face.id in warnings[0].getMessage()
+    said = [r for r in caplog.records if "eyeball" in r.getMessage()]
+    assert len(said) == 1
+    assert said[0].levelno == logging.DEBUG
+    assert face.id in said[0].getMessage()

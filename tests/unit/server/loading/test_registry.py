@@ -64,3 +64,37 @@ def test_load_errors_hide_the_upload_folder_even_without_a_file_name() -> None:
     assert "/srv" not in entry.error
     assert entry.error.startswith("mesh.gltf: ")
     assert "'<upload folder>'" in entry.error
+
+
+def test_an_unknown_face_id_lists_the_ids_that_exist_and_how_ids_are_formed() -> None:
+    from server.loading.registry import FaceRegistry
+
+    registry = FaceRegistry()
+    registry.reserve("demo", "demo")
+    registry.reserve("greta_head", "config")
+    said = registry.unknown("greta_head.obj")
+    assert said.startswith("no mesh 'greta_head.obj' on this server; its faces: demo, greta_head")
+    assert "did you mean 'greta_head'?" in said  # the file name given for its id
+    assert "file name without the extension" in said
+    assert "did you mean" not in registry.unknown("alice")
+
+
+def test_an_unknown_face_id_on_a_server_without_faces_says_how_to_add_one() -> None:
+    from server.loading.registry import FaceRegistry
+
+    said = FaceRegistry().unknown("demo")
+    assert "it has no faces" in said
+    assert "--mesh" in said
+
+
+def test_failed_faces_are_not_offered_and_long_lists_are_cut() -> None:
+    from server.loading.registry import FACES_LISTED, FaceRegistry
+
+    registry = FaceRegistry()
+    registry.reserve("broken", "upload").state = "failed"
+    for i in range(FACES_LISTED + 3):
+        registry.reserve(f"face{i:02d}", "upload")
+    said = registry.unknown("x")
+    assert "broken" not in said
+    assert f"face{FACES_LISTED - 1:02d} and 3 more" in said
+    assert len(said) < 1024  # within the protocol's error message
