@@ -3,6 +3,10 @@
 #   docker compose -f docker/compose.yaml up --build
 #   open http://localhost:8080/?session=live   (the replayer's session; any node serves it)
 # Tokens come from the environment, never from this file.
+# HTTPS (browsers allow the webcam only on https:// pages or localhost): terminate TLS in the
+# proxy with a real certificate (docker/nginx.conf says how), publish 443 instead of 8080, and
+# give the nodes FACECAST_ALLOWED_ORIGINS=https://<your name> (they see http behind the proxy).
+# `facecast serve --tls-cert/--tls-key` or `--tls-self-signed` is for one server on a LAN.
 name: facecast
 
 x-build: &build

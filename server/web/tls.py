@@ -31,6 +31,10 @@ from server.config import ServerConfig
 from server.errors import ConfigError
 
 SELF_SIGNED_FILE = "self-signed.pem"
+"""Key and certificate: what the server loads (owner-only)."""
+PUBLIC_FILE = "self-signed.crt"
+"""The certificate alone, to hand to friends: trusted in a browser or OS it removes the
+warning, and Python clients take it as ``SSL_CERT_FILE``."""
 VALID_FOR = dt.timedelta(days=397)
 """The longest lifetime browsers accept for a server certificate."""
 RENEW_BEFORE = dt.timedelta(days=30)
@@ -194,14 +198,14 @@ def make_self_signed(names: Sequence[str], now: dt.datetime) -> bytes:
     return key_pem + cert.public_bytes(serialization.Encoding.PEM)
 
 
-def _write_private(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically, readable by its owner only (it holds a key)."""
+def _write_atomically(path: Path, data: bytes, mode: int = 0o600) -> None:
+    """Write ``data`` to ``path`` atomically with ``mode`` (default: its owner's only)."""
     path.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".self-signed-", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as out:
             out.write(data)
-        os.chmod(tmp, 0o600)
+        os.chmod(tmp, mode)
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):
@@ -233,18 +237,25 @@ def self_signed(folder: Path, names: Sequence[str], now: dt.datetime | None = No
         kept = [n for n in cached or [] if n not in names]
         pem = make_self_signed([*names, *kept][: max(MAX_NAMES, len(names))], now)
         try:
-            _write_private(path, pem)
+            _write_atomically(path, pem)
         except OSError as exc:
             raise ConfigError(
                 f"tls_dir {folder}: cannot keep the certificate there ({exc.strerror}); "
                 "set FACECAST_TLS_DIR to a folder you can write"
             ) from None
+    public = folder / PUBLIC_FILE
+    cert_pem = pem[pem.index(b"-----BEGIN CERTIFICATE-----") :]
+    with contextlib.suppress(OSError):  # a convenience: the server runs without it
+        if not public.is_file() or public.read_bytes() != cert_pem:
+            _write_atomically(public, cert_pem, 0o644)
     covered = ", ".join(names)
     notes = [
         f"  HTTPS with a self-signed certificate ({'made now' if made else 'kept'} in {path}) "
         f"for {covered}",
         f"  its SHA-256 fingerprint: {fingerprint(pem)}",
         *(f"  {line}" for line in ACCEPT_HINT),
+        f"  no warning at all, and Python clients elsewhere (SSL_CERT_FILE=...): give friends "
+        f"{public}, the certificate alone (never the .pem: it holds the private key)",
     ]
     return TlsFiles(path, None, notes)
 

@@ -19,7 +19,7 @@ from websockets.exceptions import InvalidMessage
 
 from protocol.messages import Codec, DeltaFrame, FapMessage
 from protocol.wire import encode
-from server.web.tls import SELF_SIGNED_FILE
+from server.web.tls import PUBLIC_FILE, SELF_SIGNED_FILE
 from tests.support.live_server import frame, recv_until, source, viewer, ws_connect
 from tests.support.paths import ROOT
 
@@ -45,7 +45,8 @@ def test_self_signed_https_is_verified_by_a_real_client(tls_server: Any, tmp_pat
     while not tls_server.logged("not private") and time.monotonic() < deadline:
         threading.Event().wait(0.05)
     assert tls_server.logged("Proceed to")
-    context = trusting(pem)
+    context = trusting(tmp_path / "tls" / PUBLIC_FILE)  # the file a friend is given
+    assert pem.is_file()
     for host in ("127.0.0.1", "localhost"):  # both names are in the certificate
         with httpx.Client(verify=context) as client:
             health = client.get(f"https://{host}:{tls_server.port}/healthz").json()

@@ -130,6 +130,7 @@ export class Capture {
       this.wantNeutral = true;
       this.running = true;
       this.app.restartSource('capture');
+      await this.sourceAccepted();
       this.dom.stop.disabled = false;
       this.dom.neutral.disabled = false;
       this.setStatus('looking for a face…', 'running');
@@ -139,6 +140,20 @@ export class Capture {
       this.dom.start.disabled = false;
       this.stopStream();
     }
+  }
+
+  /** Wait (at most `timeoutMs`) until the server answered this page's source hello. The
+   *  tracker's first frames hold the main thread for seconds (WebGL set-up in the face mesh);
+   *  a socket that opens behind them sends its hello too late for the server's hello timeout
+   *  (5 s), as happens over HTTPS, whose handshake takes a few round trips more. */
+  async sourceAccepted(timeoutMs = 15000) {
+    const deadline = performance.now() + timeoutMs;
+    while (performance.now() < deadline) {
+      const state = this.app.source?.state ?? null;
+      if (state !== 'connecting' && state !== 'offline') return state;
+      await new Promise((resolve) => { setTimeout(resolve, 50); });
+    }
+    return this.app.source?.state ?? null;
   }
 
   async loop() {

@@ -15,6 +15,7 @@ from cryptography import x509
 from server.config import ServerConfig
 from server.errors import ConfigError
 from server.web.tls import (
+    PUBLIC_FILE,
     SELF_SIGNED_FILE,
     check_tls_files,
     default_tls_dir,
@@ -58,6 +59,13 @@ def test_self_signed_names_every_name_and_loads_as_a_server_certificate(tmp_path
     assert "192.168.1.20" in notes
     assert "not private" in notes  # the warning friends will see, said plainly
     assert "Proceed to" in notes  # and how to get past it
+    public = tmp_path / PUBLIC_FILE  # what friends may be given: the certificate alone
+    assert b"PRIVATE KEY" not in public.read_bytes()
+    assert x509.load_pem_x509_certificate(public.read_bytes()) == x509.load_pem_x509_certificate(
+        tls.certfile.read_bytes()
+    )
+    assert stat.S_IMODE(os.stat(public).st_mode) == 0o644
+    assert str(public) in notes
 
 
 def test_self_signed_is_kept_between_runs(tmp_path: Path) -> None:
