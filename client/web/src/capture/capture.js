@@ -7,6 +7,7 @@
 
 import { loadFapTable } from '../faps.js';
 import { MAX_FAP_VALUE } from '../wire.js';
+import { cameraBlocked, cameraFailure } from './camera_access.js';
 import { FapTracker } from './fapmath.js';
 
 const MEDIAPIPE_DIR = '/node_modules/@mediapipe/face_mesh/';
@@ -65,6 +66,18 @@ export class Capture {
     dom.start.addEventListener('click', () => this.start());
     dom.stop.addEventListener('click', () => this.stop());
     dom.neutral.addEventListener('click', () => { this.wantNeutral = true; });
+    // Said before anyone presses the button: a friend on http://<lan-ip> should not have to.
+    const blocked = this.blocked();
+    if (blocked) this.setStatus(blocked, 'blocked');
+  }
+
+  /** Why this page cannot have the camera (camera_access.js), or null. */
+  blocked() {
+    return cameraBlocked({
+      isSecureContext: globalThis.isSecureContext,
+      mediaDevices: globalThis.navigator?.mediaDevices,
+      location: globalThis.location,
+    });
   }
 
   setStatus(text, state = this.state) {
@@ -74,6 +87,11 @@ export class Capture {
 
   async start() {
     if (this.running) return;
+    const blocked = this.blocked();
+    if (blocked) {
+      this.setStatus(blocked, 'blocked'); // nothing to load: the browser will refuse
+      return;
+    }
     this.dom.start.disabled = true;
     try {
       this.setStatus('loading the face tracker…', 'loading');
@@ -112,15 +130,30 @@ export class Capture {
       this.wantNeutral = true;
       this.running = true;
       this.app.restartSource('capture');
+      await this.sourceAccepted();
       this.dom.stop.disabled = false;
       this.dom.neutral.disabled = false;
       this.setStatus('looking for a face…', 'running');
       this.loop();
     } catch (err) {
-      this.setStatus(`capture failed: ${err.message}`, 'failed');
+      this.setStatus(cameraFailure(err), 'failed');
       this.dom.start.disabled = false;
       this.stopStream();
     }
+  }
+
+  /** Wait (at most `timeoutMs`) until the server answered this page's source hello. The
+   *  tracker's first frames hold the main thread for seconds (WebGL set-up in the face mesh);
+   *  a socket that opens behind them sends its hello too late for the server's hello timeout
+   *  (5 s), as happens over HTTPS, whose handshake takes a few round trips more. */
+  async sourceAccepted(timeoutMs = 15000) {
+    const deadline = performance.now() + timeoutMs;
+    while (performance.now() < deadline) {
+      const state = this.app.source?.state ?? null;
+      if (state !== 'connecting' && state !== 'offline') return state;
+      await new Promise((resolve) => { setTimeout(resolve, 50); });
+    }
+    return this.app.source?.state ?? null;
   }
 
   async loop() {
