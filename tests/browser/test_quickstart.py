@@ -7,18 +7,23 @@ from __future__ import annotations
 import subprocess
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
+from urllib.parse import urlsplit
 
 import numpy as np
 import pytest
 
-from tests.support.browser import Browser, Page
+from tests.support.browser import Browser, Page, launch
+from tests.support.camera import FAKE_CAMERA
 from tests.support.paths import ROOT
-from tests.support.quickstart import Newcomer, Step, newcomer, quickstart_steps
+from tests.support.quickstart import SOURCE_TOKEN, Newcomer, Step, newcomer, quickstart_steps
 from tests.support.takes import take_video
 
 pytestmark = pytest.mark.browser
 
 STEPS = quickstart_steps()
+FRIEND = "friend.test"
+"""A friend's address for the browser: mapped to 127.0.0.1, but not localhost to it."""
 
 
 @pytest.fixture
@@ -43,13 +48,18 @@ def _open(pages: Browser, user: Newcomer, step: Step, index: int = 0) -> Page:
     return page
 
 
+def _positions(page: Page) -> np.ndarray:
+    """The page's current (V, 3) float32 vertex positions, mesh units."""
+    positions = page.page.evaluate("window.__facecast.positions()")
+    return np.asarray(positions, dtype=np.float32).reshape(-1, 3)
+
+
 def _travel(page: Page, seconds: float = 4.5) -> float:
     """The largest distance any vertex spans while the page is watched for ``seconds`` (mesh
     units): sampled every 0.25 s, so a looping take is seen through a whole loop."""
     looks = []
     for _ in range(int(seconds / 0.25)):
-        positions = page.page.evaluate("window.__facecast.positions()")
-        looks.append(np.asarray(positions, dtype=np.float32).reshape(-1, 3))
+        looks.append(_positions(page))
         page.page.wait_for_timeout(250)
     stacked = np.stack(looks)
     return float(np.linalg.norm(stacked.max(axis=0) - stacked.min(axis=0), axis=1).max())
@@ -128,9 +138,50 @@ def test_step_4_an_untagged_head_is_tagged_and_moves(user: Newcomer, pages: Brow
     assert page.state()["mesh"] == "greta_head"
     page.page.evaluate("window.__facecast.takeControl()")
     page.wait_for("s.source && s.source.ready", timeout=30)
-    before = np.asarray(page.page.evaluate("window.__facecast.positions()"), dtype=np.float32)
+    before = _positions(page)
     page.page.evaluate("window.__facecast.setFap(3, 400)")  # open the jaw
     page.page.wait_for_timeout(1500)
-    after = np.asarray(page.page.evaluate("window.__facecast.positions()"), dtype=np.float32)
+    after = _positions(page)
     assert float(np.abs(after - before).max()) > 0.5
     page.assert_clean()
+
+
+@pytest.mark.timeout(300)
+def test_step_5_a_friend_watches_and_performs_over_https(
+    user: Newcomer, playwright: Any, chromium: Path
+) -> None:
+    step = STEPS[5]
+    (serve,) = step.commands
+    user.env["FACECAST_ALLOWED_HOSTS"] = f"{FRIEND},127.0.0.1,localhost"
+    job = user.serve(serve)
+    assert job.url is not None
+    assert job.url.startswith("https://127.0.0.1:")
+    said = job.tail(60)
+    assert "not private" in said  # the certificate's warning, said before friends meet it
+    assert "self-signed.crt" in said
+    port = urlsplit(job.url).port
+    friend = launch(
+        playwright, chromium, [*FAKE_CAMERA, f"--host-resolver-rules=MAP {FRIEND} 127.0.0.1"]
+    )
+    try:
+        address = f"https://{FRIEND}:{port}/?session=demo"
+        watcher = friend.open(address, ignore_https_errors=True)
+        watcher.wait_for("s.ready && s.lastFrame !== null", timeout=60)
+        assert _travel(watcher, 3.0) > 1.0  # the demo plays for the friend
+        performer = friend.open(
+            f"{address}&token={SOURCE_TOKEN}", permissions=["camera"], ignore_https_errors=True
+        )
+        performer.wait_for("s.source && s.source.ready && s.capture !== null", timeout=60)
+        assert performer.page.evaluate("window.isSecureContext") is True
+        assert performer.state()["capture"]["state"] == "off"  # the camera is allowed
+        before = _positions(watcher)
+        performer.page.evaluate("window.__facecast.setFap(3, 600)")  # the friend opens the jaw
+        watcher.page.wait_for_timeout(1500)
+        assert _travel(watcher, 1.5) < 0.05  # the demo is paused for everyone: held still
+        opened = _positions(watcher)
+        assert float(np.abs(opened - before).max()) > 0.5  # the watcher saw the jaw move
+        performer.assert_clean()
+        watcher.assert_clean()
+    finally:
+        friend.close_pages()
+        friend.browser.close()

@@ -4,8 +4,9 @@ they open, read from README.md itself, and a runner that executes the commands o
 A step is a ``### N. Title`` heading under ``## Quick start``; its commands are the lines of its
 ``sh`` blocks, and the addresses it opens are the ``http://127.0.0.1:PORT/…`` it names. The
 runner changes only what a test must: the ports the README uses become free ones, the repository's
-own paths become absolute (commands run in a scratch folder, where their outputs land), and the
-weights cache is a scratch one. Everything else runs as printed, ``make demo`` included.
+own paths become absolute (commands run in a scratch folder, where their outputs land), the
+weights cache is a scratch one, a generated token is a fixed one, and a server the README binds to
+every address binds to 127.0.0.1. Everything else runs as printed, ``make demo`` included.
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ from pathlib import Path
 from tests.support.paths import ROOT
 
 README = ROOT / "README.md"
+SOURCE_TOKEN = "quickstart-source"
+"""What the README's ``$(openssl rand -hex 16)`` becomes."""
 DEFAULT_PORT = 8765
 """The port the README's commands use when they name none (``facecast serve``'s default)."""
 
@@ -51,11 +54,10 @@ def quickstart_steps(readme: Path = README) -> dict[int, Step]:
     """The README's numbered quick-start steps, by number."""
     text = readme.read_text(encoding="utf-8")
     section = text.split("\n## Quick start\n", 1)[1].split("\n## ", 1)[0]
-    heads = list(_STEP.finditer(section))
     steps: dict[int, Step] = {}
-    for i, head in enumerate(heads):
-        end = heads[i + 1].start() if i + 1 < len(heads) else len(section)
-        body = section[head.end() : end]
+    for head in _STEP.finditer(section):
+        rest = section[head.end() :]
+        body = rest[: rest.find("\n### ")] if "\n### " in rest else rest
         commands = tuple(
             line.strip()
             for block in _BLOCK.findall(body)
@@ -103,6 +105,8 @@ class Newcomer:
     workdir: Path
     cache: Path
     ports: dict[int, int] = field(default_factory=dict)
+    env: dict[str, str] = field(default_factory=dict)
+    """Environment every command gets on top of this process's."""
     jobs: list[Job] = field(default_factory=list)
 
     def port(self, readme_port: int) -> int:
@@ -116,7 +120,10 @@ class Newcomer:
 
     def argv(self, line: str) -> tuple[list[str], dict[str, str]]:
         """The argument list and extra environment of one README command line."""
-        words = shlex.split(self.localise(line).replace("$(openssl rand -hex 16)", "quickstart"))
+        line = self.localise(line).replace("$(openssl rand -hex 16)", SOURCE_TOKEN)
+        # Loopback only: "the network" is this machine's, which a browser reaches by a name
+        # (tests/browser/test_remote_capture.py's friend.test).
+        words = shlex.split(line.replace("--host 0.0.0.0", "--host 127.0.0.1"))
         env: dict[str, str] = {}
         while words and re.fullmatch(r"[A-Z_]+=\S*", words[0]):
             key, value = words.pop(0).split("=", 1)
@@ -141,7 +148,13 @@ class Newcomer:
         return word
 
     def environment(self, extra: dict[str, str]) -> dict[str, str]:
-        env = {**os.environ, "PYTHONUNBUFFERED": "1", "FACECAST_CACHE_DIR": str(self.cache)}
+        env = {
+            **os.environ,
+            "PYTHONUNBUFFERED": "1",
+            "FACECAST_CACHE_DIR": str(self.cache),
+            "FACECAST_TLS_DIR": str(self.cache / "tls"),
+            **self.env,
+        }
         env.pop("FACECAST_CONFIG", None)
         return {**env, **extra}
 
