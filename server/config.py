@@ -305,9 +305,13 @@ def _check(cfg: ServerConfig) -> None:
         if token is not None and len(token) < 8:
             raise ConfigError(f"setting {name} is too short: use at least 8 characters")
     ids = [f.face_id() for f in cfg.faces]
-    for face_id in ids:
+    for face, face_id in zip(cfg.faces, ids, strict=True):
         if not SESSION_NAME.fullmatch(face_id):
-            raise ConfigError(f"face id {face_id!r} (from the mesh file name) is not a safe id")
+            raise ConfigError(
+                f"face id {face_id!r} (from {face.mesh}) is not a safe id: rename the file to "
+                "1..64 of letters, digits, '_', '-', '.', or give it one in facecast.toml "
+                "([[faces]] mesh = ..., fdp = ..., id = ...)"
+            )
     if len(set(ids)) != len(ids):
         raise ConfigError(f"two faces share an id: {sorted(ids)}; rename one mesh file")
 

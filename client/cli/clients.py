@@ -190,12 +190,14 @@ def _replay(args: argparse.Namespace) -> int:
     from client.errors import ClientError
     from client.replay import load_fap
     from protocol.fapfile.options import reader_options
+    from protocol.fapfile.quirks import LAYOUT_ONLY
     from protocol.limits import MAX_FPS
 
     _check_replay_args(args)
     fap = load_fap(args.file, **reader_options(args))
     for warning in fap.warnings:
-        print(f"warning: {warning}", file=sys.stderr)
+        if warning.code not in LAYOUT_ONLY:  # fap info lists those; they change no frame
+            print(f"warning: {warning}", file=sys.stderr)
     rate = fap.fps * args.speed
     if rate > MAX_FPS and not args.dry_run:
         raise ClientError(

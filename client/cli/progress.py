@@ -3,7 +3,8 @@
 On a terminal the line is redrawn in place (``\\r``), at most every :data:`TTY_PERIOD` seconds.
 Anywhere else (a pipe, a log file, CI, ``docker logs``) a ``\\r`` does not go back: the
 redraws pile up into one endless line. There each update is a plain line, at most one every
-:data:`PLAIN_PERIOD` seconds, plus the first of a stage and its last, so a log reads as a
+:data:`PLAIN_PERIOD` seconds, plus the first of a stage and its last (the ``final`` update, or the
+latest one when :meth:`StderrProgress.end` is called or the next stage begins), so a log reads as a
 short list. Every command's progress (track, fdp auto, weights, takes fetch, the camera, the
 benches that fetch takes) goes through :class:`StderrProgress`.
 """
@@ -44,6 +45,7 @@ class StderrProgress:
         self._last = -float("inf")
         self._stage: str | None = None
         self._open = False  # a terminal line drawn without its newline yet
+        self._held: str | None = None  # a plain line not yet due, shown by end() or a new stage
 
     @property
     def stream(self) -> TextIO:
@@ -63,10 +65,11 @@ class StderrProgress:
         period = TTY_PERIOD if self.tty else PLAIN_PERIOD
         new_stage = stage != self._stage
         if not (final or new_stage or now - self._last >= period):
+            self._held = None if self.tty else text
             return
-        if new_stage and self._open:
+        if new_stage:
             self.end()
-        self._stage, self._last = stage, now
+        self._stage, self._last, self._held = stage, now, None
         out = self.stream
         if self.tty:
             out.write(f"\r{text}\x1b[K" + ("\n" if final else ""))
@@ -82,8 +85,14 @@ class StderrProgress:
         self.update(f"{stage}: {done}{of} {unit}", stage=stage, final=bool(total) and done >= total)
 
     def end(self) -> None:
-        """End a terminal line left open, before other output is written."""
+        """End a terminal line left open, or write the last plain line that was not yet due,
+        before other output is written (so a log always shows where a stage ended)."""
         if self._open:
             self.stream.write("\n")
-            self.stream.flush()
             self._open = False
+        elif self._held is not None:
+            self.stream.write(self._held + "\n")
+        else:
+            return
+        self._held = None
+        self.stream.flush()

@@ -40,6 +40,21 @@ class Quirk(StrEnum):
     FRAME_COUNT = "frame_count"  # header frame count differs from the frames in the file
 
 
+LAYOUT_ONLY: frozenset[str] = frozenset(
+    {
+        Quirk.COMMENT,
+        Quirk.CRLF,
+        Quirk.TAB,
+        Quirk.TRAILING_SPACE,
+        Quirk.BLANK_LINE,
+        Quirk.NO_FINAL_NEWLINE,
+        Quirk.HEADER_NAME_SPACES,
+    }
+)
+"""Quirks of layout alone: repairing them changes no frame, value or rate. ``fap info`` lists
+them (another tool may trip on them); a player need not (``replay`` says nothing of them)."""
+
+
 @dataclass(frozen=True, slots=True)
 class FapWarning:
     """A quirk the reader repaired: where (``source:line``), which (``code``), and what it did."""

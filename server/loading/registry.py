@@ -90,8 +90,9 @@ FACE_ID_RULE = (
     "an upload's is the id it was given, else its file name's"
 )
 """How face ids are formed, said wherever an unknown id is refused."""
-FACES_LISTED = 20
-"""Face ids an unknown-id message lists at most."""
+FACES_LISTED = 8
+"""Face ids an unknown-id message lists at most: 8 of 64 characters, the rule and the rest fit
+the 1024 bytes of a WebSocket close reason, which the viewer's refusal is sent in."""
 
 
 def safe_id(name: str) -> str:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import errno
 import logging
 import socket
 from collections.abc import Awaitable, Callable
@@ -98,7 +99,14 @@ def bind_socket(config: ServerConfig) -> socket.socket:
     except OSError as exc:
         sock.close()
         raise OSError(
-            exc.errno, f"cannot listen on {config.host}:{config.port}: {exc.strerror}"
+            exc.errno,
+            f"cannot listen on {config.host}:{config.port}: "
+            + (
+                "another program is listening there (a facecast serve still running?): stop it, "
+                "or pick another port with --port N"
+                if exc.errno == errno.EADDRINUSE
+                else f"{exc.strerror}"
+            ),
         ) from None
     sock.set_inheritable(True)
     return sock

@@ -70,14 +70,17 @@ def default_tls_dir(env: Mapping[str, str]) -> Path:
 
 def machine_names(addresses: Iterable[str]) -> list[str]:
     """What a certificate for this machine names: localhost, the host name (and its
-    ``.local`` mDNS name), the loopback addresses and ``addresses`` (the LAN ones)."""
+    ``.local`` mDNS name), the loopback addresses and the IPv4 ones of ``addresses`` (the LAN's).
+
+    Not the LAN's IPv6 addresses: privacy addresses change daily, and each change would make a
+    new certificate and a new warning in every friend's browser (IPv6 friends use the names)."""
     names = ["localhost"]
     host = socket.gethostname()
     if _DNS_NAME.fullmatch(host) and host != "localhost":
         names.append(host)
         if "." not in host:
             names.append(f"{host}.local")
-    names += ["127.0.0.1", "::1", *addresses]
+    names += ["127.0.0.1", "::1", *(a for a in addresses if ":" not in a)]
     return list(dict.fromkeys(names))
 
 
@@ -254,8 +257,9 @@ def self_signed(folder: Path, names: Sequence[str], now: dt.datetime | None = No
         f"for {covered}",
         f"  its SHA-256 fingerprint: {fingerprint(pem)}",
         *(f"  {line}" for line in ACCEPT_HINT),
-        f"  no warning at all, and Python clients elsewhere (SSL_CERT_FILE=...): give friends "
-        f"{public}, the certificate alone (never the .pem: it holds the private key)",
+        f"  for Python clients elsewhere (SSL_CERT_FILE=...), and for browsers or systems that "
+        f"let one trust a certificate: give friends {public}, the certificate alone (never the "
+        ".pem: it holds the private key)",
     ]
     return TlsFiles(path, None, notes)
 

@@ -103,3 +103,19 @@ def test_no_face_in_view_sends_nothing(server: Server, no_face_camera: Browser) 
     assert snap["counts"]["faces"] == 0
     assert "No face in view" in page.page.locator("#capture-status").inner_text()
     page.assert_clean()
+
+
+@pytest.mark.timeout(180)
+def test_a_capture_the_server_refuses_as_source_says_why_and_tracks_nothing(
+    server: Server, no_face_camera: Browser, fap_source: Any
+) -> None:
+    session = "capture-taken"
+    fap_source(session)  # a live source already holds the session
+    page = no_face_camera.open(f"{server.base}/?session={session}", permissions=["camera"])
+    page.wait_for("s.ready", timeout=30)
+    page.page.locator("#capture-start").click()
+    page.wait_for("s.capture && s.capture.state === 'failed'", timeout=120)
+    said = page.page.locator("#capture-status").inner_text()
+    assert "did not take this page as the source" in said, said
+    assert "looking for a face" not in said
+    assert page.state()["capture"]["counts"]["sent"] == 0

@@ -4,6 +4,8 @@ the README names and sees the face it promises move."""
 
 from __future__ import annotations
 
+import json
+import re
 import subprocess
 from collections.abc import Iterator
 from pathlib import Path
@@ -131,9 +133,13 @@ def test_step_4_an_untagged_head_is_tagged_and_moves(user: Newcomer, pages: Brow
     step = STEPS[4]
     tag, serve = step.commands
     said = user.run(tag, timeout=180)
-    assert "wrote" in said
-    assert (user.workdir / "myhead.fdp.json").is_file()
-    user.serve(serve)
+    tagged = re.search(r"myhead\.fdp\.json: (\d+) feature points", said)
+    assert tagged, said
+    written = json.loads((user.workdir / "myhead.fdp.json").read_text(encoding="utf-8"))
+    assert written["format"] == "facecast-fdp/1"
+    assert len(written["points"]) == int(tagged.group(1)) >= 50
+    job = user.serve(serve)
+    assert job.url == user.localise(step.urls[0])  # the address the README says serve prints
     page = _open(pages, user, step)
     assert page.state()["mesh"] == "greta_head"
     page.page.evaluate("window.__facecast.takeControl()")
@@ -156,9 +162,8 @@ def test_step_5_a_friend_watches_and_performs_over_https(
     job = user.serve(serve)
     assert job.url is not None
     assert job.url.startswith("https://127.0.0.1:")
-    said = job.tail(60)
+    said = user.wait_said(job, "self-signed.crt")  # printed after the address
     assert "not private" in said  # the certificate's warning, said before friends meet it
-    assert "self-signed.crt" in said
     port = urlsplit(job.url).port
     friend = launch(
         playwright, chromium, [*FAKE_CAMERA, f"--host-resolver-rules=MAP {FRIEND} 127.0.0.1"]

@@ -213,6 +213,15 @@ class Newcomer:
                 raise AssertionError(f"{line!r} never printed its address:\n{job.tail()}")
         return job
 
+    def wait_said(self, job: Job, text: str, timeout: float = 20.0) -> str:
+        """Wait until ``job`` has printed a line containing ``text``; all it printed so far."""
+        deadline, pause = time.monotonic() + timeout, threading.Event()
+        while not any(text in line for line in job.log):
+            if job.proc.poll() is not None or time.monotonic() > deadline:
+                raise AssertionError(f"{job.argv[:3]} never said {text!r}:\n{job.tail()}")
+            pause.wait(0.1)
+        return "\n".join(job.log)
+
     def stop(self, job: Job) -> None:
         if job.proc.poll() is None:
             with contextlib.suppress(ProcessLookupError):

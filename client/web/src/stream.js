@@ -62,6 +62,7 @@ class ReconnectingSocket {
     this.timer = null;
     this.stopped = true;
     this.state = 'offline';
+    this.detail = '';
     this.lastClose = null;
   }
 
@@ -87,6 +88,7 @@ class ReconnectingSocket {
 
   setState(state, detail = '') {
     this.state = state;
+    this.detail = detail;
     this.onState(state, detail);
   }
 

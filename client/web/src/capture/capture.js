@@ -130,7 +130,15 @@ export class Capture {
       this.wantNeutral = true;
       this.running = true;
       this.app.restartSource('capture');
-      await this.sourceAccepted();
+      const accepted = await this.sourceAccepted();
+      if (accepted !== 'live') {
+        // Refused (a bad token, another source live) or not answered: tracking would send
+        // nowhere, so say why instead of looking for a face.
+        const detail = this.app.source?.detail ?? '';
+        this.stop(`the server did not take this page as the source (${accepted ?? 'no connection'}` +
+          `${detail ? `: ${detail}` : ''}); check the source token, or wait for the live source to stop`);
+        return;
+      }
       this.dom.stop.disabled = false;
       this.dom.neutral.disabled = false;
       this.setStatus('looking for a face…', 'running');

@@ -57,6 +57,22 @@ def test_a_new_stage_starts_at_once_on_a_line_of_its_own() -> None:
     assert plain.getvalue() == "downloading: 5 MB\n"
 
 
+def test_a_log_shows_the_last_update_of_a_stage_that_ends_without_a_final_one() -> None:
+    out, clock = io.StringIO(), _Clock()
+    line = StderrProgress(out, tty=False, clock=clock)
+    for sent in range(1, 8):  # replay's per-second line: no total, so no final update
+        line.update(f"{sent} frames sent", stage="replay")
+        clock.now += 1.0
+    line.end()
+    assert out.getvalue().splitlines() == ["1 frames sent", "6 frames sent", "7 frames sent"]
+    line.end()  # nothing left to show
+    line.update("fetching", stage="takes")
+    clock.now += 1.0
+    line.update("fetched 3 MB", stage="takes")
+    line.update("tracking", stage="track")  # a new stage shows where the last one ended
+    assert out.getvalue().splitlines()[-3:] == ["fetching", "fetched 3 MB", "tracking"]
+
+
 def test_no_command_draws_carriage_return_progress_of_its_own() -> None:
     drawn = re.compile(r"""(print|write)\(\s*f?["']\\r""")
     offenders = [

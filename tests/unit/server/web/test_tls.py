@@ -112,6 +112,13 @@ def test_machine_names_cover_localhost_loopback_and_the_lan() -> None:
     assert len(names) == len(set(names))
 
 
+def test_machine_names_leave_out_lan_ipv6_addresses_which_change_daily() -> None:
+    names = machine_names(["192.168.1.20", "2001:db8::5e1f:1"])
+    assert "192.168.1.20" in names
+    assert "2001:db8::5e1f:1" not in names
+    assert "::1" in names  # loopback stays
+
+
 def test_default_tls_dir_is_per_user() -> None:
     assert default_tls_dir({"XDG_DATA_HOME": "/data"}) == Path("/data/facecast/tls")
     assert default_tls_dir({}) == Path.home() / ".local/share/facecast/tls"
