@@ -186,14 +186,6 @@ class ServerConfig:
     def scheme(self) -> str:
         return "https" if self.tls else "http"
 
-    def url(self, port: int | None = None, session: str = "demo") -> str:
-        host = self.host
-        if host in ("0.0.0.0", "::", ""):
-            host = "127.0.0.1"
-        elif ":" in host:
-            host = f"[{host}]"
-        return f"{self.scheme}://{host}:{self.port if port is None else port}/?session={session}"
-
 
 def is_loopback(host: str) -> bool:
     if host == "localhost":

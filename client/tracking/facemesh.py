@@ -18,6 +18,7 @@ import contextlib
 import os
 import sys
 import tempfile
+import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -86,6 +87,12 @@ STARTUP_NOTES = (
     "landmark_projection_calculator.cc",
 )
 """What MediaPipe's C++ side prints on every start, which no user can act on."""
+IMAGES_HELD_AFTER_A_FACE = 4
+"""Images run with the notes still held back once the first face was found (the landmark
+model's notes come from its own thread, a moment after that image)."""
+IMAGES_HELD_AT_MOST = 30
+"""Images after which the notes are let through even with no face found yet, rather than the
+user's own progress held up."""
 
 
 class StartupNotesHeldBack:
@@ -99,10 +106,17 @@ class StartupNotesHeldBack:
     in order, when it is released.
     """
 
+    _holding = threading.Lock()
+    """Descriptor 2 is one per process: while one instance holds it, another holds nothing
+    (restoring out of order would leave the descriptor pointing at a closed file)."""
+
     def __init__(self) -> None:
+        self._saved: int | None = None
+        if not StartupNotesHeldBack._holding.acquire(blocking=False):
+            return
         sys.stderr.flush()
         self._caught: Any = tempfile.TemporaryFile()  # noqa: SIM115 (closed by release)
-        self._saved: int | None = os.dup(2)
+        self._saved = os.dup(2)
         os.dup2(self._caught.fileno(), 2)
 
     def release(self) -> None:
@@ -112,6 +126,7 @@ class StartupNotesHeldBack:
         os.dup2(self._saved, 2)
         os.close(self._saved)
         self._saved = None
+        StartupNotesHeldBack._holding.release()
         with self._caught:
             self._caught.seek(0)
             said = self._caught.read().decode("utf-8", errors="replace").splitlines(keepends=True)
@@ -151,10 +166,10 @@ class FaceMesh:
             # long, the notes are let through rather than the user's progress held up.
             self._images_held += 1
             if self._images_to_hold == 0 and result.multi_face_landmarks:
-                self._images_to_hold = 4
+                self._images_to_hold = IMAGES_HELD_AFTER_A_FACE
             elif self._images_to_hold > 0:
                 self._images_to_hold -= 1
-            if self._images_to_hold == 1 or self._images_held >= 30:
+            if self._images_to_hold == 1 or self._images_held >= IMAGES_HELD_AT_MOST:
                 self._release_notes()
         faces = result.multi_face_landmarks
         if not faces:

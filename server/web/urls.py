@@ -15,8 +15,8 @@ from collections.abc import Iterable, Sequence
 from urllib.parse import urlencode
 
 from server.config import ServerConfig, is_loopback
+from server.web.origins import WILDCARDS
 
-WILDCARDS = ("0.0.0.0", "::", "")
 """Bind addresses that mean "every address of this machine"."""
 
 ROUTE_PROBES = ("192.0.2.1", "2001:db8::1")

@@ -52,6 +52,7 @@ def serve_main(argv: Sequence[str] | None = None) -> int:
     from server.config import load_config
     from server.web.app import create_app
     from server.web.serve import FacecastServer, bind_socket, uvicorn_config
+    from server.web.urls import base_url, local_host
 
     args = list(sys.argv[1:] if argv is None else argv)
     if len(args) != 4:
@@ -78,7 +79,7 @@ def serve_main(argv: Sequence[str] | None = None) -> int:
     app = create_app(config)
 
     def started(port: int) -> None:
-        print(f"{SERVING}{config.url(port, 'demo')}", flush=True)
+        print(f"{SERVING}{base_url(config, local_host(config), port)}/?session=demo", flush=True)
 
     server = FacecastServer(uvicorn_config(app, config), app, on_started=started)
     sock = bind_socket(config)

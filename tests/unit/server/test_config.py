@@ -31,8 +31,7 @@ def test_tls_settings_come_from_the_environment() -> None:
     assert config.tls_dir == Path("/somewhere/tls")
 
 
-def test_the_url_carries_the_scheme_the_server_speaks() -> None:
-    assert ServerConfig().url(8765) == "http://127.0.0.1:8765/?session=demo"
+def test_the_scheme_is_the_one_the_server_speaks() -> None:
+    assert ServerConfig().scheme == "http"
     tls = ServerConfig(tls_cert=Path("c.pem"), tls_key=Path("k.pem"))
     assert tls.scheme == "https"
-    assert tls.url(8765) == "https://127.0.0.1:8765/?session=demo"

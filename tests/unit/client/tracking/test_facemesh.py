@@ -47,3 +47,19 @@ def test_face_mesh_starts_without_notes(capfd: pytest.CaptureFixture[str]) -> No
         assert mesh.landmarks(np.zeros((64, 64, 3), np.uint8)) is None
     err = capfd.readouterr().err
     assert not any(note in err for note in STARTUP_NOTES), err
+
+
+def test_a_second_holder_while_one_holds_holds_nothing(capfd: pytest.CaptureFixture[str]) -> None:
+    first = StartupNotesHeldBack()
+    second = StartupNotesHeldBack()
+    try:
+        os.write(2, b"E0000 said while both exist\n")
+        second.release()  # restores nothing: the first still holds the descriptor
+        assert capfd.readouterr().err == ""
+    finally:
+        first.release()
+    assert capfd.readouterr().err == "E0000 said while both exist\n"
+    third = StartupNotesHeldBack()  # the descriptor is free again
+    os.write(2, b"W0000 inference_feedback_manager.cc:114] ...\n")
+    third.release()
+    assert capfd.readouterr().err == ""
