@@ -136,9 +136,33 @@ def os_error_reason(exc: OSError) -> str:
     return (exc.strerror or str(exc)).rstrip(".")
 
 
+UTF16_TEXT: Final = (
+    "is text saved as UTF-16; save it as ASCII or UTF-8 (an editor's 'Save as' offers it)"
+)
+"""What :func:`wrong_content` says of a text file in UTF-16 (what Windows tools call "Unicode")."""
+
+
+def is_utf16_text(head: bytes) -> bool:
+    """Whether ``head`` is the start of UTF-16 text: a byte-order mark, or ASCII with every
+    other byte NUL (BOM-less UTF-16, little- or big-endian)."""
+    if head.startswith((b"\xff\xfe", b"\xfe\xff")):
+        return True
+    pairs = len(head) // 2
+    if pairs < 4:
+        return False
+    for start in (0, 1):  # the NUL byte of each pair: big-endian first, little-endian second
+        nul, text = head[start::2][:pairs], head[1 - start :: 2][:pairs]
+        if not nul.strip(b"\x00") and all(32 <= b < 127 or b in (9, 10, 13) for b in text):
+            return True
+    return False
+
+
 def wrong_content(head: bytes, expected: str, fix: str) -> str | None:
     """``"is a PNG image, not an OBJ mesh; <fix>"`` when ``head`` shows binary content where a
-    text file (``expected``, e.g. ``"an OBJ mesh"``) was asked for; None when it looks like text."""
+    text file (``expected``, e.g. ``"an OBJ mesh"``) was asked for; :data:`UTF16_TEXT` for text
+    in UTF-16; None when it looks like text."""
+    if is_utf16_text(head):
+        return UTF16_TEXT
     kind = binary_kind(head)
     if kind is None and not looks_binary(head):
         return None

@@ -27,7 +27,7 @@ from protocol.fapfile.lines import LineSource
 from protocol.fapfile.model import DEFAULT_FPS, FapFile, FapHeader
 from protocol.fapfile.quirks import FapWarning, Quirk, QuirkLog
 from protocol.fapfile.values import parse_mask, parse_values
-from protocol.files import SNIFF_BYTES, wrong_content
+from protocol.files import SNIFF_BYTES, UTF16_TEXT, wrong_content
 from protocol.frame import FapFrame
 
 
@@ -180,5 +180,5 @@ def check_fap_content(head: bytes, source: str = "<fap>") -> None:
         "give an ASCII MPEG-4 .fap file (header 'version name fps nframes', then mask and value "
         "lines); a video or a track becomes one with facecast track",
     )
-    if wrong is not None:
-        raise FapFileError(wrong, source=source)
+    if wrong is not None:  # text in the wrong encoding breaks at its first line, the header
+        raise FapFileError(wrong, source=source, line=1 if wrong == UTF16_TEXT else None)

@@ -129,6 +129,7 @@ async def test_source_moderately_over_rate_is_throttled_not_closed(
 @pytest.mark.timeout(60)
 async def test_oversized_messages_are_refused_with_1009(hard_server: ServerProcess) -> None:
     for endpoint in ("source", "viewer"):
+        closed_1009 = metric(hard_server, "facecast_ws_closed_total", code="1009")
         async with ws_connect(f"{hard_server.ws}/ws/{endpoint}") as ws:
             if endpoint == "source":
                 await ws.send(encode(SourceHello("bigframes", DECLARED)))
@@ -136,11 +137,22 @@ async def test_oversized_messages_are_refused_with_1009(hard_server: ServerProce
             else:
                 await ws.send(encode(ViewerHello("bigframes", None, Codec.Q16)))
                 await recv_until(ws, MeshInfo)
-            await ws.send(
-                b"\x82\xa4type\xa3fap\xa1p\xc6" + (1 << 20).to_bytes(4, "big") + bytes(1 << 20)
-            )
-            code, _ = await _close_code(ws)
-        assert code == 1009, f"{endpoint}: {code}"
+            try:
+                await ws.send(
+                    b"\x82\xa4type\xa3fap\xa1p\xc6" + (1 << 20).to_bytes(4, "big") + bytes(1 << 20)
+                )
+            except OSError:
+                # The server refused at the frame's header and closed while the body was still
+                # in flight (a busy machine): TCP resets, and the close frame it sent is lost
+                # with the reset. Its own count says which code it closed with.
+                code = None
+            else:
+                code, _ = await _close_code(ws)
+        if code is None:
+            await asyncio.sleep(0.5)
+            assert metric(hard_server, "facecast_ws_closed_total", code="1009") > closed_1009
+        else:
+            assert code == 1009, f"{endpoint}: {code}"
     assert alive(hard_server)
 
 

@@ -7,7 +7,9 @@ from pathlib import Path
 import pytest
 
 from protocol.files import (
+    UTF16_TEXT,
     binary_kind,
+    is_utf16_text,
     looks_binary,
     missing_file,
     near_names,
@@ -81,3 +83,16 @@ def test_os_error_reason_drops_the_errno(tmp_path: Path) -> None:
     assert os_error_reason(PermissionError(13, "Permission denied", "x")).startswith(
         "permission denied"
     )
+
+
+@pytest.mark.parametrize("encoding", ["utf-16", "utf-16-le", "utf-16-be"])
+def test_utf16_text_is_told_to_be_saved_as_ascii(encoding: str) -> None:
+    head = "2.1 joy 25 108\n0 0 1 1\n".encode(encoding)
+    assert is_utf16_text(head)
+    assert wrong_content(head, "a .fap animation", "give a .fap file") == UTF16_TEXT
+
+
+def test_ascii_and_binary_are_not_utf16() -> None:
+    assert not is_utf16_text(b"2.1 joy 25 108\n")
+    assert not is_utf16_text(b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR")
+    assert not is_utf16_text(b"\x00\x00\x00\x00\x00\x00\x00\x00")  # NULs alone are no text
