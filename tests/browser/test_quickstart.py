@@ -157,7 +157,8 @@ def test_step_5_a_friend_watches_and_performs_over_https(
     user: Newcomer, playwright: Any, chromium: Path
 ) -> None:
     step = STEPS[5]
-    (serve,) = step.commands
+    secret, serve = step.commands
+    user.define(secret)
     user.env["FACECAST_ALLOWED_HOSTS"] = f"{FRIEND},127.0.0.1,localhost"
     job = user.serve(serve)
     assert job.url is not None

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -16,6 +15,7 @@ from client.source import SourceClient
 from client.viewer import ViewerClient, ViewerUpdate
 from protocol.frame import FapFrame
 from tests.support.live_server import ServerProcess
+from tests.support.paths import SAMPLES
 
 
 async def _collect(viewer: ViewerClient, out: list[ViewerUpdate], last: int) -> None:
@@ -26,9 +26,9 @@ async def _collect(viewer: ViewerClient, out: list[ViewerUpdate], last: int) -> 
 
 
 async def test_replayer_streams_a_real_fap_file_to_a_viewer(
-    dev_server: ServerProcess, realdata: Path
+    dev_server: ServerProcess,
 ) -> None:
-    fap = load_fap(realdata / "fap" / "xface" / "joy.fap")
+    fap = load_fap(SAMPLES / "xface" / "joy.fap")
     assert len(fap.frames) > 50
     async with ViewerClient(dev_server.ws, "clients-joy", codec="q16z") as viewer:
         info = viewer.mesh_info

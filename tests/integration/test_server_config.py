@@ -17,7 +17,7 @@ from protocol.wire import encode
 from server.config import FaceSpec, SessionConfig, load_config
 from server.errors import ConfigError
 from tests.support.live_server import close_code, frame, source, ws_connect
-from tests.support.paths import ROOT
+from tests.support.paths import ROOT, SAMPLES
 
 
 def test_file_then_environment_then_command_line(tmp_path: Path) -> None:
@@ -155,9 +155,9 @@ async def test_idle_deadline_moves_with_every_frame(spawn: Any) -> None:
     assert 0.45 <= waited <= 1.2, f"closed {waited:.2f} s after the last frame (idle 0.5 s)"
 
 
-async def test_serve_loads_mesh_and_fdp_pairs_at_start_up(spawn: Any, realdata: Path) -> None:
-    mesh = realdata / "meshes" / "greta_head" / "greta_head.obj"
-    fdp = realdata / "meshes" / "greta_head" / "greta_FDPs.txt"
+async def test_serve_loads_mesh_and_fdp_pairs_at_start_up(spawn: Any) -> None:
+    mesh = SAMPLES / "greta" / "greta_head.obj"
+    fdp = SAMPLES / "greta" / "greta_FDPs.txt"
     server = spawn("--mesh", str(mesh), "--fdp", str(fdp))
     async with httpx.AsyncClient(base_url=server.base, trust_env=False) as http:
         meshes = {m["id"]: m for m in (await http.get("/api/meshes")).json()}

@@ -21,7 +21,7 @@ from tests.support.live_server import (
     source,
     viewer,
 )
-from tests.support.paths import ROOT
+from tests.support.paths import ROOT, SAMPLES
 
 THREE = ROOT / "client" / "web" / "node_modules" / "three" / "package.json"
 
@@ -187,10 +187,10 @@ def _wait_state(http: httpx.Client, face_id: str, timeout: float = 30.0) -> dict
 
 
 def test_upload_computes_weights_in_the_background(
-    dev_server: ServerProcess, realdata: Path, tmp_path: Path, weights_cache: Path
+    dev_server: ServerProcess, tmp_path: Path, weights_cache: Path
 ) -> None:
-    mesh = realdata / "meshes" / "greta_head" / "greta_head.obj"
-    fdp = realdata / "meshes" / "greta_head" / "greta_FDPs.txt"
+    mesh = SAMPLES / "greta" / "greta_head.obj"
+    fdp = SAMPLES / "greta" / "greta_FDPs.txt"
     with httpx.Client(base_url=dev_server.base, trust_env=False, timeout=30) as http:
         # An id the client chose is used as it is, or refused: never quietly rewritten (two
         # ids could then become one).
@@ -231,9 +231,9 @@ def test_upload_computes_weights_in_the_background(
         assert _upload(http, huge, fdp).status_code == 413
 
 
-async def test_uploaded_face_can_be_watched(dev_server: ServerProcess, realdata: Path) -> None:
-    mesh = realdata / "meshes" / "greta_head" / "greta_head.obj"
-    fdp = realdata / "meshes" / "greta_head" / "greta_FDPs.txt"
+async def test_uploaded_face_can_be_watched(dev_server: ServerProcess) -> None:
+    mesh = SAMPLES / "greta" / "greta_head.obj"
+    fdp = SAMPLES / "greta" / "greta_FDPs.txt"
     with httpx.Client(base_url=dev_server.base, trust_env=False, timeout=30) as http:
         face_id = _upload(http, mesh, fdp, id="greta-watch").json()["id"]
         assert _wait_state(http, face_id)["state"] == "ready"

@@ -36,6 +36,7 @@ DEFAULT_PORT = 8765
 _STEP = re.compile(r"^### (\d+)\. (.+)$", re.MULTILINE)
 _BLOCK = re.compile(r"```sh\n(.*?)```", re.DOTALL)
 _URL = re.compile(r"http://127\.0\.0\.1:(\d+)/[^\s`)]*")
+_SECRET = re.compile(r"^([A-Z_]+)=\$\(openssl rand -hex 16\)")
 _PORT = re.compile(r"(?<=:)\d{4,5}\b|(?<=--port )\d+|(?<=PORT=)\d+")
 
 
@@ -107,6 +108,8 @@ class Newcomer:
     ports: dict[int, int] = field(default_factory=dict)
     env: dict[str, str] = field(default_factory=dict)
     """Environment every command gets on top of this process's."""
+    shell: dict[str, str] = field(default_factory=dict)
+    """Shell variables earlier lines set (see :meth:`define`)."""
     jobs: list[Job] = field(default_factory=list)
 
     def port(self, readme_port: int) -> int:
@@ -118,9 +121,19 @@ class Newcomer:
         """``text`` with the README's ports replaced by this run's."""
         return _PORT.sub(lambda m: str(self.port(int(m.group(0)))), text)
 
+    def define(self, line: str) -> None:
+        """Take a README line that makes a secret into a shell variable (``TOKEN=$(openssl
+        rand -hex 16); echo …``): later lines get :data:`SOURCE_TOKEN` for ``$TOKEN``."""
+        match = _SECRET.match(line)
+        if match is None:
+            raise AssertionError(f"not a line that makes a secret: {line!r}")
+        self.shell[match.group(1)] = SOURCE_TOKEN
+
     def argv(self, line: str) -> tuple[list[str], dict[str, str]]:
         """The argument list and extra environment of one README command line."""
         line = self.localise(line).replace("$(openssl rand -hex 16)", SOURCE_TOKEN)
+        for name, value in self.shell.items():
+            line = line.replace(f'"${name}"', value).replace(f"${name}", value)
         # Loopback only: "the network" is this machine's, which a browser reaches by a name
         # (tests/browser/test_remote_capture.py's friend.test).
         words = shlex.split(line.replace("--host 0.0.0.0", "--host 127.0.0.1"))

@@ -12,8 +12,6 @@ fails the same check.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -30,6 +28,7 @@ from tests.support.lips import (
     lower_lip_motion,
     upper_lip_band,
 )
+from tests.support.paths import SAMPLES
 
 
 @pytest.fixture(scope="module")
@@ -52,11 +51,11 @@ def test_demo_face_under_either_semantics(semantics: str) -> None:
 
 
 @pytest.fixture(scope="module")
-def greta_faces(realdata: Path) -> dict[Mode, Face]:
+def greta_faces() -> dict[Mode, Face]:
     from server.core.fdp.model import compute_fapu0, detach_far_points, load_fdp
     from server.core.mesh import load_mesh
 
-    folder = realdata / "meshes" / "greta_head"
+    folder = SAMPLES / "greta"
     mesh = load_mesh(folder / "greta_head.obj")
     fdp = load_fdp(folder / "greta_FDPs.txt", mesh)
     detach_far_points(fdp, mesh)  # the tongue points float in an empty mouth

@@ -17,6 +17,7 @@ from server.core.fdp.facecast_json import parse_json
 from server.core.fdp.model import load_fdp
 from server.core.fdp.raw import RawFdp
 from server.core.mesh import Mesh, load_mesh
+from tests.support.paths import SAMPLES
 
 
 @pytest.fixture(scope="module")
@@ -54,9 +55,9 @@ def test_opened_demo_face_is_clean(demo_raw: RawFdp) -> None:
     assert len(found["rigid"]) == 2
 
 
-def test_greta_head(realdata: Path) -> None:
-    mesh = load_mesh(realdata / "meshes/greta_head/greta_head.obj")
-    findings = check_fdp(mesh, realdata / "meshes/greta_head/greta_FDPs.txt")
+def test_greta_head() -> None:
+    mesh = load_mesh(SAMPLES / "greta/greta_head.obj")
+    findings = check_fdp(mesh, SAMPLES / "greta/greta_FDPs.txt")
     # 9.15 is a placeholder there: ENS0 and MNS0 come from the estimated subnasale instead
     assert not codes(findings, Severity.ERROR)
     warnings = codes(findings, Severity.WARNING)
@@ -205,13 +206,11 @@ def test_cli_check_demo(capsys: pytest.CaptureFixture[str]) -> None:
     assert "0 error(s)" in capsys.readouterr().out
 
 
-def test_cli_import_greta(
-    realdata: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    mesh_path = realdata / "meshes/greta_head/greta_head.obj"
+def test_cli_import_greta(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    mesh_path = SAMPLES / "greta/greta_head.obj"
     out = tmp_path / "greta.fdp.json"
     rc = run_cli(
-        ["fdp", "import", str(realdata / "meshes/greta_head/greta_FDPs.txt"),
+        ["fdp", "import", str(SAMPLES / "greta/greta_FDPs.txt"),
          "--mesh", str(mesh_path), "--out", str(out)]
     )  # fmt: skip
     assert rc == 0
@@ -239,18 +238,18 @@ def test_cli_import_xface_needs_matching_mesh(realdata: Path, tmp_path: Path) ->
     ):
         run_cli(
             ["fdp", "import", str(realdata / "fdp/xface/alice.fdp"),
-             "--mesh", str(realdata / "meshes/greta_head/greta_head.obj"),
+             "--mesh", str(SAMPLES / "greta/greta_head.obj"),
              "--out", str(tmp_path / "x.json")]
         )  # fmt: skip
 
 
-def test_cli_import_point_option_completes_greta(realdata: Path, tmp_path: Path) -> None:
+def test_cli_import_point_option_completes_greta(tmp_path: Path) -> None:
     from protocol.faps import DISTANCE_FAPUS
     from server.core.fdp.model import compute_fapu0
 
-    mesh_path = realdata / "meshes/greta_head/greta_head.obj"
+    mesh_path = SAMPLES / "greta/greta_head.obj"
     out = tmp_path / "greta.fdp.json"
-    argv = ["fdp", "import", str(realdata / "meshes/greta_head/greta_FDPs.txt"),
+    argv = ["fdp", "import", str(SAMPLES / "greta/greta_FDPs.txt"),
             "--mesh", str(mesh_path), "--out", str(out), "--point", "9.15=2151"]  # fmt: skip
     assert run_cli(argv) == 0
     mesh = load_mesh(mesh_path)
@@ -260,11 +259,11 @@ def test_cli_import_point_option_completes_greta(realdata: Path, tmp_path: Path)
     assert not [f for f in check_fdp(mesh, out) if f.severity is Severity.ERROR]
 
 
-def test_cli_import_bad_point_option(realdata: Path, tmp_path: Path) -> None:
+def test_cli_import_bad_point_option(tmp_path: Path) -> None:
     from server.errors import FdpError
 
-    argv = ["fdp", "import", str(realdata / "meshes/greta_head/greta_FDPs.txt"),
-            "--mesh", str(realdata / "meshes/greta_head/greta_head.obj"),
+    argv = ["fdp", "import", str(SAMPLES / "greta/greta_FDPs.txt"),
+            "--mesh", str(SAMPLES / "greta/greta_head.obj"),
             "--out", str(tmp_path / "x.json"), "--point", "9.16=3"]  # fmt: skip
     # the syntax is right: the message must say 9.16 is no MPEG-4 feature point
     with pytest.raises(FdpError, match=r"--point '9\.16=3': feature point 9\.16 is not one of"):

@@ -14,15 +14,16 @@ from server.core.fdp.greta import parse_greta
 from server.core.fdp.model import load_fdp
 from server.core.mesh import Mesh, load_mesh
 from server.errors import FdpError
+from tests.support.paths import SAMPLES
 
 
 @pytest.fixture(scope="module")
-def greta_head(realdata: Path) -> Mesh:
-    return load_mesh(realdata / "meshes/greta_head/greta_head.obj")
+def greta_head() -> Mesh:
+    return load_mesh(SAMPLES / "greta/greta_head.obj")
 
 
-def test_greta_head_resolves_through_refs(realdata: Path, greta_head: Mesh) -> None:
-    fdp = load_fdp(realdata / "meshes/greta_head/greta_FDPs.txt", greta_head)
+def test_greta_head_resolves_through_refs(greta_head: Mesh) -> None:
+    fdp = load_fdp(SAMPLES / "greta/greta_FDPs.txt", greta_head)
     v = greta_head.vertices
     # 0-based refs = trimesh indices with maintain_order
     assert fdp.points[fp("2.1")].vertex == 2147

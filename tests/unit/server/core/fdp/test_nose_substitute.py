@@ -12,11 +12,12 @@ from protocol.feature_points import fp
 from server.core.fdp.check import PLAUSIBLE_RATIOS
 from server.core.fdp.model import compute_fapu0, estimate_nose_bottom, load_fdp
 from server.core.mesh import Mesh, load_mesh
+from tests.support.paths import SAMPLES
 
 
 @pytest.fixture(scope="module")
-def greta(realdata: Path) -> tuple[Mesh, Path]:
-    folder = realdata / "meshes" / "greta_head"
+def greta() -> tuple[Mesh, Path]:
+    folder = SAMPLES / "greta"
     mesh = load_mesh(folder / "greta_head.obj")
     return mesh, folder / "greta_FDPs.txt"
 
