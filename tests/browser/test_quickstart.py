@@ -137,7 +137,8 @@ def test_step_4_an_untagged_head_is_tagged_and_moves(user: Newcomer, pages: Brow
     assert tagged, said
     written = json.loads((user.workdir / "myhead.fdp.json").read_text(encoding="utf-8"))
     assert written["format"] == "facecast-fdp/1"
-    assert len(written["points"]) == int(tagged.group(1)) >= 50
+    # the count said is of points on vertices; the file also keeps off-mesh pupils
+    assert len(written["points"]) >= int(tagged.group(1)) >= 50
     job = user.serve(serve)
     assert job.url == user.localise(step.urls[0])  # the address the README says serve prints
     page = _open(pages, user, step)
