@@ -27,6 +27,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from protocol.files import os_error_reason
 from server.config import ServerConfig
 from server.errors import ConfigError
 
@@ -86,16 +87,10 @@ def machine_names(addresses: Iterable[str]) -> list[str]:
 
 # --- the user's own files ---------------------------------------------------------------------
 def _read_pem(path: Path, option: str) -> str:
-    if not path.exists():
-        raise ConfigError(f"{option} {path}: no such file")
-    if not path.is_file():
-        raise ConfigError(f"{option} {path}: not a file (give the PEM file itself)")
     try:
         return path.read_text(encoding="ascii", errors="replace")
-    except OSError as exc:
-        raise ConfigError(
-            f"{option} {path}: cannot read it ({exc.strerror}): check its permissions"
-        ) from None
+    except OSError as exc:  # the words every command uses (protocol/files.py)
+        raise ConfigError(f"{option} {path}: {os_error_reason(exc)}") from None
 
 
 def check_tls_files(cert: Path, key: Path) -> TlsFiles:

@@ -112,6 +112,7 @@ def test_unusable_certificate_files_stop_the_server_with_one_line(tmp_path: Path
     other_key = tmp_path / "other.key"
     other_key.write_bytes(other[: other.index(marker)])
     line = serve_error("--tls-cert", str(tmp_path / "missing.crt"), "--tls-key", str(key))
-    assert line.endswith("missing.crt: no such file")
+    assert "missing.crt: no such file; did you mean" in line
+    assert line.endswith("site.crt?")  # the near name beside it
     assert "is not the key of" in serve_error("--tls-cert", str(cert), "--tls-key", str(other_key))
     assert "--tls-key FILE" in serve_error("--tls-cert", str(cert))

@@ -141,12 +141,12 @@ def _message(cert: Path, key: Path) -> str:
 def test_missing_or_unreadable_files_say_which(tmp_path: Path) -> None:
     cert, key = split_pem(make_self_signed(NAMES, NOW), tmp_path, "site")
     missing = tmp_path / "nope.crt"
-    assert _message(missing, key) == f"--tls-cert {missing}: no such file"
+    assert _message(missing, key).startswith(f"--tls-cert {missing}: no such file")
     assert "--tls-key" in _message(cert, tmp_path / "nope.key")
-    assert "not a file" in _message(tmp_path, key)
+    assert _message(tmp_path, key) == f"--tls-cert {tmp_path}: is a folder; give a file inside it"
     if os.geteuid() != 0:  # root reads any file
         key.chmod(0)
-        assert "cannot read it" in _message(cert, key)
+        assert "permission denied" in _message(cert, key)
 
 
 def test_wrong_contents_say_what_to_do(tmp_path: Path) -> None:
