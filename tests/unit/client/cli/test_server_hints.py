@@ -3,22 +3,12 @@ session from the URL, and agree on the .fap reader flags."""
 
 from __future__ import annotations
 
-import socket
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from server.cli.main import main
-
-
-@pytest.fixture
-def refused_port() -> Iterator[int]:
-    """A loopback port bound but not listening: connecting to it is refused at once."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        yield int(sock.getsockname()[1])
 
 
 @pytest.fixture
