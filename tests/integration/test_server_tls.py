@@ -40,10 +40,12 @@ def trusting(pem: Path) -> ssl.SSLContext:
 def test_self_signed_https_is_verified_by_a_real_client(tls_server: Any, tmp_path: Path) -> None:
     pem = tmp_path / "tls" / SELF_SIGNED_FILE
     assert tls_server.url.startswith("https://127.0.0.1:")
-    # the warning friends will see is said at start, after the URL lines
+    # the warning friends will see is said at start, after the URL lines; the file to give
+    # them is named last
     deadline = time.monotonic() + 10
-    while not tls_server.logged("not private") and time.monotonic() < deadline:
+    while not tls_server.logged(PUBLIC_FILE) and time.monotonic() < deadline:
         threading.Event().wait(0.05)
+    assert tls_server.logged("not private")
     assert tls_server.logged("Proceed to")
     context = trusting(tmp_path / "tls" / PUBLIC_FILE)  # the file a friend is given
     assert pem.is_file()
