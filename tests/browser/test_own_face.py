@@ -20,7 +20,11 @@ from protocol.frame import FapFrame
 from server.core.demo.face import demo_fdp, demo_mesh
 from tests.support.browser import Browser, Page, Server, start_server, stop_server
 from tests.support.paths import ROOT
-from tests.support.textured import TexturedFace, seam_corner_uvs, write_textured_demo
+from tests.support.textured import (
+    TexturedFace,
+    textured_demo_glb,
+    write_textured_demo,
+)
 
 pytestmark = pytest.mark.browser
 
@@ -176,21 +180,7 @@ def test_a_glb_dropped_without_an_fdp_is_tagged_and_shown_by_confidence(
     admin_server: Server, pages: Browser, textured: TexturedFace, tmp_path: Path
 ) -> None:
     pytest.importorskip("mediapipe")
-    import trimesh
-    from PIL import Image
-
-    base = demo_mesh()
-    uv = np.zeros((base.vertex_count, 2))
-    uv[base.faces.ravel()] = seam_corner_uvs(base.vertices, base.faces).reshape(-1, 2)
-    with Image.open(textured.image) as image:
-        material = trimesh.visual.material.PBRMaterial(baseColorTexture=image.copy())  # type: ignore[no-untyped-call]
-    glb = trimesh.Trimesh(
-        base.vertices,
-        base.faces,
-        visual=trimesh.visual.TextureVisuals(uv=uv, material=material),  # type: ignore[no-untyped-call]
-        process=False,
-    ).export(file_type="glb")
-    assert isinstance(glb, bytes)
+    glb = textured_demo_glb(textured.image)
     path = tmp_path / "scan.glb"
     path.write_bytes(glb)
     page = pages.open(f"{admin_server.base}/?session=own-glb")

@@ -21,7 +21,7 @@ from protocol.messages import Codec, DeltaFrame, FapMessage
 from protocol.wire import encode
 from server.core.demo.face import canonical_mesh, demo_fdp, demo_mesh
 from server.core.mesh import write_obj
-from tests.support.live_server import ServerProcess, recv_until, source, viewer
+from tests.support.live_server import ServerProcess, http_client, recv_until, source, viewer
 from tests.support.textured import TexturedFace, write_textured_demo
 
 ADMIN = "admin-secret-fdp-edit"
@@ -44,11 +44,6 @@ def secure(weights_cache: Path) -> Iterator[ServerProcess]:
     ).start()
     yield server
     server.stop()
-
-
-def _client(server: ServerProcess, token: str | None) -> httpx.Client:
-    headers = {"Authorization": f"Bearer {token}"} if token else {}
-    return httpx.Client(base_url=server.base, trust_env=False, timeout=60, headers=headers)
 
 
 def _wait(http: httpx.Client, face_id: str, done: Any) -> tuple[dict[str, Any], set[str]]:
@@ -77,7 +72,7 @@ def test_an_upload_without_an_fdp_is_tagged_in_the_upload_child(
     pytest.importorskip("mediapipe")
     obj = tmp_path / "canonical.obj"
     write_obj(canonical_mesh(), obj)
-    with _client(secure, ADMIN) as admin:
+    with http_client(secure, ADMIN) as admin:
         _upload(admin, "auto", [("mesh", (obj.name, obj.read_bytes()))])
         details, stages = _wait(admin, "auto", lambda d: d["state"] != "loading")
         assert details["state"] == "ready", details
@@ -109,7 +104,7 @@ def test_the_fdp_is_previewed_replaced_and_served_in_place(
         ("material", (textured.image.name, textured.image.read_bytes())),
     ]
     taken = {p.vertex for p in demo_fdp(demo_mesh()).points.values()}
-    with _client(secure, ADMIN) as admin, _client(secure, VIEWER) as reader:
+    with http_client(secure, ADMIN) as admin, http_client(secure, VIEWER) as reader:
         _upload(admin, "edit", files)
         _wait(admin, "edit", lambda d: d["state"] == "ready")
         draft = reader.get("/api/meshes/edit/fdp").json()

@@ -15,8 +15,14 @@ import numpy as np
 import pytest
 
 from server.core.demo.face import demo_mesh
-from tests.support.live_server import ServerProcess
-from tests.support.textured import TexturedFace, seam_corner_uvs, write_textured_demo
+from tests.support.live_server import ServerProcess, http_client
+from tests.support.textured import (
+    TexturedFace,
+    demo_vertex_uvs,
+    seam_corner_uvs,
+    textured_demo_glb,
+    write_textured_demo,
+)
 
 ADMIN = "admin-secret-texture"
 VIEWER = "viewer-secret-texture"
@@ -49,11 +55,6 @@ def secure(textured: TexturedFace, weights_cache: Path) -> Iterator[ServerProces
     server.stop()
 
 
-def _client(server: ServerProcess, token: str | None) -> httpx.Client:
-    headers = {"Authorization": f"Bearer {token}"} if token else {}
-    return httpx.Client(base_url=server.base, trust_env=False, timeout=30, headers=headers)
-
-
 def _geometry(http: httpx.Client, face_id: str) -> dict[str, Any]:
     response = http.get(f"/api/meshes/{face_id}/geometry")
     assert response.status_code == 200, response.text
@@ -64,7 +65,7 @@ def _geometry(http: httpx.Client, face_id: str) -> dict[str, Any]:
 def test_the_geometry_says_a_texture_exists_and_carries_uvs_per_corner(
     secure: ServerProcess, textured: TexturedFace
 ) -> None:
-    with _client(secure, VIEWER) as http:
+    with http_client(secure, VIEWER) as http:
         doc = _geometry(http, "textured")
         demo = _geometry(http, "demo")
     png = textured.image.read_bytes()
@@ -86,13 +87,13 @@ def test_the_texture_is_cacheable_and_read_with_the_viewer_token(
     secure: ServerProcess, textured: TexturedFace
 ) -> None:
     png = textured.image.read_bytes()
-    with _client(secure, None) as anonymous:
+    with http_client(secure, None) as anonymous:
         refused = anonymous.get("/api/meshes/textured/texture")
         assert refused.status_code == 401
         assert png not in refused.content
-    with _client(secure, "wrong-token") as wrong:
+    with http_client(secure, "wrong-token") as wrong:
         assert wrong.get("/api/meshes/textured/texture").status_code == 401
-    with _client(secure, VIEWER) as http:
+    with http_client(secure, VIEWER) as http:
         first = http.get("/api/meshes/textured/texture")
         assert first.status_code == 200
         assert first.headers["content-type"] == "image/png"
@@ -109,7 +110,7 @@ def test_the_texture_is_cacheable_and_read_with_the_viewer_token(
         assert none.status_code == 404
         assert "no texture" in none.json()["detail"]
         assert http.get("/api/meshes/nobody/texture").status_code == 404
-    with _client(secure, ADMIN) as admin:
+    with http_client(secure, ADMIN) as admin:
         assert admin.get("/api/meshes/textured/texture").content == png
 
 
@@ -133,7 +134,7 @@ def test_an_uploaded_obj_brings_its_material_through_the_upload_child(
         ("material", (textured.mtl.name, textured.mtl.read_bytes())),
         ("material", (textured.image.name, textured.image.read_bytes())),
     ]
-    with _client(secure, ADMIN) as admin:
+    with http_client(secure, ADMIN) as admin:
         response = admin.post("/api/meshes", files=files, data={"id": "up-textured"})
         assert response.status_code == 202, response.text
         details = _wait_ready(admin, "up-textured")
@@ -156,26 +157,11 @@ def test_an_uploaded_obj_brings_its_material_through_the_upload_child(
 def test_an_uploaded_glb_keeps_its_base_colour_texture(
     secure: ServerProcess, textured: TexturedFace, tmp_path: Path
 ) -> None:
-    import trimesh
-    from PIL import Image
-
     base = demo_mesh()
-    corners = seam_corner_uvs(base.vertices, base.faces)
-    # glTF splits seam vertices in the file: one vertex per distinct (vertex, UV) would change
-    # the demo FDP's indices, so this GLB has one UV per vertex (the first corner's).
-    uv = np.zeros((base.vertex_count, 2))
-    uv[base.faces.ravel()] = corners.reshape(-1, 2)
-    with Image.open(textured.image) as image:
-        material = trimesh.visual.material.PBRMaterial(baseColorTexture=image.copy())  # type: ignore[no-untyped-call]
-    glb = trimesh.Trimesh(
-        base.vertices,
-        base.faces,
-        visual=trimesh.visual.TextureVisuals(uv=uv, material=material),  # type: ignore[no-untyped-call]
-        process=False,
-    ).export(file_type="glb")
-    assert isinstance(glb, bytes)
+    glb = textured_demo_glb(textured.image)
+    uv = demo_vertex_uvs()
     files = [("mesh", ("head.glb", glb)), ("fdp", (textured.fdp.name, textured.fdp.read_bytes()))]
-    with _client(secure, ADMIN) as admin:
+    with http_client(secure, ADMIN) as admin:
         response = admin.post("/api/meshes", files=files, data={"id": "up-glb"})
         assert response.status_code == 202, response.text
         details = _wait_ready(admin, "up-glb")

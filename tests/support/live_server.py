@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import httpx
 import numpy as np
 import psutil
 from websockets.asyncio.client import ClientConnection, connect
@@ -120,6 +121,13 @@ class ServerProcess:
 
     def logged(self, text: str) -> bool:
         return any(text in line for line in self.log)
+
+
+def http_client(server: ServerProcess, token: str | None = None) -> httpx.Client:
+    """An HTTP client of ``server``'s API, sending ``token`` as a bearer token when given
+    (no proxy from the environment; a minute per request: uploads compute weights)."""
+    headers = {"Authorization": f"Bearer {token}"} if token else {}
+    return httpx.Client(base_url=server.base, trust_env=False, timeout=60, headers=headers)
 
 
 # --- protocol helpers ------------------------------------------------------------------------

@@ -79,3 +79,31 @@ def write_textured_demo(folder: Path, name: str = "textured") -> TexturedFace:
     on_left[base.faces[left]] = True
     on_right[base.faces[~left]] = True
     return TexturedFace(obj, mtl, image, fdp, int((on_left & on_right).sum()))
+
+
+def demo_vertex_uvs() -> NDArray[np.float64]:
+    """(V, 2) one UV per vertex of the demo face: that of its first corner (what a GLB keeps)."""
+    base = demo_mesh()
+    uv = np.zeros((base.vertex_count, 2))
+    uv[base.faces.ravel()] = seam_corner_uvs(base.vertices, base.faces).reshape(-1, 2)
+    return uv
+
+
+def textured_demo_glb(image: Path) -> bytes:
+    """The demo face as a GLB with ``image`` as its base colour: one UV per vertex (that of its
+    first corner; glTF would split seam vertices otherwise, changing the demo FDP's indices)."""
+    import trimesh
+    from PIL import Image
+
+    base = demo_mesh()
+    uv = demo_vertex_uvs()
+    with Image.open(image) as opened:
+        material = trimesh.visual.material.PBRMaterial(baseColorTexture=opened.copy())  # type: ignore[no-untyped-call]
+    glb = trimesh.Trimesh(
+        base.vertices,
+        base.faces,
+        visual=trimesh.visual.TextureVisuals(uv=uv, material=material),  # type: ignore[no-untyped-call]
+        process=False,
+    ).export(file_type="glb")
+    assert isinstance(glb, bytes)
+    return glb

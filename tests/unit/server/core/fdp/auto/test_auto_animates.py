@@ -23,18 +23,6 @@ from tests.support.lips import (
     upper_lip_band,
 )
 
-facemesh = pytest.importorskip("client.tracking.facemesh")
-
-
-@pytest.fixture(scope="module")
-def detect():  # type: ignore[no-untyped-def]
-    try:
-        graph = facemesh.FaceMesh(facemesh.IMAGE_SETTINGS)
-    except facemesh.VisionUnavailable as exc:
-        pytest.skip(str(exc))
-    with graph:
-        yield graph.landmarks
-
 
 def _head(name: str) -> Mesh:
     from server.bench.fdp_auto import heads

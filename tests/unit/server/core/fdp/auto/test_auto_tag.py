@@ -8,18 +8,6 @@ import pytest
 from protocol.feature_points import FeaturePoint
 from server.errors import FdpError
 
-facemesh = pytest.importorskip("client.tracking.facemesh")
-
-
-@pytest.fixture(scope="module")
-def detect():  # type: ignore[no-untyped-def]
-    try:
-        graph = facemesh.FaceMesh(facemesh.IMAGE_SETTINGS)
-    except facemesh.VisionUnavailable as exc:
-        pytest.skip(str(exc))
-    with graph:
-        yield graph.landmarks
-
 
 def test_the_demo_face_is_tagged_as_its_verified_fdp(detect) -> None:  # type: ignore[no-untyped-def]
     from server.core.demo.face import demo_fdp, demo_mesh
